@@ -46,7 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", metavar="DIR", help="write the figures (PNG, SVG) into DIR")
     rep.add_argument("--height", type=float, default=1.80, help="body height, m (default 1.80)")
     rep.add_argument("--mass", type=float, default=85.0, help="body mass, kg (default 85)")
-    rep.add_argument("--seed", type=int, default=7, help="seed of the perturbation (default 7)")
+    rep.add_argument("--seed", type=int, default=7, help="seed of the single-seed view and figures (default 7)")
+    rep.add_argument("--seeds", type=int, default=10,
+                     help="perturbation draws of the over-seeds table, seeds 0..N-1 (default 10; 0: skip)")
     _target(rep, "controller.sim.reproduce:main")
 
     bench = sub.add_parser("bench", help="measure speed: tick, sim, loop, soak")

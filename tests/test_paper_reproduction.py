@@ -46,7 +46,18 @@ def test_no_nan_anywhere(table):
 
 def test_json_shape(table):
     doc, _ = table
-    assert set(doc) == {"paper", "measured", "measured_window", "config"}
+    assert set(doc) == {"paper", "measured", "measured_window", "config", "over_seeds"}
+    o = doc["over_seeds"]
+    assert o["seeds"] == list(range(10))
+    stat = {"mean", "sd", "min", "max"}
+    for key in ("rows", "rows_window"):
+        assert set(o[key]) == {"unperturbed", "perturbed"}
+        assert all(set(o[key]["unperturbed"][i]) == stat for i in ("viscimp", "neurimp"))
+        assert all(set(o[key]["perturbed"][i][m]) == stat for i in ("viscimp", "neurimp") for m in ("off", "on"))
+    assert isinstance(o["early_state_changes"], int)
+    sp = o["spectrum"]
+    assert sp["peak_nm"] == 36.0 and sp["band_hz"] == [8.0, 30.0] and len(sp["frequencies_hz"]) == sp["n_components"]
+    assert [p["seed"] for p in sp["per_seed"]] == o["seeds"]
     assert doc["measured"]["perturbed"]["viscimp"]["on"] is not None
     for key in ("measured", "measured_window"):
         assert set(doc[key]) == set(PAPER)
@@ -55,13 +66,41 @@ def test_json_shape(table):
 
 
 @pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
-def test_perturbation_increases_rmse_without_humrac(imp):
-    """Mean over five seeded perturbations: the RMSE grows for both models (full and window)."""
+def test_perturbation_moves_the_knee_without_an_early_state_change(table, imp):
+    """Over the 10 draws the perturbation moves the knee by more than half a degree rms (it
+    perturbs), and never pushes the FSM out of state 2 without HuMRAC (the band's purpose)."""
+    o = table[0]["over_seeds"]
+    assert o["perturbation_effect_deg"][imp]["off"]["mean"] > 0.5
+    assert o["early_state_changes_by_row"][imp]["off"] == 0
+
+
+def test_perturbation_raises_viscimp_rmse_on_average(table):
+    """ViscImp: the mean perturbed RMSE over seeds exceeds the unperturbed one by more than two
+    standard errors, full stance and window. (NeurImp's does not: docs/humrac.md.)"""
+    o = table[0]["over_seeds"]
+    n = len(o["seeds"])
+    for key in ("rows", "rows_window"):
+        off, base = o[key]["perturbed"]["viscimp"]["off"], o[key]["unperturbed"]["viscimp"]["mean"]
+        assert off["mean"] - base > 2 * off["sd"] / math.sqrt(n), (key, off, base)
+
+
+@pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
+def test_humrac_rejects_the_perturbation_over_seeds(table, imp):
+    """Mean over seeds: >= 90 % reduction, and within 0.1 deg of HuMRAC on the unperturbed stance."""
+    o = table[0]["over_seeds"]
+    p = o["rows"]["perturbed"][imp]
+    assert (p["off"]["mean"] - p["on"]["mean"]) / p["off"]["mean"] >= 0.90
+    assert abs(p["on"]["mean"] - o["unperturbed_on"]["rows"][imp]["mean"]) <= 0.1
+
+
+def test_perturbation_without_effect_is_told_apart():
+    """The same over-seeds measure reads no effect for a perturbation above the knee's band."""
+    from controller.sim.perturbation import PerturbationSpec
     opt = StanceOptions()
-    base = run_case(opt, imp)
-    runs = [run_case(opt, imp, draw_perturbation(s, opt.duration_s)) for s in range(5)]
-    assert np.mean([r.rmse_deg() for r in runs]) > base.rmse_deg()
-    assert np.mean([r.rmse_deg("to_threshold") for r in runs]) > base.rmse_deg("to_threshold")
+    base = run_case(opt, "viscimp")
+    spec = PerturbationSpec(band_hz=(60.0, 90.0))
+    runs = [run_case(opt, "viscimp", draw_perturbation(s, opt.duration_s, spec)) for s in range(2)]
+    assert all(float(np.sqrt(np.mean((r.knee_deg - base.knee_deg) ** 2))) < 0.1 for r in runs)
 
 
 @pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
@@ -80,7 +119,7 @@ def test_humrac_does_not_worsen_unperturbed_tracking(table, imp):
 
 def test_humrac_survives_model_mismatch_and_another_perturbation():
     """1.65 m / 60 kg plant against the 1.80 m / 85 kg reference model, seed 3: >= 85 % cut."""
-    doc, _ = run_all(1.65, 60.0, seed=3)
+    doc, _ = run_all(1.65, 60.0, seed=3, n_seeds=0)
     for imp in ("viscimp", "neurimp"):
         p = doc["measured"]["perturbed"][imp]
         assert (p["off"] - p["on"]) / p["off"] >= 0.85, (imp, p)

@@ -46,12 +46,28 @@ def test_paper_plant_without_holding_falls_over():
 
 
 def test_perturbation_is_seeded_and_bounded():
+    """Seeded; peak exactly 36 Nm on the continuous tau_pert; RMS about 15 Nm; equal
+    amplitudes on every harmonic of 1/T in 8-30 Hz."""
     a, b, c = draw_perturbation(3, 1.11), draw_perturbation(3, 1.11), draw_perturbation(4, 1.11)
     assert a == b and a != c
-    t = np.arange(0, 1.11, 0.0005)
-    tau = np.array([a.moment_nm(x) for x in t])
-    assert np.max(np.abs(tau)) == pytest.approx(36.0, abs=0.5)
-    assert a.amplitude_nm <= 15.0 and max(a.frequencies_hz) <= 100.0 and len(a.frequencies_hz) == 3
+    t = np.arange(0, 1.11, 1e-5)
+    tau = a.amplitude_nm * np.sin(2 * np.pi * np.outer(t, a.frequencies_hz) + a.phases_rad).sum(axis=1)
+    assert np.max(np.abs(tau)) == pytest.approx(36.0, abs=1e-4)
+    assert np.max(np.abs(tau)) <= 36.0 + 1e-6
+    assert np.sqrt(np.mean(tau**2)) == pytest.approx(15.0, rel=0.03) == a.rms_nm
+    assert a.moment_nm(0.123) == pytest.approx(float(
+        a.amplitude_nm * np.sin(2 * np.pi * np.array(a.frequencies_hz) * 0.123 + a.phases_rad).sum()))
+    h = np.array(a.frequencies_hz) * 1.11
+    assert np.allclose(h, np.round(h)) and np.array_equal(np.diff(np.round(h)), np.ones(len(h) - 1))
+    assert 8.0 <= min(a.frequencies_hz) < 8.0 + 1 / 1.11 and 30.0 - 1 / 1.11 < max(a.frequencies_hz) <= 30.0
+
+
+def test_perturbation_spec_refuses_a_band_beyond_the_paper():
+    from controller.sim.perturbation import PerturbationSpec
+    with pytest.raises(ValueError, match="100 Hz"):
+        PerturbationSpec(band_hz=(10.0, 150.0))
+    with pytest.raises(ValueError, match="no harmonic"):
+        draw_perturbation(0, 1.11, PerturbationSpec(band_hz=(10.0, 10.5)))
 
 
 def test_closed_loop_is_deterministic():

@@ -12,6 +12,13 @@ Runs the same `controller.law.step` as the 1 kHz loop against the stance plant o
 RMSE is eq. 19 with its typo fixed, sqrt(mean((theta_phys - theta_K)^2)), over full stance
 (``measured``) and from heel strike until the reference knee first exceeds the 2->3 angle of
 Table I (``measured_window``).
+
+One perturbation is one draw of phases (`controller.sim.perturbation`), so the perturbed rows
+are also run over ``n_seeds`` draws (seeds 0 .. n_seeds - 1, default 10) and reported under
+``over_seeds`` as mean, SD (population), minimum and maximum, with the number of runs in which
+the FSM left state 2 before the reference knee passed the 2->3 angle (an early state change;
+the unperturbed runs stay in states 1-2), the knee motion the perturbation itself causes, and
+the perturbation's spectrum.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import ControllerConfig, GainSchedule, HumracParams, Limits
-from .perturbation import Perturbation, draw_perturbation
+from .perturbation import Perturbation, PerturbationSpec, draw_perturbation
 from .stance import StanceOptions, StanceResult, simulate_stance
 
 #: Table II and the torque ranges quoted in Sec. III-B2 of the paper.
@@ -81,9 +88,125 @@ def _range(res: StanceResult) -> list[float]:
     return [_r(float(res.tau_total_nm.min())), _r(float(res.tau_total_nm.max()))]
 
 
+#: Number of perturbation draws of the over-seeds table.
+DEFAULT_SEEDS = 10
+_IMPS = ("viscimp", "neurimp")
+
+
+def _stats(xs: list[float]) -> dict:
+    a = np.asarray(xs, float)
+    return {"mean": _r3(a.mean()), "sd": _r3(a.std()), "min": _r3(a.min()), "max": _r3(a.max())}
+
+
+def _r3(x: float) -> float | None:
+    return None if not math.isfinite(x) else round(float(x), 3)
+
+
+def _early(res: StanceResult, thr: float) -> bool:
+    # the FSM left state 2 (swing flexion or late swing) before the reference knee passed the
+    # 2->3 angle: HuMRAC tracking the reference through it enters state 3 on time, not early
+    above = np.nonzero(res.ref_deg > thr)[0]
+    end = above[0] if above.size else len(res.ref_deg)
+    return bool(np.nanmax(res.gait_state[:end]) > 2)
+
+
+def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: int = DEFAULT_SEEDS) -> dict:
+    """Table II over ``n_seeds`` perturbation draws (seeds 0 .. n_seeds - 1).
+
+    Parameters
+    ----------
+    opt : StanceOptions
+    base : dict
+        The unperturbed results of `run_all` (``unperturbed_<imp>`` and ``unperturbed_<imp>_on``).
+    n_seeds : int
+
+    Returns
+    -------
+    dict
+        ``seeds``, ``rows`` and ``rows_window`` (RMSE statistics in deg, see the module
+        docstring), ``unperturbed_on`` (HuMRAC on, unperturbed), ``early_state_changes`` (runs in
+        which the FSM left state 2 before the reference passed the 2->3 angle, all perturbed
+        rows together) and per row, ``perturbation_effect_deg`` (RMS of the perturbed minus the
+        unperturbed knee trajectory, deg), ``spectrum``, and ``paper_comparison``.
+    """
+    seeds = list(range(n_seeds))
+    thr = GainSchedule().state2.exit_theta_deg
+    spec = PerturbationSpec()
+    full = {(i, m): [] for i in _IMPS for m in ("off", "on")}
+    window = {(i, m): [] for i in _IMPS for m in ("off", "on")}
+    early = {(i, m): 0 for i in _IMPS for m in ("off", "on")}
+    effect = {(i, m): [] for i in _IMPS for m in ("off", "on")}
+    draws = []
+    for s in seeds:
+        pert = draw_perturbation(s, opt.duration_s, spec, dt_s=opt.dt_s)
+        draws.append(pert)
+        for imp in _IMPS:
+            for mode in ("off", "on"):
+                r = run_case(opt, imp, pert, humrac=mode == "on")
+                ref = base[f"unperturbed_{imp}" + ("_on" if mode == "on" else "")]
+                full[imp, mode].append(r.rmse_deg("full", thr))
+                window[imp, mode].append(r.rmse_deg("to_threshold", thr))
+                early[imp, mode] += _early(r, thr)
+                d = r.knee_deg - ref.knee_deg
+                effect[imp, mode].append(float(np.sqrt(np.mean(d * d))))
+
+    def rows(window_name: str, per: dict) -> dict:
+        return {
+            "unperturbed": {i: _stats([base[f"unperturbed_{i}"].rmse_deg(window_name, thr)]) for i in _IMPS},
+            "perturbed": {i: {m: _stats(per[i, m]) for m in ("off", "on")} for i in _IMPS},
+        }
+
+    doc = {
+        "seeds": seeds,
+        "rows": rows("full", full),
+        "rows_window": rows("to_threshold", window),
+        "unperturbed_on": {w: {i: _stats([base[f"unperturbed_{i}_on"].rmse_deg(n, thr)]) for i in _IMPS}
+                           for w, n in (("rows", "full"), ("rows_window", "to_threshold"))},
+        "early_state_changes": int(sum(early.values())),
+        "early_state_changes_by_row": {i: {m: early[i, m] for m in ("off", "on")} for i in _IMPS},
+        "perturbation_effect_deg": {i: {m: _stats(effect[i, m]) for m in ("off", "on")} for i in _IMPS},
+        "spectrum": {
+            "reading": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all "
+                       "components, phases drawn per seed with crest factor closest to peak/rms, amplitude set so "
+                       "that the peak over the stance is exactly peak_nm (controller/sim/perturbation.py)",
+            "band_hz": list(spec.band_hz), "n_components": len(draws[0].frequencies_hz),
+            "frequencies_hz": [round(f, 4) for f in draws[0].frequencies_hz],
+            "component_amplitude_nm": _stats([p.amplitude_nm for p in draws]),
+            "rms_nm": _stats([p.rms_nm for p in draws]), "peak_nm": spec.peak_nm,
+            "per_seed": [p.as_dict() for p in draws],
+        },
+    }
+    doc["paper_comparison"] = _paper_comparison(doc)
+    return doc
+
+
+def _paper_comparison(o: dict) -> dict:
+    """The paper's effect sizes against the means over seeds (computed, not asserted)."""
+    p, rows = PAPER, o["rows"]
+    out = {}
+    for imp in _IMPS:
+        off, on = rows["perturbed"][imp]["off"]["mean"], rows["perturbed"][imp]["on"]["mean"]
+        un, un_on = rows["unperturbed"][imp]["mean"], o["unperturbed_on"]["rows"][imp]["mean"]
+        paper_off, paper_on = p["perturbed"][imp]["off"], p["perturbed"][imp]["on"]
+        out[imp] = {
+            "perturbation_rise_deg": {"paper": round(paper_off - p["unperturbed"][imp], 2), "measured": _r3(off - un)},
+            "humrac_reduction_pct": {"paper": round(100 * (paper_off - paper_on) / paper_off, 2),
+                                     "measured": _r3(100 * (off - on) / off)},
+            "perturbed_on_minus_unperturbed_on_deg": _r3(on - un_on),
+        }
+    m_order = rows["perturbed"]["viscimp"]["off"]["mean"] - rows["unperturbed"]["viscimp"]["mean"] > \
+        rows["perturbed"]["neurimp"]["off"]["mean"] - rows["unperturbed"]["neurimp"]["mean"]
+    out["viscimp_suffers_more"] = {"paper": True, "measured": bool(m_order)}
+    return out
+
+
 def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
-            opt: StanceOptions | None = None) -> tuple[dict, dict[str, StanceResult]]:
-    """Run every case; return (the JSON document, the raw results by case name)."""
+            opt: StanceOptions | None = None, n_seeds: int = DEFAULT_SEEDS) -> tuple[dict, dict[str, StanceResult]]:
+    """Run every case; return (the JSON document, the raw results by case name).
+
+    ``seed`` is the single-seed view (``measured``, ``measured_window``, the figures);
+    ``n_seeds`` > 0 adds ``over_seeds`` (`run_over_seeds`).
+    """
     opt = opt or StanceOptions(height_m=height_m, mass_kg=mass_kg)
     pert = draw_perturbation(seed, opt.duration_s, dt_s=opt.dt_s)
     res = {
@@ -142,6 +265,8 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
             "data": "Winter (2009) Appendix A, Tables A.3-A.5 (controller/sim/data/PROVENANCE.md)",
         },
     }
+    if n_seeds > 0:
+        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds)
     return doc, res
 
 
@@ -203,7 +328,48 @@ def format_table(doc: dict) -> str:
     lines.append(f"perturbation: seed {pe['seed']}, f = {pe['frequencies_hz']} Hz, phases = {pe['phases_rad']} rad, "
                  f"amplitude {pe['amplitude_nm']} Nm each, peak {pe['peak_nm']} Nm")
     lines.append("limits: simulation limits (400 Nm, 1e5 Nm/s, walls off), wide enough not to clip the paper's torques")
+    if "over_seeds" in doc:
+        lines += ["", *format_over_seeds(doc["over_seeds"])]
     return "\n".join(lines)
+
+
+def format_over_seeds(o: dict) -> list[str]:
+    """The over-seeds table: mean +- SD [min, max] per row, full stance and window."""
+    p = PAPER
+
+    def s(x):
+        return f"{x['mean']:6.2f} +- {x['sd']:4.2f} [{x['min']:6.2f}, {x['max']:6.2f}]"
+
+    sp = o["spectrum"]
+    lines = [f"Table II over {len(o['seeds'])} perturbation draws (seeds {o['seeds'][0]}-{o['seeds'][-1]}): "
+             "RMSE deg, mean +- SD [min, max]",
+             f"{'simulation':28s} {'paper':>6s}  {'full stance':34s}  {'window':34s}"]
+    for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
+        lines.append(f"{'unperturbed ' + label:28s} {p['unperturbed'][imp]:6.2f}  {s(o['rows']['unperturbed'][imp])}  "
+                     f"{s(o['rows_window']['unperturbed'][imp])}")
+    for imp, label in (("neurimp", "NeurImp"), ("viscimp", "ViscImp")):
+        for mode, suffix in (("off", ""), ("on", " + HuMRAC")):
+            lines.append(f"{'perturbed ' + label + suffix:28s} {p['perturbed'][imp][mode]:6.2f}  "
+                         f"{s(o['rows']['perturbed'][imp][mode])}  {s(o['rows_window']['perturbed'][imp][mode])}")
+    for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
+        lines.append(f"{'unperturbed ' + label + ' + HuMRAC':28s} {'--':>6s}  {s(o['unperturbed_on']['rows'][imp])}  "
+                     f"{s(o['unperturbed_on']['rows_window'][imp])}")
+    n_runs = 4 * len(o["seeds"])
+    lines.append("early FSM state changes (left state 2 before the reference passed the 2->3 angle): "
+                 f"{o['early_state_changes']} of {n_runs} perturbed runs {o['early_state_changes_by_row']}")
+    for imp in ("viscimp", "neurimp"):
+        c = o["paper_comparison"][imp]
+        e = o["perturbation_effect_deg"][imp]["off"]
+        lines.append(f"{imp}: perturbation raises RMSE by {c['perturbation_rise_deg']['measured']:+.2f} deg "
+                     f"(paper {c['perturbation_rise_deg']['paper']:+.2f}); knee moved {e['mean']:.2f} deg rms by it; "
+                     f"HuMRAC {c['humrac_reduction_pct']['measured']:.1f} % "
+                     f"(paper {c['humrac_reduction_pct']['paper']:.1f} %); perturbed-on minus unperturbed-on "
+                     f"{c['perturbed_on_minus_unperturbed_on_deg']:+.3f} deg")
+    ca = sp["component_amplitude_nm"]
+    lines.append(f"perturbation: {sp['n_components']} harmonics of 1/T in {sp['band_hz'][0]:g}-{sp['band_hz'][1]:g} "
+                 f"Hz, each {ca['mean']:.2f} Nm (range {ca['min']:.2f}-{ca['max']:.2f}), "
+                 f"RMS {sp['rms_nm']['mean']:.2f} Nm, peak {sp['peak_nm']:g} Nm")
+    return lines
 
 
 def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
@@ -236,7 +402,7 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
         written.append(p)
     plt.close(fig)
 
-    fig, axs = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
+    fig, axs = plt.subplots(4, 2, figsize=(10, 10.5))
     p_n, p_v = res["perturbed_neurimp_off"], res["perturbed_viscimp_off"]
     a = axs[0, 0]
     a.plot(p_n.t_s, p_n.ref_deg, "k--", label=r"$\theta_{ref}=\theta_{phys}$")
@@ -265,8 +431,25 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
         a.plot(r_.t_s, r_.tau_pert_nm, color="tab:red", lw=0.6, label=r"$\tau_{pert}$")
         a.legend(fontsize=8)
     axs[0, 1].set_title("perturbed, with HuMRAC")
+    pert = res["perturbed_neurimp_off"]
+    a = axs[3, 0]
+    a.plot(pert.t_s, pert.tau_pert_nm, color="tab:red", lw=0.6)
+    a.set_ylabel(r"$\tau_{pert}$ (Nm)")
+    a.set_xlabel("time since heel strike (s)")
+    a = axs[3, 1]
+    n = len(pert.tau_pert_nm) - 1                      # one full period of the harmonics
+    amp = 2 * np.abs(np.fft.rfft(pert.tau_pert_nm[:n])) / n
+    f = np.fft.rfftfreq(n, pert.t_s[1] - pert.t_s[0])
+    keep = f <= 60
+    a.stem(f[keep], amp[keep], linefmt="tab:red", markerfmt=" ", basefmt="0.6")
+    a.set_xlabel("frequency (Hz)")
+    a.set_ylabel("amplitude (Nm)")
+    a.set_title(r"spectrum of $\tau_{pert}$", fontsize=9)
     for a in axs.flat:
         a.grid(alpha=0.3)
+    for r_ in range(3):
+        for c_ in range(2):
+            axs[r_, c_].sharex(axs[3, 0])
     axs[2, 0].set_xlabel("time since heel strike (s)")
     axs[2, 1].set_xlabel("time since heel strike (s)")
     fig.suptitle("Fig. 4 analogue: perturbed stance")
@@ -280,8 +463,12 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
 
 
 def main(args) -> int:
-    """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed)."""
-    doc, res = run_all(args.height, args.mass, args.seed)
+    """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds)."""
+    n_seeds = getattr(args, "seeds", DEFAULT_SEEDS)
+    if n_seeds < 0 or n_seeds > 1000:
+        sys.stderr.write(f"error: --seeds must be 0..1000, got {n_seeds}\n")
+        return 2
+    doc, res = run_all(args.height, args.mass, args.seed, n_seeds=n_seeds)
     if args.out:
         write_figures(res, Path(args.out))
     if args.json:
