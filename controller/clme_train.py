@@ -17,9 +17,11 @@ Data (the package copy in ``controller/sim/data``, or ``--data DIR``):
   dimensionless cadence, scaled to an adult leg length (``SCHWARTZ_LEG_LENGTH_M``). The sound
   leg at phase p + 50 % is paired with the prosthetic knee at phase p.
 
-Each stride is one *curve*; curves are weighted equally in the fit. The held-out error is
-leave-one-curve-out (train on five curves, estimate the sixth) and Winter-only training
-tested on each Schwartz band.
+The residual (prosthetic-side) thigh is the same leg's thigh at the prosthetic knee's own
+phase. Each stride is one *curve*; curves are weighted equally in the fit. The held-out error
+leaves out whole strides and whole speed bands (`SPEED_BANDS`): a test curve is estimated by a
+model trained only on the curves of other speed bands; Winter-only training tested on each
+Schwartz band is reported beside it.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .clme import N_FEATURES, ClmeModel, DataSource, ErrorRow, Features, HiddenUnit, Training, dumps, save
+from .clme import N_FEATURES, N_INPUTS, ClmeModel, DataSource, ErrorRow, Features, HiddenUnit, Training, dumps, save
 
 #: Leg length that turns Schwartz's dimensionless cadence into a stride time (adult), m.
 SCHWARTZ_LEG_LENGTH_M = 0.9
@@ -50,6 +52,14 @@ SCHWARTZ_EVENTS_FILE = "schwartz2008_speed_groups_and_events.csv"
 #: Winter stride: right heel contact at frame 28 and 97, toe-off at frame 70.
 WINTER_HC_FRAMES = (28, 97)
 WINTER_TO_FRAME = 70
+#: Speed bands of each curve. Winter's subject walked at 1.43 m/s, a dimensionless speed
+#: v / sqrt(g L) of 0.48 (L = 0.9 m) to 0.51 (his own leg, about 0.8 m): on the boundary
+#: between Schwartz's Free (0.43) and Fast (0.56) bands (midpoint 0.49), so it belongs to both.
+SPEED_BANDS = {**{f"Schwartz-{b}": (b,) for b in SCHWARTZ_BANDS}, "Winter": ("Free", "Fast")}
+#: The name of the held-out split.
+HELD_OUT_SPLIT = "leave-speed-band-out"
+#: Margin added on each side of the training range of every input, as a fraction of its span.
+INPUT_RANGE_MARGIN = 0.1
 #: Significant digits kept in the shipped coefficients.
 COEF_DIGITS = 10
 #: The "mlp" recipe: hidden tanh units, full-batch Adam steps, step size, L2 weight decay on
@@ -71,6 +81,8 @@ class Curve:
     name : str
     sound : ndarray, shape (n, 4)
         Sound-leg (theta_t deg, omega_t deg/s, theta_s deg, omega_s deg/s), Winter convention.
+    residual : ndarray, shape (n, 2)
+        Residual (prosthetic-side) thigh (theta deg, omega deg/s) at the same instant.
     knee_deg, knee_vel_deg_s : ndarray, shape (n,)
         Prosthetic knee angle (flexion +) and velocity at the same instant.
     stance : ndarray of bool, shape (n,)
@@ -79,9 +91,15 @@ class Curve:
 
     name: str
     sound: np.ndarray
+    residual: np.ndarray
     knee_deg: np.ndarray
     knee_vel_deg_s: np.ndarray
     stance: np.ndarray
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """The six inputs of `controller.clme.estimate`, shape (n, 6)."""
+        return np.column_stack([self.sound, self.residual])
 
 
 def default_data_dir() -> Path:
@@ -122,7 +140,7 @@ def load_winter(data_dir: Path) -> Curve:
             j = int(i - half - 0.5)  # ... or, past the table's end, half a stride earlier
         sound.append(_half_frame(seg, j))
     frames = idx + 1
-    return Curve(name="Winter", sound=np.array(sound), knee_deg=seg[idx, 0] - seg[idx, 2],
+    return Curve(name="Winter", sound=np.array(sound), residual=seg[idx, 0:2], knee_deg=seg[idx, 0] - seg[idx, 2],
                  knee_vel_deg_s=seg[idx, 1] - seg[idx, 3], stance=frames < WINTER_TO_FRAME)
 
 
@@ -160,7 +178,8 @@ def load_schwartz(data_dir: Path, leg_length_m: float = SCHWARTZ_LEG_LENGTH_M) -
         shank = thigh - knee
         ipsi = np.stack([thigh, _spectral_derivative(thigh, stride_s), shank, _spectral_derivative(shank, stride_s)], 1)
         pct = np.arange(50) * 2.0
-        curves.append(Curve(name=f"Schwartz-{band}", sound=np.roll(ipsi, -25, axis=0), knee_deg=knee,
+        curves.append(Curve(name=f"Schwartz-{band}", sound=np.roll(ipsi, -25, axis=0), residual=ipsi[:, 0:2],
+                            knee_deg=knee,
                             knee_vel_deg_s=_spectral_derivative(knee, stride_s),
                             stance=pct < 100 * event("Ipsilateral Foot Off", band)))
     return curves
@@ -172,15 +191,25 @@ def load_curves(data_dir: Path | None = None) -> list[Curve]:
     return [*load_schwartz(data_dir), load_winter(data_dir)]
 
 
-def features(sound: np.ndarray, kind: Features) -> np.ndarray:
-    """Feature matrix of `controller.clme` (no constant column), shape (n, N_FEATURES[kind])."""
-    u = np.array(sound, dtype=float)
-    u[:, 0] -= 90
-    u[:, 2] -= 90
+def features(inputs: np.ndarray, kind: Features) -> np.ndarray:
+    """Feature matrix of `controller.clme` (no constant column), shape (n, N_FEATURES[kind]).
+
+    ``inputs``: shape (n, 6), the raw inputs of `controller.clme.estimate`.
+    """
+    u = np.array(inputs, dtype=float)
+    u[:, 0::2] -= 90
     if kind == "linear":
         return u
-    quad = [u[:, i] * u[:, j] for i, j in itertools.combinations_with_replacement(range(4), 2)]
+    quad = [u[:, i] * u[:, j] for i, j in itertools.combinations_with_replacement(range(N_INPUTS), 2)]
     return np.column_stack([u, *quad])
+
+
+def _feature_mask(kind: Features, inputs: tuple[int, ...]) -> np.ndarray:
+    # features built only from the given inputs
+    if kind == "linear":
+        return np.isin(np.arange(N_INPUTS), inputs)
+    pairs = itertools.combinations_with_replacement(range(N_INPUTS), 2)
+    return np.concatenate([np.isin(np.arange(N_INPUTS), inputs), [i in inputs and j in inputs for i, j in pairs]])
 
 
 def _hidden(model: ClmeModel, u: np.ndarray) -> np.ndarray:
@@ -189,10 +218,10 @@ def _hidden(model: ClmeModel, u: np.ndarray) -> np.ndarray:
     return np.tanh(u @ w.T + b)
 
 
-def predict(model: ClmeModel, sound: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised :func:`controller.clme.estimate` (offline), deg and deg/s."""
+def predict(model: ClmeModel, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised :func:`controller.clme.estimate` (offline) on inputs of shape (n, 6), deg and deg/s."""
     mlp = model.features == "mlp"
-    f = _hidden(model, features(sound, "linear")) if mlp else features(sound, model.features)
+    f = _hidden(model, features(inputs, "linear")) if mlp else features(inputs, model.features)
     return (f @ np.array(model.angle_coef) + model.angle_offset_deg,
             f @ np.array(model.velocity_coef) + model.velocity_offset_deg_s)
 
@@ -202,7 +231,7 @@ def _round(x: float) -> float:
 
 
 def _stack(curves: list[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    u = np.vstack([features(c.sound, "linear") for c in curves])
+    u = np.vstack([features(c.inputs, "linear") for c in curves])
     y = np.vstack([np.column_stack([c.knee_deg, c.knee_vel_deg_s]) for c in curves])
     w = np.concatenate([np.full(len(c.knee_deg), 1 / len(c.knee_deg)) for c in curves])
     return u, y, w / w.sum()
@@ -220,7 +249,7 @@ def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEP
     mu_y, sd_y = w @ y, np.sqrt(w @ (y - w @ y) ** 2)
     x, t = (u - mu_u) / sd_u, (y - mu_y) / sd_y
     rng = np.random.default_rng(seed)
-    params = [rng.normal(0, 0.5, (4, hidden)), np.zeros(hidden), rng.normal(0, 1 / np.sqrt(hidden), (hidden, 2)),
+    params = [rng.normal(0, 0.5, (N_INPUTS, hidden)), np.zeros(hidden), rng.normal(0, 1 / np.sqrt(hidden), (hidden, 2)),
               np.zeros(2)]
     m1 = [np.zeros_like(p) for p in params]
     m2 = [np.zeros_like(p) for p in params]
@@ -236,7 +265,7 @@ def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEP
             a2 *= b2
             a2 += (1 - b2) * g * g
             p -= lr * (a1 / (1 - b1**k)) / (np.sqrt(a2 / (1 - b2**k)) + 1e-8)
-    w1 = params[0] / sd_u[:, None]  # (4, hidden), per raw feature unit
+    w1 = params[0] / sd_u[:, None]  # (6, hidden), per raw feature unit
     c1 = params[1] - mu_u @ w1
     w2 = params[2] * sd_y  # (hidden, 2)
     c2 = params[3] * sd_y + mu_y
@@ -246,19 +275,26 @@ def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEP
                      velocity_coef=tuple(_round(x) for x in w2[:, 1]), velocity_offset_deg_s=_round(c2[1]))
 
 
-def fit(curves: list[Curve], kind: Features = "linear") -> ClmeModel:
+def fit(curves: list[Curve], kind: Features = "linear", inputs: tuple[int, ...] = tuple(range(N_INPUTS))) -> ClmeModel:
     """Fit the angle and the velocity maps, each curve weighted equally.
 
     "linear" and "quadratic": least squares; "mlp": :func:`fit_mlp` with the fixed recipe.
+    ``inputs``: indices of the inputs used ("linear" and "quadratic" only; the coefficients
+    of the others are 0), e.g. ``(0, 1, 2, 3)`` for the sound leg alone.
     """
     if kind == "mlp":
+        if len(inputs) != N_INPUTS:
+            raise ValueError("the mlp estimator uses all six inputs")
         return fit_mlp(curves)
-    a = np.vstack([np.column_stack([features(c.sound, kind), np.ones(len(c.knee_deg))]) for c in curves])
+    keep = _feature_mask(kind, inputs)
+    a = np.vstack([np.column_stack([features(c.inputs, kind)[:, keep], np.ones(len(c.knee_deg))]) for c in curves])
     y = np.vstack([np.column_stack([c.knee_deg, c.knee_vel_deg_s]) for c in curves])
     w = np.sqrt(np.concatenate([np.full(len(c.knee_deg), 1 / len(c.knee_deg)) for c in curves]))
     scale = np.abs(a).max(axis=0)  # column scaling for conditioning
-    coef = np.linalg.lstsq(a * w[:, None] / scale, y * w[:, None], rcond=None)[0] / scale[:, None]
+    part = np.linalg.lstsq(a * w[:, None] / scale, y * w[:, None], rcond=None)[0] / scale[:, None]
     n = N_FEATURES[kind]
+    coef = np.zeros((n + 1, 2))
+    coef[np.append(keep, True)] = part
     return ClmeModel(features=kind,
                      angle_coef=tuple(_round(x) for x in coef[:n, 0]), angle_offset_deg=_round(coef[n, 0]),
                      velocity_coef=tuple(_round(x) for x in coef[:n, 1]), velocity_offset_deg_s=_round(coef[n, 1]))
@@ -270,7 +306,7 @@ def _rms(x: np.ndarray) -> float:
 
 def error_row(model: ClmeModel, train: list[Curve], test: Curve, split: str) -> ErrorRow:
     """Errors of ``model`` (fitted on ``train``) on the curve ``test``."""
-    angle, vel = predict(model, test.sound)
+    angle, vel = predict(model, test.inputs)
     e_a = angle - test.knee_deg
     mean_w = [1 / len(c.knee_deg) / len(train) for c in train]
     mean_a = sum(float(np.sum(c.knee_deg)) * m for c, m in zip(train, mean_w, strict=True))
@@ -282,16 +318,31 @@ def error_row(model: ClmeModel, train: list[Curve], test: Curve, split: str) -> 
                     baseline_velocity_rmse_deg_s=_rms(test.knee_vel_deg_s - mean_v))
 
 
-def held_out_rows(curves: list[Curve], kind: Features = "linear") -> list[ErrorRow]:
-    """Leave-one-curve-out rows, then Winter-only training tested on each Schwartz band."""
+def held_out_train(curves: list[Curve], test: Curve) -> list[Curve]:
+    """The training curves for ``test``: every curve of another speed band (`SPEED_BANDS`)."""
+    bands = set(SPEED_BANDS[test.name])
+    return [c for c in curves if c is not test and not bands & set(SPEED_BANDS[c.name])]
+
+
+def held_out_rows(curves: list[Curve], kind: Features = "linear",
+                  inputs: tuple[int, ...] = tuple(range(N_INPUTS))) -> list[ErrorRow]:
+    """Leave-speed-band-out rows (`held_out_train`), then Winter-only training tested on each Schwartz band."""
     rows = []
     for test in curves:
-        train = [c for c in curves if c is not test]
-        rows.append(error_row(fit(train, kind), train, test, "leave-one-curve-out"))
+        train = held_out_train(curves, test)
+        rows.append(error_row(fit(train, kind, inputs), train, test, HELD_OUT_SPLIT))
     winter = [c for c in curves if c.name == "Winter"]
-    model = fit(winter, kind)
+    model = fit(winter, kind, inputs)
     rows += [error_row(model, winter, c, "winter-only") for c in curves if c.name != "Winter"]
     return rows
+
+
+def input_range(curves: list[Curve], margin: float = INPUT_RANGE_MARGIN) -> tuple[tuple, tuple]:
+    """Training range of the six raw inputs, widened by ``margin`` x span on each side."""
+    x = np.vstack([c.inputs for c in curves])
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    pad = margin * (hi - lo)
+    return tuple(_round(v) for v in lo - pad), tuple(_round(v) for v in hi + pad)
 
 
 def _sources(data_dir: Path) -> tuple[DataSource, ...]:
@@ -327,23 +378,29 @@ def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
     curves = load_curves(data_dir)
     model = fit(curves, kind)
     held = held_out_rows(curves, kind)
-    loco = [r for r in held if r.split == "leave-one-curve-out"]
+    loco = [r for r in held if r.split == HELD_OUT_SPLIT]
+    lo, hi = input_range(curves)
     if kind == "mlp":
         method = (f"CLME with a neural network (as in Pagel et al. 2017): {MLP_HIDDEN} tanh units, linear read-out "
-                  "of knee angle and velocity from the sound leg's thigh and shank angles and velocities; "
+                  "of knee angle and velocity from the sound leg's thigh and shank and the residual thigh (angles and "
+                  "velocities); "
                   f"full-batch Adam, {MLP_STEPS} steps, step {MLP_LEARNING_RATE}, weight decay {MLP_WEIGHT_DECAY}, "
                   f"seed {MLP_SEED}; standardised inputs and targets; each curve weighted equally")
     else:
         method = (f"CLME after Vallery et al. 2011: {kind} least squares from the sound leg's thigh and shank "
-                  "angles and velocities to the prosthetic knee angle; a separate least-squares fit for the "
-                  "knee velocity; each curve weighted equally")
+                  "and the residual thigh (angles and velocities) to the prosthetic knee angle; a separate "
+                  "least-squares fit for the knee velocity; each curve weighted equally")
     training = Training(
         method=method,
         command=command(kind),
         sources=_sources(data_dir),
         preprocessing={
             "angles": "Winter convention, CCW from +x, vertical = 90 deg; features are deviations from vertical",
-            "pairing": "sound leg at phase p + 50 % with the prosthetic knee at phase p (symmetric gait)",
+            "pairing": "sound leg at phase p + 50 % and the residual (same-side) thigh at phase p with the "
+                       "prosthetic knee at phase p (symmetric gait)",
+            "held_out": "leave-speed-band-out: each curve estimated by a model trained on the curves of other "
+                        "speed bands only; Winter (1.43 m/s, dimensionless 0.48-0.51) counts as Free and Fast",
+            "input_range_margin": INPUT_RANGE_MARGIN,
             "winter_stride": "frames 28-96 (heel contact to heel contact); sound leg from the neighbouring half "
                              "stride (34.5 frames), cubic interpolation to the half frame; knee = thigh - shank",
             "winter_velocity": "tabulated omega of A.3 (rad/s to deg/s)",
@@ -359,7 +416,8 @@ def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
         held_out_angle_rmse_deg=round(float(np.mean([r.angle_rmse_deg for r in loco])), 3),
         held_out_velocity_rmse_deg_s=round(float(np.mean([r.velocity_rmse_deg_s for r in loco])), 3),
     )
-    return ClmeModel.model_validate({**model.model_dump(), "training": training})  # validated, not model_copy
+    # validated, not model_copy
+    return ClmeModel.model_validate({**model.model_dump(), "input_lo": lo, "input_hi": hi, "training": training})
 
 
 def table(model: ClmeModel) -> str:
@@ -373,9 +431,106 @@ def table(model: ClmeModel) -> str:
         lines.append(f"| {r.split} | {r.test} | {r.angle_rmse_deg:.1f} | {r.angle_stance_rmse_deg:.1f} "
                      f"| {r.angle_swing_rmse_deg:.1f} | {r.baseline_angle_rmse_deg:.1f} "
                      f"| {r.velocity_rmse_deg_s:.0f} | {r.baseline_velocity_rmse_deg_s:.0f} |")
-    lines.append(f"\nMean leave-one-curve-out RMSE: angle {t.held_out_angle_rmse_deg:.2f} deg, "
+    lines.append(f"\nMean leave-speed-band-out RMSE: angle {t.held_out_angle_rmse_deg:.2f} deg, "
                  f"velocity {t.held_out_velocity_rmse_deg_s:.1f} deg/s.")
     return "\n".join(lines)
+
+
+#: Estimators `evaluate` reports: the shipped feature sets, then two baselines.
+SOUND_LEG_ONLY = (0, 1, 2, 3)
+PROTOCOL = ("held out by whole strides and whole speed bands: each of the six curves (Schwartz 2008 at five speed "
+            "bands, Winter 2009 at 1.43 m/s) is estimated by a model trained only on the curves of the other speed "
+            "bands (Winter counts as Free and Fast); RMSE over the stride, uniform in gait phase; overall = mean "
+            "over the six curves")
+
+
+def _estimate_cost_us(model: ClmeModel, x: np.ndarray, calls: int = 20_000) -> float:
+    import time
+
+    from .clme import estimate
+    args = [tuple(float(v) for v in row) for row in x]
+    n = len(args)
+    t0 = time.perf_counter_ns()
+    for i in range(calls):
+        estimate(model, *args[i % n])
+    return round((time.perf_counter_ns() - t0) / calls / 1e3, 3)
+
+
+def evaluate(data_dir: Path | None = None) -> dict:
+    """Held-out error of every estimator by speed band (the ``kneetune clme evaluate`` document).
+
+    Returns
+    -------
+    dict
+        ``default`` (the estimator `controller.params.HumracParams` uses), ``lowest_held_out``
+        (the shipped estimator with the lowest mean held-out angle RMSE), ``estimators``
+        (per name: ``angle_rmse_deg``, ``velocity_rmse_deg_s``, ``per_speed`` by band,
+        ``shipped``, ``inputs``, ``estimate_us``: one call of `controller.clme.estimate`, a
+        noisy CPython timing), ``protocol``.
+    """
+    from .params import HumracParams
+
+    curves = load_curves(data_dir)
+    x = np.vstack([c.inputs for c in curves])
+    runs = {kind: (kind, tuple(range(N_INPUTS)), True) for kind in ("linear", "quadratic", "mlp")}
+    runs["linear_sound_leg_only"] = ("linear", SOUND_LEG_ONLY, False)
+    out: dict = {}
+    for name, (kind, inputs, shipped) in runs.items():
+        rows = [error_row(fit(held_out_train(curves, t), kind, inputs), held_out_train(curves, t), t, HELD_OUT_SPLIT)
+                for t in curves]
+        model = fit(curves, kind, inputs)
+        out[name] = _summary(rows, shipped, inputs, _estimate_cost_us(model, x))
+    const = []
+    for t in curves:
+        train = held_out_train(curves, t)
+        zero = (0.0,) * N_INPUTS
+        m = ClmeModel(angle_coef=zero, velocity_coef=zero,
+                      angle_offset_deg=float(np.mean([c.knee_deg.mean() for c in train])),
+                      velocity_offset_deg_s=float(np.mean([c.knee_vel_deg_s.mean() for c in train])))
+        const.append(error_row(m, train, t, HELD_OUT_SPLIT))
+    out["constant"] = _summary(const, False, (), None)
+    shipped = [n for n, e in out.items() if e["shipped"]]
+    return {"default": HumracParams().clme_model,
+            "lowest_held_out": min(shipped, key=lambda n: out[n]["angle_rmse_deg"]),
+            "estimators": out, "protocol": PROTOCOL}
+
+
+def _summary(rows: list[ErrorRow], shipped: bool, inputs: tuple[int, ...], cost_us: float | None) -> dict:
+    from .clme import INPUT_NAMES
+
+    per = {}
+    for r in rows:
+        band = r.test.removeprefix("Schwartz-")
+        per[band] = {"angle_rmse_deg": r.angle_rmse_deg, "angle_stance_rmse_deg": r.angle_stance_rmse_deg,
+                     "angle_swing_rmse_deg": r.angle_swing_rmse_deg, "velocity_rmse_deg_s": r.velocity_rmse_deg_s,
+                     "speed_bands": list(SPEED_BANDS[r.test]), "trained_on": list(r.train)}
+    return {"angle_rmse_deg": round(float(np.mean([r.angle_rmse_deg for r in rows])), 3),
+            "velocity_rmse_deg_s": round(float(np.mean([r.velocity_rmse_deg_s for r in rows])), 3),
+            "per_speed": per, "shipped": shipped, "inputs": [INPUT_NAMES[i] for i in inputs],
+            "estimate_us": cost_us}
+
+
+def evaluate_main(args) -> int:
+    """Entry point of ``kneetune clme evaluate`` (args: json, data)."""
+    import json
+
+    try:
+        doc = evaluate(getattr(args, "data", None))
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+        return 0
+    bands = list(doc["estimators"]["mlp"]["per_speed"])
+    print(f"CLME held-out knee angle RMSE, deg ({doc['protocol']})")
+    print(f"{'estimator':24s} {'mean':>6s} " + " ".join(f"{b:>9s}" for b in bands) + f" {'vel deg/s':>9s}")
+    for name, e in doc["estimators"].items():
+        mark = " (default)" if name == doc["default"] else ""
+        print(f"{name + mark:24s} {e['angle_rmse_deg']:6.2f} "
+              + " ".join(f"{e['per_speed'][b]['angle_rmse_deg']:9.2f}" for b in bands)
+              + f" {e['velocity_rmse_deg_s']:9.1f}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

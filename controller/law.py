@@ -44,7 +44,7 @@ class TickConfig:
     """
 
     __slots__ = ("gains", "neurimp", "exit_theta_deg", "exit_dtheta_deg_s", "act", "delay_ticks",
-                 "limits", "dt_s", "humrac_enabled", "hum", "clme", "version", "source")
+                 "limits", "dt_s", "humrac_enabled", "hum", "clme", "clme_range", "version", "source")
 
 
 def compile_config(config: ControllerConfig) -> TickConfig:
@@ -71,6 +71,7 @@ def compile_config(config: ControllerConfig) -> TickConfig:
     c.humrac_enabled = config.humrac_enabled
     c.hum = _compiled_humrac(config.humrac, config.dt_s)
     c.clme = _clme_model(config.humrac.clme_model)
+    c.clme_range = c.clme.range_flat
     c.version = sch.version
     c.source = config
     return c
@@ -124,6 +125,8 @@ _enforce = safety.enforce
 _clamp_adaptive = safety.clamp_adaptive
 _humrac = humrac.update
 _clme = clme.estimate
+_clme_in_range = safety.clme_inputs_in_range
+_NAN = math.nan
 _IMU_INVALID = int(safety.IMU_INVALID)
 
 
@@ -166,8 +169,13 @@ def step(st: ControllerState, frame: SensorFrame, cfg: TickConfig) -> tuple[Cont
             if cfg.hum.use_given:
                 ref, dref = frame.reference_knee_angle_deg, frame.reference_knee_velocity_deg_s
             else:
-                ref, dref = _clme(cfg.clme, frame.sound_thigh_angle_deg, frame.sound_thigh_velocity_deg_s,
-                                  frame.sound_shank_angle_deg, frame.sound_shank_velocity_deg_s)
+                x0, x1 = frame.sound_thigh_angle_deg, frame.sound_thigh_velocity_deg_s
+                x2, x3 = frame.sound_shank_angle_deg, frame.sound_shank_velocity_deg_s
+                x4, x5 = frame.thigh_angle_deg, frame.thigh_velocity_deg_s
+                if _clme_in_range(cfg.clme_range, x0, x1, x2, x3, x4, x5):
+                    ref, dref = _clme(cfg.clme, x0, x1, x2, x3, x4, x5)
+                else:                            # extrapolation: HuMRAC fades out (REFERENCE_INVALID)
+                    ref = dref = _NAN
                 if cfg.hum.ref_derivative:
                     # HuMRAC drives the angle and velocity errors to zero together: use a velocity
                     # consistent with the angle (low-passed backward difference)

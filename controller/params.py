@@ -202,9 +202,11 @@ class HumracParams(_Frozen):
     fade_s: float = Field(default=0.1, gt=0, le=5, description="on/off fade time of tau_a, s")
     fade_band_deg: float = Field(default=2.0, gt=0, le=10, description="stance/swing fade half width (eq. 16), deg")
     reference: Literal["given", "clme"] = Field(
-        default="clme", description="reference knee angle: given in the frame (simulator) or CLME from the sound leg")
+        default="clme",
+        description="reference knee angle: given in the frame (simulator) or CLME (sound leg and residual thigh)")
     clme_model: Literal["linear", "quadratic", "mlp"] = Field(
-        default="linear", description="CLME estimator shipped in controller/models (docs/clme.md: held-out error)")
+        default="mlp", description="CLME estimator shipped in controller/models (docs/clme.md: the lowest held-out "
+                                   "error, mlp, is the default)")
     reference_velocity: Literal["derivative", "estimated"] = Field(
         default="derivative",
         description="CLME reference velocity: the low-passed derivative of the CLME angle (consistent with it), "

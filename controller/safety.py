@@ -16,6 +16,10 @@ Every tick ends here. In order:
 5. **Saturation** at ``torque_max_nm``, then the **rate limit** ``torque_rate_max_nm_s``
    against the previous tick's command.
 
+Before that, within the tick: `clamp_adaptive` bounds HuMRAC's moment, and
+`clme_inputs_in_range` keeps HuMRAC from tracking a CLME estimate whose inputs lie outside the
+estimator's training range (the reference is then invalid, as a NaN one is).
+
 Interventions are reported as `Event` flags in the command, never as exceptions.
 """
 
@@ -117,6 +121,17 @@ def check_inputs(frame, lim: CompiledLimits) -> int:
     if frame.board_estop:
         ev |= 1024  # BOARD_ESTOP
     return ev
+
+
+def clme_inputs_in_range(r: tuple, x0: float, x1: float, x2: float, x3: float, x4: float, x5: float) -> bool:
+    """True if the six CLME inputs lie within the model's valid range (real-time, no allocation).
+
+    ``r`` is `controller.clme.ClmeModel.range_flat`: (lo_0..lo_5, hi_0..hi_5), the training
+    range widened by a margin. Outside it (or for a NaN) the estimate is an extrapolation, and
+    the tick treats the reference as invalid: HuMRAC fades out with ``REFERENCE_INVALID``.
+    """
+    return (r[0] <= x0 <= r[6] and r[1] <= x1 <= r[7] and r[2] <= x2 <= r[8]
+            and r[3] <= x3 <= r[9] and r[4] <= x4 <= r[10] and r[5] <= x5 <= r[11])
 
 
 def clamp_adaptive(tau_a_nm: float, lim: CompiledLimits) -> tuple[float, int]:

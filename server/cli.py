@@ -51,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="perturbation draws of the over-seeds table, seeds 0..N-1 (default 10; 0: skip)")
     _target(rep, "controller.sim.reproduce:main")
 
+    clme = sub.add_parser("clme", help="the CLME reference estimator")
+    csub = clme.add_subparsers(metavar="ACTION", required=True)
+    ceval = csub.add_parser("evaluate", help="held-out error of every estimator by speed band (from the gait data)")
+    ceval.add_argument("--json", action="store_true", help="print the results as JSON")
+    ceval.add_argument("--data", metavar="DIR", help="directory with the gait CSVs (default: the package copy)")
+    _target(ceval, "controller.clme_train:evaluate_main")
+
     bench = sub.add_parser("bench", help="measure speed: tick, sim, loop, soak")
     bsub = bench.add_subparsers(metavar="WHAT", required=True)
     btick = bsub.add_parser("tick", help="per-tick cost of step() for each impedance model")

@@ -167,6 +167,38 @@ def test_invalid_reference_fades_out_with_an_event_and_impedance_continues(bad):
     assert abs(held) > 1.0 and cmd.tau_adaptive_nm == 0.0
 
 
+def _clme_frame(i, model, sound_thigh_deg=None):
+    lo, hi = model.input_lo, model.input_hi
+    mid = [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
+    if sound_thigh_deg is not None:
+        mid[0] = sound_thigh_deg
+    return frame(i, 12.0, 0.0, sound_thigh_angle_deg=mid[0], sound_thigh_velocity_deg_s=mid[1],
+                 sound_shank_angle_deg=mid[2], sound_shank_velocity_deg_s=mid[3],
+                 thigh_angle_deg=mid[4], thigh_velocity_deg_s=mid[5])
+
+
+def test_clme_reference_outside_the_training_range_fades_humrac_out_with_an_event():
+    cfg = _cfg(reference="clme", fade_s=0.05)
+    model = cfg.clme
+    assert model.input_lo is not None
+    st = new_state(cfg, 12.0, gait_state=2)
+    for i in range(100):
+        st, cmd = step(st, _clme_frame(i, model), cfg)
+        assert not cmd.events & Event.REFERENCE_INVALID
+        assert math.isfinite(cmd.reference_knee_angle_deg)
+    held = cmd.tau_adaptive_nm
+    too_far = model.input_hi[0] + 1.0
+    for i in range(100, 200):
+        st, cmd = step(st, _clme_frame(i, model, sound_thigh_deg=too_far), cfg)
+        assert cmd.events & Event.REFERENCE_INVALID
+        assert math.isnan(cmd.reference_knee_angle_deg)
+        assert cmd.tau_impedance_nm == pytest.approx(2.09 * 5 * (7 - 12.0))
+    assert abs(held) > 1.0 and cmd.tau_adaptive_nm == 0.0
+    for i in range(200, 300):                                 # back in range: it fades in again
+        st, cmd = step(st, _clme_frame(i, model), cfg)
+    assert not cmd.events & Event.REFERENCE_INVALID and abs(cmd.tau_adaptive_nm) > 1.0
+
+
 def test_adaptive_moment_is_bounded_by_its_limit():
     cfg = compile_config(ControllerConfig(
         schedule=GainSchedule(impedance="viscimp"), gain_scale=5.0, humrac_enabled=True,
