@@ -8,17 +8,23 @@ hip), in radians throughout:
    dtheta_s) with analytic Jacobians: A_m, b_m (eq. 5), b_m for a flexion-positive knee torque
    (M_k = -tau on the shank). The affine term is dropped.
 2. Close it with the impedance (eq. 7): A = A_m - b_m w, w = (K, -K, B, -B); for NeurImp
-   K = (k_i + k_MS) / (1 - k_GTO), B = b_i + b_MS (delay and activation are not modelled).
+   K = (k_i + k_MS) / (1 - k_GTO) and B = b_i + b_MS (option ``neurimp_damping``; delay and
+   activation are not modelled; `closing_gains`).
 3. Solve the Lyapunov equation (eq. 15) for V. The stance reference model is an inverted
    pendulum, so A is not Hurwitz (fall mode, Re lambda ~ +10 1/s) and eq. 15 has no positive
-   definite solution; we solve it for A - (alpha(A) + margin) I, alpha the spectral abscissa,
-   whenever alpha(A) > -margin (option ``shift_margin_per_s``), which keeps V > 0.
+   definite solution; we solve it for A_s = A - (alpha(A) + margin) I, alpha the spectral
+   abscissa, whenever alpha(A) > -margin (option ``shift_margin_per_s``), which keeps V > 0.
+   This is a heuristic, not a Lyapunov guarantee: for the unshifted A the same V gives
+   A^T V + V A = -Q + 2 (alpha + margin) V, which is indefinite, so the usual MRAC proof that
+   e -> 0 and k_u-hat stays bounded does not apply; the bound on tau_a, the projection, the
+   leakage and the reset at each fade are what keep the loop bounded (docs/humrac.md).
    *P as a separate weight* (the paper's "forgetting matrix" appears only in the product VP):
    V solves A^T V + V A = -Q and the update uses V P, so P weights the error components.
 4. Error e = x_m - x = (0, theta_K - theta_ref, 0, dtheta_K - dtheta_ref) (x_m as in the text
    after eq. 10).
-5. Update (eq. 14) k_u-hat' = -Gamma x e^T V P b - sigma k_u-hat (sigma: leakage, 0 by
-   default), projected onto |k_i| <= k_u_max; control law (eq. 9) u = u_m - k_u-hat^T x, i.e.
+5. Update (eq. 14) k_u-hat' = -Gamma x e^T V P b - sigma k_u-hat (sigma: leakage
+   ``leakage_per_s``, 1/s by default, 0 in the paper's stance simulation), projected onto
+   |k_i| <= k_u_max; control law (eq. 9) u = u_m - k_u-hat^T x, i.e.
    **tau_a = -k_u-hat^T x** (option ``sign_convention="eq9"``). The text's "k_u-hat^T x equals
    tau_a" (``"text"``) gives positive feedback with eq. 14 as printed and diverges; the test
    suite shows both.
@@ -207,7 +213,7 @@ def chain_array(k: dynamics.ChainCoeffs) -> np.ndarray:
 class CompiledHumrac:
     """HuMRAC parameters and reference models compiled for the tick."""
 
-    __slots__ = ("Gamma", "Gamma_sw", "P", "Q", "co_stance", "co_swing", "enabled_sign", "fade_band_deg",
+    __slots__ = ("Gamma", "Gamma_sw", "P", "Q", "b_div", "co_stance", "co_swing", "enabled_sign", "fade_band_deg",
                  "fade_per_tick", "gamma_lp", "k_u0", "k_u_max", "leak", "margin", "ref_derivative", "ref_lp", "relin",
                  "stance_only", "use_given")
 
@@ -229,6 +235,7 @@ class CompiledHumrac:
         self.fade_band_deg = float(params.fade_band_deg)
         self.gamma_lp = 1.0 if params.gamma_s == 0 else min(1.0, dt_s / params.gamma_s)
         self.enabled_sign = -1.0 if params.sign_convention == "eq9" else 1.0
+        self.b_div = params.neurimp_damping == "quasi_static"
         self.use_given = params.reference == "given"
         self.stance_only = params.phases == "stance_only"
         self.ref_derivative = params.reference_velocity == "derivative"
@@ -267,10 +274,19 @@ class HumracState:
         self.ticks = 0
 
 
-def closing_gains(g: tuple, neurimp: bool) -> tuple[float, float]:
-    """Impedance (K, B) per radian that closes the reference model (eq. 7), Nm/rad and Nms/rad."""
+def closing_gains(g: tuple, neurimp: bool, divide_b: bool = False) -> tuple[float, float]:
+    """Impedance (K, B) per radian that closes the reference model (eq. 7), Nm/rad and Nms/rad.
+
+    NeurImp: K = (k_i + k_MS) / (1 - k_GTO), its static stiffness (exact at zero frequency,
+    delay and activation included). B = b_i + b_MS, or with ``divide_b`` the quasi-static
+    (b_i + b_MS) / (1 - k_GTO), which is exact only with delay and activation left out; with
+    them NeurImp's low-frequency damping is lower than both, even negative
+    (option ``neurimp_damping``, docs/humrac.md; both checked by simulating eq. 2-4 in
+    tests/test_humrac.py).
+    """
     if neurimp:
-        return (g[2] + g[4]) / (1.0 - g[6]) / DEG, (g[3] + g[5]) / DEG
+        f = 1.0 / (1.0 - g[6])
+        return (g[2] + g[4]) * f / DEG, (g[3] + g[5]) * (f if divide_b else 1.0) / DEG
     return g[0] / DEG, g[1] / DEG
 
 
@@ -397,7 +413,7 @@ def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, 
     deK = (dtheta_K_deg_s - dref_deg_s) * DEG
     relin = hs.ticks % ch.relin == 0
     if relin:
-        K, B = closing_gains(g, neurimp)
+        K, B = closing_gains(g, neurimp, ch.b_div)
     f_st = hs.f_st
     gain = ch.Gamma * on * dt_s             # switching on ramps Gamma in over fade_s
     gain_sw = ch.Gamma_sw * on * dt_s

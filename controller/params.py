@@ -214,6 +214,10 @@ class HumracParams(_Frozen):
     reference_lp_s: float = Field(default=0.01, gt=0, le=0.2, description="low-pass of that derivative, s")
     sign_convention: Literal["eq9", "text"] = Field(
         default="eq9", description="eq9: tau_a = -k_u-hat^T x, eq. 14 as printed (stable); text: +k_u-hat^T x")
+    neurimp_damping: Literal["undivided", "quasi_static"] = Field(
+        default="undivided",
+        description="NeurImp damping of the reference model (eq. 7): b_i + b_MS, or the quasi-static "
+                    "(b_i + b_MS) / (1 - k_GTO); K is (k_i + k_MS) / (1 - k_GTO) either way (docs/humrac.md)")
     phases: Literal["stance_swing", "stance_only"] = Field(
         default="stance_swing",
         description="stance_swing: fade stance/swing models (eq. 16); stance_only: the stance model throughout "

@@ -252,3 +252,49 @@ def test_switch_on_starts_in_the_phase_of_the_gait():
     st.gait_state = 2                                    # the walk went on to stance while off
     st, _ = step(st, _stance_frame(5, knee=12.0, ref=12.0), on)
     assert st.hum.stance and st.hum.f_st == 1.0
+
+
+def _neurimp_ramp_impedance(g, delay_ticks, wn_rad_s, dt_s, seconds=0.6):
+    """Drive eq. 2-4 with a knee ramp at +-v and read (K, B) off the steady state, per degree."""
+    from controller.impedance import NeurImpState, activation_zoh, neurimp
+
+    act = activation_zoh(wn_rad_s, 0.7, dt_s)
+    out = []
+    for v in (20.0, -20.0):
+        st = NeurImpState(delay_ticks, 0.0)
+        n = round(seconds / dt_s)
+        for i in range(n):
+            theta = v * i * dt_s
+            tau = neurimp(st, g, act, theta, v)
+        out.append((tau, theta, v))
+    (t1, th1, v1), (t2, th2, v2) = out
+    # tau = K (theta_set - theta) - B dtheta at both ends: two equations, two unknowns
+    a = np.array([[g[7] - th1, -v1], [g[7] - th2, -v2]])
+    return np.linalg.solve(a, [t1, t2])
+
+
+def test_neurimp_closing_gains_are_its_quasi_static_impedance():
+    """``neurimp_damping="quasi_static"``: (K, B) = (k_i + k_MS, b_i + b_MS) / (1 - k_GTO), what
+    eq. 2-4 give when simulated without delay and activation (1 tick of 10 us, omega_n 1e5 rad/s);
+    the default leaves B undivided, half of that at k_GTO = 0.5."""
+    g1 = (*(x * 5 for x in (3.84, 0.02, 2.09, 0.02, 1.92, 0.01, 0.1)), 8.0)   # state 1, x 5
+    K_sim, B_sim = _neurimp_ramp_impedance(g1, 1, 1e5, 1e-5, seconds=0.05)
+    K_rad, B_rad = humrac.closing_gains(g1, True, divide_b=True)
+    assert K_rad * humrac.DEG == pytest.approx(K_sim, rel=0.01)
+    assert B_rad * humrac.DEG == pytest.approx(B_sim, rel=0.05)
+    assert B_sim == pytest.approx((g1[3] + g1[5]) / (1 - g1[6]), rel=0.05)     # 0.3, not 0.15 Nms/deg
+    assert humrac.closing_gains(g1, True)[1] * humrac.DEG == pytest.approx(g1[3] + g1[5])
+
+
+def test_neurimp_with_its_delay_has_negative_low_frequency_damping():
+    """What the closing model leaves out: with T_d = 40 ms and the activation lag, a ramp sees
+    B = (b_i + b_MS - k_MS T) / (1 - k_GTO) - k_GTO T K / (1 - k_GTO) with T = T_d + 2 zeta / omega_n:
+    negative (docs/humrac.md)."""
+    from controller.params import ACTIVATION_WN_RAD_S, REFLEX_DELAY_S
+
+    g2 = (*(x * 5 for x in (2.09, 0.0, 1.4, 0.02, 1.05, 0.02, 0.0)), 7.0)    # state 2, x 5
+    K_sim, B_sim = _neurimp_ramp_impedance(g2, round(REFLEX_DELAY_S / 1e-3), ACTIVATION_WN_RAD_S, 1e-3)
+    T = REFLEX_DELAY_S + 2 * 0.7 / ACTIVATION_WN_RAD_S
+    assert K_sim == pytest.approx(g2[2] + g2[4], rel=0.01)
+    assert B_sim == pytest.approx(g2[3] + g2[5] - g2[4] * T, rel=0.05, abs=0.02)
+    assert B_sim < 0

@@ -124,3 +124,20 @@ def test_humrac_survives_model_mismatch_and_another_perturbation():
         p = doc["measured"]["perturbed"][imp]
         assert (p["off"] - p["on"]) / p["off"] >= 0.85, (imp, p)
     assert _finite(doc)
+
+
+def test_undivided_neurimp_damping_tracks_better_than_the_quasi_static_one():
+    """The reason for the default ``neurimp_damping="undivided"`` (docs/humrac.md), on 3 seeds."""
+    from controller import law
+    from controller.sim import reproduce
+    from controller.sim.stance import simulate_stance
+
+    opt = StanceOptions()
+    rmse = {}
+    for damping in ("undivided", "quasi_static"):
+        hp = reproduce.SIM_HUMRAC.model_copy(update={"neurimp_damping": damping})
+        cfg = law.compile_config(reproduce.controller_config("neurimp", True).model_copy(update={"humrac": hp}))
+        rmse[damping] = np.mean([simulate_stance(opt, controller=(cfg, law.new_state(cfg, 1.2), law.step),
+                                                 perturbation=draw_perturbation(s, opt.duration_s)).rmse_deg()
+                                 for s in range(3)])
+    assert rmse["undivided"] < rmse["quasi_static"] - 0.05, rmse
