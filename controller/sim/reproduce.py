@@ -164,6 +164,8 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
                            for w, n in (("rows", "full"), ("rows_window", "to_threshold"))},
         "early_state_changes": int(sum(early.values())),
         "early_state_changes_by_row": {i: {m: early[i, m] for m in ("off", "on")} for i in _IMPS},
+        "early_state_change_unperturbed": {i: {m: _early(base[f"unperturbed_{i}" + s_], thr) for m, s_ in
+                                               (("off", ""), ("on", "_on"))} for i in _IMPS},
         "perturbation_effect_deg": {i: {m: _stats(effect[i, m]) for m in ("off", "on")} for i in _IMPS},
         "spectrum": {
             "reading": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all "
