@@ -298,3 +298,23 @@ def test_neurimp_with_its_delay_has_negative_low_frequency_damping():
     assert K_sim == pytest.approx(g2[2] + g2[4], rel=0.01)
     assert B_sim == pytest.approx(g2[3] + g2[5] - g2[4] * T, rel=0.05, abs=0.02)
     assert B_sim < 0
+
+
+def test_tick_with_humrac_and_the_default_clme_allocates_no_lasting_memory():
+    import tracemalloc
+
+    cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance="neurimp"), humrac_enabled=True))
+    assert cfg.source.humrac.reference == "clme" and cfg.clme.features == cfg.source.humrac.clme_model
+    st = new_state(cfg, 12.0, gait_state=2)
+    frames = [_clme_frame(i, cfg.clme) for i in range(2000)]
+    for f in frames[:200]:
+        st, cmd = step(st, f, cfg)
+    assert not cmd.events & Event.REFERENCE_INVALID and cmd.tau_adaptive_nm != 0.0   # the CLME path runs
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    for f in frames:
+        step(st, f, cfg)
+    snap1 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
+    assert grown < 4096, f"{grown} bytes kept after 2000 ticks"
