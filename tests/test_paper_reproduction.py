@@ -141,3 +141,12 @@ def test_undivided_neurimp_damping_tracks_better_than_the_quasi_static_one():
                                                  perturbation=draw_perturbation(s, opt.duration_s)).rmse_deg()
                                  for s in range(3)])
     assert rmse["undivided"] < rmse["quasi_static"] - 0.05, rmse
+
+
+def test_bad_seed_count_is_refused_with_a_message(capsys):
+    from argparse import Namespace
+
+    from controller.sim import reproduce
+    args = Namespace(json=True, out=None, height=1.80, mass=85.0, seed=7, seeds=-1)
+    assert reproduce.main(args) == 2
+    assert "--seeds must be 0..1000" in capsys.readouterr().err

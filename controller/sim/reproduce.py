@@ -190,15 +190,16 @@ def _paper_comparison(o: dict) -> dict:
         off, on = rows["perturbed"][imp]["off"]["mean"], rows["perturbed"][imp]["on"]["mean"]
         un, un_on = rows["unperturbed"][imp]["mean"], o["unperturbed_on"]["rows"][imp]["mean"]
         paper_off, paper_on = p["perturbed"][imp]["off"], p["perturbed"][imp]["on"]
+        ok = None not in (off, on, un, un_on)       # None: a run left the finite range
         out[imp] = {
-            "perturbation_rise_deg": {"paper": round(paper_off - p["unperturbed"][imp], 2), "measured": _r3(off - un)},
+            "perturbation_rise_deg": {"paper": round(paper_off - p["unperturbed"][imp], 2),
+                                      "measured": _r3(off - un) if ok else None},
             "humrac_reduction_pct": {"paper": round(100 * (paper_off - paper_on) / paper_off, 2),
-                                     "measured": _r3(100 * (off - on) / off)},
-            "perturbed_on_minus_unperturbed_on_deg": _r3(on - un_on),
+                                     "measured": _r3(100 * (off - on) / off) if ok else None},
+            "perturbed_on_minus_unperturbed_on_deg": _r3(on - un_on) if ok else None,
         }
-    m_order = rows["perturbed"]["viscimp"]["off"]["mean"] - rows["unperturbed"]["viscimp"]["mean"] > \
-        rows["perturbed"]["neurimp"]["off"]["mean"] - rows["unperturbed"]["neurimp"]["mean"]
-    out["viscimp_suffers_more"] = {"paper": True, "measured": bool(m_order)}
+    rise = [out[i]["perturbation_rise_deg"]["measured"] for i in _IMPS]
+    out["viscimp_suffers_more"] = {"paper": True, "measured": None if None in rise else bool(rise[0] > rise[1])}
     return out
 
 
@@ -340,7 +341,12 @@ def format_over_seeds(o: dict) -> list[str]:
     p = PAPER
 
     def s(x):
+        if None in x.values():
+            return f"{'-- (a run diverged)':34s}"
         return f"{x['mean']:6.2f} +- {x['sd']:4.2f} [{x['min']:6.2f}, {x['max']:6.2f}]"
+
+    def n(x, fmt):
+        return "--" if x is None else format(x, fmt)
 
     sp = o["spectrum"]
     lines = [f"Table II over {len(o['seeds'])} perturbation draws (seeds {o['seeds'][0]}-{o['seeds'][-1]}): "
@@ -362,11 +368,11 @@ def format_over_seeds(o: dict) -> list[str]:
     for imp in ("viscimp", "neurimp"):
         c = o["paper_comparison"][imp]
         e = o["perturbation_effect_deg"][imp]["off"]
-        lines.append(f"{imp}: perturbation raises RMSE by {c['perturbation_rise_deg']['measured']:+.2f} deg "
-                     f"(paper {c['perturbation_rise_deg']['paper']:+.2f}); knee moved {e['mean']:.2f} deg rms by it; "
-                     f"HuMRAC {c['humrac_reduction_pct']['measured']:.1f} % "
+        lines.append(f"{imp}: perturbation raises RMSE by {n(c['perturbation_rise_deg']['measured'], '+.2f')} deg "
+                     f"(paper {c['perturbation_rise_deg']['paper']:+.2f}); knee moved {n(e['mean'], '.2f')} deg rms "
+                     f"by it; HuMRAC {n(c['humrac_reduction_pct']['measured'], '.1f')} % "
                      f"(paper {c['humrac_reduction_pct']['paper']:.1f} %); perturbed-on minus unperturbed-on "
-                     f"{c['perturbed_on_minus_unperturbed_on_deg']:+.3f} deg")
+                     f"{n(c['perturbed_on_minus_unperturbed_on_deg'], '+.3f')} deg")
     ca = sp["component_amplitude_nm"]
     lines.append(f"perturbation: {sp['n_components']} harmonics of 1/T in {sp['band_hz'][0]:g}-{sp['band_hz'][1]:g} "
                  f"Hz, each {ca['mean']:.2f} Nm (range {ca['min']:.2f}-{ca['max']:.2f}), "
