@@ -371,7 +371,7 @@ def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
     ----------
     data_dir : Path, optional
         Directory with the gait CSVs; default :func:`default_data_dir`.
-    kind : {"linear", "quadratic"}
+    kind : {"linear", "quadratic", "mlp"}
         Feature set.
     """
     data_dir = default_data_dir() if data_dir is None else Path(data_dir)
