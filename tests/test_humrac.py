@@ -80,6 +80,12 @@ def test_design_shifts_a_non_hurwitz_model_so_that_v_is_positive_definite():
     As = A.reshape(4, 4)
     assert np.linalg.eigvals(As).real.max() == pytest.approx(-1.0, abs=1e-6)
     assert np.max(np.abs(As.T @ V.reshape(4, 4) + V.reshape(4, 4) @ As + np.eye(4))) < 1e-9
+    # ... but for the unshifted A the same V is no Lyapunov function: A^T V + V A = -Q + 2 shift V
+    # is indefinite (docs/humrac.md: the shift is a heuristic)
+    A0, V4 = _closed_loop_A(), V.reshape(4, 4)
+    lam = np.linalg.eigvalsh(A0.T @ V4 + V4 @ A0)
+    assert lam.min() < 0 < lam.max() and lam.max() > 100
+    assert np.allclose(A0.T @ V4 + V4 @ A0, -np.eye(4) + 2 * shift * V4, atol=1e-6)
 
 
 def _cfg(enabled=True, **hp):
