@@ -127,7 +127,8 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
         docstring), ``unperturbed_on`` (HuMRAC on, unperturbed), ``early_state_changes`` (runs in
         which the FSM left state 2 before the reference passed the 2->3 angle, all perturbed
         rows together) and per row, ``perturbation_effect_deg`` (RMS of the perturbed minus the
-        unperturbed knee trajectory, deg), ``spectrum``, and ``paper_comparison``.
+        unperturbed knee trajectory, deg), ``per_seed_deg`` (every run's RMSE), ``spectrum``,
+        and ``paper_comparison``.
     """
     seeds = list(range(n_seeds))
     thr = GainSchedule().state2.exit_theta_deg
@@ -167,6 +168,8 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
         "early_state_change_unperturbed": {i: {m: _early(base[f"unperturbed_{i}" + s_], thr) for m, s_ in
                                                (("off", ""), ("on", "_on"))} for i in _IMPS},
         "perturbation_effect_deg": {i: {m: _stats(effect[i, m]) for m in ("off", "on")} for i in _IMPS},
+        "per_seed_deg": {w: {i: {m: [_r3(x) for x in per[i, m]] for m in ("off", "on")} for i in _IMPS}
+                         for w, per in (("rows", full), ("rows_window", window))},
         "spectrum": {
             "reading": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all "
                        "components, phases drawn per seed with crest factor closest to peak/rms, amplitude set so "
