@@ -34,7 +34,8 @@ hip), in radians throughout:
    over ``fade_s``: tau_a starts at 0 with no step. (Fading the output instead would let the
    estimate wind up while its moment is held back.) A controller started with HuMRAC on
    adapts at full gain from its first tick. Switching off, or a stale or non-finite
-   reference or thigh angle, freezes the estimate and fades the last moment out over
+   reference or thigh angle (the tick also makes a CLME reference NaN when its inputs leave
+   the estimator's training range), freezes the estimate and fades the last moment out over
    ``fade_s``. The bound on tau_a is applied by `controller.safety`.
 
 Steps 1-3 run in one compiled kernel every ``relinearise_ticks`` ticks; the rest is plain floats.
