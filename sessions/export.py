@@ -5,7 +5,10 @@
 * C3D (via the pure-Python ``c3d`` package; read back by ``ezc3d`` in the tests): no points,
   the analog channels `C3D_CHANNELS` at 1000 Hz (10 per 100 Hz frame, float, scale 1), and the
   heel strikes and toe offs as EVENT entries ("Foot Strike" / "Foot Off", context "Right" or
-  "Left" after the prosthetic side), in seconds from the first sample.
+  "Left" after the prosthetic side), in seconds from the first sample; beyond 255 events
+  they continue in ``EVENT:TIMES2``, ``LABELS2``, ``CONTEXTS2`` (then ``3``, ...), as C3D does for
+  ``POINT:LABELS2``; ``EVENT:USED`` counts them all. Trials over 65535 frames (10.9 min) use
+  ``TRIAL:ACTUAL_END_FIELD``.
 * The de-identified archive: the subject code (a pseudonym) and anthropometrics, the plan, the
   trials (gain snapshots, times made relative to the session start), the questionnaire answers
   as raw codes and labels with free-text items dropped, the analysis, a CSV per trial. Left
@@ -49,6 +52,8 @@ C3D_CHANNELS: tuple[tuple[str, str, str], ...] = (
 )
 C3D_POINT_RATE_HZ = 100.0
 C3D_ANALOG_RATE_HZ = 1000.0
+#: Largest dimension of a C3D parameter (one byte).
+C3D_MAX_DIM = 255
 
 
 def trial_csv(records: np.ndarray) -> str:
@@ -117,13 +122,16 @@ def _fill_c3d(w, records: np.ndarray, side: str, description: str, per: int, n_f
     g = w.add_group(w.numeric_key_next, "EVENT", "gait events (prosthetic side)")
     g.add_param("USED", desc="number of events", bytes_per_element=2, bytes=struct.pack("<h", len(events)),
                 dimensions=[])
-    if events:
-        times = np.zeros((len(events), 2), np.float32)   # (minutes, seconds) per event; C3D dims fastest first
-        times[:, 1] = [t for _, t in events]
-        g.add_param("TIMES", desc="event times (min, s)", bytes_per_element=4, bytes=times.tobytes(),
-                    dimensions=[2, len(events)])
-        g.add_str("LABELS", "event labels", _pack([lbl for lbl, _ in events], 16), 16, len(events))
-        g.add_str("CONTEXTS", "event contexts", _pack([ctx] * len(events), 8), 8, len(events))
+    # A parameter dimension is one byte: more than 255 events continue in TIMES2, LABELS2, ...,
+    # the C3D convention of POINT:LABELS2 (c3d.org, "POINT:LABELS2").
+    for k in range(0, len(events), C3D_MAX_DIM):
+        part, suffix = events[k:k + C3D_MAX_DIM], "" if k == 0 else str(k // C3D_MAX_DIM + 1)
+        times = np.zeros((len(part), 2), np.float32)   # (minutes, seconds) per event; C3D dims fastest first
+        times[:, 1] = [t for _, t in part]
+        g.add_param(f"TIMES{suffix}", desc="event times (min, s)", bytes_per_element=4, bytes=times.tobytes(),
+                    dimensions=[2, len(part)])
+        g.add_str(f"LABELS{suffix}", "event labels", _pack([lbl for lbl, _ in part], 16), 16, len(part))
+        g.add_str(f"CONTEXTS{suffix}", "event contexts", _pack([ctx] * len(part), 8), 8, len(part))
     if description:
         w.trial_group.add_str("DESCRIPTION", "trial", description[:64], len(description[:64]))
 

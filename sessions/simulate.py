@@ -88,9 +88,30 @@ def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, 
     return out
 
 
-def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id: int = 1, **kw) -> int:
-    """`simulate_trial` into a complete recording file at ``path``; returns the record count."""
-    recs = simulate_trial(mode, seconds, trial_id=trial_id, **kw)
+def repeat_walk(recs: np.ndarray, seconds: float) -> np.ndarray:
+    """A long trial from a short simulated one: ``recs`` repeated end to end up to ``seconds``,
+    ticks and times continuing (for exports and reports of long trials without simulating them)."""
+    n = round(seconds * 1000)
+    reps = -(-n // len(recs))
+    out = np.tile(recs, reps)[:n]
+    span_ns = int(recs["t_ns"][-1] - recs["t_ns"][0]) + 1_000_000
+    k = np.repeat(np.arange(reps, dtype=np.int64), len(recs))[:n]
+    out["t_ns"] = recs["t_ns"][0] + (out["t_ns"] - recs["t_ns"][0]) + k * span_ns
+    out["tick"] = np.arange(n, dtype=out.dtype["tick"])
+    return out
+
+
+def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id: int = 1,
+                          simulated_s: float | None = None, **kw) -> int:
+    """`simulate_trial` into a complete recording file at ``path``; returns the record count.
+
+    With ``simulated_s`` shorter than ``seconds``, only that much is simulated and repeated
+    (`repeat_walk`).
+    """
+    if simulated_s is not None and simulated_s < seconds:
+        recs = repeat_walk(simulate_trial(mode, simulated_s, trial_id=trial_id, **kw), seconds)
+    else:
+        recs = simulate_trial(mode, seconds, trial_id=trial_id, **kw)
     w = RecordingWriter(path, trial_id, {"label": f"simulated {mode}"})
     for k in range(0, len(recs), 50):   # blocks as the recorder writes them (50 ms)
         w.append(recs[k:k + 50])

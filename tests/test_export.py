@@ -84,3 +84,30 @@ def test_deidentified_archive_has_no_names_notes_or_dates(tmp_path):
 def test_a_trial_too_short_for_one_c3d_frame_is_refused_clearly(trial):
     with pytest.raises(ValueError, match="less than one 10 ms C3D frame"):
         trial_c3d(trial[:7])
+
+
+@pytest.mark.filterwarnings("ignore:No point data found:UserWarning")
+def test_a_ten_minute_trial_exports_every_event_read_back_by_ezc3d(tmp_path):
+    ezc3d = pytest.importorskip("ezc3d")
+    from sessions.recording import read_recording
+    from sessions.simulate import write_simulated_trial
+
+    n = write_simulated_trial(tmp_path / "long.ktrec", "neurimp", 600.0, simulated_s=30.0, seed=4)
+    rec = read_recording(tmp_path / "long.ktrec")
+    assert n == len(rec.records) == 600_000 and rec.complete
+    events = events_of(rec.records)
+    assert len(events) > 3 * 255                       # well past one byte of C3D dimension
+    (tmp_path / "long.c3d").write_bytes(trial_c3d(rec.records, "left", "neurimp"))
+    e = ezc3d.c3d(str(tmp_path / "long.c3d"))
+    assert e["data"]["analogs"].shape == (1, len(C3D_CHANNELS), 600_000)
+    knee = e["data"]["analogs"][0][0]
+    assert np.array_equal(knee.astype(np.float32), rec.records["knee_angle_deg"].astype(np.float32))
+    ev = e["parameters"]["EVENT"]
+    assert ev["USED"]["value"][0] == len(events)
+    parts = [""] + [str(k) for k in range(2, len(events) // 255 + 2)]
+    labels = [lbl.strip() for p in parts for lbl in ev[f"LABELS{p}"]["value"]]
+    times = np.concatenate([np.asarray(ev[f"TIMES{p}"]["value"])[1] for p in parts])
+    contexts = {c.strip() for p in parts for c in ev[f"CONTEXTS{p}"]["value"]}
+    assert labels == [lbl for lbl, _ in events] and contexts == {"Left"}
+    assert np.allclose(times, [t for _, t in events], atol=1e-4)
+    assert times[-1] > 590.0                           # the last events are those of the tenth minute
