@@ -140,9 +140,16 @@ def _pack(labels: list[str], width: int) -> str:
     return "".join(lbl[:width].ljust(width) for lbl in labels)
 
 
+def _no_progress(_f: float, _what: str) -> None:
+    """Ignore progress."""
+
+
 def deidentified_archive(records: Records, session_id: int, data_dir: str | Path,
-                         options: AnalysisOptions | None = None) -> bytes:
-    """The session as a de-identified zip (see the module docstring)."""
+                         options: AnalysisOptions | None = None, progress=_no_progress) -> bytes:
+    """The session as a de-identified zip (see the module docstring).
+
+    ``progress(fraction 0..1, what)`` is called per trial, for the dashboard's progress bar.
+    """
     sess = records.session(session_id)
     subj = records.subject(sess.subject_id)
     plan = plan_from_json(sess.plan)
@@ -152,7 +159,10 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
     trials, analyses = [], {}
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        for t in records.trials(session_id):
+        all_trials = records.trials(session_id)
+        progress(0.0, "reading the session")
+        for i, t in enumerate(all_trials):
+            progress(0.95 * i / max(1, len(all_trials)), f"trial {t.id}")
             trials.append({"trial": t.id, "step_index": t.step_index, "condition": t.condition, "slot": t.slot,
                            "control_mode": t.control_mode, "impedance": t.impedance, "humrac": t.humrac,
                            "speed_m_s": t.speed_m_s, "status": t.status, "start_s": round(t.started_at - t0, 3),
@@ -189,4 +199,5 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
                                  for e in records.safety_events(session_id)],
                "left_out": ["user names", "free-text notes and answers", "calendar dates and times"]}
         z.writestr("session.json", json.dumps(doc, indent=1, sort_keys=True))
+    progress(1.0, "done")
     return buf.getvalue()

@@ -40,7 +40,14 @@ def _nice_range(lo: float, hi: float) -> tuple[float, float, float]:
     return math.floor(lo / step) * step, math.ceil(hi / step) * step, step
 
 
-def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict) -> list[Prim]:
+#: The figure's words (English); a report in another language passes its own.
+LABELS = {"condition": "Condition {condition}", "band": "normative ±1 SD (Schwartz 2008, {band})",
+          "mode": "mode {slot}: {mode} (mean ± SD; dashed: toe off)", "reference": "reference (mean)",
+          "x": "gait cycle (%)", "y": "knee angle (°)"}
+
+
+def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
+                    labels: dict | None = None) -> list[Prim]:
     """Lay out the knee angle over the gait cycle for one condition.
 
     Parameters
@@ -48,7 +55,10 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict) 
     curves : dict
         ``{slot: {"mode", "mean", "sd", "ref", "toe_off_pct"}}`` (arrays of 101 points, deg).
     normative : sessions.analysis.NormativeBand
+    labels : dict
+        The words of `LABELS` (default English).
     """
+    lb = labels or LABELS
     pct = np.linspace(0, 100, 101)
     arrays = [normative.minus_sd_deg, normative.plus_sd_deg]
     for cv in curves.values():
@@ -67,7 +77,8 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict) 
     def curve(y):
         return tuple(xy(x, v) for x, v in zip(pct, y, strict=True) if math.isfinite(v))
 
-    out = [Prim("text", (((_L + WIDTH - _R) / 2, 16.0),), text=f"Condition {condition}", size=12, anchor="middle")]
+    out = [Prim("text", (((_L + WIDTH - _R) / 2, 16.0),), text=lb["condition"].format(condition=condition), size=12,
+                anchor="middle")]
     for k in range(round((y1 - y0) / ystep) + 1):   # grid and y ticks
         y = y0 + k * ystep
         out.append(Prim("line", (xy(0, y), xy(100, y)), colour=(230, 230, 230), width=0.6))
@@ -76,7 +87,7 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict) 
         out.append(Prim("line", (xy(x, y0), xy(x, y1)), colour=(230, 230, 230), width=0.6))
         out.append(Prim("text", ((xy(x, y0)[0], xy(x, y0)[1] + 14),), text=str(x), size=9, anchor="middle"))
     out.append(Prim("poly", band(normative.minus_sd_deg, normative.plus_sd_deg), colour=GREY, opacity=0.8))
-    legend = [("band", GREY, f"normative ±1 SD (Schwartz 2008, {normative.band})")]
+    legend = [("band", GREY, lb["band"].format(band=normative.band))]
     ref_done = False
     for slot in (1, 2):
         cv = curves.get(slot)
@@ -87,10 +98,10 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict) 
         out.append(Prim("line", curve(cv["mean"]), colour=col, width=1.8))
         out.append(Prim("line", (xy(cv["toe_off_pct"], y0), xy(cv["toe_off_pct"], y1)), colour=col, width=0.8,
                         dash=True))
-        legend.append(("line", col, f"mode {slot}: {mode_labels[cv['mode']]} (mean ± SD; dashed: toe off)"))
+        legend.append(("line", col, lb["mode"].format(slot=slot, mode=mode_labels[cv["mode"]])))
         if not ref_done:
             out.append(Prim("line", curve(cv["ref"]), colour=(0, 0, 0), width=1.1, dash=True))
-            legend.append(("dash", (0, 0, 0), "reference θ_phys (mean)"))
+            legend.append(("dash", (0, 0, 0), lb["reference"]))
             ref_done = True
     out.append(Prim("line", (xy(0, y1), xy(0, y0), xy(100, y0)), width=1.0))
     for i, (kind, col, label) in enumerate(legend):   # legend, two columns below the axes
@@ -101,8 +112,8 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict) 
             out.append(Prim("line", ((lx, ly), (lx + 18, ly)), colour=col, width=1.8 if kind == "line" else 1.1,
                             dash=kind == "dash"))
         out.append(Prim("text", ((lx + 23, ly + 3.5),), text=label, size=8.5))
-    out.append(Prim("text", ((_L + pw / 2, _T + ph + 30),), text="gait cycle (%)", size=10, anchor="middle"))
-    out.append(Prim("text", ((13, _T + ph / 2),), text="knee angle θ_K (deg)", size=10, anchor="vertical"))
+    out.append(Prim("text", ((_L + pw / 2, _T + ph + 30),), text=lb["x"], size=10, anchor="middle"))
+    out.append(Prim("text", ((13, _T + ph / 2),), text=lb["y"], size=10, anchor="vertical"))
     return out
 
 
@@ -135,8 +146,8 @@ def to_svg(prims: list[Prim]) -> str:
     return "".join(parts)
 
 
-def draw_pdf(pdf, prims: list[Prim], x_mm: float, y_mm: float, width_mm: float, latin1) -> float:
-    """Draw the primitives into an fpdf2 page at (x_mm, y_mm); returns the height used, mm."""
+def draw_pdf(pdf, prims: list[Prim], x_mm: float, y_mm: float, width_mm: float, font: str) -> float:
+    """Draw the primitives into an fpdf2 page at (x_mm, y_mm) in ``font``; returns the height used, mm."""
     k = width_mm / WIDTH
 
     def P(pt):
@@ -156,9 +167,9 @@ def draw_pdf(pdf, prims: list[Prim], x_mm: float, y_mm: float, width_mm: float, 
             if p.dash:
                 pdf.set_dash_pattern()
         else:
-            pdf.set_font("Helvetica", "", p.size * k * 72 / 25.4 * 1.0)
+            pdf.set_font(font, "", p.size * k * 72 / 25.4)
             x, y = P(p.points[0])
-            text = latin1(p.text)
+            text = p.text
             w = pdf.get_string_width(text)
             if p.anchor == "vertical":
                 with pdf.rotation(90, x, y):

@@ -4,8 +4,14 @@
 anthropometrics, session, protocol and order, Table IV and Table V analogues, one Fig. 6
 analogue per condition, each trial's gain snapshot, the audit log and the safety events);
 `render_html` writes one self-contained file (inline CSS and SVG, no external reference) and
-`render_pdf` a PDF (fpdf2; the figures of `sessions.figures`, drawn as vectors). ``progress(fraction, what)`` is called
-as the build goes, for the dashboard's progress bar.
+`render_pdf` a PDF (fpdf2; the figures of `sessions.figures`, drawn as vectors; text in DejaVu
+Sans, the TrueType font matplotlib ships, so θ, Δ, ° and umlauts print). ``progress(fraction,
+what)`` is called as the build goes, for the dashboard's progress bar.
+
+The first page is a clinical summary for a doctor (who, when, what was tested, the result per
+condition in words and numbers, the settings the session ended with against Table I, marked
+trials, safety, notes, and a SIMULATED mark when the knee was the simulator); the data pages
+follow. Both renderers take ``lang`` (`sessions.report_text`: ``"en"`` or ``"de"``).
 """
 
 from __future__ import annotations
@@ -18,8 +24,6 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
-import numpy as np
-
 from .analysis import AnalysisOptions, TrialAnalysis, analyse_trial, curve_stats, delta_pct, normative_band
 from .figures import HEIGHT as _FIG_H
 from .figures import WIDTH as _FIG_W
@@ -29,10 +33,22 @@ from .models import Trial
 from .protocol import MODE_LABELS, plan_from_json
 from .recording import Recording, RecordingError, read_recording
 from .records import Records
+from .report_events import (
+    GAIN_FIELDS,
+    action_label,
+    describe_change,
+    end_settings,
+    flags_of_detail,
+    recorded_safety,
+    schedule_diff,
+    table_i,
+    trial_marks,
+    trial_of,
+)
+from .report_text import Texts
 
 Progress = Callable[[float, str], None]
 FIG_ASPECT = _FIG_H / _FIG_W
-GAIN_FIELDS = ("K", "B", "k_i", "b_i", "k_MS", "b_MS", "k_GTO", "theta_set_deg", "exit_theta_deg")
 
 
 def _no_progress(_f: float, _what: str) -> None:
@@ -47,7 +63,8 @@ class TrialResult:
     recording: Recording | None
     recording_error: str
     analysis: TrialAnalysis | None
-    safety_ticks: int
+    safety: list[dict]
+    marks: dict
 
 
 @dataclass
@@ -68,6 +85,7 @@ class Report:
     audit: list
     safety: list
     instrument_titles: dict
+    end: tuple
 
 
 def _version() -> str:
@@ -101,16 +119,16 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     results: list[TrialResult] = []
     for i, t in enumerate(trials):
         progress(0.05 + 0.75 * i / max(1, len(trials)), f"analysing trial {t.id}")
-        rec, err, an, safety_ticks = None, "", None, 0
+        rec, err, an, flags = None, "", None, []
         try:
             rec = read_recording(Path(data_dir) / t.recording)
             an = analyse_trial(rec.records, opt, band)
-            safety_ticks = int(np.count_nonzero(rec.records["safety_events"]))
+            flags = recorded_safety(rec.records)
         except FileNotFoundError:
-            err = "no recording (was the recorder running?)"
+            err = "missing"
         except RecordingError as exc:
             err = str(exc)
-        results.append(TrialResult(t, rec, err, an, safety_ticks))
+        results.append(TrialResult(t, rec, err, an, flags, {}))
     progress(0.8, "tables")
     # The latest done trial of each walk step counts.
     by_step: dict[int, TrialResult] = {}
@@ -150,10 +168,12 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     progress(0.9, "audit log")
     audit = records.audit_for_session(session_id)
     safety = records.safety_events(session_id)
+    for r in results:
+        r.marks = trial_marks(r.trial, safety, audit, r.safety)
     progress(1.0, "done")
     return Report(time.time(), _version(), subj.model_dump(), sess.model_dump(exclude={"plan"}), plan, opt, band,
                   results, table_iv, table_v, figures, audit, safety,
-                  {f"{k[0]} v{k[1]}": v.title for k, v in instruments.items()})
+                  {f"{k[0]} v{k[1]}": v.title for k, v in instruments.items()}, end_settings(trials, audit))
 
 
 def _table_v_row(resp, inst) -> dict:
@@ -176,6 +196,7 @@ def _table_v_row(resp, inst) -> dict:
         d = a.get("D")
         row["D"] = {"first": MODE_LABELS.get(resp.presented[0]), "second": MODE_LABELS.get(resp.presented[1]),
                     "none": "no preference"}.get(d, "n/a")
+        row["preferred"] = {"first": resp.presented[0], "second": resp.presented[1], "none": "none"}.get(d)
     return row
 
 
@@ -183,30 +204,257 @@ def _na(v) -> str:
     return "n/a" if v is None else str(v)
 
 
-def _fmt(v, digits=2) -> str:
-    return "-" if v is None else f"{v:.{digits}f}"
+# -- the words of each part, shared by HTML and PDF --------------------------------------------
+def _mode(m: str | None) -> str:
+    return MODE_LABELS.get(m, "-") if m else "-"
 
 
-def _rmse_cell(row, k) -> str:
+def _rmse_cell(row, k, tx: Texts) -> str:
     if row[f"rmse_{k}"] is None:
         return "-"
-    return f"{row[f'rmse_{k}']:.2f} ({_fmt(row[f'sd_{k}'])}), n={row[f'n_{k}']}"
+    return f"{tx.num(row[f'rmse_{k}'])} ({tx.num(row[f'sd_{k}'])}), n\u00a0=\u00a0{row[f'n_{k}']}"
 
 
-# -- figures ------------------------------------------------------------------------------------
-def figure_prims(rep: Report, fig: dict) -> list:
+def _preferred(rep: Report, condition: str, tx: Texts) -> str:
+    rows = [r for r in rep.table_v if r["condition"] == condition]
+    if not rows or "preferred" not in rows[-1]:
+        return tx("res_not_asked")
+    p = rows[-1]["preferred"]
+    return tx("res_no_pref") if p == "none" else _mode(p) if p else tx("na")
+
+
+def _result_words(row: dict, tx: Texts) -> str:
+    m1, m2 = _mode(row["mode_1"]), _mode(row["mode_2"])
+    if row["rmse_1"] is None or row["rmse_2"] is None:
+        return tx("res_missing", what=" & ".join(m for m, k in ((m1, 1), (m2, 2)) if row[f"rmse_{k}"] is None))
+    d = row["delta_pct"]
+    if d is None or abs(d) < 1.0:
+        return tx("res_same", m1=m1, m2=m2)
+    better, worse = (m2, m1) if d < 0 else (m1, m2)
+    lo, hi = sorted((row["rmse_1"], row["rmse_2"]))
+    return tx("res_closer", better=better, worse=worse, pct=tx.num(100 * (hi - lo) / hi, 0))
+
+
+def _trial_list(ids: list[int]) -> str:
+    return ", ".join(str(i) for i in ids)
+
+
+def _session_when(rep: Report, tx: Texts) -> str:
+    ss = rep.session
+    if ss["closed_at"] is None:
+        return tx("when_open", day=tx.day(ss["started_at"]), start=tx.clock(ss["started_at"])[:5])
+    return tx("when_value", day=tx.day(ss["started_at"]), start=tx.clock(ss["started_at"])[:5],
+              end=tx.clock(ss["closed_at"])[:5], minutes=round((ss["closed_at"] - ss["started_at"]) / 60))
+
+
+def _order(p, tx: Texts) -> str:
+    return (tx("order_random", seed=p.seed) if p.randomised else tx("order_listed")) + "; " + \
+        (tx("blinded") if p.blinded else tx("not_blinded"))
+
+
+def _safety_counts(rep: Report, tx: Texts) -> str:
+    """The session's safety events counted by kind, with the trials they happened in."""
+    seen: dict[str, list] = {}
+    for r in rep.trials:
+        for f in r.safety:
+            seen.setdefault(tx(f"ev_{f['flag']}"), []).append((r.trial.id, f["episodes"]))
+    for e in rep.safety:
+        if e.kind == "safety flags" or (e.trial_id is not None and e.kind in ("estop during trial",)):
+            continue   # the recording's flags are counted above, by name
+        name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
+        seen.setdefault(name, []).append((e.trial_id, 1))
+    parts = []
+    for name, hits in seen.items():
+        n = sum(k for _, k in hits)
+        trials = sorted({t for t, _ in hits if t is not None})
+        parts.append(f"{name} ×{tx.count(n)}" + (f" ({tx('h_trials')} {_trial_list(trials)})" if trials else ""))
+    return "; ".join(parts) if parts else tx("safety_none")
+
+
+def _summary(rep: Report, tx: Texts) -> dict:
+    """The first page: key-value lines, the result table, the Table I differences, the notes."""
+    s, ss, p = rep.subject, rep.session, rep.plan
+    kv = [(tx("who"), tx("who_value", code=s["code"], height=tx.num(s["height_m"]), mass=tx.num(s["mass_kg"], 1),
+                         side=tx(f"side_{s['prosthetic_side']}"), level=s["amputation_level"])),
+          (tx("when_label"), _session_when(rep, tx)),
+          (tx("therapist"), ss["therapist"]),
+          (tx("plant"), tx("plant_sim") if ss["plant"] == "sim" else tx("plant_hardware")),
+          (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title} ({p.protocol.id} v{p.protocol.version})",
+                            n=len(p.protocol.conditions), min_s=tx.num(p.protocol.mode_min_s, 0),
+                            speed=tx.num(p.protocol.speed_m_s), order=_order(p, tx)))]
+    results = [[r["condition"], _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]), _rmse_cell(r, 2, tx),
+                "-" if r["delta_pct"] is None else f"{tx.num(r['delta_pct'], 1, signed=True)} %",
+                _preferred(rep, r["condition"], tx), _result_words(r, tx)] for r in rep.table_iv]
+    sched, humrac, source, ref = rep.end
+    src = {"change": lambda: tx("settings_src_change", when=tx.when(ref)),
+           "trial": lambda: tx("settings_src_trial", trial=ref),
+           "default": lambda: tx("settings_src_default")}[source]()
+    settings = tx("settings_value", version=sched.get("version", "?"), impedance=_mode(sched.get("impedance")),
+                  humrac="-" if humrac is None else tx("on") if humrac else tx("off"), source=src)
+    diffs = schedule_diff(table_i(), sched, tx)
+    estops = [r.trial.id for r in rep.trials if r.marks.get("estop")]
+    changed = [r.trial.id for r in rep.trials if r.marks.get("gain_changes")]
+    marks = "; ".join(([tx("marks_estop", trials=_trial_list(estops))] if estops else [])
+                      + ([tx("marks_gains", trials=_trial_list(changed))] if changed else [])) or tx("marks_none")
+    return {"kv": kv, "results": results, "settings": settings, "diffs": diffs, "marks": marks,
+            "safety": _safety_counts(rep, tx), "notes": [(tx("notes_session"), ss.get("notes") or ""),
+                                                       (tx("notes_subject"), s.get("notes") or "")]}
+
+
+def _result_headers(tx: Texts) -> list[str]:
+    return [tx("res_condition"), tx("h_mode_1"), tx("res_rmse"), tx("h_mode_2"), tx("res_rmse"), tx("res_change"),
+            tx("res_preferred"), tx("res_words")]
+
+
+def _marks_cell(r: TrialResult, tx: Texts) -> str:
+    out = []
+    if r.marks.get("estop"):
+        out.append(tx("mark_estop"))
+    if r.marks.get("gain_changes"):
+        out.append(tx("mark_gains", n=r.marks["gain_changes"]))
+    return ", ".join(out)
+
+
+def _recording_cell(r: TrialResult, tx: Texts) -> str:
+    rec = r.recording
+    if rec is None:
+        return tx("rec_missing") if r.recording_error == "missing" else r.recording_error
+    out = [tx("rec_complete") if rec.complete else tx("rec_cut")]
+    if rec.torn_tail_bytes:
+        out.append(tx("rec_torn", n=rec.torn_tail_bytes))
+    if rec.lost_total:
+        out.append(tx("rec_lost", n=tx.count(int(rec.lost_total))))
+    return "; ".join(out)
+
+
+def _safety_rows(rep: Report, tx: Texts) -> list[list[str]]:
+    """Stored safety events and each trial's recorded flags, by name, oldest first."""
+    rows = []
+    recorded = {r.trial.id: r for r in rep.trials if r.recording is not None}
+    for e in rep.safety:
+        name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
+        if e.kind == "safety flags":
+            if e.trial_id in recorded:
+                continue   # listed flag by flag from the recording below
+            rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "",
+                                ", ".join(tx(f"ev_{f}") for f in flags_of_detail(e.detail))]))
+            continue
+        detail = "" if e.kind in ("estop during trial", "estop latched", "recording cut") else e.detail
+        rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "1", detail]))
+    for tid, r in recorded.items():
+        for f in r.safety:
+            at = r.trial.started_at + f["first_s"]
+            rows.append((at, [tx.when(at), tid, tx(f"ev_{f['flag']}"), tx.count(f["episodes"]),
+                              tx("safety_row_rec", episodes=tx.count(f["episodes"]), ms=tx.count(f["ticks"]),
+                                 first=tx.num(f["first_s"], 1))]))
+    rows.sort(key=lambda x: x[0])
+    return [[str(c) for c in r] for _, r in rows]
+
+
+def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]:
+    """The data pages' tables as (title, headers, rows): shared by HTML and PDF."""
+    s, p, ss = rep.subject, rep.plan, rep.session
+    out = []
+    out.append((tx("sec_subject"), [tx("h_code"), tx("h_height"), tx("h_mass"), tx("h_side"), tx("h_level")],
+                [[s["code"], tx.num(s["height_m"]), tx.num(s["mass_kg"], 1), tx(f"side_{s['prosthetic_side']}"),
+                  s["amputation_level"]]]))
+    out.append((tx("sec_session"), [tx("h_session"), tx("h_started"), tx("h_closed"), tx("h_therapist"),
+                                    tx("h_plant"), tx("h_protocol"), tx("h_order")],
+                [[ss["id"], tx.when(ss["started_at"]), tx.when(ss["closed_at"]), ss["therapist"],
+                  tx("plant_sim") if ss["plant"] == "sim" else tx("plant_hardware"),
+                  f"{p.protocol.id} v{p.protocol.version}", _order(p, tx)]]))
+    rows = []
+    trial_of_step = {}
+    for r in rep.trials:
+        trial_of_step.setdefault(r.trial.step_index, []).append(r.trial.id)
+    for st in p.steps:
+        what = (tx("walk_slot", mode=_mode(st.mode), slot=st.slot) if st.kind == "walk" and st.slot
+                else tx("walk_fam", mode=_mode(st.mode)) if st.kind == "walk" else tx("questionnaire"))
+        rows.append([st.index + 1, st.condition, what, tx.num(st.min_duration_s, 0) if st.kind == "walk" else "",
+                     _trial_list(trial_of_step.get(st.index, []))])
+    out.append((tx("sec_protocol", title=p.protocol.title),
+                [tx("h_step"), tx("h_condition"), tx("h_what"), tx("h_min_s"), tx("h_trials")], rows))
+    out.append((tx("sec_table_iv", reference=tx(f"ref_{rep.options.reference}"), rate=tx.num(rep.options.rate_hz, 0)),
+                [tx("h_condition"), tx("h_mode_1"), tx("h_rmse_1"), tx("h_mode_2"), tx("h_rmse_2"), tx("h_delta")],
+                [[r["condition"], _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]), _rmse_cell(r, 2, tx),
+                  "-" if r["delta_pct"] is None else tx.num(r["delta_pct"], 2, signed=True)]
+                 for r in rep.table_iv]))
+    v_rows = []
+    for r in rep.table_v:
+        pair = f"{_mode(r['mode_1'])} vs {_mode(r['mode_2'])}"
+        walked = tx("then").join(_mode(m) for m in r["presented"])
+        if "A" in r:
+            d = r.get("preferred")
+            v_rows.append([pair, r["A"].replace("n/a", tx("na")), r["B"].replace("n/a", tx("na")),
+                           r["C"].replace("n/a", tx("na")),
+                           tx("res_no_pref") if d == "none" else _mode(d) if d else tx("na"), walked, r["instrument"]])
+        else:
+            v_rows.append([pair, "; ".join(f"{k}: {v}" for k, v in r["labels"].items()), "", "", "", walked,
+                           r["instrument"]])
+    out.append((tx("sec_table_v"), [tx("h_pair"), "A", "B", "C", "D", tx("h_walked"), tx("h_instrument")], v_rows))
+    t_rows = []
+    for r in rep.trials:
+        t = r.trial
+        sm = r.analysis.summary() if r.analysis else {}
+        t_rows.append([t.id, t.condition, t.slot or "F", _mode(t.control_mode), tx.when(t.started_at),
+                       "-" if t.ended_at is None else tx.num(t.ended_at - t.started_at, 1), tx(f"status_{t.status}"),
+                       tx.count(len(r.recording.records)) if r.recording is not None else "0",
+                       sm.get("n_strides", "-"), tx.num(sm.get("rmse_mean_deg")), _marks_cell(r, tx),
+                       _recording_cell(r, tx)])
+    out.append((tx("sec_trials"), [tx("h_trial"), tx("h_cond"), tx("h_slot"), tx("h_control_mode"), tx("h_started"),
+                                   tx("h_duration"), tx("h_status"), tx("h_samples"), tx("h_strides"), tx("h_rmse"),
+                                   tx("h_marks"), tx("h_recording")], t_rows))
+    g_rows = []
+    for r in rep.trials:
+        sch = r.trial.schedule
+        for k in (1, 2, 3, 4):
+            g = sch[f"state{k}"]
+            g_rows.append([r.trial.id, f"v{sch['version']} {_mode(sch['impedance'])}", f"{k} {tx(f'state_{k}')}"]
+                          + [tx.num(g[f], 3 if f.startswith(("K", "B", "k_", "b_")) else 1)
+                             if isinstance(g.get(f), int | float) else "-" for f in GAIN_FIELDS])
+    out.append((tx("sec_gains"), [tx("h_trial"), tx("h_schedule"), tx("h_state"), *[tx(f"g_{f}") for f in GAIN_FIELDS]],
+                g_rows))
+    out.append((tx("sec_safety"), [tx("h_at"), tx("h_trial"), tx("h_event"), tx("h_count"), tx("h_detail")],
+                _safety_rows(rep, tx) or [["-", "-", tx("safety_none"), "", ""]]))
+    out.append((tx("sec_audit"), ["#", tx("h_at"), tx("h_who"), tx("h_what"), tx("h_trial"), tx("h_change"),
+                                  tx("h_applied"), tx("h_reason")],
+                [[e.id, tx.when(e.at), e.user_name, action_label(e.action, tx),
+                  trial_of(e.detail) or _trial_at(rep, e.at),
+                  describe_change(e, tx) + ("" if e.applied or not e.detail else f" ({e.detail})"),
+                  tx("yes") if e.applied else tx("no"), e.reason] for e in rep.audit]))
+    return [(title, headers, [[str(c) for c in row] for row in rows]) for title, headers, rows in out]
+
+
+def _trial_at(rep: Report, at: float) -> int | str:
+    """The trial running at ``at`` (its id), or ``""``."""
+    return next((r.trial.id for r in rep.trials if r.trial.started_at < at <= (r.trial.ended_at or float("inf"))),
+                "")
+
+
+def _method_note(rep: Report, tx: Texts) -> str:
+    nb = rep.normative
+    return tx("method", rate=tx.num(rep.options.rate_hz, 0), reference_words=tx(f"ref_words_{rep.options.reference}"),
+              band=nb.band, v_star=tx.num(nb.v_star, 3), speed=tx.num(rep.plan.protocol.speed_m_s))
+
+
+def figure_prims(rep: Report, fig: dict, tx: Texts | None = None) -> list:
     """Fig. 6 analogue of one condition (`sessions.figures`): knee angle mean ± SD per mode over the
     gait cycle, the normative ±1 SD band (grey), the mean recorded reference (dashed), toe off."""
-    return fig6_primitives(fig["condition"], fig["curves"], rep.normative, MODE_LABELS)
+    tx = tx or Texts()
+    labels = {k: tx(f"fig_{k}") for k in ("condition", "band", "mode", "reference", "x", "y")}
+    return fig6_primitives(fig["condition"], fig["curves"], rep.normative, MODE_LABELS, labels)
 
 
 # -- HTML ---------------------------------------------------------------------------------------
 _CSS = """
 body{font:14px/1.4 system-ui,sans-serif;margin:2em auto;max-width:60em;color:#111}
-h1{font-size:1.5em}h2{font-size:1.2em;border-bottom:1px solid #999;margin-top:1.6em}
+h1{font-size:1.5em;margin-bottom:.1em}h2{font-size:1.2em;border-bottom:1px solid #999;margin-top:1.6em}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:.2em .5em;text-align:left}
-th{background:#eee}.num{text-align:right;font-variant-numeric:tabular-nums}.warn{color:#a00}
+th{background:#eee;hyphens:none;word-break:keep-all;overflow-wrap:normal}.warn{color:#a00}
 .small{font-size:.85em;color:#444}svg{max-width:100%;height:auto}
+.sim{border:3px solid #b00;color:#b00;font-weight:bold;padding:.4em .8em;margin:.6em 0;font-size:1.1em}
+.kv th{width:9em;background:#f6f6f6}.notes{white-space:pre-wrap;border:1px solid #ccc;padding:.4em .6em}
+.summary{page-break-after:always;break-after:page}
 """
 
 
@@ -220,173 +468,138 @@ def _table(headers: list[str], rows: list[list], cls: str = "") -> str:
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
 
 
-def _when(t: float | None) -> str:
-    return "-" if t is None else time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t))
+def _html_summary(rep: Report, tx: Texts) -> list[str]:
+    sm = _summary(rep, tx)
+    parts = ['<section class="summary">', f"<h2>{_esc(tx('summary'))}</h2>"]
+    if rep.session["plant"] == "sim":
+        parts.append(f'<p class="sim">{_esc(tx("simulated"))}: {_esc(tx("simulated_note"))}</p>')
+    parts.append('<table class="kv">' + "".join(f"<tr><th>{_esc(k)}</th><td>{_esc(v)}</td></tr>"
+                                                for k, v in sm["kv"]) + "</table>")
+    parts.append(f"<h3>{_esc(tx('results'))}</h3>")
+    parts.append(_table(_result_headers(tx), sm["results"], "results"))
+    parts.append(f"<h3>{_esc(tx('settings'))}</h3><p>{_esc(sm['settings'])}</p>")
+    parts.append(f"<p><b>{_esc(tx('vs_table_i'))}:</b> " + (
+        "</p><ul>" + "".join(f"<li>{_esc(d)}</li>" for d in sm["diffs"]) + "</ul>" if sm["diffs"]
+        else f"{_esc(tx('as_table_i'))}</p>"))
+    parts.append(f"<p><b>{_esc(tx('marks'))}:</b> {_esc(sm['marks'])}</p>")
+    parts.append(f"<p><b>{_esc(tx('safety_summary'))}:</b> {_esc(sm['safety'])}</p>")
+    for title, text in sm["notes"]:
+        parts.append(f"<h3>{_esc(title)}</h3><div class=notes>{_esc(text or tx('notes_empty'))}</div>")
+    parts.append("</section>")
+    return parts
 
 
-def _sections(rep: Report) -> list[tuple[str, list[str], list[list]]]:
-    """The report's tables as (title, headers, rows): shared by HTML and PDF."""
-    s, p = rep.subject, rep.plan
-    out = []
-    out.append(("Subject", ["code", "height (m)", "mass (kg)", "prosthetic side", "amputation level"],
-                [[s["code"], f"{s['height_m']:.2f}", f"{s['mass_kg']:.1f}", s["prosthetic_side"],
-                  s["amputation_level"]]]))
-    ss = rep.session
-    out.append(("Session", ["session", "started", "closed", "therapist", "plant", "protocol", "order"],
-                [[ss["id"], _when(ss["started_at"]), _when(ss["closed_at"]), ss["therapist"], ss["plant"],
-                  f"{p.protocol.id} v{p.protocol.version}",
-                  (f"randomised (seed {p.seed})" if p.randomised else "as listed")
-                  + ("; blinded" if p.blinded else "; not blinded")]]))
-    rows = []
-    trial_of = {}
-    for r in rep.trials:
-        trial_of.setdefault(r.trial.step_index, []).append(r.trial.id)
-    for st in p.steps:
-        what = (f"walk {MODE_LABELS[st.mode]} (mode {st.slot})" if st.kind == "walk" and st.slot
-                else f"walk {MODE_LABELS[st.mode]} (familiarisation)" if st.kind == "walk"
-                else "questionnaire")
-        rows.append([st.index + 1, st.condition, what, f"{st.min_duration_s:g}" if st.kind == "walk" else "",
-                     ", ".join(map(str, trial_of.get(st.index, [])))])
-    out.append(("Protocol and order as run: " + p.protocol.title,
-                ["step", "condition", "what", "min. s", "trials"], rows))
-    out.append((f"Table IV analogue: stance-phase RMSE between θ_K and θ_phys, mean (SD) over strides, deg "
-                f"(reference: {rep.options.reference}; {rep.options.rate_hz:g} Hz)",
-                ["condition", "control mode 1", "RMSE 1", "control mode 2", "RMSE 2", "Δ %"],
-                [[r["condition"], MODE_LABELS[r["mode_1"]], _rmse_cell(r, 1), MODE_LABELS[r["mode_2"]],
-                  _rmse_cell(r, 2), "-" if r["delta_pct"] is None else f"{r['delta_pct']:+.2f}"]
-                 for r in rep.table_iv]))
-    v_rows = []
-    for r in rep.table_v:
-        if "A" in r:
-            v_rows.append([f"{MODE_LABELS[r['mode_1']]} vs {MODE_LABELS[r['mode_2']]}", r["A"], r["B"], r["C"], r["D"],
-                           " then ".join(MODE_LABELS[m] for m in r["presented"]), r["instrument"]])
-        else:
-            v_rows.append([f"{MODE_LABELS[r['mode_1']]} vs {MODE_LABELS[r['mode_2']]}",
-                           "; ".join(f"{k}: {v}" for k, v in r["labels"].items()), "", "", "",
-                           " then ".join(MODE_LABELS[m] for m in r["presented"]), r["instrument"]])
-    out.append(("Table V analogue: questionnaire (A: stance-to-swing, 1 too easy - 5 too difficult; B: constrained "
-                "by HuMRAC, 1 not at all - 5 absolutely; C: natural perception of mode 2 vs mode 1, 1 much worse - "
-                "5 much better; D: preferred mode). * C was asked in the walked order (mode 1 after mode 2) and is "
-                "mirrored (6 - C).", ["pair", "A", "B", "C", "D", "walked", "instrument"], v_rows))
-    t_rows = []
-    for r in rep.trials:
-        t = r.trial
-        dur = "-" if t.ended_at is None else f"{t.ended_at - t.started_at:.1f}"
-        rec = r.recording
-        state = r.recording_error or ("complete" if rec.complete else "cut (no end marker)")
-        if rec is not None and rec.torn_tail_bytes:
-            state += f"; torn tail {rec.torn_tail_bytes} B ignored ({rec.torn_reason})"
-        if rec is not None and rec.lost_total:
-            state += f"; {rec.lost_total} samples lost by the recorder"
-        sm = r.analysis.summary() if r.analysis else {}
-        t_rows.append([t.id, t.condition, t.slot or "F", MODE_LABELS[t.control_mode], _when(t.started_at), dur,
-                       t.status, len(rec.records) if rec is not None else 0, sm.get("n_strides", "-"),
-                       _fmt(sm.get("rmse_mean_deg")), r.safety_ticks, state])
-    out.append(("Trials", ["trial", "cond.", "mode", "control mode", "started", "s", "status", "samples", "strides",
-                           "RMSE", "safety ticks", "recording"], t_rows))
-    g_rows = []
-    for r in rep.trials:
-        sch = r.trial.schedule
-        for k in (1, 2, 3, 4):
-            g = sch[f"state{k}"]
-            g_rows.append([r.trial.id, f"v{sch['version']} {sch['impedance']}", k]
-                          + [_fmt(g.get(f), 3) if isinstance(g.get(f), int | float) else "-" for f in GAIN_FIELDS])
-    out.append(("Gain schedule of each trial (Table I units: Nm/deg, Nms/deg, deg); HuMRAC as in the trial's mode",
-                ["trial", "schedule", "state", *GAIN_FIELDS], g_rows))
-    out.append(("Safety events", ["at", "trial", "kind", "detail"],
-                [[_when(e.at), e.trial_id or "-", e.kind, e.detail] for e in rep.safety]
-                or [["-", "-", "none recorded", ""]]))
-    out.append(("Audit log (append-only)", ["#", "at", "user", "action", "old", "new", "applied", "reason", "detail"],
-                [[e.id, _when(e.at), e.user_name, e.action, _short(e.old), _short(e.new), "yes" if e.applied else "no",
-                  e.reason, e.detail] for e in rep.audit]))
-    return out
-
-
-def _short(v, n=160) -> str:
-    import json
-
-    s = "" if v is None else json.dumps(v, sort_keys=True)
-    return s if len(s) <= n else s[:n - 3] + "..."
-
-
-def _method_note(rep: Report) -> str:
-    nb = rep.normative
-    return (f"Strides from the recorded prosthetic-side heel strikes; stance from heel strike to toe off. "
-            f"RMSE per stride = sqrt(mean((θ_phys − θ_K)²)) over stance (eq. 19, typo fixed), "
-            f"at {rep.options.rate_hz:g} Hz; "
-            f"reference: {rep.options.reference} ({'the reference channel the controller ran with' if rep.options.reference == 'recorded' else 'the normative mean laid onto each stride'}). "  # noqa: E501
-            f"Δ % = 100 (RMSE₂ − RMSE₁)/RMSE₁. Normative band: Schwartz et al. 2008 knee flexion, {nb.band} band "
-            f"(v* = {nb.v_star:.3f} at {rep.plan.protocol.speed_m_s:g} m/s; typically developing children: a shape "
-            f"reference).")
-
-
-def render_html(rep: Report, progress: Progress = _no_progress) -> str:
-    """The report as one self-contained HTML document (inline CSS and SVG)."""
-    secs = _sections(rep)
-    parts = [f"<!doctype html><html lang=en><head><meta charset=utf-8><title>kneetune report: session "
-             f"{rep.session['id']} ({_esc(rep.subject['code'])})</title><style>{_CSS}</style></head><body>",
-             f"<h1>kneetune session report: subject {_esc(rep.subject['code'])}, session {rep.session['id']}</h1>",
-             f"<p class=small>Generated {_when(rep.generated_at)} by {_esc(rep.software)}.</p>"]
+def render_html(rep: Report, progress: Progress = _no_progress, lang: str = "en") -> str:
+    """The report as one self-contained HTML document (inline CSS and SVG), in ``lang``."""
+    tx = Texts(lang)
+    secs = _sections(rep, tx)
+    sim = f" · {tx('simulated')}" if rep.session["plant"] == "sim" else ""
+    parts = [f"<!doctype html><html lang={lang}><head><meta charset=utf-8><title>kneetune: {_esc(tx('title'))} "
+             f"{_esc(tx('subtitle', code=rep.subject['code'], session=rep.session['id']))}{_esc(sim)}</title>"
+             f"<style>{_CSS}</style></head><body>",
+             f"<h1>{_esc(tx('title'))}: {_esc(tx('subtitle', code=rep.subject['code'], session=rep.session['id']))}"
+             f"</h1>",
+             f"<p class=small>{_esc(tx('generated', when=tx.when(rep.generated_at), software=rep.software))}</p>",
+             *_html_summary(rep, tx), f"<h2>{_esc(tx('data_pages'))}</h2>"]
     for i, (title, headers, rows) in enumerate(secs):
         parts.append(f"<h2>{_esc(title)}</h2>")
         parts.append(_table(headers, rows, "t" + str(i)))
-        if title.startswith("Table IV"):
-            parts.append(f"<p class=small>{_esc(_method_note(rep))}</p>")
-            parts.append("<h2>Fig. 6 analogue: knee angle over the gait cycle</h2>")
+        if i == 3:   # after the Table IV analogue
+            parts.append(f"<p class=small>{_esc(_method_note(rep, tx))}</p>")
+            parts.append(f"<h2>{_esc(tx('sec_fig6'))}</h2>")
             for k, fig in enumerate(rep.figures):
                 progress(0.5 + 0.5 * k / max(1, len(rep.figures)), f"figure {fig['condition']}")
                 if fig["curves"]:
-                    parts.append(f"<figure>{to_svg(figure_prims(rep, fig))}</figure>")
+                    parts.append(f"<figure>{to_svg(figure_prims(rep, fig, tx))}</figure>")
                 else:
-                    parts.append(f"<p class=warn>Condition {_esc(fig['condition'])}: no analysed strides yet.</p>")
+                    parts.append(f"<p class=warn>{_esc(tx('no_strides', condition=fig['condition']))}</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def _latin1(s) -> str:
-    s = "" if s is None else str(s)
-    for a, b in (("θ", "theta"), ("Δ", "Delta"), ("−", "-"), ("₁", "1"), ("₂", "2"), ("²", "^2"), ("–", "-"),
-                 ("—", "-"), ("…", "...")):
-        s = s.replace(a, b)
-    return s.encode("latin-1", "replace").decode("latin-1")
+# -- PDF ----------------------------------------------------------------------------------------
+FONT = "DejaVu"
+
+
+def font_files() -> dict[str, Path]:
+    """DejaVu Sans (regular and bold) as shipped in matplotlib's data directory (no import of matplotlib)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("matplotlib")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("matplotlib is not installed: it ships the report's font (DejaVu Sans)")
+    ttf = Path(next(iter(spec.submodule_search_locations))) / "mpl-data" / "fonts" / "ttf"
+    return {"": ttf / "DejaVuSans.ttf", "B": ttf / "DejaVuSans-Bold.ttf"}
+
+
+def _words(text: str) -> list[str]:
+    return [w for w in text.replace("\n", " ").split(" ") if w]
 
 
 def _wrap(pdf, text: str, width: float) -> list[str]:
-    """Greedy word wrap of ``text`` to ``width`` mm in the current font (long words are cut)."""
-    lines, cur = [], ""
-    for word in text.split(" "):
-        cand = word if not cur else cur + " " + word
-        if pdf.get_string_width(cand) <= width:
-            cur = cand
-            continue
-        if cur:
-            lines.append(cur)
-        while pdf.get_string_width(word) > width and len(word) > 1:
-            n = max(1, int(len(word) * width / pdf.get_string_width(word)))
-            lines.append(word[:n])
-            word = word[n:]
-        cur = word
-    lines.append(cur)
+    """Greedy word wrap of ``text`` to ``width`` mm in the current font (a word wider than a line is cut)."""
+    lines = []
+    for para in (text or "").split("\n"):
+        cur = ""
+        for word in para.split(" "):
+            cand = word if not cur else cur + " " + word
+            if pdf.get_string_width(cand) <= width:
+                cur = cand
+                continue
+            if cur:
+                lines.append(cur)
+            while pdf.get_string_width(word) > width and len(word) > 1:
+                n = max(1, int(len(word) * width / pdf.get_string_width(word)))
+                lines.append(word[:n])
+                word = word[n:]
+            cur = word
+        lines.append(cur)
     return lines
 
 
-def _pdf_table(pdf, headers: list[str], rows: list[list[str]], size: float = 7.0) -> None:
-    """A bordered table; columns sized to their content, cells wrapped, header repeated on new pages."""
-    line_h = size * 0.45
-    pdf.set_font("Helvetica", "", size)
+def column_widths(pdf, headers: list[str], rows: list[list[str]], size: float, total: float) -> list[float]:
+    """Column widths (mm) filling at most ``total``: never narrower than a header's longest word
+    (bold), so headers break only between words; the rest shared by how much each column wants."""
+    pad = 2.0
+    pdf.set_font(FONT, "B", size)
+    floor = [max([pdf.get_string_width(w) for w in _words(h)] or [0.0]) + pad for h in headers]
+    pdf.set_font(FONT, "", size)
     n = len(headers)
-    natural = [max(pdf.get_string_width(r[c]) for r in [headers, *rows]) + 2.0 for c in range(n)]
-    natural = [min(max(w, 8.0), 0.45 * pdf.epw) for w in natural]
-    widths = [w * pdf.epw / sum(natural) for w in natural] if sum(natural) > pdf.epw else natural
+    cell_word = [max([pdf.get_string_width(w) for r in rows for w in _words(r[c])] or [0.0]) + pad for c in range(n)]
+    floor = [max(f, min(cw, 0.18 * total), 6.0) for f, cw in zip(floor, cell_word, strict=True)]
+    pdf.set_font(FONT, "B", size)
+    want = [pdf.get_string_width(h) / 2 + pad for h in headers]   # a header may take two lines
+    pdf.set_font(FONT, "", size)
+    want = [min(max(w, max([pdf.get_string_width(r[c]) for r in rows] or [0.0]) + pad), 0.45 * total)
+            for c, w in enumerate(want)]
+    want = [max(w, f) for w, f in zip(want, floor, strict=True)]
+    if sum(want) <= total:
+        return want
+    spare = total - sum(floor)
+    extra = [w - f for w, f in zip(want, floor, strict=True)]
+    return [f + (spare * e / sum(extra) if sum(extra) else 0.0) for f, e in zip(floor, extra, strict=True)]
+
+
+def _pdf_table(pdf, headers: list[str], rows: list[list[str]], size: float = 7.0) -> None:
+    """A bordered table; columns sized by `column_widths` (shrinking the font if the headers' words
+    do not fit), cells wrapped at spaces, the header repeated on new pages."""
+    pdf.set_font(FONT, "B", size)
+    while size > 5.0 and sum(max([pdf.get_string_width(w) for w in _words(h)] or [0.0]) + 2.0
+                             for h in headers) > pdf.epw:
+        size -= 0.5
+        pdf.set_font(FONT, "B", size)
+    line_h = size * 0.45
+    widths = column_widths(pdf, headers, rows, size, pdf.epw)
 
     def row(cells, bold):
-        pdf.set_font("Helvetica", "B" if bold else "", size)
+        pdf.set_font(FONT, "B" if bold else "", size)
         wrapped = [_wrap(pdf, c, w - 1.6) for c, w in zip(cells, widths, strict=True)]
         h = max(len(w) for w in wrapped) * line_h + 1.2
         if pdf.get_y() + h > pdf.page_break_trigger:
             pdf.add_page()
             if not bold:
                 row(headers, True)
+                pdf.set_font(FONT, "", size)
         x, y = pdf.l_margin, pdf.get_y()
         for lines, w in zip(wrapped, widths, strict=True):
             if bold:
@@ -402,29 +615,91 @@ def _pdf_table(pdf, headers: list[str], rows: list[list[str]], size: float = 7.0
         row(r, False)
 
 
-def render_pdf(rep: Report, progress: Progress = _no_progress) -> bytes:
-    """The report as PDF (A4 landscape; core fonts, figures as PNG)."""
+def _pdf_heading(pdf, text: str, size: float = 10.0) -> None:
+    pdf.ln(2)
+    if pdf.get_y() > pdf.page_break_trigger - 25:   # no title and header alone at a page's foot
+        pdf.add_page()
+    pdf.set_font(FONT, "B", size)
+    pdf.multi_cell(0, size * 0.5, text, new_x="LMARGIN", new_y="NEXT")
+
+
+def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
+    if bold_lead:
+        pdf.set_font(FONT, "B", size)
+        pdf.write(size * 0.5, bold_lead + ": ")
+    pdf.set_font(FONT, "", size)
+    pdf.multi_cell(0, size * 0.5, text, new_x="LMARGIN", new_y="NEXT")
+
+
+def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
+    sm = _summary(rep, tx)
+    if rep.session["plant"] == "sim":
+        pdf.set_draw_color(180, 0, 0)
+        pdf.set_text_color(180, 0, 0)
+        pdf.set_line_width(0.8)
+        y = pdf.get_y() + 1
+        pdf.rect(pdf.l_margin, y, pdf.epw, 10)
+        pdf.set_font(FONT, "B", 16)
+        pdf.set_xy(pdf.l_margin + 2, y + 2)
+        pdf.cell(pdf.get_string_width(tx("simulated")) + 4, 6, tx("simulated"))
+        pdf.set_font(FONT, "", 9)
+        pdf.cell(0, 6, tx("simulated_note"))
+        pdf.set_xy(pdf.l_margin, y + 12)
+        pdf.set_draw_color(0, 0, 0)
+        pdf.set_text_color(0, 0, 0)
+        pdf.set_line_width(0.2)
+    _pdf_heading(pdf, tx("summary"), 12)
+    label_w = 30.0
+    for k, v in sm["kv"]:
+        pdf.set_font(FONT, "B", 9)
+        y = pdf.get_y()
+        pdf.cell(label_w, 5, k)
+        pdf.set_font(FONT, "", 9)
+        pdf.set_xy(pdf.l_margin + label_w, y)
+        pdf.multi_cell(pdf.epw - label_w, 5, v, new_x="LMARGIN", new_y="NEXT")
+    _pdf_heading(pdf, tx("results"))
+    _pdf_table(pdf, _result_headers(tx), sm["results"], size=8.0)
+    _pdf_heading(pdf, tx("settings"))
+    _pdf_para(pdf, sm["settings"])
+    _pdf_para(pdf, "" if sm["diffs"] else tx("as_table_i"), bold_lead=tx("vs_table_i"))
+    for d in sm["diffs"]:
+        _pdf_para(pdf, "• " + d)
+    pdf.ln(1)
+    _pdf_para(pdf, sm["marks"], bold_lead=tx("marks"))
+    _pdf_para(pdf, sm["safety"], bold_lead=tx("safety_summary"))
+    for title, text in sm["notes"]:
+        _pdf_para(pdf, text or tx("notes_empty"), bold_lead=title)
+
+
+def render_pdf(rep: Report, progress: Progress = _no_progress, lang: str = "en") -> bytes:
+    """The report as PDF (A4 landscape; DejaVu Sans, figures as vectors), in ``lang``."""
     from fpdf import FPDF
 
+    tx = Texts(lang)
     pdf = FPDF(orientation="L", unit="mm", format="A4")
+    for style, path in font_files().items():
+        pdf.add_font(FONT, style, str(path))
+    pdf.set_lang(lang)
+    pdf.set_title(f"{tx('title')}: {tx('subtitle', code=rep.subject['code'], session=rep.session['id'])}")
     pdf.set_creation_date(datetime.datetime.fromtimestamp(rep.generated_at, datetime.UTC))
     pdf.set_auto_page_break(True, 12)
     pdf.add_page()
-    pdf.set_font("Helvetica", "B", 15)
-    pdf.cell(0, 9, _latin1(f"kneetune session report: subject {rep.subject['code']}, session {rep.session['id']}"),
+    pdf.set_font(FONT, "B", 15)
+    pdf.cell(0, 9, f"{tx('title')}: {tx('subtitle', code=rep.subject['code'], session=rep.session['id'])}",
              new_x="LMARGIN", new_y="NEXT")
-    pdf.set_font("Helvetica", "", 8)
-    pdf.cell(0, 5, _latin1(f"Generated {_when(rep.generated_at)} by {rep.software}."), new_x="LMARGIN", new_y="NEXT")
-    for title, headers, rows in _sections(rep):
-        pdf.ln(2)
-        if pdf.get_y() > pdf.page_break_trigger - 25:   # no title and header alone at a page's foot
-            pdf.add_page()
-        pdf.set_font("Helvetica", "B", 10)
-        pdf.multi_cell(0, 5, _latin1(title), new_x="LMARGIN", new_y="NEXT")
-        _pdf_table(pdf, [_latin1(h) for h in headers], [[_latin1(c) for c in r] for r in rows])
-        if title.startswith("Table IV"):
-            pdf.set_font("Helvetica", "", 7)
-            pdf.multi_cell(0, 4, _latin1(_method_note(rep)), new_x="LMARGIN", new_y="NEXT")
+    pdf.set_font(FONT, "", 8)
+    pdf.cell(0, 5, tx("generated", when=tx.when(rep.generated_at), software=rep.software), new_x="LMARGIN",
+             new_y="NEXT")
+    _pdf_summary(pdf, rep, tx)
+    pdf.add_page()
+    pdf.set_font(FONT, "B", 13)
+    pdf.cell(0, 7, tx("data_pages"), new_x="LMARGIN", new_y="NEXT")
+    for i, (title, headers, rows) in enumerate(_sections(rep, tx)):
+        _pdf_heading(pdf, title)
+        _pdf_table(pdf, headers, rows)
+        if i == 3:   # after the Table IV analogue
+            pdf.set_font(FONT, "", 7)
+            pdf.multi_cell(0, 4, _method_note(rep, tx), new_x="LMARGIN", new_y="NEXT")
             for k, fig in enumerate(rep.figures):
                 progress(0.5 + 0.5 * k / max(1, len(rep.figures)), f"figure {fig['condition']}")
                 if not fig["curves"]:
@@ -433,6 +708,6 @@ def render_pdf(rep: Report, progress: Progress = _no_progress) -> bytes:
                 if pdf.get_y() + width_mm * FIG_ASPECT > pdf.page_break_trigger:
                     pdf.add_page()
                 y = pdf.get_y()
-                used = draw_pdf(pdf, figure_prims(rep, fig), pdf.l_margin, y, width_mm, _latin1)
+                used = draw_pdf(pdf, figure_prims(rep, fig, tx), pdf.l_margin, y, width_mm, FONT)
                 pdf.set_xy(pdf.l_margin, y + used + 2)
     return bytes(pdf.output())

@@ -147,6 +147,10 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
     plan = make_plan(load_protocols(Path(data_dir))[protocol_id], randomise=randomise, seed=seed if randomise else None)
     sess = records.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
                                plan.model_dump(mode="json"), user, "sim")
+    walks = 0
+    opened = time.time() - (seconds + 60.0) * sum(1 for st in plan.steps if st.kind == "walk" and st.slot) - 60.0
+    with records._lock:
+        records._db.execute("UPDATE sessions SET started_at = ? WHERE id = ?", (opened, sess.id))
     for st in plan.steps:
         if st.kind == "walk" and st.slot:
             cfg = mode_config(st.mode)
@@ -156,8 +160,13 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
             write_simulated_trial(recording_path(data_dir, t.id), st.mode, seconds, trial_id=t.id,
                                   seed=seed + t.id)
             records.end_trial(t.id, "done", user)
-            with records._lock:   # the simulated walk took `seconds`, not the wall time of its simulation
-                records._db.execute("UPDATE trials SET ended_at = started_at + ? WHERE id = ?", (seconds, t.id))
+            # The simulated walks took `seconds` each, one after the other with a minute between
+            # (the session backdated to hold them), not the wall time of their simulation.
+            start = opened + 60.0 + walks * (seconds + 60.0)
+            walks += 1
+            with records._lock:
+                records._db.execute("UPDATE trials SET started_at = ?, ended_at = ? WHERE id = ?",
+                                    (start, start + seconds, t.id))
         elif st.kind == "questionnaire":
             humrac_pair = "humrac" in st.mode_1 or "humrac" in st.mode_2
             answers = {"A1": 3, "A2": 2, "C": 4, "D": "second"}

@@ -1,4 +1,9 @@
-"""Reports (HTML and PDF, built in the background with progress) and the de-identified archive."""
+"""Reports (HTML and PDF) and the de-identified archive, each built in the background with progress.
+
+A report is built in one language (``lang``: ``en`` or ``de``, `sessions.report_text`); the
+archive is language-free. Both are jobs of `ReportJobs`: start with a POST (202 and the job),
+poll the job, then download.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,7 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.responses import HTMLResponse, Response
 from pydantic import BaseModel, ConfigDict
 
@@ -24,24 +29,31 @@ from .clinical import DataDirDep, RecordsDep
 router = APIRouter(tags=["reports"])
 
 
+Lang = Literal["en", "de"]
+LANG_NAMES = {"en": "English", "de": "German"}
+
+
 @dataclass
 class Job:
-    """One report being built."""
+    """One report or archive being built."""
 
     id: str
     session_id: int
+    kind: Literal["report", "archive"] = "report"
+    lang: str = "en"
     state: Literal["running", "done", "failed"] = "running"
     progress: float = 0.0
     what: str = "queued"
     error: str = ""
     html: str = ""
     pdf: bytes = b""
+    zip: bytes = b""
     created: float = field(default_factory=time.time)
     took_s: float | None = None
 
 
 class ReportJobs:
-    """The report jobs of one server process (the newest 20 kept)."""
+    """The report and archive jobs of one server process (the newest 20 kept)."""
 
     KEEP = 20
 
@@ -49,41 +61,51 @@ class ReportJobs:
         self._jobs: dict[str, Job] = {}
         self._lock = threading.Lock()
 
-    def start(self, store, session_id: int, data_dir, options: AnalysisOptions) -> Job:
+    def start(self, store, session_id: int, data_dir, options: AnalysisOptions | None = None, lang: str = "en",
+              kind: str = "report") -> Job:
         """Start building in a thread; returns the job at once."""
-        job = Job(secrets.token_hex(8), session_id)
+        job = Job(secrets.token_hex(8), session_id, kind=kind, lang=lang)
         with self._lock:
             self._jobs[job.id] = job
             for old in sorted(self._jobs.values(), key=lambda j: j.created)[:-self.KEEP]:
                 del self._jobs[old.id]
-        threading.Thread(target=self._run, args=(job, store, data_dir, options), daemon=True,
-                         name=f"report-{job.id}").start()
+        run = self._run_report if kind == "report" else self._run_archive
+        threading.Thread(target=self._guarded, args=(run, job, store, data_dir, options), daemon=True,
+                         name=f"{kind}-{job.id}").start()
         return job
 
     @staticmethod
-    def _run(job: Job, store, data_dir, options) -> None:
+    def _guarded(run, job: Job, *args) -> None:
         t0 = time.perf_counter()
-
-        def at(lo, hi):
-            def cb(f, what):
-                job.progress, job.what = lo + (hi - lo) * f, what
-            return cb
         try:
-            rep = build_report(Records(store), job.session_id, data_dir, options, at(0.0, 0.6))
-            job.html = render_html(rep, at(0.6, 0.8))
-            job.pdf = render_pdf(rep, at(0.8, 1.0))
+            run(job, *args)
             job.progress, job.what, job.state = 1.0, "done", "done"
         except Exception as exc:
             traceback.print_exc()
             job.state, job.error = "failed", f"{type(exc).__name__}: {exc}"
         job.took_s = time.perf_counter() - t0
 
-    def get(self, job_id: str) -> Job:
-        """The job (404 if unknown or dropped)."""
+    @staticmethod
+    def _at(job: Job, lo: float, hi: float):
+        def cb(f, what):
+            job.progress, job.what = lo + (hi - lo) * f, what
+        return cb
+
+    def _run_report(self, job: Job, store, data_dir, options) -> None:
+        rep = build_report(Records(store), job.session_id, data_dir, options, self._at(job, 0.0, 0.6))
+        job.html = render_html(rep, self._at(job, 0.6, 0.8), lang=job.lang)
+        job.pdf = render_pdf(rep, self._at(job, 0.8, 1.0), lang=job.lang)
+
+    def _run_archive(self, job: Job, store, data_dir, options) -> None:
+        job.zip = deidentified_archive(Records(store), job.session_id, data_dir, options,
+                                       progress=self._at(job, 0.0, 1.0))
+
+    def get(self, job_id: str, kind: str = "report") -> Job:
+        """The job (404 if unknown, dropped, or of another kind)."""
         with self._lock:
             job = self._jobs.get(job_id)
-        if job is None:
-            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no report job {job_id}: build the report again")
+        if job is None or job.kind != kind:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no {kind} job {job_id}: build the {kind} again")
         return job
 
 
@@ -107,6 +129,8 @@ class JobPublic(BaseModel):
 
     id: str
     session_id: int
+    kind: str
+    lang: str
     state: str
     progress: float
     what: str
@@ -115,19 +139,21 @@ class JobPublic(BaseModel):
 
 
 def _public(j: Job) -> JobPublic:
-    return JobPublic(id=j.id, session_id=j.session_id, state=j.state, progress=round(j.progress, 3), what=j.what,
+    return JobPublic(id=j.id, session_id=j.session_id, kind=j.kind, lang=j.lang, state=j.state,
+                     progress=round(j.progress, 3), what=j.what,
                      error=j.error, took_s=j.took_s)
 
 
 @router.post("/api/sessions/{session_id}/report", status_code=status.HTTP_202_ACCEPTED,
              summary="build the session report (poll the job for progress)")
 def start_report(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep, jobs: JobsDep,
-                 data_dir: DataDirDep, body: ReportRequest | None = None) -> JobPublic:
+                 data_dir: DataDirDep, body: ReportRequest | None = None,
+                 lang: Annotated[Lang, Query(description="language of the report: en or de")] = "en") -> JobPublic:
     records.session(session_id)
     opts = AnalysisOptions(reference=(body or ReportRequest()).reference)
-    store.audit(user.name, "report.build", None, {"reference": opts.reference}, applied=True,
+    store.audit(user.name, "report.build", None, {"reference": opts.reference, "lang": lang}, applied=True,
                 detail=f"session {session_id}")
-    return _public(jobs.start(store, session_id, data_dir, opts))
+    return _public(jobs.start(store, session_id, data_dir, opts, lang))
 
 
 @router.get("/api/reports/{job_id}", summary="progress of a report job")
@@ -135,28 +161,56 @@ def get_report_job(job_id: str, _: TherapistDep, jobs: JobsDep) -> JobPublic:
     return _public(jobs.get(job_id))
 
 
-def _done(jobs: ReportJobs, job_id: str) -> Job:
-    j = jobs.get(job_id)
+def _done(jobs: ReportJobs, job_id: str, kind: str = "report", lang: str | None = None) -> Job:
+    j = jobs.get(job_id, kind)
     if j.state != "done":
-        raise HTTPException(status.HTTP_409_CONFLICT, f"the report is {j.state}" + (f": {j.error}" if j.error else ""))
+        raise HTTPException(status.HTTP_409_CONFLICT, f"the {kind} is {j.state}" + (f": {j.error}" if j.error else ""))
+    if lang is not None and lang != j.lang:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"this report was built in {LANG_NAMES[j.lang]}: build it "
+                                                      f"again with lang={lang} for {LANG_NAMES[lang]}")
     return j
 
 
+LangQuery = Annotated[Lang | None, Query(description="the language the report was built in (checked if given)")]
+
+
 @router.get("/api/reports/{job_id}/report.html", response_class=HTMLResponse, summary="the report, HTML")
-def report_html(job_id: str, _: TherapistDep, jobs: JobsDep) -> HTMLResponse:
-    j = _done(jobs, job_id)
+def report_html(job_id: str, _: TherapistDep, jobs: JobsDep, lang: LangQuery = None) -> HTMLResponse:
+    j = _done(jobs, job_id, lang=lang)
     return HTMLResponse(j.html, headers={"Content-Disposition": f'inline; filename="session-{j.session_id}.html"'})
 
 
 @router.get("/api/reports/{job_id}/report.pdf", summary="the report, PDF", response_class=Response,
             responses={200: {"description": "the PDF", "content": {"application/pdf": {}}}})
-def report_pdf(job_id: str, _: TherapistDep, jobs: JobsDep) -> Response:
-    j = _done(jobs, job_id)
+def report_pdf(job_id: str, _: TherapistDep, jobs: JobsDep, lang: LangQuery = None) -> Response:
+    j = _done(jobs, job_id, lang=lang)
     return Response(j.pdf, media_type="application/pdf",
                     headers={"Content-Disposition": f'attachment; filename="session-{j.session_id}.pdf"'})
 
 
-@router.get("/api/sessions/{session_id}/archive.zip", summary="the session, de-identified (zip)",
+@router.post("/api/sessions/{session_id}/archive", status_code=status.HTTP_202_ACCEPTED,
+             summary="build the de-identified archive (poll the job for progress)")
+def start_archive(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep, jobs: JobsDep,
+                  data_dir: DataDirDep) -> JobPublic:
+    records.session(session_id)
+    store.audit(user.name, "export.deidentified", None, None, applied=True, detail=f"session {session_id}")
+    return _public(jobs.start(store, session_id, data_dir, kind="archive"))
+
+
+@router.get("/api/archives/{job_id}", summary="progress of an archive job")
+def get_archive_job(job_id: str, _: TherapistDep, jobs: JobsDep) -> JobPublic:
+    return _public(jobs.get(job_id, "archive"))
+
+
+@router.get("/api/archives/{job_id}/archive.zip", summary="the built archive (zip)", response_class=Response,
+            responses={200: {"description": "the zip", "content": {"application/zip": {}}}})
+def archive_zip(job_id: str, _: TherapistDep, jobs: JobsDep) -> Response:
+    j = _done(jobs, job_id, "archive")
+    return Response(j.zip, media_type="application/zip",
+                    headers={"Content-Disposition": f'attachment; filename="session-{j.session_id}-deidentified.zip"'})
+
+
+@router.get("/api/sessions/{session_id}/archive.zip", summary="the session, de-identified (zip), built while you wait",
             response_class=Response, responses={200: {"description": "the zip", "content": {"application/zip": {}}}})
 def archive(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep,
             data_dir: DataDirDep) -> Response:
