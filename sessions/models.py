@@ -6,9 +6,10 @@ what the store returns. Units in the names; times are Unix seconds.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+import unicodedata
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 
 def load_data_file(model: type[BaseModel], text: str, where: str, error: type[Exception]) -> Any:
@@ -19,6 +20,29 @@ def load_data_file(model: type[BaseModel], text: str, where: str, error: type[Ex
         first = exc.errors()[0]
         loc = ".".join(str(p) for p in first["loc"]) or "(file)"
         raise error(f"{where}: {loc}: {first['msg']}") from None
+
+
+#: Longest free-text note (subject or session), characters.
+NOTES_MAX = 2000
+#: Bidirectional controls: they reorder how text shows, so a note could read differently than it is stored.
+_BIDI = {0x061C, 0x200E, 0x200F, *range(0x202A, 0x202F), *range(0x2066, 0x206A)}
+
+
+def plain_text(text: str) -> str:
+    """``text`` if it is plain: no NUL or other control character but line breaks and tabs, no bidi control."""
+    for i, ch in enumerate(text):
+        cp = ord(ch)
+        if ch in "\n\t\r":
+            continue
+        if cp in _BIDI or unicodedata.category(ch) == "Cc":
+            name = unicodedata.name(ch, "control character")
+            raise ValueError(f"character {i + 1} is U+{cp:04X} ({name.lower()}), which a note may not hold: "
+                             "remove it (paste the text as plain text)")
+    return text
+
+
+#: Free text as a therapist types it (`plain_text`), at most `NOTES_MAX` characters.
+FreeText = Annotated[str, Field(max_length=NOTES_MAX), AfterValidator(plain_text)]
 
 
 class _Frozen(BaseModel):
@@ -39,15 +63,25 @@ class SubjectIn(_Frozen):
     amputation_level: str = Field(
         min_length=1, max_length=80,
         description="e.g. knee disarticulation, transfemoral, none (able-bodied with an adapter)")
-    notes: str = Field(default="", max_length=2000, description="free text; left out of de-identified exports")
+    notes: FreeText = Field(default="", description="free text; left out of de-identified exports")
 
 
 class Subject(SubjectIn):
     """A stored subject."""
 
+    notes: str = ""   # as stored (checked when entered)
     id: int
     created_at: float
     created_by: str
+    notes_updated_at: float | None = None
+    notes_updated_by: str = ""
+
+
+class NotesIn(_Frozen):
+    """New notes of a subject or a session (replacing the old ones; the audit log keeps both)."""
+
+    text: FreeText = Field(description=f"free text, at most {NOTES_MAX} characters; line breaks allowed")
+    reason: str = Field(default="", max_length=500, description="why the notes change (optional)")
 
 
 class SessionIn(_Frozen):
@@ -59,7 +93,7 @@ class SessionIn(_Frozen):
     randomise: bool = Field(default=False, description="shuffle the conditions and the modes within each")
     blinded: bool = Field(default=False, description="the subject is not told which mode runs")
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="seed of the shuffle (None: drawn)")
-    notes: str = Field(default="", max_length=2000)
+    notes: FreeText = ""
 
 
 class Session(_Frozen):
@@ -73,6 +107,8 @@ class Session(_Frozen):
     plant: str
     notes: str
     plan: dict[str, Any]
+    notes_updated_at: float | None = None
+    notes_updated_by: str = ""
 
 
 class Trial(_Frozen):

@@ -70,6 +70,16 @@ class Records:
                          .model_dump(), s.model_dump(), applied=True, reason=reason, detail=f"subject {subject_id}")
         return self.subject(subject_id)
 
+    def set_subject_notes(self, subject_id: int, text: str, user: str, reason: str = "") -> Subject:
+        """Replace a subject's notes (audited old -> new; ``text`` checked by `models.NotesIn`)."""
+        old = self.subject(subject_id)
+        with self._lock:
+            self._db.execute("UPDATE subjects SET notes = ?, notes_updated_at = ?, notes_updated_by = ? WHERE id = ?",
+                             (text, time.time(), user, subject_id))
+        self.store.audit(user, "subject.notes", old.notes, text, applied=True, reason=reason,
+                         detail=f"subject {subject_id}")
+        return self.subject(subject_id)
+
     def subject(self, subject_id: int) -> Subject:
         """The subject (`NotFound` if none)."""
         with self._lock:
@@ -123,6 +133,16 @@ class Records:
         with self._lock:
             rows = self._db.execute(sql + " ORDER BY id DESC", args).fetchall()
         return [self._session(r) for r in rows]
+
+    def set_session_notes(self, session_id: int, text: str, user: str, reason: str = "") -> Session:
+        """Replace a session's notes, also after it closed (audited old -> new)."""
+        old = self.session(session_id)
+        with self._lock:
+            self._db.execute("UPDATE sessions SET notes = ?, notes_updated_at = ?, notes_updated_by = ? WHERE id = ?",
+                             (text, time.time(), user, session_id))
+        self.store.audit(user, "session.notes", old.notes, text, applied=True, reason=reason,
+                         detail=f"session {session_id}")
+        return self.session(session_id)
 
     def close_session(self, session_id: int, user: str) -> Session:
         """Mark the session closed (no more trials or responses)."""

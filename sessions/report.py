@@ -297,8 +297,15 @@ def _summary(rep: Report, tx: Texts) -> dict:
     marks = "; ".join(([tx("marks_estop", trials=_trial_list(estops))] if estops else [])
                       + ([tx("marks_gains", trials=_trial_list(changed))] if changed else [])) or tx("marks_none")
     return {"kv": kv, "results": results, "settings": settings, "diffs": diffs, "marks": marks,
-            "safety": _safety_counts(rep, tx), "notes": [(tx("notes_session"), ss.get("notes") or ""),
-                                                       (tx("notes_subject"), s.get("notes") or "")]}
+            "safety": _safety_counts(rep, tx),
+            "notes": [(_notes_title(tx("notes_session"), ss, tx), ss.get("notes") or ""),
+                      (_notes_title(tx("notes_subject"), s, tx), s.get("notes") or "")]}
+
+
+def _notes_title(title: str, rec: dict, tx: Texts) -> str:
+    if rec.get("notes_updated_by"):
+        return f"{title} ({tx('notes_edited', who=rec['notes_updated_by'], when=tx.when(rec['notes_updated_at']))})"
+    return title
 
 
 def _result_headers(tx: Texts) -> list[str]:

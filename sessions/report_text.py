@@ -70,6 +70,7 @@ _EN = {
     "notes_session": "Session notes",
     "notes_subject": "Subject notes",
     "notes_empty": "(none)",
+    "notes_edited": "last edited by {who}, {when}",
     "data_pages": "Data",
     # data sections
     "sec_subject": "Subject",
@@ -295,6 +296,7 @@ _DE = {
     "notes_session": "Notizen zur Sitzung",
     "notes_subject": "Notizen zum Probanden",
     "notes_empty": "(keine)",
+    "notes_edited": "zuletzt bearbeitet von {who}, {when}",
     "data_pages": "Daten",
     "sec_subject": "Proband",
     "h_code": "Code",

@@ -139,6 +139,13 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER safety_no_delete BEFORE DELETE ON safety_events
         BEGIN SELECT RAISE(ABORT, 'safety events are append-only'); END;
     """,
+    # 3: who last edited the notes of a subject or a session, and when (the texts stay in the audit log).
+    """
+    ALTER TABLE subjects ADD COLUMN notes_updated_at REAL;
+    ALTER TABLE subjects ADD COLUMN notes_updated_by TEXT NOT NULL DEFAULT '';
+    ALTER TABLE sessions ADD COLUMN notes_updated_at REAL;
+    ALTER TABLE sessions ADD COLUMN notes_updated_by TEXT NOT NULL DEFAULT '';
+    """,
 )
 
 

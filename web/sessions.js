@@ -112,6 +112,7 @@ async function openSession(id) {
   history.replaceState(null, "", `#session=${id}`);
   $("run-card").hidden = false;
   await refresh();
+  renderNotes(S.state);
   clearInterval(S.timerId);
   S.timerId = setInterval(() => { refresh().catch(() => {}); }, 1000);
 }
@@ -216,7 +217,8 @@ $("report-build").addEventListener("click", async () => {
   const bar = $("report-progress");
   $("report-links").replaceChildren();
   try {
-    let { data: job } = await api("POST", `/api/sessions/${S.sessionId}/report`, { reference: $("report-reference").value });
+    let { data: job } = await api("POST", `/api/sessions/${S.sessionId}/report?lang=${reportLang()}`,
+                                  { reference: $("report-reference").value });
     bar.hidden = false;
     while (job.state === "running") {
       bar.value = job.progress;
@@ -229,9 +231,60 @@ $("report-build").addEventListener("click", async () => {
     $("report-what").textContent = `done in ${job.took_s.toFixed(1)} s`;
     $("report-links").replaceChildren(
       el("a", { href: `/api/reports/${job.id}/report.html`, target: "_blank", text: "Report (HTML)" }), " · ",
-      el("a", { href: `/api/reports/${job.id}/report.pdf`, text: "Report (PDF)" }), " · ",
-      el("a", { href: `/api/sessions/${S.sessionId}/archive.zip`, text: "De-identified archive (zip)" }));
+      el("a", { href: `/api/reports/${job.id}/report.pdf`, text: "Report (PDF)" }));
   } catch (err) { toast(err.message); bar.hidden = true; }
+});
+
+// The report's language follows the page's (en unless the page is German).
+const reportLang = () => ((document.documentElement.lang || "en").startsWith("de") ? "de" : "en");
+
+// -- de-identified archive: a background job with progress, like the report ------------------
+$("archive-build").addEventListener("click", async () => {
+  const bar = $("archive-progress");
+  $("archive-links").replaceChildren();
+  try {
+    let { data: job } = await api("POST", `/api/sessions/${S.sessionId}/archive`);
+    bar.hidden = false;
+    while (job.state === "running") {
+      bar.value = job.progress;
+      $("archive-what").textContent = job.what;
+      await new Promise((r) => setTimeout(r, 250));
+      job = (await api("GET", `/api/archives/${job.id}`)).data;
+    }
+    bar.value = 1;
+    if (job.state !== "done") throw new Error(job.error || "the archive failed");
+    $("archive-what").textContent = `done in ${job.took_s.toFixed(1)} s`;
+    $("archive-links").replaceChildren(
+      el("a", { href: `/api/archives/${job.id}/archive.zip`, text: "De-identified archive (zip)" }));
+  } catch (err) { toast(err.message); bar.hidden = true; }
+});
+
+// -- notes of the session and its subject ----------------------------------------------------
+function renderNotes(data) {
+  const f = $("notes-form");
+  f.session.value = data.session.notes || "";
+  f.subject.value = data.subject.notes || "";
+  f.dataset.session = data.session.id;   // loaded: what is typed from now on is kept
+  const by = data.session.notes_updated_by;
+  $("notes-state").textContent = by ? `last edited by ${by}, ${when(data.session.notes_updated_at)}` : "";
+}
+
+$("notes-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const f = ev.target;
+  f.querySelector(".form-error").hidden = true;
+  try {
+    const st = S.state;
+    if (f.session.value !== (st.session.notes || "")) {
+      await api("PUT", `/api/sessions/${S.sessionId}/notes`, { text: f.session.value });
+    }
+    if (f.subject.value !== (st.subject.notes || "")) {
+      await api("PUT", `/api/subjects/${st.subject.id}/notes`, { text: f.subject.value });
+    }
+    await refresh();
+    renderNotes(S.state);
+    toast("Notes saved.");
+  } catch (err) { showError(f, err); }
 });
 
 // -- start ------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query, status
 
 from sessions.instruments import load_instruments
-from sessions.models import Session, SessionIn
+from sessions.models import NotesIn, Session, SessionIn
 from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, plan_from_json, progress
 from sessions.recorder import read_status
 
@@ -85,3 +85,8 @@ def close_session(session_id: int, user: TherapistDep, records: RecordsDep) -> S
     if records.running_trial() is not None and records.running_trial().session_id == session_id:
         raise HTTPException(status.HTTP_409_CONFLICT, "a trial of this session is running: stop it first")
     return records.close_session(session_id, user.name)
+
+
+@router.put("/api/sessions/{session_id}/notes", summary="replace a session's notes (audited; also once closed)")
+def put_session_notes(session_id: int, body: NotesIn, user: TherapistDep, records: RecordsDep) -> Session:
+    return records.set_session_notes(session_id, body.text, user.name, body.reason)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, status
 from pydantic import BaseModel, Field
 
-from sessions.models import Subject, SubjectIn
+from sessions.models import NotesIn, Subject, SubjectIn
 
 from ..deps import TherapistDep, ViewerDep
 from .clinical import RecordsDep
@@ -38,3 +38,8 @@ def get_subject(subject_id: int, _: ViewerDep, records: RecordsDep) -> Subject:
 @router.put("/{subject_id}", summary="correct a subject (audited, with a reason)")
 def update_subject(subject_id: int, body: SubjectUpdate, user: TherapistDep, records: RecordsDep) -> Subject:
     return records.update_subject(subject_id, body.subject, user.name, body.reason)
+
+
+@router.put("/{subject_id}/notes", summary="replace a subject's notes (audited)")
+def put_subject_notes(subject_id: int, body: NotesIn, user: TherapistDep, records: RecordsDep) -> Subject:
+    return records.set_subject_notes(subject_id, body.text, user.name, body.reason)
