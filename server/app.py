@@ -31,6 +31,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         announce_setup(app.state.store, app.state.setup_token, settings.host, settings.port)
         scene = viser_scene.start_for(app)
+        viser_scene.write_view_file(settings, scene)
         yield
         if scene is not None:
             scene.stop()

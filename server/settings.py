@@ -33,5 +33,7 @@ class Settings(BaseSettings):
     shm_name: str | None = Field(default=None, description="controller segment; none: no controller")
     plant: Literal["sim", "hardware"] = Field(default="sim", description="what the controller drives")
     status_window_s: float = Field(default=1.0, gt=0, le=30, description="window of the live loop statistics, s")
+    view_file: Path | None = Field(default=None, description="where the server process writes the 3D view's "
+                                                              "address (for the banner of `kneetune serve`)")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

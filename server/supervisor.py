@@ -34,6 +34,7 @@ from pathlib import Path
 
 from controller.ipc import ControllerState, H, Segment
 
+from . import instances
 from .settings import default_data_dir
 
 #: How long the controller may take to start (plant start-up, JIT warm-up), s.
@@ -93,6 +94,8 @@ class Supervisor:
         self._server_started_at = 0.0
         self._server_restarts = 0
         self._stalled = False
+        self._view_file = instances.runtime_dir() / f"serve-{os.getpid()}.view.json"
+        self._registered: Path | None = None
 
     # -- children -------------------------------------------------------------------------------
     def _env(self) -> dict:
@@ -101,7 +104,8 @@ class Supervisor:
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         env.update(KNEETUNE_SHM_NAME=self.seg.name, KNEETUNE_HOST=self.host,
                    KNEETUNE_PORT=str(self.port), KNEETUNE_VISER_PORT=str(self.viser_port),
-                   KNEETUNE_DATA_DIR=str(self.data_dir), KNEETUNE_PLANT=self.plant)
+                   KNEETUNE_DATA_DIR=str(self.data_dir), KNEETUNE_PLANT=self.plant,
+                   KNEETUNE_VIEW_FILE=str(self._view_file))
         if self.viser_host:
             env["KNEETUNE_VISER_HOST"] = self.viser_host
         return env
@@ -236,8 +240,35 @@ class Supervisor:
             proc.kill()
             proc.wait()
 
+    def _view_url(self) -> str | None:
+        """The 3D view's address as the server process wrote it (None without a view)."""
+        import json
+
+        try:
+            doc = json.loads(self._view_file.read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(doc, dict) or not doc.get("port"):
+            return None
+        host = doc.get("host") or "127.0.0.1"
+        host = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+        return f"http://{host}:{doc['port']}/"
+
+    def _banner(self) -> None:
+        """Where to point the browser (dashboard and 3D view) and where the data goes; announce this server."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        dashboard, view = f"http://{host}:{self.port}/", self._view_url()
+        self._registered = instances.register(self.data_dir, dashboard, view)
+        print(f"kneetune: dashboard at {dashboard}  (Ctrl-C to stop)", flush=True)
+        print(f"kneetune: 3D view at {view}" if view else "kneetune: no 3D view (see the messages above)",
+              flush=True)
+        print(f"kneetune: data directory {self.data_dir.resolve()} (add accounts with "
+              f"`kneetune user add NAME --role ROLE --data-dir {self.data_dir.resolve()}`)", flush=True)
+
     def shutdown(self) -> None:
         """Stop the server, then the controller, then remove the segment."""
+        instances.unregister(self._registered)
+        instances.unregister(self._view_file)
         self._stop_child(self.server, "server")
         self._stop_child(self.controller, "controller")
         self._stop_child(self.recorder, "recorder")  # last: it drains the ring's final records
@@ -251,6 +282,7 @@ class Supervisor:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             self.data_dir.mkdir(parents=True, exist_ok=True)
+            instances.make_runtime_dir()
             self.seg = Segment.create()
             if not self.start_controller():
                 return 0 if self._stop_signal is not None else 1
@@ -262,8 +294,7 @@ class Supervisor:
                 _say(f"the dashboard could not start on {self.host}:{self.port} (is the port in use? "
                      "choose another with --port)")
                 return 1
-            host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
-            print(f"kneetune: dashboard at http://{host}:{self.port}/  (Ctrl-C to stop)", flush=True)
+            self._banner()
             while self._stop_signal is None:
                 self._check_controller()
                 self._check_server()

@@ -2,6 +2,11 @@
 
 The password comes from a prompt (asked twice) or, when stdin is not a terminal, from its
 first line; never from an argument, so it stays out of shell history and process lists.
+
+The data directory is found as ``kneetune serve`` finds it (``--data-dir``, else
+``$KNEETUNE_DATA_DIR``, else the user data directory: `server.settings.default_data_dir`). If
+servers are running (`server.instances`) and none uses that directory, an account the server
+would never see is refused when no directory was named, and warned about when one was.
 """
 
 from __future__ import annotations
@@ -13,17 +18,8 @@ from pathlib import Path
 
 from sessions.store import UserExists, open_store
 
-from . import auth
-
-
-def default_data_dir() -> Path:
-    """``$KNEETUNE_DATA_DIR``, else the platform's user data directory for kneetune."""
-    env = os.environ.get("KNEETUNE_DATA_DIR")
-    if env:
-        return Path(env)
-    import platformdirs
-
-    return Path(platformdirs.user_data_dir("kneetune"))
+from . import auth, instances
+from .settings import default_data_dir
 
 
 def _read_password() -> str | None:
@@ -42,6 +38,18 @@ def add(args) -> int:
     if not name or len(name) > 64 or not all(c.isalnum() or c in "_.@-" for c in name):
         print("kneetune: a name is 1-64 letters, digits or _ . @ -", file=sys.stderr)
         return 2
+    named = bool(args.data_dir or os.environ.get("KNEETUNE_DATA_DIR"))
+    data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
+    servers = instances.running()
+    users = [s for s in servers if Path(s["data_dir"]) == data_dir.resolve()]
+    if servers and not users:
+        where = "; ".join(f"the server at {s['dashboard']} uses {s['data_dir']}" for s in servers)
+        if not named:
+            print(f"kneetune: nothing was created: {where}, not the default data directory {data_dir}. "
+                  f"Run again with --data-dir {servers[0]['data_dir']} (or set KNEETUNE_DATA_DIR).", file=sys.stderr)
+            return 2
+        print(f"kneetune: note: {where}; it will not see an account in {data_dir} (start it with "
+              f"--data-dir {data_dir} to use it)", file=sys.stderr)
     password = _read_password()
     if password is None:
         return 1
@@ -49,7 +57,6 @@ def add(args) -> int:
     if problem:
         print(f"kneetune: {problem}; nothing was created", file=sys.stderr)
         return 1
-    data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
     store = open_store(data_dir)
     try:
         user = store.add_user(name, args.role, auth.hash_password(password))
@@ -58,5 +65,6 @@ def add(args) -> int:
         return 1
     store.audit("(console)", "user.add", None, {"name": user.name, "role": user.role}, applied=True)
     store.close()
-    print(f"created {user.role} {user.name!r} in {data_dir}")
+    print(f"created {user.role} {user.name!r} in {data_dir}"
+          + (f" (the data directory of the server at {users[0]['dashboard']})" if users else ""))
     return 0

@@ -17,6 +17,7 @@ import math
 import sys
 import threading
 import time
+from pathlib import Path
 
 import viser
 
@@ -192,3 +193,17 @@ def start_for(app) -> LegScene | None:
     scene.follow(app.state.telemetry)
     app.state.leg_scene = scene
     return scene
+
+
+def write_view_file(settings, scene: LegScene | None) -> None:
+    """Write where the 3D view listens (``{"host", "port"}``, port None without a view) to
+    ``settings.view_file``, for the banner of `kneetune serve`; nothing if unset or unwritable."""
+    path = getattr(settings, "view_file", None)
+    if path is None:
+        return
+    import contextlib
+    import json
+
+    with contextlib.suppress(OSError):
+        Path(path).write_text(json.dumps({"host": getattr(settings, "viser_host", "127.0.0.1"),
+                                          "port": None if scene is None else scene.port}))

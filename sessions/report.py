@@ -255,11 +255,12 @@ def _order(p, tx: Texts) -> str:
 def _safety_counts(rep: Report, tx: Texts) -> str:
     """The session's safety events counted by kind, with the trials they happened in."""
     seen: dict[str, list] = {}
+    latched = {r.trial.id for r in rep.trials if any(f["flag"] == "ESTOP" for f in r.safety)}
     for r in rep.trials:
         for f in r.safety:
             seen.setdefault(tx(f"ev_{f['flag']}"), []).append((r.trial.id, f["episodes"]))
     for e in rep.safety:
-        if e.kind == "safety flags" or (e.trial_id is not None and e.kind in ("estop during trial",)):
+        if e.kind == "safety flags" or (e.kind == "estop during trial" and e.trial_id in latched):
             continue   # the recording's flags are counted above, by name
         name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
         seen.setdefault(name, []).append((e.trial_id, 1))
@@ -291,7 +292,7 @@ def _summary(rep: Report, tx: Texts) -> dict:
            "default": lambda: tx("settings_src_default")}[source]()
     settings = tx("settings_value", version=sched.get("version", "?"), impedance=_mode(sched.get("impedance")),
                   humrac="-" if humrac is None else tx("on") if humrac else tx("off"), source=src)
-    diffs = schedule_diff(table_i(), sched, tx)
+    diffs = schedule_diff(table_i(), sched, tx, impedance=False)
     estops = [r.trial.id for r in rep.trials if r.marks.get("estop")]
     changed = [r.trial.id for r in rep.trials if r.marks.get("gain_changes")]
     marks = "; ".join(([tx("marks_estop", trials=_trial_list(estops))] if estops else [])

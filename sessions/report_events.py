@@ -100,10 +100,11 @@ def _value(v: Any, tx: Texts, digits: int = 3) -> str:
     return MODE_LABELS.get(str(v), {"viscimp": "ViscImp", "neurimp": "NeurImp"}.get(str(v), str(v)))
 
 
-def schedule_diff(old: dict, new: dict, tx: Texts) -> list[str]:
-    """The gains and exit conditions that differ between two schedules, one phrase each."""
+def schedule_diff(old: dict, new: dict, tx: Texts, impedance: bool = True) -> list[str]:
+    """The gains and exit conditions that differ between two schedules, one phrase each (and the
+    impedance model, unless ``impedance`` is False: Table I holds gains of both models)."""
     out = []
-    if old.get("impedance") != new.get("impedance"):
+    if impedance and old.get("impedance") != new.get("impedance"):
         out.append(f"{tx('f_impedance')} {_value(old.get('impedance'), tx)} → {_value(new.get('impedance'), tx)}")
     for k in (1, 2, 3, 4):
         a, b = old.get(f"state{k}") or {}, new.get(f"state{k}") or {}

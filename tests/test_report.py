@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 from html.parser import HTMLParser
+from pathlib import Path
 
 import pytest
 
@@ -14,6 +15,8 @@ from sessions.records import Records
 from sessions.report import build_report, render_html, render_pdf
 from sessions.simulate import simulated_session
 from sessions.store import open_store
+
+ARTIFACTS = Path(os.environ.get("KNEETUNE_TEST_ARTIFACTS", Path(__file__).parent / "artifacts"))
 
 
 class Tables(HTMLParser):
@@ -158,11 +161,20 @@ def test_first_page_is_a_clinical_summary(report, tmp_path):
                    "NeurImp + HuMRAC followed the reference", "Settings at the end", "Differences from Table I",
                    "Gain schedule version 3", "state 1 (early-mid stance): stiffness K (Nm/°) 3.84 → 4",
                    "Marked trials", f"e-stop in trial(s) {rep.trials[2].trial.id}",
+                   f"e-stop during the trial ×1 (trials {rep.trials[2].trial.id})",
                    f"gains changed during trial(s) {rep.trials[3].trial.id}",
                    "Session notes", "Treadmill at 2.7 km/h; new socket.", "Subject notes"):
         assert phrase in flat, phrase
-    for absent in ("0x", "{", "theta", "θ_K", "θ_phys", "Table IV analogue"):   # data pages come after
+    # no hex, JSON or variable names; the data pages (and the impedance model, not a Table I matter) come after
+    for absent in ("0x", "{", "theta", "θ_K", "θ_phys", "Table IV analogue", "impedance model"):
         assert absent not in flat, absent
+    if shutil.which("pdftoppm"):   # the first page, to look at (English and German)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        for lang in ("en", "de"):
+            (tmp_path / f"{lang}.pdf").write_bytes(render_pdf(rep, lang=lang))
+            subprocess.run(["pdftoppm", "-r", "110", "-png", "-singlefile", "-f", "1", "-l", "1",
+                            str(tmp_path / f"{lang}.pdf"), str(ARTIFACTS / f"report-page1-{lang}")], check=True,
+                           timeout=60)
 
 
 def test_real_hardware_is_not_marked_simulated(report, tmp_path):
