@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     _target(bloop, "controller.bench:loop")
     brep = bsub.add_parser("report", help="time of the session report (6 simulated trials x 2 min)")
     brep.add_argument("--trial-seconds", type=float, default=120.0, help="walking time per trial (default 120)")
+    brep.add_argument("--lang", default="en", choices=["en", "de"], help="language of the report (default en)")
+    brep.add_argument("--json", action="store_true", help="print JSON (the only output; for symmetry)")
     _target(brep, "sessions.bench:report")
     brec = bsub.add_parser("recorder", help="CPU share of the recorder process at 1 kHz")
     brec.add_argument("--seconds", type=float, default=20.0, help="measured seconds (default 20)")

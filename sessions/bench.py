@@ -12,12 +12,12 @@ import time
 from pathlib import Path
 
 
-def report_time(trials_s: float = 120.0) -> dict:
+def report_time(trials_s: float = 120.0, lang: str = "en") -> dict:
     """Time the report of a simulated session of 6 trials x ``trials_s`` (Table III, 2 min each).
 
     The session (simulation, recordings) is made first and not timed. Timed, in this process
-    and from cold (imports of matplotlib and fpdf2 included): reading and analysing the six
-    recordings, the HTML and the PDF. A second, warm build is timed too.
+    and from cold (imports of fpdf2 and its TrueType font included): reading and analysing the
+    six recordings, the HTML and the PDF in language ``lang``. A second, warm build is timed too.
 
     Returns
     -------
@@ -41,14 +41,14 @@ def report_time(trials_s: float = 120.0) -> dict:
             t0 = time.perf_counter()
             rep = build_report(records, sid, d)
             t1 = time.perf_counter()
-            html = render_html(rep)
+            html = render_html(rep, lang=lang)
             t2 = time.perf_counter()
-            pdf = render_pdf(rep)
+            pdf = render_pdf(rep, lang=lang)
             t3 = time.perf_counter()
             out[run] = (t1 - t0, t2 - t1, t3 - t2, t3 - t0, len(html), len(pdf))
         strides = sum(r.analysis.n_strides for r in rep.trials if r.analysis)
         b, h, p, tot, nh, npdf = out["cold"]
-        return {"trials": len(rep.trials), "seconds_per_trial": trials_s,
+        return {"trials": len(rep.trials), "seconds_per_trial": trials_s, "lang": lang,
                 "samples": int(sum(len(r.recording.records) for r in rep.trials)), "strides": strides,
                 "recording_bytes": samples, "build_s": round(b, 3), "html_s": round(h, 3), "pdf_s": round(p, 3),
                 "total_s": round(tot, 3), "warm_total_s": round(out["warm"][3], 3), "html_bytes": nh,
@@ -124,7 +124,7 @@ def recorder_cpu(seconds: float = 20.0) -> dict:
 
 def report(args) -> int:
     """``kneetune bench report``."""
-    print(json.dumps(report_time(args.trial_seconds), indent=1))
+    print(json.dumps(report_time(args.trial_seconds, getattr(args, "lang", "en")), indent=1))
     return 0
 
 
