@@ -31,7 +31,7 @@ pytestmark = pytest.mark.slow
 #: Routes anyone may call: the login page's API. Everything else needs a session.
 PUBLIC = {("POST", "/api/auth/login"), ("GET", "/api/auth/setup"), ("POST", "/api/auth/setup")}
 #: GET routes that hand out patient data files or reports: therapist and up (a viewer only watches).
-DOWNLOAD = re.compile(r"/export\.|/report|/archive\.zip|^/api/reports/")
+DOWNLOAD = re.compile(r"/export\.|/report|/archive\.zip|^/api/reports/|^/api/archives/")
 EVIL_ORIGIN = "http://evil.example"
 
 
