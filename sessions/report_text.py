@@ -106,7 +106,7 @@ _EN = {
     "h_rmse_2": "RMSE 2",
     "h_delta": "Δ %",
     "method": "Strides from the recorded prosthetic-side heel strikes; stance from heel strike to toe off. "
-              "RMSE per stride = √(mean over stance of (θ_ref − θ)²), θ the prosthetic knee angle and θ_ref its "
+              "RMSE per stride = √(mean over stance of (θ* − θ)²), θ the prosthetic knee angle and θ* its "
               "reference (eq. 19, typo fixed), at {rate} Hz; reference: {reference_words}. "
               "Δ % = 100 (RMSE₂ − RMSE₁)/RMSE₁. Normative band: Schwartz et al. 2008 knee flexion, {band} band "
               "(v* = {v_star} at {speed} m/s; typically developing children: a shape reference).",
@@ -332,7 +332,7 @@ _DE = {
     "h_delta": "Δ %",
     "method": "Schritte aus den aufgezeichneten Fersenkontakten der Prothesenseite; Standphase vom "
               "Fersenkontakt bis zur Zehenablösung. RMSE je Schritt = √(Mittelwert über die Standphase von "
-              "(θ_ref − θ)²), θ der Kniewinkel der Prothese und θ_ref seine Referenz (Gl. 19, Druckfehler "
+              "(θ* − θ)²), θ der Kniewinkel der Prothese und θ* seine Referenz (Gl. 19, Druckfehler "
               "korrigiert), bei {rate} Hz; Referenz: {reference_words}. Δ % = 100 (RMSE₂ − RMSE₁)/RMSE₁. "
               "Normbereich: Kniebeugung nach Schwartz et al. 2008, Bereich {band} (v* = {v_star} bei {speed} m/s; "
               "normal entwickelte Kinder: eine Referenz der Kurvenform).",

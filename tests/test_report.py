@@ -256,4 +256,4 @@ def test_pdf_renders_to_pages(report, tmp_path):
     text = subprocess.run(["pdftotext", str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,
                           check=True).stdout
     assert "Table IV analogue" in text and "Table V analogue" in text and "NeurImp + HuMRAC" in text
-    assert "θ_ref" in text and "Δ %" in text            # Unicode through the TrueType font
+    assert "θ*" in text and "Δ %" in text            # Unicode through the TrueType font
