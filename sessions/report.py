@@ -455,14 +455,14 @@ def figure_prims(rep: Report, fig: dict, tx: Texts | None = None) -> list:
 
 # -- HTML ---------------------------------------------------------------------------------------
 _CSS = """
-body{font:14px/1.4 system-ui,sans-serif;margin:2em auto;max-width:60em;color:#111}
+body{font:14px/1.4 system-ui,sans-serif;margin:2em auto;max-width:72em;padding:0 1em;color:#111}
 h1{font-size:1.5em;margin-bottom:.1em}h2{font-size:1.2em;border-bottom:1px solid #999;margin-top:1.6em}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:.2em .5em;text-align:left}
 th{background:#eee;hyphens:none;word-break:keep-all;overflow-wrap:normal}.warn{color:#a00}
 .small{font-size:.85em;color:#444}svg{max-width:100%;height:auto}
 .sim{border:3px solid #b00;color:#b00;font-weight:bold;padding:.4em .8em;margin:.6em 0;font-size:1.1em}
 .kv th{width:9em;background:#f6f6f6}.notes{white-space:pre-wrap;border:1px solid #ccc;padding:.4em .6em}
-.summary{page-break-after:always;break-after:page}
+.summary{page-break-after:always;break-after:page}.results{width:100%;font-size:.92em}.results td:last-child{min-width:14em}
 """
 
 
