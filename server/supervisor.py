@@ -252,7 +252,7 @@ class Supervisor:
             return None
         host = doc.get("host") or "127.0.0.1"
         host = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
-        return f"http://{host}:{doc['port']}/"
+        return f"http://{f'[{host}]' if ':' in host else host}:{doc['port']}/"
 
     def _banner(self) -> None:
         """Where to point the browser (dashboard and 3D view) and where the data goes; announce this server."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import html as html_module
 import os
 import re
 import shutil
@@ -221,6 +222,17 @@ def test_german_report_has_every_text_and_german_numbers(report):
     for english in ("Clinical summary", "Result per condition", "Safety events", "Audit log", "trial started",
                     "followed the reference", "spindle stiffness", "1.80 m", "Subject notes"):
         assert english not in html, english
+    # no English sentence of the catalogue leaks into the German report
+    from string import Formatter
+
+    from sessions.report_text import CATALOGUE
+
+    text = html_module.unescape(re.sub(r"<[^>]+>", " ", html))
+    for key, en in CATALOGUE["en"].items():
+        for lit, *_ in Formatter().parse(en):
+            lit = lit.strip(" .,:;()")
+            if len(lit) >= 12 and lit not in CATALOGUE["de"][key]:
+                assert lit not in text, (key, lit)
 
 
 def test_catalogue_has_every_key_in_german_with_the_same_placeholders():
