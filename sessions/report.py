@@ -226,7 +226,7 @@ def _preferred(rep: Report, condition: str, tx: Texts) -> str:
 def _result_words(row: dict, tx: Texts) -> str:
     m1, m2 = _mode(row["mode_1"]), _mode(row["mode_2"])
     if row["rmse_1"] is None or row["rmse_2"] is None:
-        return tx("res_missing", what=" & ".join(m for m, k in ((m1, 1), (m2, 2)) if row[f"rmse_{k}"] is None))
+        return tx("res_missing", what=", ".join(m for m, k in ((m1, 1), (m2, 2)) if row[f"rmse_{k}"] is None))
     d = row["delta_pct"]
     if d is None or abs(d) < 1.0:
         return tx("res_same", m1=m1, m2=m2)
