@@ -289,10 +289,12 @@ class Records:
         return [SafetyEvent(**dict(r)) for r in rows]
 
     def audit_for_session(self, session_id: int) -> list:
-        """The audit entries of a session (its own and its trials'), oldest first, plus gain changes meanwhile."""
+        """The audit entries of a session (its own, its trials', its subject's corrections), oldest first, plus
+        gain changes meanwhile."""
         sess = self.session(session_id)
         end = sess.closed_at or time.time() + 1
         entries = [e for e in self.store.audit_entries(limit=100000) if sess.started_at - 1 <= e.at <= end
                    and (e.detail.startswith(f"session {session_id} ") or e.detail == f"session {session_id}"
+                        or (e.detail == f"subject {sess.subject_id}" and e.action != "subject.create")
                         or not e.detail.startswith(("session ", "subject ")))]
         return sorted(entries, key=lambda e: e.id)

@@ -462,7 +462,8 @@ th{background:#eee;hyphens:none;word-break:keep-all;overflow-wrap:normal}.warn{c
 .small{font-size:.85em;color:#444}svg{max-width:100%;height:auto}
 .sim{border:3px solid #b00;color:#b00;font-weight:bold;padding:.4em .8em;margin:.6em 0;font-size:1.1em}
 .kv th{width:9em;background:#f6f6f6}.notes{white-space:pre-wrap;border:1px solid #ccc;padding:.4em .6em}
-.summary{page-break-after:always;break-after:page}.results{width:100%;font-size:.92em}.results td:last-child{min-width:14em}
+.summary{page-break-after:always;break-after:page}
+.results{width:100%;font-size:.92em}.results td:last-child{min-width:14em}
 """
 
 
