@@ -88,9 +88,30 @@ def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, 
     return out
 
 
-def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id: int = 1, **kw) -> int:
-    """`simulate_trial` into a complete recording file at ``path``; returns the record count."""
-    recs = simulate_trial(mode, seconds, trial_id=trial_id, **kw)
+def repeat_walk(recs: np.ndarray, seconds: float) -> np.ndarray:
+    """A long trial from a short simulated one: ``recs`` repeated end to end up to ``seconds``,
+    ticks and times continuing (for exports and reports of long trials without simulating them)."""
+    n = round(seconds * 1000)
+    reps = -(-n // len(recs))
+    out = np.tile(recs, reps)[:n]
+    span_ns = int(recs["t_ns"][-1] - recs["t_ns"][0]) + 1_000_000
+    k = np.repeat(np.arange(reps, dtype=np.int64), len(recs))[:n]
+    out["t_ns"] = recs["t_ns"][0] + (out["t_ns"] - recs["t_ns"][0]) + k * span_ns
+    out["tick"] = np.arange(n, dtype=out.dtype["tick"])
+    return out
+
+
+def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id: int = 1,
+                          simulated_s: float | None = None, **kw) -> int:
+    """`simulate_trial` into a complete recording file at ``path``; returns the record count.
+
+    With ``simulated_s`` shorter than ``seconds``, only that much is simulated and repeated
+    (`repeat_walk`).
+    """
+    if simulated_s is not None and simulated_s < seconds:
+        recs = repeat_walk(simulate_trial(mode, simulated_s, trial_id=trial_id, **kw), seconds)
+    else:
+        recs = simulate_trial(mode, seconds, trial_id=trial_id, **kw)
     w = RecordingWriter(path, trial_id, {"label": f"simulated {mode}"})
     for k in range(0, len(recs), 50):   # blocks as the recorder writes them (50 ms)
         w.append(recs[k:k + 50])
@@ -126,6 +147,10 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
     plan = make_plan(load_protocols(Path(data_dir))[protocol_id], randomise=randomise, seed=seed if randomise else None)
     sess = records.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
                                plan.model_dump(mode="json"), user, "sim")
+    walks = 0
+    opened = time.time() - (seconds + 60.0) * sum(1 for st in plan.steps if st.kind == "walk" and st.slot) - 60.0
+    with records._lock:
+        records._db.execute("UPDATE sessions SET started_at = ? WHERE id = ?", (opened, sess.id))
     for st in plan.steps:
         if st.kind == "walk" and st.slot:
             cfg = mode_config(st.mode)
@@ -135,8 +160,13 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
             write_simulated_trial(recording_path(data_dir, t.id), st.mode, seconds, trial_id=t.id,
                                   seed=seed + t.id)
             records.end_trial(t.id, "done", user)
-            with records._lock:   # the simulated walk took `seconds`, not the wall time of its simulation
-                records._db.execute("UPDATE trials SET ended_at = started_at + ? WHERE id = ?", (seconds, t.id))
+            # The simulated walks took `seconds` each, one after the other with a minute between
+            # (the session backdated to hold them), not the wall time of their simulation.
+            start = opened + 60.0 + walks * (seconds + 60.0)
+            walks += 1
+            with records._lock:
+                records._db.execute("UPDATE trials SET started_at = ?, ended_at = ? WHERE id = ?",
+                                    (start, start + seconds, t.id))
         elif st.kind == "questionnaire":
             humrac_pair = "humrac" in st.mode_1 or "humrac" in st.mode_2
             answers = {"A1": 3, "A2": 2, "C": 4, "D": "second"}
