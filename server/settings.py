@@ -33,5 +33,8 @@ class Settings(BaseSettings):
     shm_name: str | None = Field(default=None, description="controller segment; none: no controller")
     plant: Literal["sim", "hardware"] = Field(default="sim", description="what the controller drives")
     status_window_s: float = Field(default=1.0, gt=0, le=30, description="window of the live loop statistics, s")
+    gain_confirm_factor: float = Field(
+        default=2.0, gt=1, le=100, description="the dashboard asks an explicit confirmation for a gain change by more "
+                                               "than this factor (or its inverse) or to a bound")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

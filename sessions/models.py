@@ -75,6 +75,13 @@ class Session(_Frozen):
     plan: dict[str, Any]
 
 
+class TrialMarks(_Frozen):
+    """Marks on a trial: an e-stop latched while it ran, changes of gains or mode while it ran."""
+
+    estop: bool = False
+    gain_changes: int = Field(default=0, ge=0, description="gain or mode changes applied while it ran")
+
+
 class Trial(_Frozen):
     """One walk in one control mode, with the configuration snapshot that ran and its recording."""
 
@@ -94,6 +101,11 @@ class Trial(_Frozen):
     status: Literal["running", "done", "aborted"]
     recording: str = Field(description="recording file, relative to the data directory")
     started_by: str
+    marks: TrialMarks = Field(default_factory=lambda: TrialMarks(),
+                              description="what happened during the trial that its analysis must know")
+    accepted_by: str | None = Field(default=None, description="who accepted the trial although it was short "
+                                                              "or saw an e-stop (then its step counts as walked)")
+    accept_reason: str = ""
 
 
 class Response(_Frozen):

@@ -172,12 +172,16 @@ def plan_from_json(doc: dict | str) -> Plan:
 
 
 def step_done(step: Step, trials: list, responses: list) -> bool:
-    """True when a finished trial of at least the minimum duration, or a response, covers ``step``."""
+    """True when a response, or a finished trial covers ``step``: one of at least the minimum duration
+    without an e-stop, or one the therapist accepted (``accepted_by``) although it was short or saw one."""
     if step.kind == "questionnaire":
         return any(r.step_index == step.index for r in responses)
     for t in trials:
-        if t.step_index == step.index and t.status == "done" and t.ended_at is not None \
-                and t.ended_at - t.started_at >= step.min_duration_s:
+        if t.step_index != step.index or t.status != "done" or t.ended_at is None:
+            continue
+        marks = getattr(t, "marks", None)
+        clean = not (marks is not None and marks.estop) and t.ended_at - t.started_at >= step.min_duration_s
+        if clean or getattr(t, "accepted_by", None):
             return True
     return False
 

@@ -140,6 +140,7 @@ class Records:
         d["schedule"] = json.loads(d["schedule"])
         d["config"] = json.loads(d["config"])
         d["humrac"] = bool(d["humrac"])
+        d["marks"] = {"estop": bool(d.pop("estop")), "gain_changes": d.pop("gain_changes")}
         return Trial(**d)
 
     def add_trial(self, session_id: int, step_index: int, condition: str, slot: int, control_mode: str,
@@ -188,6 +189,33 @@ class Records:
         with self._lock:
             self._db.execute("UPDATE trials SET status = ?, ended_at = ? WHERE id = ?", (status, time.time(), trial_id))
         self.store.audit(user, "trial.stop", "running", status, applied=True, reason=reason,
+                         detail=f"session {t.session_id} trial {trial_id}")
+        return self.trial(trial_id)
+
+    def mark_running_trial(self, *, estop: bool = False, gain_change: bool = False) -> Trial | None:
+        """Mark the running trial (if any) with an e-stop or one more gain or mode change; the trial marked."""
+        with self._lock:
+            r = self._db.execute("SELECT id FROM trials WHERE status = 'running'").fetchone()
+            if r is None:
+                return None
+            self._db.execute("UPDATE trials SET estop = MAX(estop, ?), gain_changes = gain_changes + ? WHERE id = ?",
+                             (int(estop), int(gain_change), r["id"]))
+        return self.trial(r["id"])
+
+    def mark_trial_estop(self, trial_id: int) -> None:
+        """Mark a trial as having seen an e-stop (found in its recording after it stopped)."""
+        with self._lock:
+            self._db.execute("UPDATE trials SET estop = 1 WHERE id = ?", (trial_id,))
+
+    def accept_trial(self, trial_id: int, user: str, reason: str) -> Trial:
+        """Count a finished trial as its step's walk although it was short or saw an e-stop (audited)."""
+        t = self.trial(trial_id)
+        if t.status != "done":
+            raise Conflict(f"trial {trial_id} is {t.status}: only a finished trial can be accepted")
+        with self._lock:
+            self._db.execute("UPDATE trials SET accepted_by = ?, accept_reason = ? WHERE id = ?",
+                             (user, reason, trial_id))
+        self.store.audit(user, "trial.accept", None, {"marks": t.marks.model_dump()}, applied=True, reason=reason,
                          detail=f"session {t.session_id} trial {trial_id}")
         return self.trial(trial_id)
 

@@ -6,7 +6,8 @@ run, so opening an older file brings it up to date and a newer file is refused. 
 * ``users``: dashboard accounts (argon2 hash, role);
 * ``login_sessions``: browser sessions, keyed by the SHA-256 of the cookie token (the token
   itself is never stored), with their CSRF token;
-* ``audit``: the append-only log of every change (triggers refuse UPDATE and DELETE).
+* ``audit``: the append-only log of every change (triggers refuse UPDATE and DELETE);
+* clinical tables (`sessions.records`); each account's UI language; marks on trials.
 
 One `Store` is shared by the server's threads; a lock serialises its single connection.
 """
@@ -139,7 +140,19 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER safety_no_delete BEFORE DELETE ON safety_events
         BEGIN SELECT RAISE(ABORT, 'safety events are append-only'); END;
     """,
+    # 3: each account's language; what happened during a trial (an e-stop, gain or mode changes)
+    # and whether the therapist accepted a trial that would otherwise leave its step due.
+    """
+    ALTER TABLE users ADD COLUMN language TEXT NOT NULL DEFAULT 'en' CHECK (language IN ('en', 'de'));
+    ALTER TABLE trials ADD COLUMN estop INTEGER NOT NULL DEFAULT 0 CHECK (estop IN (0, 1));
+    ALTER TABLE trials ADD COLUMN gain_changes INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE trials ADD COLUMN accepted_by TEXT;
+    ALTER TABLE trials ADD COLUMN accept_reason TEXT NOT NULL DEFAULT '';
+    """,
 )
+
+#: Languages of the browser UI (`web/messages.js`).
+LANGUAGES = ("en", "de")
 
 
 class StoreError(KneetuneError):
@@ -158,6 +171,7 @@ class User:
     name: str
     role: str
     created_at: float
+    language: str = "en"
 
 
 @dataclass(frozen=True)
@@ -233,7 +247,8 @@ class Store:
     # -- users ---------------------------------------------------------------------------
     @staticmethod
     def _user(row: sqlite3.Row) -> User:
-        return User(id=row["id"], name=row["name"], role=row["role"], created_at=row["created_at"])
+        return User(id=row["id"], name=row["name"], role=row["role"], created_at=row["created_at"],
+                    language=row["language"])
 
     def user_count(self) -> int:
         """Number of accounts."""
@@ -280,6 +295,13 @@ class Store:
         """Replace an account's hash (after argon2 asked for a rehash)."""
         with self._lock:
             self._db.execute("UPDATE users SET password_hash = ? WHERE id = ?", (password_hash, user_id))
+
+    def set_language(self, user_id: int, language: str) -> None:
+        """Set an account's UI language (one of `LANGUAGES`)."""
+        if language not in LANGUAGES:
+            raise ValueError(f"language must be one of {', '.join(LANGUAGES)}, got {language!r}")
+        with self._lock:
+            self._db.execute("UPDATE users SET language = ? WHERE id = ?", (language, user_id))
 
     def users(self) -> list[User]:
         """All accounts, by name."""

@@ -17,9 +17,9 @@ from tests.dashboard_fakes import FakeController, add_users, login, make_app
 ROUTES = [
     ("GET", "/api/gains", None, {}),
     ("GET", "/api/gains/meta", None, {}),
-    ("PUT", "/api/gains", {"schedule": {}}, {"If-Match": "1"}),
+    ("PUT", "/api/gains", {"schedule": {}, "reason": "test"}, {"If-Match": "1"}),
     ("GET", "/api/mode", None, {}),
-    ("PUT", "/api/mode", {"humrac": True}, {}),
+    ("PUT", "/api/mode", {"humrac": True, "reason": "test"}, {}),
     ("POST", "/api/estop", None, {}),
     ("POST", "/api/estop/reset", None, {}),
     ("GET", "/api/tare", None, {}),
@@ -28,13 +28,14 @@ ROUTES = [
     ("GET", "/api/users", None, {}),
     ("POST", "/api/users", {"name": "newbie", "role": "viewer", "password": "long password"}, {}),
     ("GET", "/api/auth/me", None, {}),
+    ("PUT", "/api/auth/me/language", {"language": "de"}, {}),
     ("GET", "/api/view", None, {}),
 ]
 NEEDS = {"GET /api/gains": "viewer", "GET /api/gains/meta": "viewer", "GET /api/mode": "viewer",
          "GET /api/audit": "viewer", "GET /api/auth/me": "viewer", "GET /api/view": "viewer",
-         "PUT /api/gains": "therapist", "PUT /api/mode": "therapist", "POST /api/estop": "therapist",
+         "PUT /api/gains": "therapist", "PUT /api/mode": "therapist", "POST /api/estop": "viewer",
          "POST /api/estop/reset": "therapist", "GET /api/users": "admin", "POST /api/users": "admin",
-         "GET /api/tare": "viewer", "POST /api/tare": "therapist"}
+         "GET /api/tare": "viewer", "POST /api/tare": "therapist", "PUT /api/auth/me/language": "viewer"}
 RANK = {"anonymous": -1, "viewer": 0, "therapist": 1, "admin": 2}
 
 

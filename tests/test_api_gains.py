@@ -53,10 +53,10 @@ def test_put_changes_one_gain_and_audits_it(client, ctl, store):
 
 
 def test_stale_version_is_409_and_nothing_sent(client, ctl):
-    ok = client.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"K": 4}}})
+    ok = client.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"K": 4}}, "reason": "test"})
     assert ok.status_code == 200
     n = len(ctl.sent)
-    r = client.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"K": 5}}})
+    r = client.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"K": 5}}, "reason": "test"})
     assert r.status_code == 409 and r.json()["detail"]["version"] == 2
     assert len(ctl.sent) == n and ctl.loop.config.schedule.state1.K == 4
 
@@ -70,10 +70,12 @@ def test_missing_or_malformed_if_match(client, ctl):
 def test_invalid_gains_are_422_naming_field_value_bound_and_nothing_applied(client, ctl, store):
     before = ctl.loop.config
     r = client.put("/api/gains", headers={"If-Match": "1"},
-                   json={"schedule": {"state1": {"K": 99, "B": -1}, "state3": {"theta_set_deg": "x"}}})
+                   json={"schedule": {"state1": {"K": 99, "B": -1}, "state3": {"theta_set_deg": "x"}},
+                         "reason": "test"})
     assert r.status_code == 422
     problems = {p["field"]: p for p in r.json()["detail"]["problems"]}
     assert problems["state1.K"]["value"] == 99 and problems["state1.K"]["bound"] == "<= 10"
+    assert problems["state1.K"]["message"] == "K in state 1 must be at most 10 Nm/deg; you entered 99"
     assert problems["state1.B"]["bound"] == ">= 0"
     assert "state3.theta_set_deg" in problems
     assert ctl.sent == [] and ctl.loop.config is before and store.audit_entries() == []
@@ -83,9 +85,10 @@ def test_cross_field_rule_and_config_rule_are_422(store):
     ctl = FakeController(ControllerConfig(gain_scale=5.0))
     c = TestClient(make_app(store, ctl))
     login(c, "therapist")
-    r = c.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"exit_theta_deg": 30}}})
+    r = c.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"exit_theta_deg": 30}},
+                                                                    "reason": "test"})
     assert r.status_code == 422 and "state2.exit_theta_deg" in r.text
-    r = c.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"k_GTO": 0.4}}})
+    r = c.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"k_GTO": 0.4}}, "reason": "test"})
     assert r.status_code == 422 and "gain_scale" in r.text
     assert ctl.sent == []
 
@@ -93,14 +96,15 @@ def test_cross_field_rule_and_config_rule_are_422(store):
 def test_non_finite_and_odd_bodies_are_4xx_not_500(client, ctl):
     for body in ('{"schedule": {"state1": {"K": NaN}}}', '{"schedule": {"state1": {"K": Infinity}}}',
                  '{"schedule": NaN}', '{"schedule": [1]}', "[]", "not json", '{"schedule": {"state9": {}}}'):
-        r = client.put("/api/gains", headers={"If-Match": "1", "Content-Type": "application/json"}, content=body)
+        r = client.put("/api/gains", headers={"If-Match": "1", "Content-Type": "application/json"},
+                       content=body.replace("}}}", "}}, \"reason\": \"test\"}"))
         assert r.status_code == 422, (body, r.status_code, r.text)
     assert ctl.sent == []
 
 
 def test_controller_refusal_is_409_and_audited_not_applied(client, ctl, store):
     ctl.answering = False
-    r = client.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"K": 4}}})
+    r = client.put("/api/gains", headers={"If-Match": "1"}, json={"schedule": {"state1": {"K": 4}}, "reason": "test"})
     assert r.status_code == 409 and "did not answer" in r.json()["detail"]
     (entry,) = store.audit_entries()
     assert not entry.applied and "did not answer" in entry.detail
@@ -115,7 +119,7 @@ def test_no_controller_is_503(store):
 
 def test_mode_switches_impedance_and_humrac(client, ctl):
     assert client.get("/api/mode").json() == {"impedance": "neurimp", "humrac": False, "version": 1}
-    r = client.put("/api/mode", json={"impedance": "viscimp", "humrac": True})
+    r = client.put("/api/mode", json={"impedance": "viscimp", "humrac": True, "reason": "compare"})
     assert r.status_code == 200 and r.json() == {"impedance": "viscimp", "humrac": True, "version": 2}
     assert ctl.loop.config.humrac_enabled and ctl.loop.config.schedule.impedance == "viscimp"
     actions = [e["action"] for e in client.get("/api/audit").json()]
@@ -125,10 +129,21 @@ def test_mode_switches_impedance_and_humrac(client, ctl):
     assert client.put("/api/mode", json={"humrac": "yes"}).status_code == 422
 
 
+def test_every_gain_or_mode_change_needs_a_reason(client, ctl, store):
+    for path, body, headers in (("/api/gains", {"schedule": {"state3": {"k_i": 5}}}, {"If-Match": "1"}),
+                                ("/api/mode", {"humrac": True}, {}), ("/api/mode", {"impedance": "viscimp"}, {})):
+        for reason in (None, "", "   "):
+            r = client.put(path, json=body if reason is None else {**body, "reason": reason}, headers=headers)
+            assert r.status_code == 422, (path, reason, r.text)
+            (p,) = r.json()["detail"]["problems"]
+            assert p["field"] == "reason" and "needs a reason" in p["message"]
+    assert ctl.sent == [] and store.audit_entries() == []
+
+
 def test_estop_latches_and_resets(client, ctl):
-    assert client.post("/api/estop").json() == {"estop": True}
+    assert client.post("/api/estop").json() == {"estop": True, "by": "therapist", "trial_id": None}
     assert ctl.loop.state.safety.estop
-    assert client.post("/api/estop/reset").json() == {"estop": False}
+    assert client.post("/api/estop/reset").json() == {"estop": False, "by": "therapist", "trial_id": None}
     assert not ctl.loop.state.safety.estop
     assert [e["new"] for e in client.get("/api/audit").json()] == [False, True]
 
@@ -139,3 +154,4 @@ def test_gains_meta_lists_units_bounds_defaults(client):
     assert k["unit"] == "Nm/deg" and k["min"] == 0 and k["max"] == 10
     assert set(meta["states"]) == {"state1", "state2", "state3", "state4"}
     assert meta["defaults"]["state4"]["K"] == 0.18
+    assert meta["confirm_factor"] == 2.0

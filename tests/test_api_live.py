@@ -88,20 +88,20 @@ def test_gain_change_takes_effect_and_is_audited(served, therapist):
 def test_invalid_and_stale_change_nothing(therapist):
     g = therapist.get("/api/gains").json()
     r = therapist.put("/api/gains", headers={"If-Match": str(g["version"])},
-                      json={"schedule": {"state2": {"b_MS": 5}}})
+                      json={"schedule": {"state2": {"b_MS": 5}}, "reason": "live test"})
     assert r.status_code == 422
     (p,) = r.json()["detail"]["problems"]
     assert p["field"] == "state2.b_MS" and p["value"] == 5 and p["bound"] == "<= 1"
     r = therapist.put("/api/gains", headers={"If-Match": str(g["version"] - 1)},
-                      json={"schedule": {"state2": {"b_MS": 0.5}}})
+                      json={"schedule": {"state2": {"b_MS": 0.5}}, "reason": "live test"})
     assert r.status_code == 409
     assert therapist.get("/api/gains").json() == g
 
 
 def test_humrac_and_estop_round_trip_through_the_controller(therapist):
-    assert therapist.put("/api/mode", json={"humrac": True}).json()["humrac"] is True
+    assert therapist.put("/api/mode", json={"humrac": True, "reason": "live test"}).json()["humrac"] is True
     assert therapist.get("/api/status").json()["controller"]["humrac_enabled"] in (True, None)
-    assert therapist.put("/api/mode", json={"humrac": False}).json()["humrac"] is False
+    assert therapist.put("/api/mode", json={"humrac": False, "reason": "live test"}).json()["humrac"] is False
     assert therapist.post("/api/estop").status_code == 200
     deadline = time.monotonic() + 3
     while time.monotonic() < deadline and not therapist.get("/api/status").json()["safety"]["estop"]:

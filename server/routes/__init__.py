@@ -21,7 +21,7 @@ import web as web_pkg
 
 from .. import stream
 from . import audit, auth, docs, estop, gains, mode, normative, tare, users, view
-from .commands import jsonable
+from .commands import jsonable, plain_message
 
 #: The browser UI (package data of `web`).
 WEB_DIR = Path(web_pkg.__file__).parent
@@ -36,8 +36,10 @@ def _problem(err: dict) -> dict:
     bound = next((f"{op} {ctx[k]}" for k, op in (("ge", ">="), ("le", "<="), ("gt", ">"), ("lt", "<"),
                                                     ("min_length", "length >="), ("max_length", "length <="))
                   if k in ctx), None)
-    return {"field": ".".join(loc) or "(body)", "value": jsonable(err.get("input")) if loc else None,
-            "bound": bound, "message": err.get("msg", "invalid")}
+    field = ".".join(loc) or "(body)"
+    value = jsonable(err.get("input")) if loc else None
+    return {"field": field, "value": value, "bound": bound,
+            "message": plain_message(field, bound, value) or err.get("msg", "invalid")}
 
 
 async def _malformed(request: Request, exc: RequestValidationError) -> JSONResponse:

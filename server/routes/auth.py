@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from fastapi import APIRouter, HTTPException, Request, Response, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from sessions.store import User, UserExists
 
@@ -35,11 +37,19 @@ class UserPublic(BaseModel):
     id: int
     name: str
     role: str
+    language: str = Field(default="en", description="the account's UI language: en or de")
 
     @classmethod
     def of(cls, user: User) -> UserPublic:
         """From a store record."""
-        return cls(id=user.id, name=user.name, role=user.role)
+        return cls(id=user.id, name=user.name, role=user.role, language=user.language)
+
+
+class LanguageChoice(BaseModel):
+    """The UI language of the logged-in account."""
+
+    model_config = ConfigDict(extra="forbid")
+    language: Literal["en", "de"]
 
 
 class Me(BaseModel):
@@ -97,6 +107,12 @@ def logout(session: SessionDep, request: Request, response: Response, store: Sto
 @router.get("/me", summary="the logged-in user and the CSRF token")
 def me(session: SessionDep) -> Me:
     return Me(user=UserPublic.of(session.user), csrf_token=session.csrf_token)
+
+
+@router.put("/me/language", summary="set the logged-in account's UI language")
+def set_language(body: LanguageChoice, session: SessionDep, store: StoreDep) -> Me:
+    store.set_language(session.user.id, body.language)
+    return Me(user=UserPublic.of(store.user_by_id(session.user.id)), csrf_token=session.csrf_token)
 
 
 @router.get("/setup", summary="whether the first admin still has to be created")

@@ -49,10 +49,46 @@ def jsonable(value):
     return repr(value)
 
 
-def refused_422(exc: ParameterError) -> HTTPException:
-    """A 422 naming each refused field, its value and its bound."""
+_BOUND_WORDS = {"<=": "at most", ">=": "at least", "<": "less than", ">": "more than",
+                "length <=": "at most {} characters long", "length >=": "at least {} characters long"}
+
+
+def plain_message(what: str, bound: str | None, value, unit: str = "") -> str | None:
+    """"k_i in state 3 must be at most 10 Nm/deg; you entered 500" from a problem's bound, or None."""
+    if not bound:
+        return None
+    op, _, limit = bound.rpartition(" ")
+    words = _BOUND_WORDS.get(op)
+    if words is None:
+        return None
+    limit_text = words.format(limit) if "{}" in words else f"{words} {limit}{' ' + unit if unit else ''}"
+    if op.startswith("length") or value is None or isinstance(value, dict | list | str):
+        return f"{what} must be {limit_text}"  # never echo text (it may be a password)
+    entered = f"; you entered {value}"
+    return f"{what} must be {limit_text}{entered}"
+
+
+def refused_422(exc: ParameterError, words=None) -> HTTPException:
+    """A 422 naming each refused field, its value and its bound; ``words(problem)`` may give a plain message."""
+    problems = [dict(p) for p in jsonable(exc.problems)]
+    for p in problems:
+        plain = words(p) if words is not None else None
+        if plain:
+            p["message"] = plain
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                         {"message": "refused, nothing applied", "problems": jsonable(exc.problems)})
+                         {"message": "refused, nothing applied: " + "; ".join(p["message"] for p in problems),
+                          "problems": problems})
+
+
+def require_reason(reason: str, what: str) -> str:
+    """``reason`` stripped; a 422 saying so if it is empty (every gain or mode change needs one)."""
+    reason = reason.strip()
+    if not reason:
+        message = f"say why: every {what} needs a reason, kept in the change log; nothing was applied"
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
+            "message": message, "problems": [{"field": "reason", "value": "", "bound": "not empty",
+                                              "message": message}]})
+    return reason
 
 
 def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict, *,

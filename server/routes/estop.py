@@ -1,29 +1,41 @@
-"""``/api/estop``: latch the controller's e-stop (torque off, passive damping) and clear it."""
+"""``/api/estop``: latch the controller's e-stop (torque off, passive damping) and clear it.
+
+Anyone logged in may latch it (a viewer watching the patient too); only a therapist may clear
+it. The audit entry and the answer name who did it; a trial running at the time is marked.
+"""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from ..deps import ControllerDep, StoreDep, TherapistDep
+from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
+from .clinical import RecordsDep
 from .commands import send_and_audit
 
 router = APIRouter(prefix="/api/estop", tags=["estop"])
 
 
 class EstopPublic(BaseModel):
-    """The latch as the controller confirmed it."""
+    """The latch as the controller confirmed it, who set it, and the trial it marked (if one ran)."""
 
     estop: bool
+    by: str
+    trial_id: int | None = None
 
 
-@router.post("", summary="latch the e-stop")
-def estop(user: TherapistDep, ctl: ControllerDep, store: StoreDep) -> EstopPublic:
-    send_and_audit(ctl, store, user, {"op": "estop"}, action="estop", old=None, new=True)
-    return EstopPublic(estop=True)
+@router.post("", summary="latch the e-stop (any logged-in role)")
+def estop(user: ViewerDep, ctl: ControllerDep, store: StoreDep, records: RecordsDep) -> EstopPublic:
+    send_and_audit(ctl, store, user, {"op": "estop"}, action="estop", old=None, new=True,
+                   reason=f"latched by {user.name} ({user.role})")
+    trial = records.mark_running_trial(estop=True)
+    if trial is not None:
+        records.add_safety_event(trial.session_id, trial.id, "estop latched",
+                                 f"the e-stop was latched by {user.name} ({user.role}) during the trial")
+    return EstopPublic(estop=True, by=user.name, trial_id=trial.id if trial else None)
 
 
-@router.post("/reset", summary="clear the e-stop latch")
+@router.post("/reset", summary="clear the e-stop latch (therapist)")
 def reset(user: TherapistDep, ctl: ControllerDep, store: StoreDep) -> EstopPublic:
     send_and_audit(ctl, store, user, {"op": "reset_estop"}, action="estop", old=True, new=False)
-    return EstopPublic(estop=False)
+    return EstopPublic(estop=False, by=user.name)

@@ -18,8 +18,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller.errors import ParameterError
 from controller.params import ControllerConfig, GainSchedule, StateGains, parse
 
-from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .commands import applied_config, refused_422, send_and_audit
+from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from .clinical import RecordsDep
+from .commands import applied_config, plain_message, refused_422, require_reason, send_and_audit
 
 router = APIRouter(prefix="/api/gains", tags=["gains"])
 
@@ -38,7 +39,7 @@ class GainsUpdate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     schedule: dict[str, Any] = Field(description="GainSchedule fields to change; others keep their values")
-    reason: str = Field(default="", max_length=500, description="why (kept in the audit log)")
+    reason: str = Field(default="", max_length=500, description="why (kept in the audit log); required")
 
 
 class FieldMeta(BaseModel):
@@ -58,6 +59,8 @@ class GainsMeta(BaseModel):
     states: dict[str, str]
     fields: list[FieldMeta]
     defaults: dict[str, Any]
+    confirm_factor: float = Field(description="a change by more than this factor (or its inverse), or to a bound, "
+                                              "needs an explicit confirmation in the dashboard")
 
 
 def _field_meta() -> list[FieldMeta]:
@@ -79,7 +82,19 @@ _META = GainsMeta(
     states={s: GainSchedule.model_fields[s].description or s for s in STATES},
     fields=_field_meta(),
     defaults=GainSchedule().model_dump(mode="json"),
+    confirm_factor=2.0,
 )
+
+
+_UNITS = {f.name: f.unit for f in _META.fields}
+
+
+def _words(problem: dict) -> str | None:
+    """A refused field of the schedule in the therapist's words ("k_i in state 3 must be at most 10 Nm/deg ...")."""
+    state, _, name = str(problem.get("field", "")).partition(".")
+    if state not in STATES or name not in _UNITS:
+        return None
+    return plain_message(f"{name} in state {state[-1]}", problem.get("bound"), problem.get("value"), _UNITS[name])
 
 
 def _public(schedule: GainSchedule, response: Response) -> GainsPublic:
@@ -98,8 +113,8 @@ def get_gains(_: ViewerDep, ctl: ControllerDep, response: Response) -> GainsPubl
 
 
 @router.get("/meta", summary="states, fields, units, bounds and Table I defaults")
-def get_gains_meta(_: ViewerDep) -> GainsMeta:
-    return _META
+def get_gains_meta(_: ViewerDep, settings: SettingsDep) -> GainsMeta:
+    return _META.model_copy(update={"confirm_factor": settings.gain_confirm_factor})
 
 
 def merge(current: GainSchedule, change: dict[str, Any], version: int) -> dict[str, Any]:
@@ -119,7 +134,7 @@ def merge(current: GainSchedule, change: dict[str, Any], version: int) -> dict[s
                        422: {"description": "invalid: each field, value and bound; nothing applied"},
                        428: {"description": "If-Match missing"}})
 def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: StoreDep,
-              lock: CommandLockDep, response: Response,
+              lock: CommandLockDep, records: RecordsDep, response: Response,
               if_match: Annotated[str | None, Header()] = None) -> GainsPublic:
     if if_match is None:
         raise HTTPException(status.HTTP_428_PRECONDITION_REQUIRED,
@@ -130,6 +145,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
                             {"message": "If-Match must be a schedule version number",
                              "problems": [{"field": "If-Match", "value": if_match[:40],
                                            "bound": "integer >= 0", "message": "not a version"}]})
+    reason = require_reason(body.reason, "gain change")
     with lock:
         config = applied_config(ctl)
         current = config.schedule
@@ -142,8 +158,9 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
             new = parse(GainSchedule, merge(current, body.schedule, current.version + 1))
             parse(ControllerConfig, {**config.model_dump(mode="json"), "schedule": new.model_dump(mode="json")})
         except ParameterError as exc:
-            raise refused_422(exc) from None
+            raise refused_422(exc, _words) from None
         send_and_audit(ctl, store, user, {"op": "set_schedule", "schedule": new.model_dump(mode="json")},
                        action="gains", old=current.model_dump(mode="json"), new=new.model_dump(mode="json"),
-                       reason=body.reason)
+                       reason=reason)
+        records.mark_running_trial(gain_change=True)
     return _public(new, response)

@@ -1,4 +1,7 @@
-"""``/api/mode``: the impedance model (ViscImp eq. 1 / NeurImp eq. 2-4) and the HuMRAC switch."""
+"""``/api/mode``: the impedance model (ViscImp eq. 1 / NeurImp eq. 2-4) and the HuMRAC switch.
+
+Every switch needs a ``reason`` (else 422); one applied while a trial runs is marked on it.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +13,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller.params import ImpedanceModel
 
 from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .commands import applied_config, send_and_audit
+from .clinical import RecordsDep
+from .commands import applied_config, require_reason, send_and_audit
 
 router = APIRouter(prefix="/api/mode", tags=["mode"])
 
@@ -29,7 +33,7 @@ class ModeUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
     impedance: Literal["viscimp", "neurimp"] | None = None
     humrac: bool | None = None
-    reason: str = Field(default="", max_length=500)
+    reason: str = Field(default="", max_length=500, description="why (kept in the audit log); required")
 
 
 def _public(ctl) -> ModePublic:
@@ -45,19 +49,22 @@ def get_mode(_: ViewerDep, ctl: ControllerDep) -> ModePublic:
 @router.put("", summary="switch the impedance model and/or HuMRAC",
             responses={409: {"description": "refused by the controller"}})
 def put_mode(body: ModeUpdate, user: TherapistDep, ctl: ControllerDep, store: StoreDep,
-             lock: CommandLockDep) -> ModePublic:
+             lock: CommandLockDep, records: RecordsDep) -> ModePublic:
     if body.impedance is None and body.humrac is None:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                             {"message": "nothing to change", "problems": [
                                 {"field": "impedance", "value": None, "bound": "viscimp or neurimp",
                                  "message": "give impedance and/or humrac"}]})
+    reason = require_reason(body.reason, "switch of the impedance model or HuMRAC")
     with lock:
         cfg = applied_config(ctl)
         if body.impedance is not None and body.impedance != cfg.schedule.impedance:
             send_and_audit(ctl, store, user, {"op": "set_impedance", "model": body.impedance,
                                               "expected_version": cfg.schedule.version},
-                           action="impedance", old=cfg.schedule.impedance, new=body.impedance, reason=body.reason)
+                           action="impedance", old=cfg.schedule.impedance, new=body.impedance, reason=reason)
+            records.mark_running_trial(gain_change=True)
         if body.humrac is not None and body.humrac != cfg.humrac_enabled:
             send_and_audit(ctl, store, user, {"op": "set_humrac", "enabled": body.humrac},
-                           action="humrac", old=cfg.humrac_enabled, new=body.humrac, reason=body.reason)
+                           action="humrac", old=cfg.humrac_enabled, new=body.humrac, reason=reason)
+            records.mark_running_trial(gain_change=True)
     return _public(ctl)

@@ -1,22 +1,41 @@
-"""``/api/status``: is the controller running, how well does it keep time, is it safe."""
+"""``/api/status``: is the controller running, how well does it keep time, is it safe, is the recorder alive."""
 
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter
 
+from sessions.recorder import read_status
+
 from ..deps import TelemetryDep, ViewerDep
+from .clinical import DataDirDep
 
 router = APIRouter(prefix="/api/status", tags=["status"])
 
+#: A recorder status older than this is reported silent, s (it writes one every period).
+RECORDER_SILENT_S = 3.0
+
+
+def recorder_status(data_dir) -> dict:
+    """``{"known", "alive", "age_s", "recording"}``: the recorder's last status file and its trials being written."""
+    rec = read_status(data_dir)
+    if rec is None:
+        return {"known": False, "alive": False, "age_s": None, "recording": []}
+    age = time.time() - rec.get("at", 0)
+    return {"known": True, "alive": age < RECORDER_SILENT_S, "age_s": round(age, 1),
+            "recording": sorted(int(t) for t in rec.get("open", {}))}
+
 
 @router.get("")
-def get_status(telemetry: TelemetryDep, _: ViewerDep) -> dict:
-    """Controller life cycle, gait state, loop rate and jitter over the last second, safety.
+def get_status(telemetry: TelemetryDep, _: ViewerDep, data_dir: DataDirDep) -> dict:
+    """Controller life cycle, gait state, loop rate and jitter over the last second, safety, recorder.
 
     Returns
     -------
     dict
         ``{"controller": {"running", "plant", "state" (1-4), "loop_hz", "period_err_p99_us",
-        "overruns", ...}, "safety": {"estop", "events", "mode"}}``.
+        "overruns", "trial_id", ...}, "safety": {"estop", "events", "mode"},
+        "recorder": {"known", "alive", "age_s", "recording"}}``.
     """
-    return telemetry.status()
+    return {**telemetry.status(), "recorder": recorder_status(data_dir)}

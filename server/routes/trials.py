@@ -4,7 +4,9 @@ Starting a trial switches the controller to the step's control mode (audited as 
 mode changes are), stores the trial with the configuration snapshot that runs, then sends
 ``trial_start`` with the trial's id: from that tick on the controller tags every record and
 the recorder process writes them. Stopping sends ``trial_stop``, waits briefly for the
-recorder's end marker and records safety flags seen in the recording.
+recorder's end marker and records safety flags seen in the recording. A trial shorter than its
+step's minimum, or one that saw an e-stop, leaves the step due unless the therapist accepts it
+(``accept`` on the stop, or ``POST /api/trials/{id}/accept`` afterwards).
 """
 
 from __future__ import annotations
@@ -41,10 +43,19 @@ class TrialStart(BaseModel):
 
 
 class TrialStop(BaseModel):
-    """Stop the running trial; ``abort`` marks it not to be analysed."""
+    """Stop the running trial; ``abort`` marks it not to be analysed; ``accept`` counts it as the step's
+    walk although it was short or saw an e-stop."""
 
     model_config = ConfigDict(extra="forbid")
     abort: bool = False
+    accept: bool = False
+    reason: str = Field(default="", max_length=500)
+
+
+class TrialAccept(BaseModel):
+    """Why a short trial, or one with an e-stop, counts as its step's walk."""
+
+    model_config = ConfigDict(extra="forbid")
     reason: str = Field(default="", max_length=500)
 
 
@@ -131,7 +142,17 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     while time.monotonic() < end and not trial_complete(data_dir, trial_id):
         time.sleep(0.02)
     _note_safety(records, t, data_dir, ctl, reply)
-    return _public(t, data_dir)
+    if body.accept and not body.abort:
+        records.accept_trial(trial_id, user.name, body.reason.strip() or "accepted when stopped")
+    return _public(records.trial(trial_id), data_dir)
+
+
+@router.post("/api/trials/{trial_id}/accept", summary="count a short trial, or one with an e-stop, as walked",
+             responses={409: {"description": "the trial is not a finished one"}})
+def accept_trial(trial_id: int, body: TrialAccept, user: TherapistDep, records: RecordsDep,
+                 data_dir: DataDirDep) -> TrialPublic:
+    return _public(records.accept_trial(trial_id, user.name, body.reason.strip() or "accepted by the therapist"),
+                   data_dir)
 
 
 def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
@@ -141,6 +162,7 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
     except Exception:
         doc = {}
     if doc.get("estop"):
+        records.mark_trial_estop(t.id)
         records.add_safety_event(t.session_id, t.id, "estop latched", "the e-stop was latched when the trial stopped")
     if not reply.accepted:
         records.add_safety_event(t.session_id, t.id, "controller", f"trial_stop refused: {reply.reason}")
@@ -152,6 +174,7 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
         return
     estop = np.count_nonzero(rec.records["flags"] & Flag.ESTOP)
     if estop:
+        records.mark_trial_estop(t.id)
         records.add_safety_event(t.session_id, t.id, "estop during trial", f"e-stop latched in {estop} ticks")
     flags = rec.records["safety_events"]
     if len(flags) and flags.any():
