@@ -158,13 +158,13 @@ def validate_answers(inst: Instrument, answers: dict[str, Any], humrac_in_pair: 
         applies = item.applies_if == "always" or humrac_in_pair
         if item.id not in answers:
             if item.required and applies:
-                hint = " (answer null for n/a)" if item.allow_na else ""
-                bad(item.id, None, None, f"item {item.id} is required{hint}")
+                hint = ", or n/a if it does not apply" if item.allow_na else ""
+                bad(item.id, None, None, f"question {item.id} needs an answer{hint}")
             continue
         v = answers[item.id]
         if v is None:
             if not item.allow_na and applies and item.required:
-                bad(item.id, None, None, f"item {item.id} needs an answer; n/a is not allowed")
+                bad(item.id, None, None, f"question {item.id} needs an answer: n/a is not possible here")
             continue
         if not applies:
             bad(item.id, v, None, f"item {item.id} applies only to a pair with HuMRAC: leave it out")

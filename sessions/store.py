@@ -140,10 +140,10 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER safety_no_delete BEFORE DELETE ON safety_events
         BEGIN SELECT RAISE(ABORT, 'safety events are append-only'); END;
     """,
-    # 3: each account's language; what happened during a trial (an e-stop, gain or mode changes)
+    # 3: each account's language ('': the browser's); what happened during a trial (an e-stop, gain or mode changes)
     # and whether the therapist accepted a trial that would otherwise leave its step due.
     """
-    ALTER TABLE users ADD COLUMN language TEXT NOT NULL DEFAULT 'en' CHECK (language IN ('en', 'de'));
+    ALTER TABLE users ADD COLUMN language TEXT NOT NULL DEFAULT '' CHECK (language IN ('', 'en', 'de'));
     ALTER TABLE trials ADD COLUMN estop INTEGER NOT NULL DEFAULT 0 CHECK (estop IN (0, 1));
     ALTER TABLE trials ADD COLUMN gain_changes INTEGER NOT NULL DEFAULT 0;
     ALTER TABLE trials ADD COLUMN accepted_by TEXT;
@@ -151,8 +151,8 @@ MIGRATIONS: tuple[str, ...] = (
     """,
 )
 
-#: Languages of the browser UI (`web/messages.js`).
-LANGUAGES = ("en", "de")
+#: Languages of the browser UI (`web/messages.js`); "" follows the browser.
+LANGUAGES = ("", "en", "de")
 
 
 class StoreError(KneetuneError):
@@ -171,7 +171,7 @@ class User:
     name: str
     role: str
     created_at: float
-    language: str = "en"
+    language: str = ""
 
 
 @dataclass(frozen=True)

@@ -66,6 +66,14 @@ def _api(page, served, path):
     return page.request.get(served.url + path).json()
 
 
+def _set_exit_theta(page, served, deg, reason):
+    g = _api(page, served, "/api/gains")
+    csrf = _api(page, served, "/api/auth/me")["csrf_token"]
+    r = page.request.put(served.url + "/api/gains", headers={"If-Match": str(g["version"]), "X-CSRF-Token": csrf},
+                         data={"schedule": {"state3": {"exit_theta_deg": deg}}, "reason": reason})
+    assert r.status == 200, r.text()
+
+
 def test_login(page, served):
     page.goto(served.url + "/")
     page.fill("#login-form [name=username]", "therapist")
@@ -131,36 +139,76 @@ def test_undo_the_last_change_and_load_the_defaults(page, served):
     assert _api(page, served, "/api/gains")["version"] == v + 1
 
 
-def test_switch_the_impedance_model(page, served):
+def test_switch_the_impedance_model_needs_a_reason(page, served):
     page.click("#mode-viscimp")
     page.wait_for_selector("#confirm[open]")
+    assert page.is_disabled("#confirm-ok")  # no reason yet
+    page.fill("#confirm-reason", "compare the models")
     page.click("#confirm-ok")
     page.wait_for_selector("#mode-viscimp[aria-checked=true]")
     assert _api(page, served, "/api/mode")["impedance"] == "viscimp"
     assert "inactive" in page.locator("tr[data-model=neurimp]").first.get_attribute("class")
     page.click("#mode-neurimp")
+    page.fill("#confirm-reason", "back")
     page.click("#confirm-ok")
     page.wait_for_selector("#mode-neurimp[aria-checked=true]")
+    page.wait_for_selector("#audit-body :text('Impedance model ViscImp → NeurImp')")
 
 
-def test_a_bad_gain_shows_the_422_and_changes_nothing(page, served):
+def test_a_bad_gain_is_named_in_plain_words_and_cannot_be_applied(page, served):
     before = _api(page, served, "/api/gains")
-    page.locator("input[data-state=state1][data-field=K]").fill("99")
-    page.click("#btn-review")
-    page.click("#confirm-ok")
+    page.locator("input[data-state=state3][data-field=k_i]").fill("500")
     page.wait_for_selector("#gains-problems:not([hidden])")
-    text = page.inner_text("#gains-problems")
-    assert "nothing was applied" in text and "state1.K = 99" in text and "<= 10" in text
-    cell = page.locator("input[data-state=state1][data-field=K]").locator("xpath=..")
+    assert "kᵢ in state 3 must be at most 10 Nm/deg; you entered 500" in page.inner_text("#gains-problems")
+    cell = page.locator("input[data-state=state3][data-field=k_i]").locator("xpath=..")
     assert "invalid" in cell.get_attribute("class")
+    assert page.is_disabled("#btn-review")
+    page.locator("input[data-state=state1][data-field=K]").fill("abc")
+    assert "“abc” is not a number" in page.inner_text("#gains-problems")
+    assert "2 cells to fix" in page.inner_text("#gains-problems")
+    page.locator("input[data-state=state3][data-field=k_i]").fill("1.4")   # back to what runs (Table I)
+    page.locator("input[data-state=state1][data-field=K]").fill("3.84")
+    page.wait_for_selector("#gains-problems", state="hidden")
+    assert page.is_disabled("#btn-review")  # nothing left to apply
     assert _api(page, served, "/api/gains") == before
-    page.click("#btn-discard")
-    assert page.locator("#gains-problems").is_hidden()
 
 
-def test_toggle_humrac(page, served):
+def test_a_decimal_comma_in_an_english_browser(page, served):
+    page.locator("input[data-state=state3][data-field=k_i]").fill("0,8")
+    page.click("#btn-review")
+    page.wait_for_selector("#confirm[open]")
+    assert "1.4 → 0.8 Nm/deg" in page.inner_text("#confirm-list")
+    assert page.locator("#confirm-checks input").count() == 0   # within x2: no extra confirmation
+    page.fill("#confirm-reason", "softer swing")
+    page.click("#confirm-ok")
+    page.wait_for_selector("#toast:has-text('runs')")
+    assert _api(page, served, "/api/gains")["schedule"]["state3"]["k_i"] == 0.8
+    assert page.input_value("input[data-state=state3][data-field=k_i]") == "0.8"
+
+
+def test_a_fivefold_change_asks_an_explicit_confirmation(page, served):
+    v = _api(page, served, "/api/gains")["version"]
+    page.locator("input[data-state=state3][data-field=k_i]").fill("4")   # 0.8 -> 4: x5
+    page.click("#btn-review")
+    page.wait_for_selector("#confirm[open]")
+    checks = page.inner_text("#confirm-checks")
+    assert "kᵢ in state 3 ×5 (more than ×2)" in checks
+    page.fill("#confirm-reason", "stiffer swing")
+    assert page.is_disabled("#confirm-ok")        # the box is not ticked
+    page.check("#confirm-checks input")
+    page.click("#confirm-ok")
+    page.wait_for_selector(f"#toast:has-text('version {v + 1} runs')")
+    assert _api(page, served, "/api/gains")["schedule"]["state3"]["k_i"] == 4
+    page.wait_for_selector("#audit-body :text('state 3 intrinsic stiffness (kᵢ) 0.8 → 4 Nm/deg')")
+
+
+def test_toggle_humrac_needs_a_reason(page, served):
     assert _api(page, served, "/api/mode")["humrac"] is False
     page.click("label.switch")
+    page.wait_for_selector("#confirm[open]")
+    assert page.is_disabled("#confirm-ok")
+    page.fill("#confirm-reason", "try the adaptive moment")
+    page.click("#confirm-ok")
     page.wait_for_selector("#toast:has-text('HuMRAC on')")
     assert _api(page, served, "/api/mode")["humrac"] is True
     assert page.is_checked("#humrac")
@@ -184,6 +232,23 @@ def test_tare_button_confirms_and_shows_the_controllers_answer(page, served):
     # the simulator's segment angles are exact: the controller refuses, with the reason
     page.wait_for_selector("#toast.bad:has-text('not needed for the simulator')")
     assert not page.is_disabled("#tare")
+
+
+def test_stuck_state_hint_names_the_threshold_not_reached(page, served):
+    _set_exit_theta(page, served, 120, "provoke a stuck state 3")
+    try:
+        page.wait_for_selector("#stuck-hint:has-text('θ > 120°')", timeout=30000)
+        text = page.inner_text("#stuck-hint")
+        assert text.startswith("State 3 has not exited for "), text
+        assert "its exit needs θ > 120° and the knee peaked at" in text, text
+        peak = float(re.search(r"peaked at (-?\d+)°", text).group(1))
+        assert 20 < peak < 120, text
+        assert page.evaluate("() => window.__kneetune.buf.exit.slice(-50).every((x) => x === 120)")  # on the plot
+    finally:
+        _set_exit_theta(page, served, 50, "Table I again")
+    # the hint follows the running schedule (with Table I the simulated leg may well stay in state 3)
+    page.wait_for_function("() => { const h = document.querySelector('#stuck-hint');"
+                           " return h.hidden || h.textContent.includes('θ > 50°'); }", timeout=30000, polling=250)
 
 
 def test_screenshot_and_offline(page, served):
@@ -211,11 +276,94 @@ def test_viewer_is_read_only(browser, served):
     pg.fill("#login-form [name=password]", PASSWORD)
     pg.click("#login-form button[type=submit]")
     pg.wait_for_selector("#readonly-banner:not([hidden])")
-    pg.wait_for_function("() => document.querySelector('input[data-state=state1][data-field=K]').value !== ''",
+    pg.wait_for_function("() => document.querySelector('input[data-state=state1][data-field=K]')?.value",
                          polling=100)
-    assert pg.is_disabled("#estop") and pg.is_disabled("#humrac") and pg.is_disabled("#tare")
+    assert pg.is_disabled("#humrac") and pg.is_disabled("#tare")
     assert pg.is_disabled("input[data-state=state1][data-field=K]")
     pg.screenshot(path=str(ARTIFACTS / "dashboard-viewer-tablet.png"))
+    ctx.close()
+
+
+def test_a_viewer_latches_the_estop_and_a_therapist_resets_it(browser, served, page):
+    ctx = browser.new_context(viewport={"width": 1024, "height": 768})
+    ctx.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
+    pg = ctx.new_page()
+    pg.goto(served.url + "/")
+    pg.fill("#login-form [name=username]", "viewer")
+    pg.fill("#login-form [name=password]", PASSWORD)
+    pg.click("#login-form button[type=submit]")
+    pg.wait_for_selector("#estop:not([disabled])")
+    pg.click("#estop")
+    pg.wait_for_selector("#estop-by:has-text('Latched by viewer')")
+    assert pg.is_hidden("#estop-reset") and "A therapist resets it" in pg.inner_text("#estop-banner")
+    assert _api(page, served, "/api/status")["safety"]["estop"] is True
+    entry = _api(page, served, "/api/audit?action=estop&limit=1")[0]
+    assert entry["user"] == "viewer" and entry["new"] is True and entry["applied"]
+    page.wait_for_selector("#estop-banner:not([hidden]) #estop-by:has-text('viewer')")  # the therapist sees who
+    page.click("#estop-reset")
+    page.click("#confirm-ok")
+    pg.wait_for_selector("#estop-banner", state="hidden")
+    # the server stops answering: the button says it cannot stop the knee, and what to do
+    ctx.route("**/api/status", lambda route: route.abort())
+    pg.wait_for_selector("#estop[disabled]:has-text('E-STOP unavailable')")
+    assert "stop button on the knee" in pg.inner_text("#server-banner")
+    ctx.unroute("**/api/status")
+    pg.wait_for_selector("#estop:not([disabled])")
+    assert pg.is_hidden("#server-banner")
+    ctx.close()
+
+
+def test_the_german_ui_has_no_missing_text(browser, served):
+    ctx = browser.new_context(viewport={"width": 1366, "height": 768}, locale="de-DE")
+    ctx.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
+    pg = ctx.new_page()
+    pg.goto(served.url + "/")
+    assert pg.inner_text("#login-form button[type=submit]") == "Anmelden"   # the browser's language
+    missing = pg.evaluate("""async () => {
+        const { CATALOGUES } = await import("/messages.js");
+        const out = [];
+        const walk = (en, de, path) => {
+          for (const [k, v] of Object.entries(en)) {
+            if (!(k in de)) out.push(path + k);
+            else if (typeof v !== typeof de[k]) out.push(path + k + " (type)");
+            else if (typeof v === "object") walk(v, de[k], path + k + ".");
+          }
+        };
+        walk(CATALOGUES.en, CATALOGUES.de, "");
+        return out;
+    }""")
+    assert missing == [], missing
+    pg.fill("#login-form [name=username]", "therapist")
+    pg.fill("#login-form [name=password]", PASSWORD)
+    pg.click("#login-form button[type=submit]")
+    pg.wait_for_selector("#dash:not([hidden])")
+    pg.wait_for_function("() => document.querySelector('input[data-state=state3][data-field=k_i]')?.value")
+    empty = pg.evaluate("""() => [...document.querySelectorAll('[data-t]')]
+        .filter((e) => !e.closest('[hidden]') && e.textContent.trim() === '').map((e) => e.dataset.t)""")
+    assert empty == [], empty
+    assert "NOT-HALT" in pg.inner_text("#estop") and "Verstärkungsplan" in pg.inner_text(".tuning")
+    # 0,5 in a German browser is 0.5, shown as 0,5
+    v = _api(pg, served, "/api/gains")["version"]
+    pg.locator("input[data-state=state3][data-field=k_i]").fill("0,5")
+    pg.click("#btn-review")
+    pg.wait_for_selector("#confirm[open]")
+    assert "→ 0,5 Nm/deg" in pg.inner_text("#confirm-list")
+    pg.fill("#confirm-reason", "weicher")
+    # from 4 (the x5 test before) or 1.4 (Table I): a decimal comma in the factor too
+    assert re.search(r"kᵢ in Zustand 3 ÷(8|2,8) \(mehr als ÷2\)", pg.inner_text("#confirm-checks"))
+    pg.check("#confirm-checks input")
+    pg.click("#confirm-ok")
+    pg.wait_for_selector(f"#toast:has-text('Version {v + 1} läuft')")
+    assert _api(pg, served, "/api/gains")["schedule"]["state3"]["k_i"] == 0.5
+    assert pg.input_value("input[data-state=state3][data-field=k_i]") == "0,5"
+    pg.screenshot(path=str(ARTIFACTS / "dashboard-de.png"))
+    # the language is the account's: chosen in the UI, kept on the server
+    pg.select_option("#language", "en")
+    pg.wait_for_selector("#estop:has-text('E-STOP')")
+    assert _api(pg, served, "/api/auth/me")["user"]["language"] == "en"
+    r = pg.request.put(served.url + "/api/auth/me/language", data={"language": ""},
+                       headers={"X-CSRF-Token": _api(pg, served, "/api/auth/me")["csrf_token"]})
+    assert r.status == 200
     ctx.close()
 
 

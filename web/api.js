@@ -1,5 +1,5 @@
 // Talking to the dashboard API: JSON, the session cookie, the CSRF header, readable errors.
-import { T } from "./messages.js";
+import { T, num } from "./messages.js";
 
 let csrf = null;
 
@@ -16,14 +16,23 @@ export class ApiError extends Error {
 
 function describe(status, detail) {
   if (typeof detail === "string") return detail;
+  if (detail && Array.isArray(detail.problems) && detail.problems.length) return detail.problems.map((p) => problemText(p)).join("; ");
   if (detail && typeof detail.message === "string") return detail.message;
-  return T.errors[status] || `Error ${status}`;
+  return T.errors[status] || T.errors.status(status);
 }
 
-export function problemText(p) {
-  const value = p.value === null || p.value === undefined ? "" : ` = ${JSON.stringify(p.value)}`;
-  const bound = p.bound ? ` (must be ${p.bound})` : "";
-  return `${p.field}${value}: ${p.message}${bound}`;
+/**
+ * One refused field in the therapist's words and language: "kᵢ in state 3 must be at most 10 Nm/deg;
+ * you entered 500" when the field is a gain of the schedule (`describeField`), else the server's message.
+ */
+export function problemText(p, describeField = null) {
+  const m = /^(<=|>=|<|>) (-?[\d.]+(?:e[+-]?\d+)?)$/.exec(p.bound || "");
+  const field = describeField ? describeField(p.field) : null;
+  if (m && field) {
+    const entered = typeof p.value === "number" ? num(p.value) : null;
+    return T.outOfRange(field.what, T.mustBe[m[1]], num(Number(m[2])), field.unit, entered);
+  }
+  return p.message;
 }
 
 export async function api(method, path, body, headers = {}) {

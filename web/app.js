@@ -1,18 +1,32 @@
-// The dashboard: sign-in, top bar (mode, HuMRAC, e-stop), live view, tuning, change log.
-import { T } from "./messages.js";
+// The dashboard: sign-in, the safety strip, mode and HuMRAC, live view, tuning, change log.
+import { T, clock, language, LANGUAGES, num, setLanguage, translatePage } from "./messages.js";
 import { api, ApiError, problemText, setCsrf } from "./api.js";
-import { connectStream, eventNames, flagsOf, initPlots, initStridePlot } from "./live.js";
-import { GainsTable, describeDiff, fmt } from "./tuning.js";
+import { confirmDialog } from "./dialog.js";
+import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStridePlot, setSchedule,
+         stuckHint } from "./live.js";
+import { SafetyStrip } from "./strip.js";
+import { GainsTable, SYMBOLS, describeDiff } from "./tuning.js";
 
 const $ = (id) => document.getElementById(id);
-const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(), estop: false };
+const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
+                strip: null };
 
-$("alarm-list").dataset.empty = T.noAlarms;
-for (const el of document.querySelectorAll("[data-ph]")) el.placeholder = T[el.dataset.ph];
-for (const el of document.querySelectorAll("[data-t]")) {
-  const v = T[el.dataset.t];
-  if (typeof v === "string") el.textContent = v;
+function translate() {
+  translatePage();
+  $("alarm-list").dataset.empty = T.noAlarms;
+  const seg = document.querySelector(".segmented");
+  seg.setAttribute("aria-label", T.impedance);
+  for (const o of $("user-role").options) o.textContent = T.roles[o.value];
+  $("language").replaceChildren(...LANGUAGES.map((l) => {
+    const o = document.createElement("option");
+    o.value = l;
+    o.textContent = T.languageNames[l];
+    o.selected = l === language();
+    return o;
+  }));
 }
+setLanguage("");
+translate();
 
 // ---------------------------------------------------------------- feedback
 let toastTimer = null;
@@ -30,25 +44,10 @@ function failed(err) {
   toast(err.message, true);
 }
 
-function confirmDialog({ title, hint = "", items = [], reason = false, ok = T.applyNow }) {
-  const dlg = $("confirm");
-  $("confirm-title").textContent = title;
-  $("confirm-hint").textContent = hint;
-  $("confirm-hint").hidden = !hint;
-  $("confirm-list").innerHTML = "";
-  for (const item of items) {
-    const li = document.createElement("li");
-    li.textContent = item;
-    $("confirm-list").append(li);
-  }
-  $("confirm-reason-label").hidden = !reason;
-  $("confirm-reason").value = "";
-  $("confirm-ok").textContent = ok;
-  dlg.showModal();
-  return new Promise((resolve) => {
-    dlg.addEventListener("close", () => resolve({ ok: dlg.returnValue === "ok", reason: $("confirm-reason").value.trim() }),
-                        { once: true });
-  });
+/** A warning and a box to tick when a trial records (a change then is marked on it). */
+function duringTrial() {
+  const n = state.strip && state.strip.trialId;
+  return n ? { warn: T.duringTrial(n), checks: [T.confirmDuringTrial(n)] } : { warn: "", checks: [] };
 }
 
 // ---------------------------------------------------------------- sign-in
@@ -63,6 +62,9 @@ function showGate() {
   }
   (setup ? $("setup-form") : $("login-form")).querySelector("input").focus();
 }
+
+// The setup link pasted into a tab that shows the sign-in form: show the setup form at once.
+window.addEventListener("hashchange", () => { if (!started) showGate(); });
 
 function formError(form, text) {
   const p = form.querySelector(".form-error");
@@ -102,21 +104,31 @@ $("logout").addEventListener("click", async () => {
   location.reload();
 });
 
+$("language").addEventListener("change", async (ev) => {
+  try {
+    await api("PUT", "/api/auth/me/language", { language: ev.target.value });
+    location.reload();
+  } catch (err) { failed(err); }
+});
+
 // ---------------------------------------------------------------- dashboard
 let started = false;
 async function start(me) {
   state.me = me;
   setCsrf(me.csrf_token);
+  setLanguage(me.user.language);
+  translate();
   state.canTune = me.user.role === "therapist" || me.user.role === "admin";
   $("gate").hidden = true;
   $("dash").hidden = false;
   $("who-name").textContent = me.user.name;
-  $("who-role").textContent = me.user.role;
+  $("who-role").textContent = T.roles[me.user.role] || me.user.role;
   $("readonly-banner").hidden = state.canTune;
   for (const el of document.querySelectorAll(".needs-therapist")) el.disabled = !state.canTune;
-  $("estop").disabled = !state.canTune;
   if (started) return;
   started = true;
+  state.strip = new SafetyStrip($("safety-strip"), me.user, {
+    onStatus, onFailed: failed, onEstop: () => loadAudit() });
   state.table = new GainsTable($("gains-table"), updateEditSummary);
   state.table.setReadOnly(!state.canTune);
   initPlots();
@@ -126,16 +138,21 @@ async function start(me) {
   } catch (err) { failed(err); }
   $("accounts").hidden = me.user.role !== "admin";
   api("GET", "/api/normative").then(({ data }) => initStridePlot(data)).catch(failed);
-  await Promise.all([loadGains(), loadMode(), loadView(), loadAudit(), pollStatus(),
-                     me.user.role === "admin" ? loadUsers() : null]);
-  setInterval(pollStatus, 1000);
+  await Promise.all([loadGains(), loadMode(), loadView(), loadAudit(), me.user.role === "admin" ? loadUsers() : null]);
+  setInterval(showGait, 500);
   connectStream({ onBatch, onStale: (s) => { $("stream-banner").hidden = !s; }, onUnauthenticated: showGate });
+}
+
+function onStatus(data) {
+  if (data === null) return;
+  if (data.controller.state && !$("gait-now").dataset.live) $("gait-now").textContent = T.states[data.controller.state];
 }
 
 async function loadGains() {
   try {
     const { data } = await api("GET", "/api/gains");
     state.table.setRunning(data.schedule, data.version);
+    setSchedule(data.schedule);
     $("gains-version").textContent = T.running(data.version);
     updateEditSummary();
   } catch (err) { if (err.status !== 503) failed(err); }
@@ -160,38 +177,27 @@ async function loadView() {
     if (data.available) {
       $("view3d").src = data.url;
       $("view3d").hidden = false;
+      $("view3d-full").hidden = false;
     } else {
       $("view3d-none").hidden = false;
     }
   } catch (err) { failed(err); }
 }
 
-async function pollStatus() {
-  try {
-    const { data } = await api("GET", "/api/status");
-    const c = data.controller;
-    const chip = $("chip-controller");
-    chip.textContent = c.running ? `${T.controllerRunning} · ${c.plant}` : (c.lifecycle === "absent" ? T.controllerAbsent : T.controllerStopped(c.lifecycle));
-    chip.className = `chip ${c.running ? "ok" : "bad"}`;
-    $("chip-loop").textContent = T.loop(c.loop_hz, c.period_err_p99_us);
-    if (data.safety && data.safety.estop !== null) showEstop(data.safety.estop);
-  } catch (err) {
-    if (err.status === 401) showGate();
-    else { $("chip-controller").textContent = T.errors.network; $("chip-controller").className = "chip bad"; }
-  }
-}
-
-function showEstop(on) {
-  state.estop = on;
-  $("estop-banner").hidden = !on;
-}
+$("view3d-full").addEventListener("click", () => {
+  const full = $("view3d-box").classList.toggle("full");
+  $("view3d-full").textContent = full ? T.view3dClose : T.view3dFull;
+});
+document.addEventListener("keydown", (ev) => {
+  if (ev.key === "Escape" && $("view3d-box").classList.contains("full")) $("view3d-full").click();
+});
 
 // ---------------------------------------------------------------- telemetry
 function onBatch(m) {
   const s = m.gait_state.length ? m.gait_state[m.gait_state.length - 1] : null;
-  if (s) $("gait-now").textContent = T.states[s];
+  if (s) { $("gait-now").textContent = T.states[s]; $("gait-now").dataset.live = "1"; }
   const f = flagsOf(m);
-  showEstop(f.estop);
+  if (state.strip) state.strip.show(f.estop);
   showMode(f.neurimp ? "neurimp" : "viscimp", f.humrac);
   if (state.mode && !state.busy) state.mode = { ...state.mode, impedance: f.neurimp ? "neurimp" : "viscimp", humrac: f.humrac };
   if (state.table && state.table.version !== null && m.schedule_version !== state.table.version) {
@@ -202,6 +208,32 @@ function onBatch(m) {
   const names = eventNames(m.safety_events).filter((n) => n !== "RATE_LIMITED");
   for (const n of names) if (!state.lastEvents.has(n)) addAlarm(n);  // rising edges only
   state.lastEvents = new Set(names);
+}
+
+function showGait() {
+  const hint = stuckHint();
+  $("stuck-hint").hidden = !hint;
+  $("stuck-hint").textContent = hint || "";
+  const g = gaitNumbers();
+  const dl = $("gait-numbers");
+  if (!g) { dl.innerHTML = `<div><dd class="muted">${T.noStrides}</dd></div>`; return; }
+  const rows = [
+    [T.cadence, `${num(g.cadence, 0)} ${T.cadenceUnit}`],
+    [T.strideTime, `${num(g.strideT, 2)} s`],
+    [T.peakSwing, `${num(g.peak, 0)}°`],
+    [T.stanceFlexion, `${num(g.stance, 0)}°`],
+    [T.timeInStates, [1, 2, 3, 4].map((s) => `${s}: ${num(g.inState[s], 2)} s`).join(" · ")],
+    [T.fsmCycles, T.ofStrides(g.cycles, g.n)],
+  ];
+  dl.replaceChildren(...rows.map(([k, v]) => {
+    const div = document.createElement("div");
+    const dt = document.createElement("dt");
+    dt.textContent = k;
+    const dd = document.createElement("dd");
+    dd.textContent = v;
+    div.append(dt, dd);
+    return div;
+  }));
 }
 
 // One line per kind of event: its last time and how often it started.
@@ -221,23 +253,12 @@ function addAlarm(name) {
     li.append(document.createElement("time"), text);
   }
   li.dataset.count = String(Number(li.dataset.count) + 1);
-  li.querySelector("time").textContent = new Date().toLocaleTimeString();
+  li.querySelector("time").textContent = clock(Date.now() / 1000);
   li.querySelector(".count").textContent = li.dataset.count === "1" ? "" : ` ×${li.dataset.count}`;
   list.prepend(li);
 }
 
 // ---------------------------------------------------------------- commands
-$("estop").addEventListener("click", async () => {
-  showEstop(true);
-  try { await api("POST", "/api/estop"); loadAudit(); } catch (err) { failed(err); }
-});
-
-$("estop-reset").addEventListener("click", async () => {
-  const { ok } = await confirmDialog({ title: T.estopReset, hint: T.estopResetConfirm, ok: T.estopReset });
-  if (!ok) return;
-  try { await api("POST", "/api/estop/reset"); showEstop(false); loadAudit(); } catch (err) { failed(err); }
-});
-
 $("tare").addEventListener("click", async () => {
   const { ok } = await confirmDialog({ title: T.tare, hint: T.tareConfirm, ok: T.tareStart });
   if (!ok) return;
@@ -256,7 +277,8 @@ $("tare").addEventListener("click", async () => {
 for (const model of ["viscimp", "neurimp"]) {
   $(`mode-${model}`).addEventListener("click", async () => {
     if (state.mode && state.mode.impedance === model) return;
-    const { ok, reason } = await confirmDialog({ title: T.impedance, hint: T.modeConfirm(T[model]), reason: true });
+    const { ok, reason } = await confirmDialog({ title: T.impedance, hint: T.modeConfirm(T[model]), reason: true,
+                                                 ...duringTrial() });
     if (!ok) return;
     try {
       state.mode = (await api("PUT", "/api/mode", { impedance: model, reason })).data;
@@ -269,13 +291,17 @@ for (const model of ["viscimp", "neurimp"]) {
 
 $("humrac").addEventListener("change", async (ev) => {
   const want = ev.target.checked;
+  ev.target.checked = !want;  // stays as it runs until confirmed and applied
   state.busy = true;
   try {
-    state.mode = (await api("PUT", "/api/mode", { humrac: want })).data;
+    const { ok, reason } = await confirmDialog({ title: T.humrac, hint: want ? T.humracConfirmOn : T.humracConfirmOff,
+                                                 reason: true, ...duringTrial() });
+    if (!ok) return;
+    state.mode = (await api("PUT", "/api/mode", { humrac: want, reason })).data;
+    ev.target.checked = state.mode.humrac;
     toast(want ? T.humracOn : T.humracOff);
     loadAudit();
   } catch (err) {
-    ev.target.checked = !want;
     failed(err);
   } finally {
     state.busy = false;
@@ -284,48 +310,60 @@ $("humrac").addEventListener("change", async (ev) => {
 
 // ---------------------------------------------------------------- tuning
 function updateEditSummary() {
-  const n = state.table ? state.table.diff().length : 0;
+  const t = state.table;
+  const n = t ? t.diff().length : 0;
+  const bad = t && t.meta && t.running ? t.problems() : [];
   $("edit-summary").textContent = n ? T.edited(n) : T.noEdits;
-  $("btn-review").disabled = !state.canTune || n === 0;
+  $("btn-review").disabled = !state.canTune || n === 0 || bad.length > 0;
   $("btn-discard").disabled = !state.canTune || n === 0;
+  const box = $("gains-problems");
+  if (bad.length) showProblems(T.cellsToFix(bad.length), bad.map((b) => b.text), "cells");
+  else if (box.dataset.kind === "cells") { box.hidden = true; box.dataset.kind = ""; }
 }
 
-function showProblems(title, problems) {
+function showProblems(title, lines, kind = "refused") {
   const box = $("gains-problems");
+  box.dataset.kind = kind;
   box.innerHTML = "";
   const strong = document.createElement("strong");
   strong.textContent = title;
   box.append(strong);
-  if (problems.length) {
+  if (lines.length) {
     const ul = document.createElement("ul");
-    for (const p of problems) {
+    for (const text of lines) {
       const li = document.createElement("li");
-      li.textContent = problemText(p);
+      li.textContent = text;
       ul.append(li);
     }
     box.append(ul);
   }
   box.hidden = false;
-  state.table.markProblems(problems);
 }
 
-async function applyChange(change, title, reason0 = "") {
+async function applyChange(change, title, reasonValue = "") {
   const t = state.table;
-  const items = t.diff().map((d) => describeDiff(d, state.meta));
-  const { ok, reason } = await confirmDialog({ title, hint: T.applyHint, items, reason: true });
+  const items = t.diff().map((d) => describeDiff(d));
+  const big = t.bigChanges(state.meta.confirm_factor || 2);
+  const trial = duringTrial();
+  const { ok, reason } = await confirmDialog({
+    title, hint: big.length ? `${T.applyHint} ${T.bigChanges}` : T.applyHint, items, reason: true, reasonValue,
+    warn: trial.warn, checks: [...big.map(T.confirmIt), ...trial.checks] });
   if (!ok) return;
   $("gains-problems").hidden = true;
   try {
-    const { data } = await api("PUT", "/api/gains", { schedule: change, reason: reason || reason0 },
+    const { data } = await api("PUT", "/api/gains", { schedule: change, reason },
                                { "If-Match": `"${t.version}"` });
     t.setRunning(data.schedule, data.version);
+    setSchedule(data.schedule);
     $("gains-version").textContent = T.running(data.version);
     toast(T.applied(data.version));
     updateEditSummary();
     loadAudit();
   } catch (err) {
-    if (err.status === 422) showProblems(T.refused, err.problems);
-    else if (err.status === 409 && err.detail && err.detail.version !== undefined) {
+    if (err.status === 422) {
+      showProblems(T.refused, err.problems.map((p) => problemText(p, (k) => t.describe(k))));
+      t.markProblems(err.problems);
+    } else if (err.status === 409 && err.detail && err.detail.version !== undefined) {
       showProblems(T.stale, []);
       await loadGains();
     } else if (err.status === 409) showProblems(err.message, []);
@@ -345,28 +383,45 @@ $("btn-undo").addEventListener("click", async () => {
     const last = data.find((e) => e.applied);
     if (!last) { toast(T.nothingToUndo); return; }
     state.table.loadTarget(last.old);
-    await applyChange(state.table.change(), T.undoTitle, `undo of change #${last.id}`);
+    await applyChange(state.table.change(), T.undoTitle, T.undoReason(last.id));
   } catch (err) { failed(err); }
 });
 
 // ---------------------------------------------------------------- change log
+const modeName = (m) => T[m] || m;
+const detailId = (e, kind) => { const m = new RegExp(`${kind} (\\d+)`).exec(e.detail || ""); return m ? m[1] : "?"; };
+
 function summarise(e) {
+  const L = T.log;
   if (e.action === "gains" && e.old && e.new) {
     const parts = [];
     for (const s of ["state1", "state2", "state3", "state4"]) {
       for (const [k, v] of Object.entries(e.new[s] || {})) {
-        if (e.old[s] && e.old[s][k] !== v) parts.push(`${s.replace("state", "S")} ${k} ${fmt(e.old[s][k])}→${fmt(v)}`);
+        if (e.old[s] && e.old[s][k] !== v) {
+          const unit = state.meta ? (state.meta.fields.find((f) => f.name === k) || {}).unit : "";
+          parts.push(L.gainPart(s.slice(-1), T.fieldLabels[k] || k, SYMBOLS[k] || k, num(e.old[s][k]), num(v),
+                                unit && unit !== "-" ? unit : ""));
+        }
       }
     }
-    return `Gains v${e.old.version}→v${e.new.version}: ${parts.join(", ") || "no value changed"}`;
+    if (e.old.impedance !== e.new.impedance) parts.push(L.impedance(modeName(e.old.impedance), modeName(e.new.impedance)));
+    return L.gains(e.old.version, e.new.version, parts.join(", ") || L.noValue);
   }
-  if (e.action === "humrac") return `HuMRAC ${e.old ? "on" : "off"} → ${e.new ? "on" : "off"}`;
-  if (e.action === "impedance") return `Impedance ${T[e.old] || e.old} → ${T[e.new] || e.new}`;
-  if (e.action === "estop") return e.new ? "E-stop latched" : "E-stop reset";
-  if (e.action === "tare") return e.applied && e.new && !("seq" in e.new) ? `IMU tare (${Object.keys(e.new).join(", ")})` : "IMU tare";
-  if (e.action === "user.add") return `Account ${e.new.name} (${e.new.role}) added`;
-  if (e.action === "user.delete") return `Account ${e.old.name} removed`;
-  return e.action;
+  if (e.action === "humrac") return L.humrac(!!e.new);
+  if (e.action === "impedance") return L.impedance(modeName(e.old), modeName(e.new));
+  if (e.action === "estop") return L.estop(!!e.new);
+  if (e.action === "tare") return e.applied && e.new && !("seq" in e.new) ? L.tareSegments(Object.keys(e.new).join(", ")) : L.tare;
+  if (e.action === "user.add") return L.userAdd(e.new.name, T.roles[e.new.role] || e.new.role);
+  if (e.action === "user.delete") return L.userDelete(e.old.name);
+  if (e.action === "trial.start") return L.trialStart(detailId(e, "trial"), e.new.control_mode, e.new.condition);
+  if (e.action === "trial.stop") return L.trialStop(detailId(e, "trial"), T.trialStatus[e.new] || e.new);
+  if (e.action === "trial.accept") return L.trialAccept(detailId(e, "trial"));
+  if (e.action === "session.create") return L.sessionCreate(detailId(e, "session"), e.new.protocol);
+  if (e.action === "session.close") return L.sessionClose(detailId(e, "session"));
+  if (e.action === "subject.create") return L.subjectCreate(e.new.code);
+  if (e.action === "subject.update") return L.subjectUpdate(detailId(e, "subject"));
+  if (e.action === "questionnaire.response") return L.questionnaire;
+  return L.other(e.action);
 }
 
 async function loadAudit() {
@@ -382,7 +437,7 @@ async function loadAudit() {
       const tr = document.createElement("tr");
       const when = document.createElement("td");
       when.className = "when";
-      when.textContent = new Date(e.at * 1000).toLocaleTimeString();
+      when.textContent = clock(e.at);
       const who = document.createElement("td");
       who.textContent = e.user;
       const what = document.createElement("td");
@@ -416,7 +471,7 @@ async function loadUsers() {
       name.textContent = u.name;
       const role = document.createElement("td");
       role.className = "what";
-      role.textContent = u.role;
+      role.textContent = T.roles[u.role] || u.role;
       const act = document.createElement("td");
       if (u.id !== state.me.user.id) {
         const b = document.createElement("button");
@@ -447,7 +502,7 @@ $("user-form").addEventListener("submit", async (ev) => {
     loadUsers();
     loadAudit();
   } catch (err) {
-    toast(err.problems.length ? err.problems.map(problemText).join("; ") : err.message, true);
+    toast(err.problems.length ? err.problems.map((p) => problemText(p)).join("; ") : err.message, true);
   }
 });
 

@@ -1,6 +1,8 @@
-// The live view: telemetry socket, knee-angle and torque plots (uPlot), gait-state timeline, alarms.
+// The live view: telemetry socket, knee-angle and torque plots (uPlot), gait-state timeline, alarms,
+// and the gait in numbers (strides from the prosthetic heel strikes, time per state, why a state
+// does not exit) from the telemetry and the running schedule's exit conditions (Table I).
 import uPlot from "./vendor/uplot/uPlot.esm.js";
-import { T, EVENT_BITS, FLAG } from "./messages.js";
+import { T, EVENT_BITS, FLAG, num } from "./messages.js";
 
 const WINDOW_S = 10;          // seconds of history on screen
 const MAX_POINTS = 2600;      // 250 Hz x 10 s, a little slack
@@ -9,7 +11,13 @@ const STATE_COLOURS = { 1: "#2f5f8a", 2: "#6a9fcf", 3: "#e08a3c", 4: "#f2c27a" }
 
 const STRIDES = 5;            // strides drawn over the gait cycle
 const CYCLE = Array.from({ length: 51 }, (_, i) => 2 * i);   // % gait cycle
-const buf = { t: [], knee: [], ref: [], lo: [], hi: [], tau: [], imp: [], ada: [], state: [], heel: [] };
+const STUCK_S = 6;            // a state held this long while its exit is not met gets a hint
+const buf = { t: [], knee: [], ref: [], lo: [], hi: [], tau: [], imp: [], ada: [], state: [], heel: [], exit: [] };
+// Since the current state was entered: when, the highest and lowest knee angle, and whether the
+// angle part of the exit held while the velocity part did not.
+const dwell = { state: null, t0: null, peak: -Infinity, low: Infinity, prevT: null, prevKnee: null, crossed: false };
+let exitTheta = null;         // [4] exit angle per state, deg (the running schedule)
+let exitRate = null;          // [4] exit velocity per state, deg/s
 const stats = { batches: 0, samples: 0, last: null, dropped: 0 };
 let plots = null;
 let dirty = false;
@@ -26,7 +34,7 @@ function makePlot(el, series, bands, yRange) {
     width: el.clientWidth || 600, height: 150, pxAlign: false,
     cursor: { show: false }, legend: { show: false },
     scales: { x: { time: false, range: [-WINDOW_S, 0] }, y: yRange ? { range: yRange } : { auto: true } },
-    axes: [{ ...axisStyle(), values: (u, v) => v.map((s) => `${s} s`) }, axisStyle()],
+    axes: [{ ...axisStyle(), values: (u, v) => v.map((s) => `${num(s, 1)} s`) }, axisStyle()],
     series: [{}, ...series], bands,
   };
   const data = [[], ...series.map(() => [])];
@@ -95,6 +103,7 @@ export function initPlots() {
     { label: T.band, stroke: "rgba(47,95,138,0)", points: { show: false } },
     { label: "", stroke: "rgba(47,95,138,0)", points: { show: false } },
     { label: T.reference, stroke: "#8a94a3", width: 1.5, dash: [6, 4], points: { show: false } },
+    { label: T.exitThreshold, stroke: "#c0392b", width: 1.2, dash: [3, 3], points: { show: false } },
     { label: T.kneeAngle, stroke: "#2f5f8a", width: 2.2, points: { show: false } },
   ], [{ series: [2, 1], fill: "rgba(47,95,138,0.12)" }], (u, lo, hi) => [Math.min(-10, lo), Math.max(80, hi)]);
   const torque = makePlot(torqueEl, [
@@ -102,7 +111,8 @@ export function initPlots() {
     { label: T.tauImp, stroke: "#e08a3c", width: 1.5, points: { show: false } },
     { label: T.tauAdapt, stroke: "#1b7f4b", width: 1.5, points: { show: false } },
   ], []);
-  legend(angleEl, [["band", "rgba(47,95,138,0.18)", T.band], ["dash", "#8a94a3", T.reference], ["", "#2f5f8a", T.kneeAngle]]);
+  legend(angleEl, [["band", "rgba(47,95,138,0.18)", T.band], ["dash", "#8a94a3", T.reference],
+                   ["dash", "#c0392b", T.exitThreshold], ["", "#2f5f8a", T.kneeAngle]]);
   legend(torqueEl, [["", "#1d2733", T.tauTotal], ["", "#e08a3c", T.tauImp], ["", "#1b7f4b", T.tauAdapt]]);
   plots = { angle, torque, angleEl, torqueEl };
   const ro = new ResizeObserver(() => {
@@ -150,9 +160,81 @@ function ingest(m) {
   push(buf.imp, m.tau_impedance_nm);
   push(buf.ada, m.tau_adaptive_nm);
   push(buf.state, m.gait_state);
+  push(buf.exit, m.gait_state.map((g) => (exitTheta ? exitTheta[g - 1] : null)));
+  track(m);
   if (m.heel_strike_t_s.length) { push(buf.heel, m.heel_strike_t_s); strideDirty = true; }
   dirty = true;
   if (handlers.onBatch) handlers.onBatch(m);
+}
+
+/** The running schedule's exit conditions (from GET /api/gains) for the knee plot and the hints. */
+export function setSchedule(schedule) {
+  exitTheta = [1, 2, 3, 4].map((s) => schedule[`state${s}`].exit_theta_deg);
+  exitRate = [1, 2, 3, 4].map((s) => schedule[`state${s}`].exit_dtheta_deg_s);
+}
+
+function track(m) {
+  for (let i = 0; i < m.t_s.length; i++) {
+    const s = m.gait_state[i], t = m.t_s[i], k = m.knee_deg[i];
+    if (s !== dwell.state) Object.assign(dwell, { state: s, t0: t, peak: -Infinity, low: Infinity, crossed: false });
+    if (k !== null) {
+      dwell.peak = Math.max(dwell.peak, k);
+      dwell.low = Math.min(dwell.low, k);
+      if (exitTheta && k > exitTheta[s - 1]) dwell.crossed = true;
+    }
+    dwell.prevT = t;
+    dwell.prevKnee = k;
+  }
+}
+
+/** Why the current state has not exited (null while it is short or the exit has no angle part). */
+export function stuckHint() {
+  if (dwell.state === null || !exitTheta || dwell.prevT - dwell.t0 < STUCK_S) return null;
+  const s = dwell.state, x = exitTheta[s - 1], v = exitRate[s - 1];
+  const head = T.stuck(s, num(dwell.prevT - dwell.t0, 0));
+  const peak = num(dwell.peak, 0), xs = num(x, 1);
+  let why;
+  if (s === 4) why = T.needBelow(xs, num(dwell.low, 0));
+  else if (!dwell.crossed) why = T.needAbove(xs, peak);
+  else if (s === 3) why = T.needExtending(xs, num(v, 1), peak);
+  else why = T.needFlexing(xs, num(v, 1), peak);
+  return `${head}: ${why}.`;
+}
+
+/** The strides of the window in numbers (null without two heel strikes). */
+export function gaitNumbers() {
+  const hs = buf.heel.filter((h) => buf.t.length && h >= buf.t[0]);
+  const strides = [];
+  for (let k = 1; k < hs.length; k++) {
+    const a = hs[k - 1], b = hs[k];
+    if (b - a < 0.4 || b - a > 3) continue;
+    let peak = -Infinity, stance = -Infinity;
+    const inState = { 1: 0, 2: 0, 3: 0, 4: 0 };
+    const order = [];
+    for (let i = 0; i < buf.t.length; i++) {
+      const t = buf.t[i];
+      if (t < a || t >= b) continue;
+      const knee = buf.knee[i];
+      if (knee !== null) {
+        peak = Math.max(peak, knee);
+        if (t < a + 0.4 * (b - a)) stance = Math.max(stance, knee);
+      }
+      const dt = i + 1 < buf.t.length ? Math.min(buf.t[i + 1], b) - t : 0;
+      inState[buf.state[i]] = (inState[buf.state[i]] || 0) + dt;
+      if (order[order.length - 1] !== buf.state[i]) order.push(buf.state[i]);
+    }
+    const cycle = order.join("").includes("1234") || order.join("").includes("2341")
+      || order.join("").includes("3412") || order.join("").includes("4123");
+    strides.push({ T: b - a, peak, stance, inState, cycle });
+  }
+  if (!strides.length) return null;
+  const mean = (f) => strides.reduce((acc, x) => acc + f(x), 0) / strides.length;
+  const strideT = mean((x) => x.T);
+  return {
+    n: strides.length, strideT, cadence: 120 / strideT, peak: mean((x) => x.peak), stance: mean((x) => x.stance),
+    inState: Object.fromEntries([1, 2, 3, 4].map((s) => [s, mean((x) => x.inState[s])])),
+    cycles: strides.filter((x) => x.cycle).length,
+  };
 }
 
 function frame() {
@@ -160,7 +242,7 @@ function frame() {
     dirty = false;
     const t0 = buf.t[buf.t.length - 1];
     const x = buf.t.map((t) => t - t0);
-    plots.angle.setData([x, buf.lo, buf.hi, buf.ref, buf.knee]);
+    plots.angle.setData([x, buf.lo, buf.hi, buf.ref, buf.exit, buf.knee]);
     plots.torque.setData([x, buf.tau, buf.imp, buf.ada]);
     drawTimeline(x);
   }

@@ -1,6 +1,10 @@
-// Every text the dashboard shows, defined once.
+// Every text the browser UI shows, defined once per language (English, German), and the
+// locale's number and date formats. `setLanguage` fills `T` with one catalogue; the pages then
+// call `translatePage` for the texts named in the HTML (data-t, data-ph, data-title).
 
-export const T = {
+const plural = (n, one, many) => (n === 1 ? one : many);
+
+const en = {
   appName: "kneetune",
   loginTitle: "Sign in to the tuning dashboard",
   loginButton: "Sign in",
@@ -9,15 +13,49 @@ export const T = {
   setupButton: "Create account and sign in",
   setupNeeded: "No account exists yet. Open the one-time setup link printed by `kneetune serve`, "
     + "or create one with `kneetune user add NAME --role admin`.",
+  nameLabel: "Name",
+  passwordLabel: "Password",
+  passwordRule: "Password (8 or more characters)",
   logout: "Sign out",
-  readOnly: "Read-only (viewer): you can watch, not change.",
+  readOnly: "Read-only (viewer): you can watch and latch the e-stop, not change.",
+  language: "Language",
+  languageNames: { en: "English", de: "Deutsch" },
+  navDashboard: "Dashboard",
+  navSessions: "Sessions",
 
   estop: "E-STOP",
+  estopTitle: "Latch the e-stop: torque off, passive damping",
   estopLatched: "E-STOP LATCHED — torque off, passive damping.",
+  estopLatchedBy: (name, when) => `Latched by ${name} at ${when}.`,
   estopReset: "Reset e-stop",
   estopResetConfirm: "Clear the e-stop? The knee will apply torque again.",
+  estopResetByTherapist: "A therapist resets it.",
+  estopUnavailable: "E-STOP unavailable",
+  serverDead: "The server does not answer: this page cannot stop the knee. Use the stop button on the knee "
+    + "itself (hardware e-stop), then check that `kneetune serve` still runs on the clinic computer.",
+  controllerDown: "No controller runs: this page cannot stop the knee. Use the stop button on the knee itself, "
+    + "then restart `kneetune serve`.",
+  plantNames: { sim: "simulator", hardware: "knee hardware" },
+  controllerRunning: (plant) => `Controller running · ${plant}`,
+  controllerAbsent: "Controller not running",
+  controllerStopped: (s) => `Controller ${s}`,
+  lifecycles: { starting: "starting", stopped: "stopped", failed: "failed", died: "stopped unexpectedly",
+                running: "not answering" },
+  timingOk: "Timing steady",
+  timingBad: "Timing irregular: close other programs",
+  timingUnknown: "Timing —",
+  timingTitle: (hz, p99) => `The control loop ran ${hz} times per second; 99 % of its cycles were within `
+    + `${p99} µs of the 1 ms period.`,
+  recorderReady: "Recorder ready",
+  recorderSilent: (s) => `Recorder silent for ${s} s: trials are not being saved`,
+  recorderNone: "Recorder not started: trials will not be saved",
+  recording: (n) => `● Recording trial ${n}`,
+  diskLow: (free, need) => `Disk almost full: ${free} free, a trial needs about ${need}. `
+    + "Export and remove old data before the next trial.",
+  streamLost: "Telemetry interrupted — reconnecting…",
 
   tare: "Tare IMUs",
+  tareTitle: "Static calibration of the IMUs: the subject stands still and upright for a second",
   tareConfirm: "Static calibration: the subject stands still and upright, the knee straight, for one second. "
     + "It sets each thigh and shank IMU's mounting offset and gyro bias.",
   tareStart: "Tare now",
@@ -31,18 +69,15 @@ export const T = {
   humrac: "HuMRAC",
   humracOn: "HuMRAC on: adaptive moment added.",
   humracOff: "HuMRAC off.",
+  humracConfirmOn: "Switch HuMRAC on? The adaptive moment is added to the impedance torque at once.",
+  humracConfirmOff: "Switch HuMRAC off? Only the impedance torque remains.",
   modeConfirm: (m) => `Switch the impedance model to ${m}? It takes effect at the next entry into each state.`,
-
-  controllerRunning: "Controller running",
-  controllerAbsent: "No controller",
-  controllerStopped: (s) => `Controller ${s}`,
-  streamLost: "Telemetry interrupted — reconnecting…",
-  loop: (hz, p99) => `Loop ${hz ?? "–"} Hz · p99 ${p99 ?? "–"} µs`,
 
   live: "Live gait",
   kneeAngle: "Knee angle",
   reference: "Reference",
   band: "Reference ±5°",
+  exitThreshold: "Exit angle of the state",
   torques: "Knee torque",
   tauTotal: "Commanded",
   tauImp: "Impedance",
@@ -52,12 +87,41 @@ export const T = {
   normativeBand: (band) => `Normative ±1 SD (Schwartz 2008, ${band})`,
   normativeMean: "Normative mean",
   lastStrides: (n) => `Last ${n} strides`,
+  view3d: "3D view of the legs",
   view3dUnavailable: "3D view not available on this server.",
+  view3dFull: "Full screen",
+  view3dClose: "Close full screen",
+  unitDeg: "deg",
+  unitNm: "Nm",
   states: { 1: "1 · early-mid stance", 2: "2 · late stance", 3: "3 · swing flexion", 4: "4 · late swing" },
+
+  gaitNow: "Gait in the last 10 s",
+  cadence: "Cadence",
+  cadenceUnit: "steps/min",
+  strideTime: "Stride time",
+  peakSwing: "Peak swing flexion",
+  stanceFlexion: "Stance flexion",
+  timeInStates: "Time in each state per stride",
+  fsmCycles: "Strides through all four states",
+  ofStrides: (k, n) => `${k} of ${n}`,
+  noStrides: "No strides in the last 10 s.",
+  stuck: (s, secs) => `State ${s} has not exited for ${secs} s`,
+  needAbove: (x, peak) => `its exit needs θ > ${x}° and the knee peaked at ${peak}°`,
+  needFlexing: (x, v, peak) => `the knee passed ${x}° (peak ${peak}°) but never while flexing faster than ${v}°/s`,
+  needExtending: (x, v, peak) => `the knee passed ${x}° (peak ${peak}°) but did not turn to extension `
+    + `(θ̇ < ${v}°/s) above it`,
+  needBelow: (x, low) => `its exit needs θ < ${x}° and the knee came down only to ${low}°`,
 
   tuning: "Gain schedule",
   running: (v) => `Version ${v} runs`,
   parameter: "Parameter",
+  groups: { viscimp: "ViscImp (eq. 1)", neurimp: "NeurImp (eq. 2–4)", thresholds: "Set-point and exit condition" },
+  fieldLabels: {
+    K: "stiffness", B: "damping", k_i: "intrinsic stiffness", b_i: "intrinsic damping",
+    k_MS: "reflex (muscle-spindle) stiffness", b_MS: "reflex (muscle-spindle) damping",
+    k_GTO: "Golgi-tendon force feedback gain", theta_set_deg: "set-point knee angle",
+    exit_theta_deg: "exit knee angle", exit_dtheta_deg_s: "exit knee velocity",
+  },
   edited: (n) => n === 1 ? "1 change not applied" : `${n} changes not applied`,
   noEdits: "No changes — the table shows what runs.",
   review: "Review & apply…",
@@ -65,21 +129,64 @@ export const T = {
   resetDefaults: "Table I defaults",
   undo: "Undo last change",
   nothingToUndo: "No applied gain change to undo.",
+  undoReason: (id) => `undo of change #${id}`,
   applyTitle: "Apply these changes?",
   undoTitle: "Undo the last change?",
   applyHint: "Apply only while the patient stands still or sits. New gains take effect at the next entry into each state.",
-  reason: "Reason (kept in the audit log)",
+  reason: "Reason (kept in the change log)",
+  reasonRequired: "A reason is required: it goes into the change log.",
   applyNow: "Apply now",
   cancel: "Cancel",
   applied: (v) => `Applied — version ${v} runs.`,
   refused: "Refused — nothing was applied:",
   stale: "Someone changed the gains meanwhile. The table now shows what runs; your edits are kept where they still differ.",
-  allowed: (lo, hi) => `allowed ${lo ?? "–"} … ${hi ?? "–"}`,
+  allowed: (lo, hi) => `allowed ${lo} … ${hi}`,
+  cellRuns: (runs, table1) => `runs: ${runs} · Table I: ${table1}`,
+  cellTable1: (table1) => `Table I: ${table1}`,
+  cellName: (sym, s) => `${sym} in state ${s}`,
+  notANumber: (raw) => `“${raw}” is not a number: type digits with one decimal separator, e.g. 0.5 or 0,5`,
+  ambiguousNumber: (raw) => `“${raw}” is ambiguous: write it without a thousands separator (e.g. 1000 or 1.5)`,
+  mustBe: { "<=": "at most", ">=": "at least", "<": "less than", ">": "more than" },
+  outOfRange: (what, words, limit, unit, entered) => `${what} must be ${words} ${limit}${unit ? " " + unit : ""}`
+    + (entered === null ? "" : `; you entered ${entered}`),
+  cellsToFix: (n) => `${n} ${plural(n, "cell", "cells")} to fix before you can apply:`,
+  bigChanges: "Large changes: tick each one to confirm it.",
+  bigUp: (what, f, lim) => `${what} ×${f} (more than ×${lim})`,
+  bigDown: (what, f, lim) => `${what} ÷${f} (more than ÷${lim})`,
+  fromZero: (what) => `${what} from 0`,
+  signChange: (what) => `${what} changes its sign`,
+  toBound: (what, which) => `${what} to its ${which}`,
+  boundNames: { min: "minimum", max: "maximum" },
+  confirmIt: (text) => `I confirm: ${text}`,
+  duringTrial: (n) => `Trial ${n} is recording: this change will be marked on the trial.`,
+  confirmDuringTrial: (n) => `I confirm the change during trial ${n}`,
 
   audit: "Change log",
   auditEmpty: "No changes yet.",
   auditApplied: "applied",
   auditNotApplied: "not applied",
+  roles: { viewer: "viewer", therapist: "therapist", admin: "admin" },
+  log: {
+    gains: (v0, v1, parts) => `Gains, version ${v0} → ${v1}: ${parts}`,
+    gainPart: (s, label, sym, a, b, unit) => `state ${s} ${label} (${sym}) ${a} → ${b}${unit ? " " + unit : ""}`,
+    noValue: "no value changed",
+    humrac: (on) => (on ? "HuMRAC switched on" : "HuMRAC switched off"),
+    impedance: (a, b) => `Impedance model ${a} → ${b}`,
+    estop: (on) => (on ? "E-stop latched" : "E-stop reset"),
+    tare: "IMU tare",
+    tareSegments: (list) => `IMU tare (${list})`,
+    userAdd: (n, r) => `Account ${n} (${r}) added`,
+    userDelete: (n) => `Account ${n} removed`,
+    trialStart: (id, mode, c) => `Trial ${id} started: ${mode}, condition ${c}`,
+    trialStop: (id, st) => `Trial ${id} stopped: ${st}`,
+    trialAccept: (id) => `Trial ${id} accepted as walked`,
+    sessionCreate: (id, p) => `Session ${id} opened (protocol ${p})`,
+    sessionClose: (id) => `Session ${id} closed`,
+    subjectCreate: (code) => `Subject ${code} created`,
+    subjectUpdate: (id) => `Subject ${id} changed`,
+    questionnaire: "Questionnaire answers entered",
+    other: (a) => a,
+  },
 
   alarms: "Safety",
   noAlarms: "No safety events.",
@@ -114,8 +221,499 @@ export const T = {
     409: "Conflict",
     429: "Too many attempts",
     503: "The controller is not running.",
+    status: (n) => `Error ${n}`,
   },
+
+  // the sessions page
+  sessionsTitle: "kneetune: sessions",
+  subjects: "Subjects",
+  newSubject: "New subject",
+  subjectCode: "Code (pseudonym, no names)",
+  heightM: "Height (m)",
+  massKg: "Mass (kg)",
+  prostheticSide: "Prosthetic side",
+  sides: { right: "right", left: "left" },
+  amputationLevel: "Amputation level",
+  amputationExample: "e.g. knee disarticulation",
+  notes: "Notes",
+  createSubject: "Create subject",
+  noSubjects: "No subjects yet.",
+  sessionsOf: "Sessions of",
+  newSession: "New session",
+  protocol: "Protocol",
+  randomise: "randomise the order of conditions and modes",
+  blinded: "blinded (the subject is not told which mode)",
+  seedOptional: "Seed (optional)",
+  startSession: "Start session",
+  trials: "Trials",
+  reportAndExports: "Report and exports",
+  referenceLabel: "Reference",
+  refRecorded: "recorded (what the controller ran with)",
+  refNormative: "normative (Schwartz 2008 mean)",
+  buildReport: "Build report",
+  subjectFacts: (h, m, side, level) => `${h} m, ${m} kg, prosthesis ${side}, ${level}`,
+  sessionItem: (id, when, protocol) => `Session ${id} · ${when} · ${protocol}`,
+  closedTag: " · closed",
+  runTitle: (id, code, title) => `Session ${id} · ${code} · ${title}`,
+  orderRandom: (seed) => `randomised (seed ${seed})`,
+  orderListed: "order as listed",
+  blindedTag: " · blinded",
+  conditionsList: (list) => ` · conditions ${list}`,
+  stepQuestionnaire: (c) => `Questionnaire (condition ${c})`,
+  stepFamiliarisation: (mode) => `Familiarisation: ${mode}`,
+  stepWalk: (c, slot, mode) => `Condition ${c}, mode ${slot}: ${mode}`,
+  doNotTell: " (do not tell the subject)",
+  atLeast: (t) => ` · ≥ ${t}`,
+  trialHead: { trial: "Trial", condition: "Condition / slot", mode: "Mode", status: "Status", duration: "Duration",
+               marks: "Marks", exports: "Exports" },
+  trialStatus: { running: "running", done: "done", aborted: "aborted" },
+  markEstop: "E-stop during the trial",
+  markGains: (n) => `${n} ${plural(n, "change", "changes")} of gains or mode during the trial`,
+  markShort: "shorter than the minimum",
+  markAccepted: (by) => `accepted by ${by}`,
+  stepStaysDue: "its step stays due",
+  acceptTrial: "Accept anyway",
+  acceptTitle: (id) => `Accept trial ${id} as walked?`,
+  acceptHint: "The step then counts as done although the trial was short or saw an e-stop. Say why.",
+  walking: (step) => `Walking: ${step}`,
+  minReached: "Minimum time reached: stop when ready.",
+  toMinimum: (rem, min) => `${rem} to the minimum of ${min}`,
+  stopTrial: "Stop trial",
+  abortTrial: "Abort trial",
+  abortReason: "aborted by the therapist",
+  earlyStopTitle: "Stop before the minimum time?",
+  earlyStopHint: (el, min) => `Walked ${el} of the minimum ${min}. The step stays due (walk it again) unless you `
+    + "accept this trial.",
+  stopWalkAgain: "Stop, walk again later",
+  stopAccept: "Stop and accept the trial",
+  earlyAcceptReason: "stopped early, accepted by the therapist",
+  estopInTrial: "E-stop latched during this trial: the knee is passive. Stop the trial; its step stays due "
+    + "unless you accept it.",
+  protocolComplete: "Protocol complete.",
+  closedAt: (w) => `Closed ${w}.`,
+  buildThenClose: "Build the report below; close the session when nothing more is to be recorded.",
+  closeSession: "Close session",
+  closeConfirm: "Close this session? No more trials or answers can be added to it.",
+  next: (s) => `Next: ${s}`,
+  then: (s) => `Then: ${s}`,
+  startTrial: "Start trial",
+  openQuestionnaire: "Open questionnaire",
+  answersSaved: "Answers saved.",
+  reportDone: (s) => `done in ${s} s`,
+  reportFailed: "the report failed",
+  reportHtml: "Report (HTML)",
+  reportPdf: "Report (PDF)",
+  archive: "De-identified archive (zip)",
+
+  // the questionnaire
+  qCondition: (c, first, second) => `Condition ${c}: ${first}, then ${second}`,
+  qBlinded: " (blinded)",
+  qAnsweredBefore: " · answered before: this replaces it",
+  qOptional: " (optional)",
+  na: "n/a",
+  notAnswered: "not answered",
+  saveAnswers: "Save answers",
+  qToFix: (n) => `${n} ${plural(n, "answer", "answers")} to fix`,
+  qRequired: (id, na) => `Question ${id} needs an answer${na ? ", or n/a if it does not apply" : ""}.`,
 };
+
+const de = {
+  appName: "kneetune",
+  loginTitle: "Am Tuning-Dashboard anmelden",
+  loginButton: "Anmelden",
+  setupTitle: "Ersten Administrator anlegen",
+  setupHint: "Diesen einmaligen Link hat `kneetune serve` auf dem Klinikrechner ausgegeben.",
+  setupButton: "Konto anlegen und anmelden",
+  setupNeeded: "Es gibt noch kein Konto. Öffnen Sie den einmaligen Einrichtungslink von `kneetune serve` "
+    + "oder legen Sie eines an mit `kneetune user add NAME --role admin`.",
+  nameLabel: "Name",
+  passwordLabel: "Passwort",
+  passwordRule: "Passwort (mindestens 8 Zeichen)",
+  logout: "Abmelden",
+  readOnly: "Nur Ansicht (Betrachter): Sie können zusehen und den Not-Halt auslösen, aber nichts ändern.",
+  language: "Sprache",
+  languageNames: { en: "English", de: "Deutsch" },
+  navDashboard: "Dashboard",
+  navSessions: "Sitzungen",
+
+  estop: "NOT-HALT",
+  estopTitle: "Not-Halt auslösen: kein Drehmoment, passive Dämpfung",
+  estopLatched: "NOT-HALT AKTIV — kein Drehmoment, passive Dämpfung.",
+  estopLatchedBy: (name, when) => `Ausgelöst von ${name} um ${when}.`,
+  estopReset: "Not-Halt zurücksetzen",
+  estopResetConfirm: "Not-Halt aufheben? Das Knie gibt dann wieder Drehmoment.",
+  estopResetByTherapist: "Zurücksetzen kann eine Therapeutin oder ein Therapeut.",
+  estopUnavailable: "NOT-HALT nicht verfügbar",
+  serverDead: "Der Server antwortet nicht: diese Seite kann das Knie nicht stoppen. Benutzen Sie den Stopp-Knopf "
+    + "am Knie selbst (Hardware-Not-Halt) und prüfen Sie dann, ob `kneetune serve` auf dem Klinikrechner läuft.",
+  controllerDown: "Es läuft keine Regelung: diese Seite kann das Knie nicht stoppen. Benutzen Sie den Stopp-Knopf "
+    + "am Knie selbst und starten Sie `kneetune serve` neu.",
+  plantNames: { sim: "Simulator", hardware: "Knie-Hardware" },
+  controllerRunning: (plant) => `Regelung läuft · ${plant}`,
+  controllerAbsent: "Regelung läuft nicht",
+  controllerStopped: (s) => `Regelung ${s}`,
+  lifecycles: { starting: "startet", stopped: "gestoppt", failed: "fehlgeschlagen", died: "unerwartet beendet",
+                running: "antwortet nicht" },
+  timingOk: "Takt stabil",
+  timingBad: "Takt unregelmäßig: andere Programme schließen",
+  timingUnknown: "Takt —",
+  timingTitle: (hz, p99) => `Der Regelkreis lief ${hz}-mal pro Sekunde; 99 % seiner Zyklen lagen innerhalb von `
+    + `${p99} µs um die Periode von 1 ms.`,
+  recorderReady: "Aufzeichnung bereit",
+  recorderSilent: (s) => `Aufzeichnung seit ${s} s stumm: Versuche werden nicht gespeichert`,
+  recorderNone: "Aufzeichnung nicht gestartet: Versuche werden nicht gespeichert",
+  recording: (n) => `● Versuch ${n} wird aufgezeichnet`,
+  diskLow: (free, need) => `Speicher fast voll: ${free} frei, ein Versuch braucht etwa ${need}. `
+    + "Exportieren und entfernen Sie alte Daten vor dem nächsten Versuch.",
+  streamLost: "Telemetrie unterbrochen — verbinde neu…",
+
+  tare: "IMUs tarieren",
+  tareTitle: "Statische Kalibrierung der IMUs: die Person steht eine Sekunde still und aufrecht",
+  tareConfirm: "Statische Kalibrierung: die Person steht eine Sekunde still und aufrecht, das Knie gestreckt. "
+    + "Dabei werden Montageversatz und Gyro-Offset jeder Oberschenkel- und Unterschenkel-IMU bestimmt.",
+  tareStart: "Jetzt tarieren",
+  tareRunning: "Tarierung läuft — bitte stillstehen…",
+  tareDone: (n) => `Tarierung fertig: ${n} IMU${n === 1 ? "" : "s"} kalibriert.`,
+  tarePending: "Tarierung gestartet; das Ergebnis erscheint im Änderungsprotokoll.",
+
+  impedance: "Impedanzmodell",
+  viscimp: "ViscImp",
+  neurimp: "NeurImp",
+  humrac: "HuMRAC",
+  humracOn: "HuMRAC an: adaptives Moment wird addiert.",
+  humracOff: "HuMRAC aus.",
+  humracConfirmOn: "HuMRAC einschalten? Das adaptive Moment wird sofort zum Impedanzmoment addiert.",
+  humracConfirmOff: "HuMRAC ausschalten? Es bleibt nur das Impedanzmoment.",
+  modeConfirm: (m) => `Impedanzmodell auf ${m} umschalten? Es wirkt ab dem nächsten Eintritt in jeden Zustand.`,
+
+  live: "Gang live",
+  kneeAngle: "Kniewinkel",
+  reference: "Referenz",
+  band: "Referenz ±5°",
+  exitThreshold: "Austrittswinkel des Zustands",
+  torques: "Kniemoment",
+  tauTotal: "Kommandiert",
+  tauImp: "Impedanz",
+  tauAdapt: "Adaptiv (HuMRAC)",
+  gaitStates: "Gangzustand",
+  gaitCycle: "Kniewinkel über den Gangzyklus",
+  normativeBand: (band) => `Normbereich ±1 SD (Schwartz 2008, ${band})`,
+  normativeMean: "Normmittelwert",
+  lastStrides: (n) => `Letzte ${n} Doppelschritte`,
+  view3d: "3D-Ansicht der Beine",
+  view3dUnavailable: "3D-Ansicht auf diesem Server nicht verfügbar.",
+  view3dFull: "Vollbild",
+  view3dClose: "Vollbild schließen",
+  unitDeg: "Grad",
+  unitNm: "Nm",
+  states: { 1: "1 · frühe–mittlere Standphase", 2: "2 · späte Standphase", 3: "3 · Schwungflexion",
+            4: "4 · späte Schwungphase" },
+
+  gaitNow: "Gang der letzten 10 s",
+  cadence: "Kadenz",
+  cadenceUnit: "Schritte/min",
+  strideTime: "Doppelschrittdauer",
+  peakSwing: "Maximale Schwungflexion",
+  stanceFlexion: "Standphasenflexion",
+  timeInStates: "Zeit je Zustand pro Doppelschritt",
+  fsmCycles: "Doppelschritte durch alle vier Zustände",
+  ofStrides: (k, n) => `${k} von ${n}`,
+  noStrides: "Keine Doppelschritte in den letzten 10 s.",
+  stuck: (s, secs) => `Zustand ${s} wurde seit ${secs} s nicht verlassen`,
+  needAbove: (x, peak) => `zum Austritt braucht es θ > ${x}°, das Knie erreichte höchstens ${peak}°`,
+  needFlexing: (x, v, peak) => `das Knie überschritt ${x}° (Maximum ${peak}°), aber nie bei einer Beugung schneller `
+    + `als ${v}°/s`,
+  needExtending: (x, v, peak) => `das Knie überschritt ${x}° (Maximum ${peak}°), begann darüber aber nicht zu `
+    + `strecken (θ̇ < ${v}°/s)`,
+  needBelow: (x, low) => `zum Austritt braucht es θ < ${x}°, das Knie kam nur bis ${low}° herunter`,
+
+  tuning: "Verstärkungsplan",
+  running: (v) => `Version ${v} läuft`,
+  parameter: "Parameter",
+  groups: { viscimp: "ViscImp (Gl. 1)", neurimp: "NeurImp (Gl. 2–4)", thresholds: "Sollwinkel und Austrittsbedingung" },
+  fieldLabels: {
+    K: "Steifigkeit", B: "Dämpfung", k_i: "intrinsische Steifigkeit", b_i: "intrinsische Dämpfung",
+    k_MS: "Reflex-Steifigkeit (Muskelspindel)", b_MS: "Reflex-Dämpfung (Muskelspindel)",
+    k_GTO: "Verstärkung der Golgi-Sehnen-Kraftrückführung", theta_set_deg: "Soll-Kniewinkel",
+    exit_theta_deg: "Austritts-Kniewinkel", exit_dtheta_deg_s: "Austritts-Kniegeschwindigkeit",
+  },
+  edited: (n) => n === 1 ? "1 Änderung nicht angewendet" : `${n} Änderungen nicht angewendet`,
+  noEdits: "Keine Änderungen — die Tabelle zeigt, was läuft.",
+  review: "Prüfen & anwenden…",
+  discard: "Änderungen verwerfen",
+  resetDefaults: "Standardwerte (Tabelle I)",
+  undo: "Letzte Änderung zurücknehmen",
+  nothingToUndo: "Keine angewendete Änderung zum Zurücknehmen.",
+  undoReason: (id) => `Rücknahme der Änderung #${id}`,
+  applyTitle: "Diese Änderungen anwenden?",
+  undoTitle: "Letzte Änderung zurücknehmen?",
+  applyHint: "Nur anwenden, während die Person still steht oder sitzt. Neue Werte wirken ab dem nächsten Eintritt "
+    + "in jeden Zustand.",
+  reason: "Begründung (wird im Änderungsprotokoll gespeichert)",
+  reasonRequired: "Eine Begründung ist nötig: sie kommt ins Änderungsprotokoll.",
+  applyNow: "Jetzt anwenden",
+  cancel: "Abbrechen",
+  applied: (v) => `Angewendet — Version ${v} läuft.`,
+  refused: "Abgelehnt — nichts wurde angewendet:",
+  stale: "Jemand hat die Werte inzwischen geändert. Die Tabelle zeigt jetzt, was läuft; Ihre Änderungen bleiben, "
+    + "wo sie noch abweichen.",
+  allowed: (lo, hi) => `erlaubt ${lo} … ${hi}`,
+  cellRuns: (runs, table1) => `läuft: ${runs} · Tabelle I: ${table1}`,
+  cellTable1: (table1) => `Tabelle I: ${table1}`,
+  cellName: (sym, s) => `${sym} in Zustand ${s}`,
+  notANumber: (raw) => `„${raw}“ ist keine Zahl: Ziffern mit einem Dezimaltrennzeichen eingeben, z. B. 0,5 oder 0.5`,
+  ambiguousNumber: (raw) => `„${raw}“ ist mehrdeutig: ohne Tausendertrennzeichen schreiben (z. B. 1000 oder 1,5)`,
+  mustBe: { "<=": "höchstens", ">=": "mindestens", "<": "kleiner als", ">": "größer als" },
+  outOfRange: (what, words, limit, unit, entered) => `${what} darf ${words} ${limit}${unit ? " " + unit : ""} sein`
+    + (entered === null ? "" : `; eingegeben: ${entered}`),
+  cellsToFix: (n) => `${n} ${plural(n, "Zelle", "Zellen")} zu korrigieren, bevor Sie anwenden können:`,
+  bigChanges: "Große Änderungen: bitte jede einzeln bestätigen.",
+  bigUp: (what, f, lim) => `${what} ×${f} (mehr als ×${lim})`,
+  bigDown: (what, f, lim) => `${what} ÷${f} (mehr als ÷${lim})`,
+  fromZero: (what) => `${what} von 0 aus`,
+  signChange: (what) => `${what} wechselt das Vorzeichen`,
+  toBound: (what, which) => `${what} auf sein ${which}`,
+  boundNames: { min: "Minimum", max: "Maximum" },
+  confirmIt: (text) => `Ich bestätige: ${text}`,
+  duringTrial: (n) => `Versuch ${n} wird aufgezeichnet: diese Änderung wird am Versuch vermerkt.`,
+  confirmDuringTrial: (n) => `Ich bestätige die Änderung während Versuch ${n}`,
+
+  audit: "Änderungsprotokoll",
+  auditEmpty: "Noch keine Änderungen.",
+  auditApplied: "angewendet",
+  auditNotApplied: "nicht angewendet",
+  roles: { viewer: "Betrachter", therapist: "Therapeut/in", admin: "Administrator" },
+  log: {
+    gains: (v0, v1, parts) => `Verstärkungen, Version ${v0} → ${v1}: ${parts}`,
+    gainPart: (s, label, sym, a, b, unit) => `Zustand ${s} ${label} (${sym}) ${a} → ${b}${unit ? " " + unit : ""}`,
+    noValue: "kein Wert geändert",
+    humrac: (on) => (on ? "HuMRAC eingeschaltet" : "HuMRAC ausgeschaltet"),
+    impedance: (a, b) => `Impedanzmodell ${a} → ${b}`,
+    estop: (on) => (on ? "Not-Halt ausgelöst" : "Not-Halt zurückgesetzt"),
+    tare: "IMU-Tarierung",
+    tareSegments: (list) => `IMU-Tarierung (${list})`,
+    userAdd: (n, r) => `Konto ${n} (${r}) angelegt`,
+    userDelete: (n) => `Konto ${n} entfernt`,
+    trialStart: (id, mode, c) => `Versuch ${id} gestartet: ${mode}, Bedingung ${c}`,
+    trialStop: (id, st) => `Versuch ${id} beendet: ${st}`,
+    trialAccept: (id) => `Versuch ${id} als gegangen akzeptiert`,
+    sessionCreate: (id, p) => `Sitzung ${id} eröffnet (Protokoll ${p})`,
+    sessionClose: (id) => `Sitzung ${id} abgeschlossen`,
+    subjectCreate: (code) => `Person ${code} angelegt`,
+    subjectUpdate: (id) => `Person ${id} geändert`,
+    questionnaire: "Fragebogenantworten erfasst",
+    other: (a) => a,
+  },
+
+  alarms: "Sicherheit",
+  noAlarms: "Keine Sicherheitsereignisse.",
+  events: {
+    SATURATED: "Drehmoment an der Grenze begrenzt",
+    RATE_LIMITED: "Drehmomentanstieg begrenzt",
+    WALL: "Knie am Bewegungsanschlag",
+    KNEE_NONFINITE: "Kniesensor ungültig",
+    KNEE_STALE: "Kniesensor veraltet — sichere Dämpfung",
+    IMU_STALE: "IMU-Daten veraltet — HuMRAC pausiert",
+    ESTOP: "Not-Halt ausgelöst",
+    OUTPUT_NONFINITE: "Ungültiges Drehmoment unterdrückt",
+    ADAPTIVE_LIMITED: "Adaptives Moment begrenzt",
+    REFERENCE_INVALID: "Referenz ungültig",
+    BOARD_ESTOP: "Hardware-Not-Halt gedrückt",
+    IMU_NONFINITE: "IMU-Daten ungültig",
+  },
+
+  users: "Konten",
+  addUser: "Konto hinzufügen",
+  removeUser: "Entfernen",
+  removeUserConfirm: (n) => `Konto ${n} entfernen? Seine Anmeldungen enden sofort.`,
+  userAdded: (n) => `Konto ${n} hinzugefügt.`,
+  name: "Name",
+  password: "Passwort",
+  role: "Rolle",
+
+  errors: {
+    network: "Der Dashboard-Server antwortet nicht. Prüfen Sie, ob `kneetune serve` läuft.",
+    401: "Ihre Anmeldung ist abgelaufen — bitte neu anmelden.",
+    403: "Für Ihre Rolle nicht erlaubt.",
+    409: "Konflikt",
+    429: "Zu viele Versuche",
+    503: "Die Regelung läuft nicht.",
+    status: (n) => `Fehler ${n}`,
+  },
+
+  sessionsTitle: "kneetune: Sitzungen",
+  subjects: "Personen",
+  newSubject: "Neue Person",
+  subjectCode: "Code (Pseudonym, keine Namen)",
+  heightM: "Größe (m)",
+  massKg: "Masse (kg)",
+  prostheticSide: "Prothesenseite",
+  sides: { right: "rechts", left: "links" },
+  amputationLevel: "Amputationshöhe",
+  amputationExample: "z. B. Knieexartikulation",
+  notes: "Notizen",
+  createSubject: "Person anlegen",
+  noSubjects: "Noch keine Personen.",
+  sessionsOf: "Sitzungen von",
+  newSession: "Neue Sitzung",
+  protocol: "Protokoll",
+  randomise: "Reihenfolge der Bedingungen und Modi zufällig",
+  blinded: "verblindet (die Person erfährt den Modus nicht)",
+  seedOptional: "Startwert (optional)",
+  startSession: "Sitzung starten",
+  trials: "Versuche",
+  reportAndExports: "Bericht und Exporte",
+  referenceLabel: "Referenz",
+  refRecorded: "aufgezeichnet (womit die Regelung lief)",
+  refNormative: "normativ (Mittelwert Schwartz 2008)",
+  buildReport: "Bericht erstellen",
+  subjectFacts: (h, m, side, level) => `${h} m, ${m} kg, Prothese ${side}, ${level}`,
+  sessionItem: (id, when, protocol) => `Sitzung ${id} · ${when} · ${protocol}`,
+  closedTag: " · abgeschlossen",
+  runTitle: (id, code, title) => `Sitzung ${id} · ${code} · ${title}`,
+  orderRandom: (seed) => `zufällige Reihenfolge (Startwert ${seed})`,
+  orderListed: "Reihenfolge wie aufgeführt",
+  blindedTag: " · verblindet",
+  conditionsList: (list) => ` · Bedingungen ${list}`,
+  stepQuestionnaire: (c) => `Fragebogen (Bedingung ${c})`,
+  stepFamiliarisation: (mode) => `Eingewöhnung: ${mode}`,
+  stepWalk: (c, slot, mode) => `Bedingung ${c}, Modus ${slot}: ${mode}`,
+  doNotTell: " (der Person nicht sagen)",
+  atLeast: (t) => ` · ≥ ${t}`,
+  trialHead: { trial: "Versuch", condition: "Bedingung / Platz", mode: "Modus", status: "Status", duration: "Dauer",
+               marks: "Vermerke", exports: "Exporte" },
+  trialStatus: { running: "läuft", done: "fertig", aborted: "abgebrochen" },
+  markEstop: "Not-Halt während des Versuchs",
+  markGains: (n) => `${n} ${plural(n, "Änderung", "Änderungen")} von Verstärkungen oder Modus während des Versuchs`,
+  markShort: "kürzer als das Minimum",
+  markAccepted: (by) => `akzeptiert von ${by}`,
+  stepStaysDue: "sein Schritt bleibt offen",
+  acceptTrial: "Trotzdem akzeptieren",
+  acceptTitle: (id) => `Versuch ${id} als gegangen akzeptieren?`,
+  acceptHint: "Der Schritt gilt dann als erledigt, obwohl der Versuch kurz war oder einen Not-Halt hatte. "
+    + "Bitte begründen.",
+  walking: (step) => `Gehen: ${step}`,
+  minReached: "Mindestzeit erreicht: beenden, wenn bereit.",
+  toMinimum: (rem, min) => `noch ${rem} bis zum Minimum von ${min}`,
+  stopTrial: "Versuch beenden",
+  abortTrial: "Versuch abbrechen",
+  abortReason: "von der Therapeutin / dem Therapeuten abgebrochen",
+  earlyStopTitle: "Vor der Mindestzeit beenden?",
+  earlyStopHint: (el, min) => `${el} von mindestens ${min} gegangen. Der Schritt bleibt offen (erneut gehen), `
+    + "außer Sie akzeptieren diesen Versuch.",
+  stopWalkAgain: "Beenden, später erneut gehen",
+  stopAccept: "Beenden und Versuch akzeptieren",
+  earlyAcceptReason: "früh beendet, von der Therapeutin / dem Therapeuten akzeptiert",
+  estopInTrial: "Not-Halt während dieses Versuchs: das Knie ist passiv. Beenden Sie den Versuch; sein Schritt "
+    + "bleibt offen, außer Sie akzeptieren ihn.",
+  protocolComplete: "Protokoll abgeschlossen.",
+  closedAt: (w) => `Abgeschlossen ${w}.`,
+  buildThenClose: "Erstellen Sie unten den Bericht; schließen Sie die Sitzung, wenn nichts mehr aufzuzeichnen ist.",
+  closeSession: "Sitzung abschließen",
+  closeConfirm: "Diese Sitzung abschließen? Danach können keine Versuche oder Antworten mehr hinzukommen.",
+  next: (s) => `Als Nächstes: ${s}`,
+  then: (s) => `Danach: ${s}`,
+  startTrial: "Versuch starten",
+  openQuestionnaire: "Fragebogen öffnen",
+  answersSaved: "Antworten gespeichert.",
+  reportDone: (s) => `fertig in ${s} s`,
+  reportFailed: "der Bericht ist fehlgeschlagen",
+  reportHtml: "Bericht (HTML)",
+  reportPdf: "Bericht (PDF)",
+  archive: "De-identifiziertes Archiv (zip)",
+
+  qCondition: (c, first, second) => `Bedingung ${c}: ${first}, dann ${second}`,
+  qBlinded: " (verblindet)",
+  qAnsweredBefore: " · schon beantwortet: dies ersetzt es",
+  qOptional: " (optional)",
+  na: "k. A.",
+  notAnswered: "nicht beantwortet",
+  saveAnswers: "Antworten speichern",
+  qToFix: (n) => `${n} ${plural(n, "Antwort", "Antworten")} zu korrigieren`,
+  qRequired: (id, na) => `Frage ${id} braucht eine Antwort${na ? " (oder k. A., wenn sie nicht zutrifft)" : ""}.`,
+};
+
+export const CATALOGUES = { en, de };
+export const LANGUAGES = Object.keys(CATALOGUES);
+
+/** The active catalogue (filled by `setLanguage`; English until then). */
+export const T = { ...en };
+let lang = "en";
+
+/** The language of the browser if kneetune has it, else English. */
+export function browserLanguage() {
+  const want = (navigator.languages && navigator.languages.length ? navigator.languages : [navigator.language || "en"]);
+  for (const l of want) {
+    const short = String(l).slice(0, 2).toLowerCase();
+    if (CATALOGUES[short]) return short;
+  }
+  return "en";
+}
+
+/** Use `code` ("en" or "de"; "" or unknown: the browser's) for every text and number from now on. */
+export function setLanguage(code) {
+  lang = CATALOGUES[code] ? code : browserLanguage();
+  Object.assign(T, CATALOGUES[lang]);
+  document.documentElement.lang = lang;
+  return lang;
+}
+
+export function language() { return lang; }
+
+/** Fill the texts the HTML names: data-t (text), data-ph (placeholder), data-title (tooltip). */
+export function translatePage(root = document) {
+  for (const el of root.querySelectorAll("[data-t]")) {
+    const v = T[el.dataset.t];
+    if (typeof v === "string") el.textContent = v;
+  }
+  for (const el of root.querySelectorAll("[data-ph]")) el.placeholder = T[el.dataset.ph] ?? "";
+  for (const el of root.querySelectorAll("[data-title]")) el.title = T[el.dataset.title] ?? "";
+  if (T.pageTitle) document.title = T.pageTitle;
+}
+
+const formats = {};
+function numberFormat(digits, fixed) {
+  const key = `${lang}:${digits}:${fixed}`;
+  formats[key] = formats[key] || new Intl.NumberFormat(lang, {
+    maximumFractionDigits: digits, minimumFractionDigits: fixed ? digits : 0, useGrouping: false });
+  return formats[key];
+}
+
+/** A number in the locale's format (decimal comma in German), at most (`fixed`: exactly) `digits` decimals. */
+export function num(v, digits = 4, fixed = false) {
+  if (v === null || v === undefined || v === "") return "—";
+  if (typeof v !== "number") return String(v);
+  return numberFormat(digits, fixed).format(v);
+}
+
+/** A Unix time (s) as the locale's time of day. */
+export function clock(t) { return new Date(t * 1000).toLocaleTimeString(lang); }
+
+/** A Unix time (s) as the locale's date and time. */
+export function dateTime(t) { return t ? new Date(t * 1000).toLocaleString(lang) : "–"; }
+
+/** Bytes in the locale's format with a binary unit. */
+export function bytes(n) {
+  const units = ["B", "KB", "MB", "GB", "TB"];
+  let i = 0;
+  while (n >= 1024 && i < units.length - 1) { n /= 1024; i++; }
+  return `${num(n, i ? 1 : 0)} ${units[i]}`;
+}
+
+/**
+ * A number as typed: either decimal separator ("0,5" and "0.5" are 0.5 in every language).
+ * A separator that reads as the locale's thousands separator ("1,000" in English, "1.000" in
+ * German) is refused as ambiguous rather than guessed.
+ * @returns {{value: number} | {empty: true} | {error: string}}
+ */
+export function parseNumber(raw) {
+  const s = String(raw).trim().replace(/^\u2212/, "-");
+  if (s === "") return { empty: true };
+  if (!/^[+-]?(\d+([.,]\d*)?|[.,]\d+)$/.test(s)) return { error: T.notANumber(raw.trim()) };
+  const group = lang === "de" ? "." : ",";
+  if (new RegExp(`^[+-]?[1-9]\\d{0,2}\\${group}\\d{3}$`).test(s)) return { error: T.ambiguousNumber(raw.trim()) };
+  return { value: Number(s.replace(",", ".")) };
+}
 
 // Bit values of controller.safety.Event (the stream's safety_events) and controller.ipc.Flag.
 export const EVENT_BITS = {

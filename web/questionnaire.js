@@ -1,6 +1,8 @@
 // The questionnaire form: large, touch-friendly items built from an instrument (Likert, VAS, choice, text).
 // The server fills in the mode names (or "the first/second mode" when blinded) and validates;
-// a 422 names the items to fix (field "answers.<id>"), shown beside each item.
+// a 422 names the items to fix (field "answers.<id>"), shown beside each item in plain words, and
+// the count of answers still to fix goes down as they are answered.
+import { T } from "./messages.js";
 import { api, ApiError } from "./api.js";
 
 const el = (tag, attrs = {}, ...kids) => {
@@ -41,7 +43,7 @@ function vas(item, state) {
   const wrap = el("div", { class: "q-vas" });
   const input = el("input", { type: "range", min: String(lo), max: String(hi), step: "1", value: String((lo + hi) / 2),
                               "aria-label": item.text });
-  const out = el("output", { text: "not answered" });
+  const out = el("output", { text: T.notAnswered });
   input.addEventListener("input", () => { out.textContent = input.value; state.set(item.id, Number(input.value)); });
   wrap.append(el("span", { class: "muted small", text: item.anchors[String(lo)] || String(lo) }), input,
               el("span", { class: "muted small", text: item.anchors[String(hi)] || String(hi) }), out);
@@ -66,27 +68,35 @@ export async function openQuestionnaire(sessionId, stepIndex) {
   const errorBox = overlay.querySelector(".form-error");
   document.getElementById("q-title").textContent = `${form.instrument.title}`;
   document.getElementById("q-sub").textContent =
-    `Condition ${form.condition}: ${form.first}, then ${form.second}` + (form.blinded ? " (blinded)" : "") +
-    ` · ${form.instrument.id} v${form.instrument.version}` + (form.answered ? " · answered before: this replaces it" : "");
+    T.qCondition(form.condition, form.first, form.second) + (form.blinded ? T.qBlinded : "") +
+    ` · ${form.instrument.id} v${form.instrument.version}` + (form.answered ? T.qAnsweredBefore : "");
   items.replaceChildren();
   errorBox.hidden = true;
   const answers = {};
   const blocks = {};
+  const toFix = () => {
+    const n = items.querySelectorAll(".q-item.bad").length;
+    errorBox.textContent = T.qToFix(n);
+    errorBox.hidden = n === 0;
+  };
   const state = {
     set(id, value, row, button) {
       answers[id] = value;
       if (row) for (const b of row.querySelectorAll("button")) b.setAttribute("aria-checked", b === button ? "true" : "false");
+      const wasBad = blocks[id].classList.contains("bad");
       blocks[id].classList.remove("bad");
       blocks[id].querySelector(".q-problem").textContent = "";
+      if (wasBad) toFix();
     },
   };
+  const byId = Object.fromEntries(form.items.map((i) => [i.id, i]));
   for (const item of form.items) {
     const block = el("fieldset", { class: "q-item", "data-item": item.id },
-      el("legend", { text: `${item.id}. ${item.text}` + (item.required ? "" : " (optional)") }));
+      el("legend", { text: `${item.id}. ${item.text}` + (item.required ? "" : T.qOptional) }));
     const widget = { likert, choice, vas, text }[item.type](item, state);
     block.append(widget);
     if (item.allow_na) {
-      const na = el("button", { type: "button", class: "q-na", text: "n/a" });
+      const na = el("button", { type: "button", class: "q-na", text: T.na });
       na.addEventListener("click", () => {
         state.set(item.id, null, widget.matches(".q-scale") ? widget : null, null);
         na.setAttribute("aria-pressed", "true");
@@ -113,10 +123,14 @@ export async function openQuestionnaire(sessionId, stepIndex) {
           for (const p of err.problems) {
             const id = String(p.field).replace(/^answers\./, "");
             const b = blocks[id];
-            if (b) { b.classList.add("bad"); b.querySelector(".q-problem").textContent = p.message; }
+            const item = byId[id];
+            const text = item && !(id in answers) ? T.qRequired(id, item.allow_na) : p.message;
+            if (b) { b.classList.add("bad"); b.querySelector(".q-problem").textContent = text; }
           }
           const first = items.querySelector(".q-item.bad");
           if (first) first.scrollIntoView({ behavior: "smooth", block: "center" });
+          toFix();
+          return;
         }
         errorBox.textContent = err.message;
         errorBox.hidden = false;

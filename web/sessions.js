@@ -1,7 +1,11 @@
 // The sessions page: subjects, sessions, the protocol runner (where the session is, what comes next,
-// a timer), questionnaires, report with progress, exports. Same login and roles as the dashboard.
+// a timer, the marks of each trial), questionnaires, report with progress, exports. Same login, roles,
+// language and safety strip as the dashboard.
+import { T, dateTime, num, parseNumber, setLanguage, translatePage } from "./messages.js";
 import { api, setCsrf, problemText } from "./api.js";
+import { confirmDialog } from "./dialog.js";
 import { openQuestionnaire } from "./questionnaire.js";
+import { SafetyStrip } from "./strip.js";
 
 const $ = (id) => document.getElementById(id);
 const el = (tag, attrs = {}, ...kids) => {
@@ -13,7 +17,8 @@ const el = (tag, attrs = {}, ...kids) => {
   return e;
 };
 
-const S = { me: null, subjects: [], subject: null, protocols: [], sessionId: null, state: null, timerId: null };
+const S = { me: null, subjects: [], subject: null, protocols: [], sessionId: null, state: null, timerId: null,
+            strip: null };
 
 function toast(msg) {
   const t = $("toast");
@@ -25,7 +30,8 @@ function toast(msg) {
 
 function showError(form, err) {
   const box = form.querySelector(".form-error");
-  box.textContent = err.problems && err.problems.length ? err.problems.map(problemText).join("; ") : err.message;
+  box.textContent = err.problems && err.problems.length ? err.problems.map((p) => problemText(p)).join("; ")
+    : err.message;
   box.hidden = false;
 }
 
@@ -33,7 +39,7 @@ const fmtS = (s) => {
   const m = Math.floor(s / 60), r = Math.floor(s % 60);
   return `${m}:${String(r).padStart(2, "0")}`;
 };
-const when = (t) => (t ? new Date(t * 1000).toLocaleString() : "–");
+const when = dateTime;
 
 // -- subjects ---------------------------------------------------------------------------------
 async function loadSubjects() {
@@ -41,24 +47,24 @@ async function loadSubjects() {
   const ul = $("subject-list");
   ul.replaceChildren(...S.subjects.map((s) => {
     const b = el("button", { type: "button", class: S.subject && S.subject.id === s.id ? "picked" : "",
-                             text: `${s.code} · ${s.prosthetic_side} · ${s.amputation_level}` });
+                             text: `${s.code} · ${T.sides[s.prosthetic_side]} · ${s.amputation_level}` });
     b.addEventListener("click", () => pickSubject(s));
     return el("li", {}, b);
   }));
-  if (!S.subjects.length) ul.append(el("li", { class: "muted small", text: "No subjects yet." }));
+  if (!S.subjects.length) ul.append(el("li", { class: "muted small", text: T.noSubjects }));
 }
 
 async function pickSubject(s) {
   S.subject = s;
   $("sessions-card").hidden = false;
   $("subject-code").textContent = s.code;
-  $("subject-facts").textContent = `${s.height_m.toFixed(2)} m, ${s.mass_kg.toFixed(1)} kg, prosthesis ${s.prosthetic_side}, ` +
-    `${s.amputation_level}`;
+  $("subject-facts").textContent = T.subjectFacts(num(s.height_m, 2, true), num(s.mass_kg, 1, true), T.sides[s.prosthetic_side],
+                                                  s.amputation_level);
   await loadSubjects();
   const sessions = (await api("GET", `/api/sessions?subject_id=${s.id}`)).data;
   $("session-list").replaceChildren(...sessions.map((x) => {
-    const b = el("button", { type: "button", text: `Session ${x.id} · ${when(x.started_at)} · ${x.plan.protocol.id}` +
-      (x.closed_at ? " · closed" : "") });
+    const b = el("button", { type: "button", text: T.sessionItem(x.id, when(x.started_at), x.plan.protocol.id) +
+      (x.closed_at ? T.closedTag : "") });
     b.addEventListener("click", () => openSession(x.id));
     return el("li", {}, b);
   }));
@@ -68,7 +74,8 @@ $("subject-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
   const f = ev.target;
   f.querySelector(".form-error").hidden = true;
-  const body = { code: f.code.value.trim(), height_m: Number(f.height_m.value), mass_kg: Number(f.mass_kg.value),
+  const number = (input) => { const p = parseNumber(input.value); return p.value !== undefined ? p.value : input.value; };
+  const body = { code: f.code.value.trim(), height_m: number(f.height_m), mass_kg: number(f.mass_kg),
                  prosthetic_side: f.prosthetic_side.value, amputation_level: f.amputation_level.value.trim(),
                  notes: f.notes.value };
   try {
@@ -118,10 +125,30 @@ async function openSession(id) {
 
 // -- the runner -------------------------------------------------------------------------------
 function stepText(st, labels, blinded) {
-  if (st.kind === "questionnaire") return `Questionnaire (condition ${st.condition})`;
+  if (st.kind === "questionnaire") return T.stepQuestionnaire(st.condition);
   const mode = labels[st.mode];
-  if (st.slot === 0) return `Familiarisation: ${mode}`;
-  return `Condition ${st.condition}, mode ${st.slot}: ${mode}` + (blinded ? " (do not tell the subject)" : "");
+  if (st.slot === 0) return T.stepFamiliarisation(mode);
+  return T.stepWalk(st.condition, st.slot, mode) + (blinded ? T.doNotTell : "");
+}
+
+/** What a finished trial's analysis must know, and whether it leaves its step due. */
+function trialMarks(t, plan) {
+  const st = plan.steps[t.step_index];
+  const short = t.status === "done" && t.ended_at && st.min_duration_s && t.ended_at - t.started_at < st.min_duration_s;
+  const out = [];
+  if (t.marks.estop) out.push(T.markEstop);
+  if (short) out.push(T.markShort);
+  if (t.marks.gain_changes) out.push(T.markGains(t.marks.gain_changes));
+  const due = t.status === "done" && (t.marks.estop || short) && !t.accepted_by;
+  if (t.accepted_by) out.push(T.markAccepted(t.accepted_by));
+  else if (due) out.push(T.stepStaysDue);
+  return { text: out.join(" · "), due, bad: t.marks.estop };
+}
+
+async function acceptTrial(t) {
+  const { ok, reason } = await confirmDialog({ title: T.acceptTitle(t.id), hint: T.acceptHint, reason: true,
+                                               ok: T.acceptTrial });
+  if (ok) await act(() => api("POST", `/api/trials/${t.id}/accept`, { reason }));
 }
 
 async function refresh() {
@@ -129,28 +156,36 @@ async function refresh() {
   S.state = data;
   const plan = data.session.plan;
   const labels = data.mode_labels;
-  $("run-title").textContent = `Session ${data.session.id} · ${data.subject.code} · ${plan.protocol.title}`;
-  $("run-order").textContent = (plan.randomised ? `randomised (seed ${plan.seed})` : "order as listed") +
-    (plan.blinded ? " · blinded" : "") + ` · conditions ${plan.condition_order.join(", ")}`;
+  $("run-title").textContent = T.runTitle(data.session.id, data.subject.code, plan.protocol.title);
+  $("run-order").textContent = (plan.randomised ? T.orderRandom(plan.seed) : T.orderListed) +
+    (plan.blinded ? T.blindedTag : "") + T.conditionsList(plan.condition_order.join(", "));
   const done = new Set(data.progress.done);
   $("step-list").replaceChildren(...plan.steps.map((st) => {
     const cls = done.has(st.index) ? "done" : st.index === data.progress.current ? "current" :
       st.index === data.progress.next ? "next" : "";
-    const min = st.kind === "walk" && st.min_duration_s ? ` · ≥ ${fmtS(st.min_duration_s)}` : "";
+    const min = st.kind === "walk" && st.min_duration_s ? T.atLeast(fmtS(st.min_duration_s)) : "";
     return el("li", { class: cls, text: stepText(st, labels, plan.blinded) + min });
   }));
   renderNow(data);
-  const rec = data.recorder;
-  $("recorder-line").textContent = !rec ? "Recorder: no status (is it running?)" :
-    rec.age_s > 3 ? `Recorder: silent for ${rec.age_s.toFixed(0)} s` :
-    `Recorder: running · ${Object.keys(rec.open).length ? "recording trial " + Object.keys(rec.open).join(", ") : "idle"}`;
-  $("recorder-line").className = !rec || rec.age_s > 3 ? "bad small" : "muted small";
-  $("trial-body").replaceChildren(...data.trials.map((t) => el("tr", {},
-    el("td", { text: `#${t.id}` }), el("td", { text: `${t.condition}/${t.slot || "F"}` }),
-    el("td", { text: labels[t.control_mode] }), el("td", { text: t.status }),
-    el("td", { text: t.ended_at ? `${(t.ended_at - t.started_at).toFixed(0)} s` : "…" }),
-    el("td", {}, el("a", { href: `/api/trials/${t.id}/export.csv`, text: "CSV" }), " ",
-       el("a", { href: `/api/trials/${t.id}/export.c3d`, text: "C3D" })))));
+  const H = T.trialHead;
+  $("trial-head").replaceChildren(el("tr", {}, ...[H.trial, H.condition, H.mode, H.status, H.duration, H.marks,
+                                                   H.exports].map((h) => el("th", { text: h }))));
+  const therapist = S.me.role !== "viewer";
+  $("trial-body").replaceChildren(...data.trials.map((t) => {
+    const m = trialMarks(t, plan);
+    const marks = el("td", { class: m.bad ? "marks bad" : "marks", text: m.text });
+    if (m.due && therapist && !data.session.closed_at) {
+      const b = el("button", { type: "button", class: "link accept", text: T.acceptTrial });
+      b.addEventListener("click", () => acceptTrial(t));
+      marks.append(" ", b);
+    }
+    return el("tr", { "data-trial": String(t.id) },
+      el("td", { text: `#${t.id}` }), el("td", { text: `${t.condition}/${t.slot || "F"}` }),
+      el("td", { text: labels[t.control_mode] }), el("td", { text: T.trialStatus[t.status] || t.status }),
+      el("td", { text: t.ended_at ? `${num(t.ended_at - t.started_at, 0)} s` : "…" }), marks,
+      el("td", {}, el("a", { href: `/api/trials/${t.id}/export.csv`, text: "CSV" }), " ",
+         el("a", { href: `/api/trials/${t.id}/export.c3d`, text: "C3D" })));
+  }));
 }
 
 function renderNow(data) {
@@ -163,47 +198,65 @@ function renderNow(data) {
     const trial = data.trials.find((x) => x.id === t.trial_id);
     const st = plan.steps[trial.step_index];
     const ok = t.remaining_s <= 0;
-    box.append(el("p", { class: "now-what", text: `Walking: ${stepText(st, data.mode_labels, plan.blinded)}` }),
-      el("p", { class: `timer ${ok ? "ok" : ""}`, text: fmtS(t.elapsed_s) }),
-      el("p", { class: "muted", text: ok ? "Minimum time reached: stop when ready." :
-        `${fmtS(t.remaining_s)} to the minimum of ${fmtS(t.min_duration_s)}` }));
+    const estop = trial.marks.estop || (S.strip && S.strip.latched);
+    box.append(el("p", { class: "now-what", text: T.walking(stepText(st, data.mode_labels, plan.blinded)) }));
+    if (estop) box.append(el("p", { class: "estop-note", role: "alert", text: T.estopInTrial }));
+    box.append(el("p", { class: `timer ${ok && !estop ? "ok" : ""} ${estop ? "stopped" : ""}`, text: fmtS(t.elapsed_s) }),
+      el("p", { class: "muted", text: ok ? T.minReached : T.toMinimum(fmtS(t.remaining_s), fmtS(t.min_duration_s)) }));
+    if (trial.marks.gain_changes) box.append(el("p", { class: "muted small", text: T.markGains(trial.marks.gain_changes) }));
     if (therapist) {
-      const stop = el("button", { class: "primary big", text: "Stop trial" });
-      stop.addEventListener("click", () => act(() => api("POST", `/api/trials/${t.trial_id}/stop`, {})));
-      const abort = el("button", { class: "big", text: "Abort trial" });
+      const stop = el("button", { class: "primary big", text: T.stopTrial });
+      stop.addEventListener("click", () => stopTrial(t));
+      const abort = el("button", { class: "big", text: T.abortTrial });
       abort.addEventListener("click", () => act(() => api("POST", `/api/trials/${t.trial_id}/stop`,
-                                                          { abort: true, reason: "aborted by the therapist" })));
+                                                          { abort: true, reason: T.abortReason })));
       box.append(el("div", { class: "row" }, stop, abort));
     }
     return;
   }
   if (data.progress.complete) {
-    box.append(el("p", { class: "now-what", text: "Protocol complete." }),
-      el("p", { class: "muted", text: data.session.closed_at ? `Closed ${when(data.session.closed_at)}.` :
-        "Build the report below; close the session when nothing more is to be recorded." }));
+    box.append(el("p", { class: "now-what", text: T.protocolComplete }),
+      el("p", { class: "muted", text: data.session.closed_at ? T.closedAt(when(data.session.closed_at)) :
+        T.buildThenClose }));
     if (therapist && !data.session.closed_at) {
-      const b = el("button", { text: "Close session" });
-      b.addEventListener("click", () => act(() => api("POST", `/api/sessions/${S.sessionId}/close`)));
+      const b = el("button", { text: T.closeSession });
+      b.addEventListener("click", async () => {
+        const { ok } = await confirmDialog({ title: T.closeSession, hint: T.closeConfirm, ok: T.closeSession });
+        if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`));
+      });
       box.append(b);
     }
     return;
   }
   const st = data.current_step;
-  box.append(el("p", { class: "now-what", text: `Next: ${stepText(st, data.mode_labels, plan.blinded)}` }));
-  if (data.next_step) box.append(el("p", { class: "muted", text: `Then: ${stepText(data.next_step, data.mode_labels, plan.blinded)}` }));
+  box.append(el("p", { class: "now-what", text: T.next(stepText(st, data.mode_labels, plan.blinded)) }));
+  if (data.next_step) box.append(el("p", { class: "muted", text: T.then(stepText(data.next_step, data.mode_labels, plan.blinded)) }));
   if (!therapist) return;
   if (st.kind === "walk") {
-    const b = el("button", { class: "primary big", text: "Start trial" });
+    const b = el("button", { class: "primary big", text: T.startTrial });
     b.addEventListener("click", () => act(() => api("POST", `/api/sessions/${S.sessionId}/trials`, { step_index: st.index })));
     box.append(b);
   } else {
-    const b = el("button", { class: "primary big", text: "Open questionnaire" });
+    const b = el("button", { class: "primary big", text: T.openQuestionnaire });
     b.addEventListener("click", async () => {
-      try { if (await openQuestionnaire(S.sessionId, st.index)) toast("Answers saved."); } catch (err) { toast(err.message); }
+      try { if (await openQuestionnaire(S.sessionId, st.index)) toast(T.answersSaved); } catch (err) { toast(err.message); }
       refresh();
     });
     box.append(b);
   }
+}
+
+/** Stop the running trial; before its minimum time, ask whether its step stays due or the trial is accepted. */
+async function stopTrial(t) {
+  let body = {};
+  if (t.remaining_s > 0) {
+    const { ok, value } = await confirmDialog({
+      title: T.earlyStopTitle, hint: T.earlyStopHint(fmtS(t.elapsed_s), fmtS(t.min_duration_s)),
+      buttons: [{ value: "again", text: T.stopWalkAgain, primary: true }, { value: "accept", text: T.stopAccept }] });
+    if (!ok) return;
+    if (value === "accept") body = { accept: true, reason: T.earlyAcceptReason };
+  }
+  await act(() => api("POST", `/api/trials/${t.trial_id}/stop`, body));
 }
 
 async function act(fn) {
@@ -225,12 +278,12 @@ $("report-build").addEventListener("click", async () => {
       job = (await api("GET", `/api/reports/${job.id}`)).data;
     }
     bar.value = 1;
-    if (job.state !== "done") throw new Error(job.error || "the report failed");
-    $("report-what").textContent = `done in ${job.took_s.toFixed(1)} s`;
+    if (job.state !== "done") throw new Error(job.error || T.reportFailed);
+    $("report-what").textContent = T.reportDone(num(job.took_s, 1));
     $("report-links").replaceChildren(
-      el("a", { href: `/api/reports/${job.id}/report.html`, target: "_blank", text: "Report (HTML)" }), " · ",
-      el("a", { href: `/api/reports/${job.id}/report.pdf`, text: "Report (PDF)" }), " · ",
-      el("a", { href: `/api/sessions/${S.sessionId}/archive.zip`, text: "De-identified archive (zip)" }));
+      el("a", { href: `/api/reports/${job.id}/report.html`, target: "_blank", text: T.reportHtml }), " · ",
+      el("a", { href: `/api/reports/${job.id}/report.pdf`, text: T.reportPdf }), " · ",
+      el("a", { href: `/api/sessions/${S.sessionId}/archive.zip`, text: T.archive }));
   } catch (err) { toast(err.message); bar.hidden = true; }
 });
 
@@ -244,8 +297,14 @@ async function main() {
     return;
   }
   setCsrf(S.me.csrf_token);
+  setLanguage(S.me.language);
+  translatePage();
+  document.title = T.sessionsTitle;
+  for (const o of document.querySelectorAll("[name=prosthetic_side] option")) o.textContent = T.sides[o.value];
+  S.strip = new SafetyStrip($("safety-strip"), S.me, { onFailed: (err) => toast(err.message),
+                                                       onEstop: () => refresh().catch(() => {}) });
   $("who-name").textContent = S.me.name;
-  $("who-role").textContent = S.me.role;
+  $("who-role").textContent = T.roles[S.me.role] || S.me.role;
   document.body.classList.toggle("read-only", S.me.role === "viewer");
   await Promise.all([loadSubjects(), loadProtocols()]);
   const m = /session=(\d+)/.exec(location.hash);

@@ -1,14 +1,17 @@
 // The tuning table: 4 gait states x parameters, units and ranges, the diff against what runs.
-import { T, } from "./messages.js";
+// A cell takes either decimal separator; what cannot be read, or lies outside its bounds, is
+// marked and named in the therapist's words, and the table reports itself invalid (no apply).
+import { T, num, parseNumber } from "./messages.js";
 
 const STATES = ["state1", "state2", "state3", "state4"];
 const GROUPS = [
-  { title: "ViscImp (eq. 1)", model: "viscimp", fields: ["K", "B"] },
-  { title: "NeurImp (eq. 2–4)", model: "neurimp", fields: ["k_i", "b_i", "k_MS", "b_MS", "k_GTO"] },
-  { title: "Set-point and exit condition", model: null, fields: ["theta_set_deg", "exit_theta_deg", "exit_dtheta_deg_s"] },
+  { key: "viscimp", model: "viscimp", fields: ["K", "B"] },
+  { key: "neurimp", model: "neurimp", fields: ["k_i", "b_i", "k_MS", "b_MS", "k_GTO"] },
+  { key: "thresholds", model: null, fields: ["theta_set_deg", "exit_theta_deg", "exit_dtheta_deg_s"] },
 ];
-const SYMBOLS = { K: "K", B: "B", k_i: "kᵢ", b_i: "bᵢ", k_MS: "k_MS", b_MS: "b_MS", k_GTO: "k_GTO",
-                  theta_set_deg: "θ_set", exit_theta_deg: "exit θ", exit_dtheta_deg_s: "exit θ̇" };
+export const SYMBOLS = { K: "K", B: "B", k_i: "kᵢ", b_i: "bᵢ", k_MS: "k_MS", b_MS: "b_MS", k_GTO: "k_GTO",
+                         theta_set_deg: "θ_set", exit_theta_deg: "exit θ", exit_dtheta_deg_s: "exit θ̇" };
+const unitOf = (f) => (f.unit && f.unit !== "-" ? f.unit : "");
 
 export class GainsTable {
   constructor(table, onChange) {
@@ -18,7 +21,7 @@ export class GainsTable {
     this.running = null;
     this.version = null;
     this.impedance = null;
-    this.edits = {};       // state -> field -> number
+    this.edits = {};       // state -> field -> number, or {raw, error} for what cannot be read
     this.inputs = {};      // "state1.K" -> input
     this.readOnly = false;
   }
@@ -26,15 +29,16 @@ export class GainsTable {
   setMeta(meta) {
     this.meta = meta;
     this.fieldMeta = Object.fromEntries(meta.fields.map((f) => [f.name, f]));
-    const head = `<tr><th>${T.parameter}</th>${STATES.map((s) => `<th title="${meta.states[s]}">${T.states[s.slice(-1)]}</th>`).join("")}</tr>`;
+    const head = `<tr><th>${T.parameter}</th>${STATES.map((s) => `<th>${T.states[s.slice(-1)]}</th>`).join("")}</tr>`;
     this.table.tHead.innerHTML = head;
     const rows = [];
     for (const g of GROUPS) {
-      rows.push(`<tr class="group" data-model="${g.model ?? ""}"><th colspan="5">${g.title}</th></tr>`);
+      rows.push(`<tr class="group" data-model="${g.model ?? ""}"><th colspan="5">${T.groups[g.key]}</th></tr>`);
       for (const name of g.fields) {
         const f = this.fieldMeta[name];
-        const cells = STATES.map((s) => `<td data-key="${s}.${name}"><input type="number" step="any" inputmode="decimal" aria-label="${f.label}, ${meta.states[s]}" data-state="${s}" data-field="${name}"></td>`).join("");
-        rows.push(`<tr data-model="${g.model ?? ""}"><th class="param" title="${f.label}: ${f.description}">${SYMBOLS[name] || name} <span class="unit">${f.unit || ""}</span><small>${f.label.replace(/^(ViscImp|NeurImp) /, "")}</small><small class="range">${T.allowed(f.min, f.max)}</small></th>${cells}</tr>`);
+        const label = T.fieldLabels[name] || f.label;
+        const cells = STATES.map((s) => `<td data-key="${s}.${name}"><input type="text" inputmode="decimal" autocomplete="off" spellcheck="false" aria-label="${label}, ${T.states[s.slice(-1)]}" data-state="${s}" data-field="${name}"></td>`).join("");
+        rows.push(`<tr data-model="${g.model ?? ""}"><th class="param" title="${f.description}">${SYMBOLS[name] || name} <span class="unit">${unitOf(f)}</span><small>${label}</small><small class="range">${T.allowed(num(f.min), num(f.max))}</small></th>${cells}</tr>`);
       }
     }
     this.table.tBodies[0].innerHTML = rows.join("");
@@ -61,28 +65,59 @@ export class GainsTable {
 
   _edited(input) {
     const { state, field } = input.dataset;
-    const raw = input.value.trim();
-    const value = raw === "" ? NaN : Number(raw);
+    const parsed = parseNumber(input.value);
     this.edits[state] = this.edits[state] || {};
-    if (value === this.running[state][field]) delete this.edits[state][field];
-    else this.edits[state][field] = Number.isFinite(value) ? value : raw;
+    if (parsed.value !== undefined && parsed.value === this.running[state][field]) delete this.edits[state][field];
+    else if (parsed.empty && this.running[state][field] === null) delete this.edits[state][field];
+    else this.edits[state][field] = parsed.value !== undefined ? parsed.value
+      : { raw: input.value.trim(), error: parsed.error || T.notANumber("") };
     this._mark(state, field);
     this.onChange();
+  }
+
+  /** "kᵢ in state 3" and the unit of a field "state3.k_i" (null if it is not a schedule cell). */
+  describe(key) {
+    const [state, field] = String(key).split(".");
+    const f = this.fieldMeta && this.fieldMeta[field];
+    if (!f || !STATES.includes(state)) return null;
+    return { what: T.cellName(SYMBOLS[field] || field, state.slice(-1)), unit: unitOf(f) };
+  }
+
+  /** Why a cell's value is refused, in the therapist's words, or null. */
+  problem(state, field) {
+    const v = this.edits[state] && this.edits[state][field];
+    if (v === undefined) return null;
+    if (typeof v === "object" && v !== null) return v.error;
+    const f = this.fieldMeta[field];
+    const { what, unit } = this.describe(`${state}.${field}`);
+    if (f.min !== null && v < f.min) return T.outOfRange(what, T.mustBe[">="], num(f.min), unit, num(v));
+    if (f.max !== null && v > f.max) return T.outOfRange(what, T.mustBe["<="], num(f.max), unit, num(v));
+    return null;
+  }
+
+  /** Every refused cell: [{key, text}]. */
+  problems() {
+    const out = [];
+    for (const s of STATES) {
+      for (const field of Object.keys(this.edits[s] || {})) {
+        const text = this.problem(s, field);
+        if (text) out.push({ key: `${s}.${field}`, text });
+      }
+    }
+    return out;
   }
 
   _mark(state, field) {
     const input = this.inputs[`${state}.${field}`];
     const td = input.parentElement;
     const edited = this.edits[state] && field in this.edits[state];
-    const value = edited ? this.edits[state][field] : this.running[state][field];
-    const f = this.fieldMeta[field];
-    const bad = edited && (typeof value !== "number" || (f.min !== null && value < f.min) || (f.max !== null && value > f.max));
+    const bad = edited && this.problem(state, field);
     td.classList.toggle("changed", !!edited);
     td.classList.toggle("invalid", !!bad);
     td.classList.remove("refused");
-    td.title = edited ? `runs: ${fmt(this.running[state][field])} · Table I: ${fmt(this.meta.defaults[state][field])}`
-      + (bad ? ` · ${T.allowed(f.min, f.max)}` : "")
-      : `Table I: ${fmt(this.meta.defaults[state][field])}`;
+    input.setAttribute("aria-invalid", bad ? "true" : "false");
+    const table1 = num(this.meta.defaults[state][field]);
+    td.title = bad || (edited ? T.cellRuns(num(this.running[state][field]), table1) : T.cellTable1(table1));
   }
 
   render() {
@@ -92,7 +127,9 @@ export class GainsTable {
       const edited = this.edits[state] && field in this.edits[state];
       const value = edited ? this.edits[state][field] : this.running[state][field];
       const isNull = this.running[state][field] === null && !edited;
-      if (document.activeElement !== input) input.value = isNull ? "" : String(value);
+      if (document.activeElement !== input) {
+        input.value = isNull ? "" : (typeof value === "object" && value !== null ? value.raw : num(value, 6));
+      }
       input.placeholder = isNull ? "—" : "";
       input.disabled = this.readOnly || isNull;
       this._mark(state, field);
@@ -107,7 +144,7 @@ export class GainsTable {
     const out = [];
     for (const s of STATES) {
       for (const [field, value] of Object.entries(this.edits[s] || {})) {
-        out.push({ state: s, field, from: this.running[s][field], to: value, unit: this.fieldMeta[field].unit });
+        out.push({ state: s, field, from: this.running[s][field], to: value, unit: unitOf(this.fieldMeta[field]) });
       }
     }
     return out;
@@ -139,16 +176,28 @@ export class GainsTable {
       if (input) input.parentElement.classList.add("invalid");
     }
   }
+
+  /** The changes needing an explicit confirmation: by more than `factor` (or its inverse), from 0, to a bound. */
+  bigChanges(factor) {
+    const out = [];
+    for (const d of this.diff()) {
+      if (typeof d.to !== "number") continue;
+      const f = this.fieldMeta[d.field];
+      const what = T.cellName(SYMBOLS[d.field] || d.field, d.state.slice(-1));
+      const a = d.from, b = d.to;
+      if (a !== null && a !== 0 && b !== 0 && Math.sign(a) !== Math.sign(b)) out.push(T.signChange(what));
+      else if (a !== null && a !== 0 && b / a > factor) out.push(T.bigUp(what, num(b / a, 1), num(factor)));
+      else if (a !== null && a !== 0 && b !== 0 && a / b > factor) out.push(T.bigDown(what, num(a / b, 1), num(factor)));
+      else if (a === 0 && b !== 0) out.push(T.fromZero(what));
+      if (f.max !== null && b === f.max) out.push(T.toBound(what, T.boundNames.max));
+      else if (f.min !== null && b === f.min && a !== f.min) out.push(T.toBound(what, T.boundNames.min));
+    }
+    return out;
+  }
 }
 
-export function describeDiff(d, meta) {
+export function describeDiff(d) {
   const state = T.states[d.state.slice(-1)];
-  const label = meta ? meta.fields.find((f) => f.name === d.field)?.label : d.field;
-  return `${state} · ${SYMBOLS[d.field] || d.field} (${label}): ${fmt(d.from)} → ${fmt(d.to)} ${d.unit}`;
-}
-
-export function fmt(v) {
-  if (v === null || v === undefined) return "—";
-  if (typeof v !== "number") return String(v);
-  return Number.isInteger(v) ? String(v) : String(Math.round(v * 1e4) / 1e4);
+  const label = T.fieldLabels[d.field] || d.field;
+  return `${state} · ${SYMBOLS[d.field] || d.field} (${label}): ${num(d.from)} → ${num(d.to)}${d.unit ? " " + d.unit : ""}`;
 }

@@ -37,7 +37,7 @@ class UserPublic(BaseModel):
     id: int
     name: str
     role: str
-    language: str = Field(default="en", description="the account's UI language: en or de")
+    language: str = Field(default="", description="the account's UI language: en, de, or empty: the browser's")
 
     @classmethod
     def of(cls, user: User) -> UserPublic:
@@ -49,7 +49,7 @@ class LanguageChoice(BaseModel):
     """The UI language of the logged-in account."""
 
     model_config = ConfigDict(extra="forbid")
-    language: Literal["en", "de"]
+    language: Literal["", "en", "de"]
 
 
 class Me(BaseModel):

@@ -110,7 +110,8 @@ def post_response(session_id: int, body: ResponseIn, user: TherapistDep, records
     problems = validate_answers(inst, body.answers, humrac_in_pair=humrac_pair_of(step))
     if problems:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
-                            {"message": f"{len(problems)} answer(s) to fix, nothing stored",
+                            {"message": f"{len(problems)} answer{'' if len(problems) == 1 else 's'} to fix, "
+                                        "nothing stored",
                              "problems": jsonable(problems)})
     return records.add_response(session_id, step.index, step.condition, inst.id, inst.version, step.mode_1,
                                 step.mode_2, list(step.presented), body.answers, user.name)
