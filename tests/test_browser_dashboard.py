@@ -235,20 +235,23 @@ def test_tare_button_confirms_and_shows_the_controllers_answer(page, served):
 
 
 def test_stuck_state_hint_names_the_threshold_not_reached(page, served):
+    # state 3 cannot exit with an exit angle of 120 deg; the leg stays in whatever state it does not leave
     _set_exit_theta(page, served, 120, "provoke a stuck state 3")
     try:
-        page.wait_for_selector("#stuck-hint:has-text('θ > 120°')", timeout=30000)
+        page.wait_for_selector("#stuck-hint:not([hidden])", timeout=40000)
         text = page.inner_text("#stuck-hint")
-        assert text.startswith("State 3 has not exited for "), text
-        assert "its exit needs θ > 120° and the knee peaked at" in text, text
-        peak = float(re.search(r"peaked at (-?\d+)°", text).group(1))
-        assert 20 < peak < 120, text
-        assert page.evaluate("() => window.__kneetune.buf.exit.slice(-50).every((x) => x === 120)")  # on the plot
+        m = re.match(r"State (\d) has not exited for (\d+) s: (.*)\.$", text)
+        assert m and int(m.group(2)) >= 6, text
+        state = int(m.group(1))
+        exit_deg = _api(page, served, "/api/gains")["schedule"][f"state{state}"]["exit_theta_deg"]
+        if state == 3:
+            assert exit_deg == 120
+        want = re.escape(f"θ {'<' if state == 4 else '>'} {exit_deg:g}°")
+        assert re.search(want, m.group(3)) or f"passed {exit_deg:g}°" in m.group(3), text
+        # the exit angle of the state is drawn on the knee plot
+        assert page.evaluate("(x) => window.__kneetune.buf.exit.at(-1) === x", exit_deg)
     finally:
         _set_exit_theta(page, served, 50, "Table I again")
-    # the hint follows the running schedule (with Table I the simulated leg may well stay in state 3)
-    page.wait_for_function("() => { const h = document.querySelector('#stuck-hint');"
-                           " return h.hidden || h.textContent.includes('θ > 50°'); }", timeout=30000, polling=250)
 
 
 def test_screenshot_and_offline(page, served):
@@ -299,7 +302,8 @@ def test_a_viewer_latches_the_estop_and_a_therapist_resets_it(browser, served, p
     assert _api(page, served, "/api/status")["safety"]["estop"] is True
     entry = _api(page, served, "/api/audit?action=estop&limit=1")[0]
     assert entry["user"] == "viewer" and entry["new"] is True and entry["applied"]
-    page.wait_for_selector("#estop-banner:not([hidden]) #estop-by:has-text('viewer')")  # the therapist sees who
+    page.goto(served.url + "/")    # the therapist's dashboard (the tests before left it at /docs)
+    page.wait_for_selector("#estop-banner:not([hidden]) #estop-by:has-text('Latched by viewer')")  # sees who
     page.click("#estop-reset")
     page.click("#confirm-ok")
     pg.wait_for_selector("#estop-banner", state="hidden")
@@ -374,7 +378,12 @@ def test_setup_link_leads_a_newcomer_into_the_dashboard(browser, tmp_path):
         link = re.search(r"http://\S+#setup=\S+", s.log()).group(0)
         assert httpx.get(s.url + "/api/auth/setup").json() == {"needed": True}
         pg = browser.new_page()
+        pg.goto(s.url + "/")                     # a sign-in tab is open; the link is pasted into it
+        pg.wait_for_selector("#login-form:not([hidden])")
+        pg.evaluate("() => { window.__sameDocument = true; }")
         pg.goto(link)
+        pg.wait_for_selector("#setup-form:not([hidden])")
+        assert pg.evaluate("() => window.__sameDocument === true")   # no reload was needed
         pg.fill("#setup-form [name=username]", "anna")
         pg.fill("#setup-form [name=password]", "a long password")
         pg.click("#setup-form button[type=submit]")

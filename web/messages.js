@@ -668,7 +668,6 @@ export function translatePage(root = document) {
   }
   for (const el of root.querySelectorAll("[data-ph]")) el.placeholder = T[el.dataset.ph] ?? "";
   for (const el of root.querySelectorAll("[data-title]")) el.title = T[el.dataset.title] ?? "";
-  if (T.pageTitle) document.title = T.pageTitle;
 }
 
 const formats = {};
