@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import time
+
 import pytest
 from fastapi.testclient import TestClient
 
@@ -155,3 +158,17 @@ def test_gains_meta_lists_units_bounds_defaults(client):
     assert set(meta["states"]) == {"state1", "state2", "state3", "state4"}
     assert meta["defaults"]["state4"]["K"] == 0.18
     assert meta["confirm_factor"] == 2.0
+
+
+def test_status_says_whether_the_recorder_is_alive(store):
+    client = TestClient(make_app(store, Telemetry(Settings(shm_name=None))))
+    login(client, "viewer")
+    data_dir = client.app.state.settings.data_dir
+    assert client.get("/api/status").json()["recorder"] == {"known": False, "alive": False, "age_s": None,
+                                                            "recording": []}
+    (data_dir / "recordings").mkdir(parents=True, exist_ok=True)
+    (data_dir / "recordings" / "recorder.json").write_text(json.dumps({"at": time.time(), "open": {"7": {}}}))
+    rec = client.get("/api/status").json()["recorder"]
+    assert rec["known"] and rec["alive"] and rec["recording"] == [7]
+    (data_dir / "recordings" / "recorder.json").write_text(json.dumps({"at": time.time() - 60, "open": {}}))
+    assert client.get("/api/status").json()["recorder"]["alive"] is False

@@ -287,14 +287,21 @@ def test_viewer_is_read_only(browser, served):
     ctx.close()
 
 
-def test_a_viewer_latches_the_estop_and_a_therapist_resets_it(browser, served, page):
-    ctx = browser.new_context(viewport={"width": 1024, "height": 768})
+def _login(browser, served, name, **kw):
+    """A new context (the 3D view left out, sparing the CPU) logged in as ``name``."""
+    ctx = browser.new_context(**{"viewport": {"width": 1024, "height": 768}, **kw})
     ctx.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
     pg = ctx.new_page()
     pg.goto(served.url + "/")
-    pg.fill("#login-form [name=username]", "viewer")
+    pg.fill("#login-form [name=username]", name)
     pg.fill("#login-form [name=password]", PASSWORD)
     pg.click("#login-form button[type=submit]")
+    pg.wait_for_selector("#dash:not([hidden])")
+    return ctx, pg
+
+
+def test_a_viewer_latches_the_estop_and_a_therapist_resets_it(browser, served, page):
+    ctx, pg = _login(browser, served, "viewer")
     pg.wait_for_selector("#estop:not([disabled])")
     pg.click("#estop")
     pg.wait_for_selector("#estop-by:has-text('Latched by viewer')")
@@ -302,11 +309,12 @@ def test_a_viewer_latches_the_estop_and_a_therapist_resets_it(browser, served, p
     assert _api(page, served, "/api/status")["safety"]["estop"] is True
     entry = _api(page, served, "/api/audit?action=estop&limit=1")[0]
     assert entry["user"] == "viewer" and entry["new"] is True and entry["applied"]
-    page.goto(served.url + "/")    # the therapist's dashboard (the tests before left it at /docs)
-    page.wait_for_selector("#estop-banner:not([hidden]) #estop-by:has-text('Latched by viewer')")  # sees who
-    page.click("#estop-reset")
-    page.click("#confirm-ok")
+    th_ctx, th = _login(browser, served, "therapist")
+    th.wait_for_selector("#estop-banner:not([hidden]) #estop-by:has-text('Latched by viewer')")  # sees who
+    th.click("#estop-reset")
+    th.click("#confirm-ok")
     pg.wait_for_selector("#estop-banner", state="hidden")
+    th_ctx.close()
     # the server stops answering: the button says it cannot stop the knee, and what to do
     ctx.route("**/api/status", lambda route: route.abort())
     pg.wait_for_selector("#estop[disabled]:has-text('E-STOP unavailable')")

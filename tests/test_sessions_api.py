@@ -231,3 +231,58 @@ def test_short_and_damaged_recordings_are_clear_4xx_or_skipped_never_500(client)
     assert job["state"] == "done", job
     html = client.get(f"/api/reports/{job['id']}/report.html").text
     assert "header is cut short" in html
+
+
+def test_an_estop_and_gain_changes_mark_the_running_trial_and_leave_its_step_due(client):
+    s = _session(client)
+    sess_id = s["session"]["id"]
+    tid = client.post(f"/api/sessions/{sess_id}/trials", json={"step_index": 0}).json()["id"]
+    r = client.put("/api/gains", headers={"If-Match": str(client.get("/api/gains").json()["version"])},
+                   json={"schedule": {"state2": {"K": 2.2}}, "reason": "during the walk"})
+    assert r.status_code == 200, r.text
+    assert client.put("/api/mode", json={"humrac": True, "reason": "try it"}).status_code == 200
+    login(client, "viewer")                       # anyone watching may stop the knee
+    r = client.post("/api/estop")
+    assert r.status_code == 200 and r.json() == {"estop": True, "by": "viewer", "trial_id": tid}
+    assert client.post("/api/estop/reset").status_code == 403
+    assert client.post(f"/api/trials/{tid}/accept", json={"reason": "x"}).status_code == 403
+    entry = client.get("/api/audit", params={"action": "estop"}).json()[0]
+    assert entry["user"] == "viewer" and entry["applied"]
+    login(client, "therapist")
+    running = client.get(f"/api/trials/{tid}").json()["trial"]
+    assert running["marks"] == {"estop": True, "gain_changes": 2}
+    assert client.post(f"/api/trials/{tid}/accept", json={"reason": "x"}).status_code == 409   # still running
+    assert client.post(f"/api/trials/{tid}/stop", json={}).status_code == 200
+    state = client.get(f"/api/sessions/{sess_id}").json()
+    assert state["progress"]["current"] == 0          # the e-stopped walk does not count
+    assert state["trials"][0]["marks"]["estop"] and state["trials"][0]["accepted_by"] is None
+    r = client.post(f"/api/trials/{tid}/accept", json={"reason": "walked long enough before the stop"})
+    assert r.status_code == 200 and r.json()["trial"]["accepted_by"] == "therapist"
+    assert client.get(f"/api/sessions/{sess_id}").json()["progress"]["current"] == 1
+    accept = client.get("/api/audit", params={"action": "trial.accept"}).json()[0]
+    assert accept["reason"] == "walked long enough before the stop"
+    client.post("/api/estop/reset")
+
+
+def test_a_short_trial_counts_only_when_accepted(client):
+    write_protocol(client.data_dir, {**QUICK_PROTOCOL, "id": "timed", "familiarisation_min_s": 60, "mode_min_s": 60})
+    sid = client.post("/api/subjects", json=SUBJECT).json()["id"]
+    sess_id = client.post("/api/sessions", json={"subject_id": sid, "protocol_id": "timed"}).json()["id"]
+    tid = client.post(f"/api/sessions/{sess_id}/trials", json={"step_index": 0}).json()["id"]
+    assert client.post(f"/api/trials/{tid}/stop", json={}).status_code == 200
+    state = client.get(f"/api/sessions/{sess_id}").json()
+    assert state["progress"]["current"] == 0 and state["trials"][0]["marks"] == {"estop": False, "gain_changes": 0}
+    tid = client.post(f"/api/sessions/{sess_id}/trials", json={"step_index": 0}).json()["id"]
+    r = client.post(f"/api/trials/{tid}/stop", json={"accept": True, "reason": "the subject was tired"})
+    assert r.status_code == 200 and r.json()["trial"]["accept_reason"] == "the subject was tired"
+    assert client.get(f"/api/sessions/{sess_id}").json()["progress"]["current"] == 1
+
+
+def test_each_account_keeps_its_language(client):
+    assert client.get("/api/auth/me").json()["user"]["language"] == ""   # the browser's until chosen
+    r = client.put("/api/auth/me/language", json={"language": "de"})
+    assert r.status_code == 200 and r.json()["user"]["language"] == "de"
+    assert client.put("/api/auth/me/language", json={"language": "fr"}).status_code == 422
+    assert client.get("/api/auth/me").json()["user"]["language"] == "de"
+    login(client, "viewer")
+    assert client.get("/api/auth/me").json()["user"]["language"] == ""
