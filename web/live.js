@@ -15,7 +15,7 @@ const STUCK_S = 6;            // a state held this long while its exit is not me
 const buf = { t: [], knee: [], ref: [], lo: [], hi: [], tau: [], imp: [], ada: [], state: [], heel: [], exit: [] };
 // Since the current state was entered: when, the highest and lowest knee angle, and whether the
 // angle part of the exit held while the velocity part did not.
-const dwell = { state: null, t0: null, peak: -Infinity, low: Infinity, prevT: null, prevKnee: null, crossed: false };
+const dwell = { state: null, t0: null, peak: -Infinity, low: Infinity, prevT: null, crossed: false };
 let exitTheta = null;         // [4] exit angle per state, deg (the running schedule)
 let exitRate = null;          // [4] exit velocity per state, deg/s
 const stats = { batches: 0, samples: 0, last: null, dropped: 0 };
@@ -183,7 +183,6 @@ function track(m) {
       if (exitTheta && k > exitTheta[s - 1]) dwell.crossed = true;
     }
     dwell.prevT = t;
-    dwell.prevKnee = k;
   }
 }
 

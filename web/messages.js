@@ -145,6 +145,7 @@ const en = {
   cellTable1: (table1) => `Table I: ${table1}`,
   cellName: (sym, s) => `${sym} in state ${s}`,
   notANumber: (raw) => `“${raw}” is not a number: type digits with one decimal separator, e.g. 0.5 or 0,5`,
+  emptyCell: (what) => `${what} needs a number`,
   ambiguousNumber: (raw) => `“${raw}” is ambiguous: write it without a thousands separator (e.g. 1000 or 1.5)`,
   mustBe: { "<=": "at most", ">=": "at least", "<": "less than", ">": "more than" },
   outOfRange: (what, words, limit, unit, entered) => `${what} must be ${words} ${limit}${unit ? " " + unit : ""}`
@@ -462,6 +463,7 @@ const de = {
   cellTable1: (table1) => `Tabelle I: ${table1}`,
   cellName: (sym, s) => `${sym} in Zustand ${s}`,
   notANumber: (raw) => `„${raw}“ ist keine Zahl: Ziffern mit einem Dezimaltrennzeichen eingeben, z. B. 0,5 oder 0.5`,
+  emptyCell: (what) => `${what} braucht eine Zahl`,
   ambiguousNumber: (raw) => `„${raw}“ ist mehrdeutig: ohne Tausendertrennzeichen schreiben (z. B. 1000 oder 1,5)`,
   mustBe: { "<=": "höchstens", ">=": "mindestens", "<": "kleiner als", ">": "größer als" },
   outOfRange: (what, words, limit, unit, entered) => `${what} darf ${words} ${limit}${unit ? " " + unit : ""} sein`

@@ -14,7 +14,7 @@ const el = (tag, attrs = {}, ...kids) => {
   return e;
 };
 
-//: A loop within this of 1 kHz with a p99 period error below TIMING_OK_US is "steady".
+// A loop within TIMING_OK_HZ of 1 kHz with a p99 period error below TIMING_OK_US is "steady".
 const TIMING_OK_HZ = 10;
 const TIMING_OK_US = 250;
 const POLL_MS = 1000;

@@ -70,7 +70,7 @@ export class GainsTable {
     if (parsed.value !== undefined && parsed.value === this.running[state][field]) delete this.edits[state][field];
     else if (parsed.empty && this.running[state][field] === null) delete this.edits[state][field];
     else this.edits[state][field] = parsed.value !== undefined ? parsed.value
-      : { raw: input.value.trim(), error: parsed.error || T.notANumber("") };
+      : { raw: input.value.trim(), error: parsed.error || T.emptyCell(this.describe(`${state}.${field}`).what) };
     this._mark(state, field);
     this.onChange();
   }
