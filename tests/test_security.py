@@ -43,7 +43,7 @@ def required_role(method: str, path: str) -> str | None:
         return "admin"
     if method == "GET":
         return "therapist" if DOWNLOAD.search(path) else "viewer"
-    if path == "/api/auth/logout":
+    if path in ("/api/auth/logout", "/api/auth/me/language", "/api/estop"):   # anyone watching may stop the knee
         return "viewer"
     return "therapist"
 

@@ -184,3 +184,20 @@ def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, 
     page.click("#confirm-ok")
     page.wait_for_selector("#estop-banner", state="hidden")
     assert context.errors == [] and context.outside == []
+
+
+def test_the_sessions_page_in_german(page, served):
+    csrf = page.request.get(served.url + "/api/auth/me").json()["csrf_token"]
+    assert page.request.put(served.url + "/api/auth/me/language", data={"language": "de"},
+                            headers={"X-CSRF-Token": csrf}).status == 200
+    try:
+        page.reload()
+        page.wait_for_selector("#estop:has-text('NOT-HALT')")
+        page.wait_for_selector("#trial-head th:has-text('Versuch')")
+        empty = page.evaluate("""() => [...document.querySelectorAll('[data-t]')]
+            .filter((e) => !e.closest('[hidden]') && e.textContent.trim() === '').map((e) => e.dataset.t)""")
+        assert empty == [], empty
+        assert "1,80 m" in page.inner_text("#subject-facts")      # numbers in the German format
+        assert "Sitzungen von" in page.inner_text("#sessions-card")
+    finally:
+        page.request.put(served.url + "/api/auth/me/language", data={"language": ""}, headers={"X-CSRF-Token": csrf})
