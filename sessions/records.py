@@ -1,4 +1,4 @@
-"""Queries of the clinical tables (migration 2 of `sessions.store`), each change audited.
+"""Queries of the clinical tables (migrations 2 and 3 of `sessions.store`), each change audited.
 
 `Records` wraps a `Store` and shares its connection and lock. Every create and change also
 appends an audit entry (who, when, old -> new), so the audit log can rebuild the session.
@@ -212,6 +212,8 @@ class Records:
         t = self.trial(trial_id)
         if t.status != "done":
             raise Conflict(f"trial {trial_id} is {t.status}: only a finished trial can be accepted")
+        if self.session(t.session_id).closed_at is not None:
+            raise Conflict(f"session {t.session_id} is closed: its trials can no longer be accepted")
         with self._lock:
             self._db.execute("UPDATE trials SET accepted_by = ?, accept_reason = ? WHERE id = ?",
                              (user, reason, trial_id))

@@ -166,6 +166,8 @@ def test_a_bad_gain_is_named_in_plain_words_and_cannot_be_applied(page, served):
     page.locator("input[data-state=state1][data-field=K]").fill("abc")
     assert "“abc” is not a number" in page.inner_text("#gains-problems")
     assert "2 cells to fix" in page.inner_text("#gains-problems")
+    page.locator("input[data-state=state1][data-field=K]").fill("1,000")   # a thousands separator in English
+    assert "“1,000” is ambiguous" in page.inner_text("#gains-problems")
     page.locator("input[data-state=state3][data-field=k_i]").fill("1.4")   # back to what runs (Table I)
     page.locator("input[data-state=state1][data-field=K]").fill("3.84")
     page.wait_for_selector("#gains-problems", state="hidden")

@@ -54,7 +54,7 @@ _BOUND_WORDS = {"<=": "at most", ">=": "at least", "<": "less than", ">": "more 
 
 
 def plain_message(what: str, bound: str | None, value, unit: str = "") -> str | None:
-    """"k_i in state 3 must be at most 10 Nm/deg; you entered 500" from a problem's bound, or None."""
+    """A refusal in words, e.g. ``k_i in state 3 must be at most 10 Nm/deg; you entered 500`` (None without a bound)."""
     if not bound:
         return None
     op, _, limit = bound.rpartition(" ")
@@ -64,8 +64,7 @@ def plain_message(what: str, bound: str | None, value, unit: str = "") -> str | 
     limit_text = words.format(limit) if "{}" in words else f"{words} {limit}{' ' + unit if unit else ''}"
     if op.startswith("length") or value is None or isinstance(value, dict | list | str):
         return f"{what} must be {limit_text}"  # never echo text (it may be a password)
-    entered = f"; you entered {value}"
-    return f"{what} must be {limit_text}{entered}"
+    return f"{what} must be {limit_text}; you entered {value}"
 
 
 def refused_422(exc: ParameterError, words=None) -> HTTPException:
