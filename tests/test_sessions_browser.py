@@ -199,5 +199,8 @@ def test_the_sessions_page_in_german(page, served):
         assert empty == [], empty
         assert "1,80 m" in page.inner_text("#subject-facts")      # numbers in the German format
         assert "Sitzungen von" in page.inner_text("#sessions-card")
+        page.select_option("#language", "en")                      # the switch on this page
+        page.wait_for_selector("#estop:has-text('E-STOP')")
+        assert page.request.get(served.url + "/api/auth/me").json()["user"]["language"] == "en"
     finally:
         page.request.put(served.url + "/api/auth/me/language", data={"language": ""}, headers={"X-CSRF-Token": csrf})

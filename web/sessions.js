@@ -1,7 +1,7 @@
 // The sessions page: subjects, sessions, the protocol runner (where the session is, what comes next,
 // a timer, the marks of each trial), questionnaires, report with progress, exports. Same login, roles,
 // language and safety strip as the dashboard.
-import { T, dateTime, num, parseNumber, setLanguage, translatePage } from "./messages.js";
+import { LANGUAGES, T, dateTime, language, num, parseNumber, setLanguage, translatePage } from "./messages.js";
 import { api, setCsrf, problemText } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { openQuestionnaire } from "./questionnaire.js";
@@ -301,6 +301,12 @@ async function main() {
   translatePage();
   document.title = T.sessionsTitle;
   for (const o of document.querySelectorAll("[name=prosthetic_side] option")) o.textContent = T.sides[o.value];
+  $("language").replaceChildren(...LANGUAGES.map((l) => el("option", { value: l, text: T.languageNames[l] })));
+  $("language").value = language();
+  $("language").addEventListener("change", async (ev) => {
+    try { await api("PUT", "/api/auth/me/language", { language: ev.target.value }); location.reload(); }
+    catch (err) { toast(err.message); }
+  });
   S.strip = new SafetyStrip($("safety-strip"), S.me, { onFailed: (err) => toast(err.message),
                                                        onEstop: () => refresh().catch(() => {}) });
   $("who-name").textContent = S.me.name;
