@@ -97,7 +97,7 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
         cfg = applied_config(ctl)
         if (ctl.config() or {}).get("estop"):
             raise HTTPException(status.HTTP_409_CONFLICT, "the e-stop is latched: make the patient safe, reset "
-                                "the e-stop on the dashboard, then start the trial")
+                                "the e-stop (at the top of the page), then start the trial")
         if cfg.schedule.impedance != imp:
             send_and_audit(ctl, store, user, {"op": "set_impedance", "model": imp,
                                               "expected_version": cfg.schedule.version},
