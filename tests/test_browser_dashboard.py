@@ -317,6 +317,18 @@ def test_a_viewer_latches_the_estop_and_a_therapist_resets_it(browser, served, p
     th.click("#confirm-ok")
     pg.wait_for_selector("#estop-banner", state="hidden")
     th_ctx.close()
+    # a low disk, as /api/status reports it once the server measures it: the strip warns
+    def low_disk(route):
+        resp = route.fetch()
+        body = {**resp.json(), "disk": {"free_bytes": 1_500_000_000, "warn_below_bytes": 2_000_000_000,
+                                        "trial_min_bytes": 2_000_000_000, "low": True}}
+        route.fulfill(response=resp, json=body)
+    assert pg.is_hidden("#disk-banner")
+    ctx.route("**/api/status", low_disk)
+    pg.wait_for_selector("#disk-banner:not([hidden])")
+    assert "Disk almost full: 1.5 GB free, a trial needs about 2 GB" in pg.inner_text("#disk-banner")
+    ctx.unroute("**/api/status")
+    pg.wait_for_selector("#disk-banner", state="hidden")
     # the server stops answering: the button says it cannot stop the knee, and what to do
     ctx.route("**/api/status", lambda route: route.abort())
     pg.wait_for_selector("#estop[disabled]:has-text('E-STOP unavailable')")

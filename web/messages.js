@@ -693,11 +693,11 @@ export function clock(t) { return new Date(t * 1000).toLocaleTimeString(lang); }
 /** A Unix time (s) as the locale's date and time. */
 export function dateTime(t) { return t ? new Date(t * 1000).toLocaleString(lang) : "–"; }
 
-/** Bytes in the locale's format with a binary unit. */
+/** Bytes in the locale's format with a decimal unit (1 GB = 10^9 bytes). */
 export function bytes(n) {
-  const units = ["B", "KB", "MB", "GB", "TB"];
+  const units = ["B", "kB", "MB", "GB", "TB"];
   let i = 0;
-  while (n >= 1024 && i < units.length - 1) { n /= 1024; i++; }
+  while (n >= 1000 && i < units.length - 1) { n /= 1000; i++; }
   return `${num(n, i ? 1 : 0)} ${units[i]}`;
 }
 
