@@ -139,6 +139,7 @@ async function start(me) {
   $("accounts").hidden = me.user.role !== "admin";
   api("GET", "/api/normative").then(({ data }) => initStridePlot(data)).catch(failed);
   await Promise.all([loadGains(), loadMode(), loadView(), loadAudit(), me.user.role === "admin" ? loadUsers() : null]);
+  showGait();
   setInterval(showGait, 500);
   connectStream({ onBatch, onStale: (s) => { $("stream-banner").hidden = !s; }, onUnauthenticated: showGate });
 }
