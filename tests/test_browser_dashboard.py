@@ -261,6 +261,13 @@ def test_screenshot_and_offline(page, served):
     page.wait_for_timeout(1500)  # let the plots fill the window
     page.screenshot(path=str(ARTIFACTS / "dashboard.png"))
     assert (ARTIFACTS / "dashboard.png").stat().st_size > 20_000
+    assert "Cadence" in page.inner_text("#gait-numbers") and "steps/min" in page.inner_text("#gait-numbers")
+    small = page.locator("#view3d").bounding_box()
+    page.click("#view3d-full")                                   # the 3D view full screen, and back
+    full = page.locator("#view3d").bounding_box()
+    assert full["width"] >= 1400 and full["height"] >= 850 and small["width"] < 500, (small, full)
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#view3d-full:has-text('Full screen')")
     assert page.outside == [], "the dashboard must not load anything from outside"
     assert page.errors == []
 
