@@ -35,5 +35,8 @@ class Settings(BaseSettings):
     status_window_s: float = Field(default=1.0, gt=0, le=30, description="window of the live loop statistics, s")
     view_file: Path | None = Field(default=None, description="where the server process writes the 3D view's "
                                                               "address (for the banner of `kneetune serve`)")
+    gain_confirm_factor: float = Field(
+        default=2.0, gt=1, le=100, description="the dashboard asks an explicit confirmation for a gain change by more "
+                                               "than this factor (or its inverse) or to a bound")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")
