@@ -5,21 +5,32 @@
 * A login sets ``kneetune_session`` (HttpOnly, SameSite=Strict, Path=/). The store keeps only
   the token's SHA-256.
 * Every mutating request must carry the session's CSRF token in ``X-CSRF-Token`` and, if the
-  browser sends an ``Origin``, that origin must be the dashboard's own.
-* Failed logins are counted per client address and per account name in a sliding window.
+  browser sends an ``Origin``, that origin must be the dashboard's own ``scheme://host:port``;
+  the ``Host`` itself must name this server (`host_allowed`, checked for every request by
+  `server.limits`), so a rebound DNS name gets nowhere.
+* Failed logins are counted per client address and per account name in a sliding window, for
+  browsers the account never logged in from. A successful login leaves a signed device cookie
+  (``kneetune_device``, `DeviceKeys`): from that browser the right password is admitted even
+  while strangers hold the account's window full, and only that browser's own failures count.
 * While no account exists, a one-time setup token (printed on the server's console only)
   lets the first admin be created from the browser.
 """
 
 from __future__ import annotations
 
+import base64
 import contextlib
+import hashlib
 import hmac
+import ipaddress
+import os
 import secrets
+import socket
 import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 from urllib.parse import urlsplit
 
 from argon2 import PasswordHasher
@@ -28,6 +39,9 @@ from argon2.exceptions import InvalidHashError, VerificationError
 from sessions.store import LoginSession, Store, User
 
 COOKIE_NAME = "kneetune_session"
+DEVICE_COOKIE = "kneetune_device"
+#: Accounts a device cookie remembers (the browser of a shared clinic laptop).
+DEVICE_NAMES_MAX = 6
 CSRF_HEADER = "X-CSRF-Token"
 #: Rank of each role: a route that needs a rank admits every role at or above it.
 ROLE_RANK = {"viewer": 0, "therapist": 1, "admin": 2}
@@ -94,13 +108,103 @@ def csrf_ok(session: LoginSession, header_value: str | None) -> bool:
     return bool(header_value) and hmac.compare_digest(session.csrf_token.encode(), header_value.encode())
 
 
-def origin_ok(origin: str | None, host: str | None) -> bool:
-    """True if there is no ``Origin`` header or it names the host the request was sent to."""
+def _split_host(host: str) -> tuple[str, int | None] | None:
+    try:
+        parts = urlsplit("//" + host)
+        return (parts.hostname or "").lower(), parts.port
+    except ValueError:
+        return None
+
+
+def origin_ok(origin: str | None, host: str | None, scheme: str = "http") -> bool:
+    """True if there is no ``Origin`` header or it is exactly ``scheme://host`` of this request.
+
+    ``scheme`` is the request's (``ws``/``wss`` count as ``http``/``https``); a dashboard served
+    over http does not accept an https origin, nor the reverse.
+    """
     if origin is None:
         return True
     if origin == "null" or not host:
         return False
-    return urlsplit(origin).netloc.lower() == host.lower()
+    web = {"ws": "http", "wss": "https"}.get(scheme, scheme)
+    return origin.lower().rstrip("/") == f"{web}://{host.lower()}"
+
+
+def local_names() -> frozenset[str]:
+    """Names of this machine a browser may use: loopback names, the host name and its FQDN."""
+    names = {"localhost", "127.0.0.1", "::1"}
+    with contextlib.suppress(OSError):
+        names.update({socket.gethostname().lower(), socket.getfqdn().lower()})
+    return frozenset(n for n in names if n)
+
+
+def host_allowed(host: str | None, bind_host: str, extra: tuple[str, ...] = ()) -> bool:
+    """True if a ``Host`` header names this server.
+
+    Loopback names, the address it listens on, the names in ``extra`` (``--allowed-host``) and,
+    when it listens on every interface, any IP literal and the machine's own names. A DNS name
+    that only resolves here (rebinding) is refused.
+    """
+    if not host:
+        return False
+    split = _split_host(host)
+    if split is None or not split[0]:
+        return False
+    name = split[0]
+    if name in local_names() or name == bind_host.lower() or name in (e.lower() for e in extra):
+        return True
+    if name.startswith("127."):
+        with contextlib.suppress(ValueError):
+            return ipaddress.ip_address(name).is_loopback
+    if bind_host in ("0.0.0.0", "::", ""):
+        with contextlib.suppress(ValueError):
+            ipaddress.ip_address(name)
+            return True
+    return False
+
+
+class DeviceKeys:
+    """Signed device cookies: which accounts logged in from a browser before.
+
+    The cookie holds up to `DEVICE_NAMES_MAX` ``name-digest.signature`` entries, each an HMAC
+    of the account name under a key kept in ``<data_dir>/device.key`` (mode 0600).
+    """
+
+    def __init__(self, key: bytes):
+        self._key = key
+
+    @classmethod
+    def in_dir(cls, data_dir: str | Path) -> DeviceKeys:
+        """The key of a data directory (made on first use)."""
+        path = Path(data_dir) / "device.key"
+        try:
+            return cls(path.read_bytes())
+        except FileNotFoundError:
+            key = secrets.token_bytes(32)
+            with contextlib.suppress(OSError):
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+                with os.fdopen(fd, "wb") as f:
+                    f.write(key)
+            return cls(key)
+
+    def _entry(self, name: str) -> str:
+        tag = hashlib.sha256(name.lower().encode("utf-8", "backslashreplace")).digest()[:9]
+        sig = hmac.new(self._key, tag, hashlib.sha256).digest()[:18]
+        return base64.urlsafe_b64encode(tag).decode() + "." + base64.urlsafe_b64encode(sig).decode()
+
+    def knows(self, cookie: str | None, name: str) -> bool:
+        """True if ``cookie`` is a valid device cookie that logged in as ``name`` before."""
+        if not cookie or len(cookie) > 64 * DEVICE_NAMES_MAX:
+            return False
+        want = self._entry(name)
+        return any(hmac.compare_digest(e.encode(), want.encode()) for e in cookie.split("~"))
+
+    def add(self, cookie: str | None, name: str) -> str:
+        """The cookie value remembering ``name`` too (the oldest entry goes beyond the maximum)."""
+        entry = self._entry(name)
+        old = [e for e in (cookie or "").split("~") if e and e != entry and len(e) == len(entry)]
+        return "~".join([*old[-(DEVICE_NAMES_MAX - 1):], entry])
 
 
 class LoginLimiter:

@@ -6,8 +6,8 @@ Route signatures read as a list of what a handler needs::
 
 Everything long-lived hangs off ``app.state``: ``settings``, ``telemetry`` (the controller
 segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`),
-``limiter`` (`server.auth.LoginLimiter`), ``setup_token`` (`server.auth.SetupToken`) and
-``command_lock`` (set by `attach_state`).
+``limiter`` (`server.auth.LoginLimiter`), ``devices`` (`server.auth.DeviceKeys`),
+``setup_token`` (`server.auth.SetupToken`) and ``command_lock`` (set by `attach_state`).
 
 Access rules, applied here once: no valid session cookie -> 401; a mutating method without
 the session's CSRF token or from a foreign Origin -> 403; a role below the route's -> 403.
@@ -15,7 +15,9 @@ the session's CSRF token or from a foreign Origin -> 403; a role below the route
 
 from __future__ import annotations
 
+import secrets
 import threading
+from pathlib import Path
 from typing import Annotated, Protocol
 
 from fastapi import Depends, HTTPException, Request, status
@@ -58,6 +60,11 @@ def get_limiter(request: Request) -> auth.LoginLimiter:
     return request.app.state.limiter
 
 
+def get_devices(request: Request) -> auth.DeviceKeys:
+    """The key of the device cookies (browsers that logged in before)."""
+    return request.app.state.devices
+
+
 def get_setup_token(request: Request) -> auth.SetupToken:
     """The first-admin setup token."""
     return request.app.state.setup_token
@@ -74,6 +81,7 @@ TelemetryDep = Annotated[Telemetry, Depends(get_telemetry)]
 ControllerDep = Annotated[ControllerLink, Depends(get_telemetry)]
 StoreDep = Annotated[Store, Depends(get_store)]
 LimiterDep = Annotated[auth.LoginLimiter, Depends(get_limiter)]
+DevicesDep = Annotated[auth.DeviceKeys, Depends(get_devices)]
 SetupTokenDep = Annotated[auth.SetupToken, Depends(get_setup_token)]
 CommandLockDep = Annotated[threading.Lock, Depends(get_command_lock)]
 
@@ -84,7 +92,7 @@ def get_login_session(request: Request, store: StoreDep) -> LoginSession:
     if session is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "log in first")
     if request.method not in _SAFE_METHODS:
-        if not auth.origin_ok(request.headers.get("origin"), request.headers.get("host")):
+        if not auth.origin_ok(request.headers.get("origin"), request.headers.get("host"), request.url.scheme):
             raise HTTPException(status.HTTP_403_FORBIDDEN, "request from a foreign origin refused")
         if not auth.csrf_ok(session, request.headers.get(auth.CSRF_HEADER)):
             raise HTTPException(status.HTTP_403_FORBIDDEN,
@@ -115,3 +123,5 @@ def attach_state(app, store: Store, limiter: auth.LoginLimiter | None = None) ->
     app.state.limiter = limiter or auth.LoginLimiter()
     app.state.setup_token = auth.SetupToken()
     app.state.command_lock = threading.Lock()
+    app.state.devices = (auth.DeviceKeys(secrets.token_bytes(32)) if store.path == ":memory:"
+                         else auth.DeviceKeys.in_dir(Path(store.path).parent))

@@ -33,5 +33,18 @@ class Settings(BaseSettings):
     shm_name: str | None = Field(default=None, description="controller segment; none: no controller")
     plant: Literal["sim", "hardware"] = Field(default="sim", description="what the controller drives")
     status_window_s: float = Field(default=1.0, gt=0, le=30, description="window of the live loop statistics, s")
+    disk_warn_below_bytes: int = Field(
+        default=2_000_000_000, ge=0, description="the dashboard warns when the data disk has less free, bytes "
+                                                 "(2 GB: about 2.5 h of recording)")
+    trial_min_bytes: int = Field(
+        default=200_000_000, ge=0, description="no trial starts with less free on the data disk, bytes")
+    max_body_bytes: int = Field(default=1_000_000, ge=1024, description="largest request body accepted, bytes")
+    json_max_depth: int = Field(default=32, ge=4, le=1000, description="deepest JSON nesting accepted")
+    allowed_hosts: tuple[str, ...] = Field(
+        default=(), description="further names the dashboard is reached by (Host header), besides loopback, the "
+                                "address it listens on and, on all interfaces, IP literals and this machine's names")
+    forwarded_allow_ips: str = Field(
+        default="", description="addresses of a reverse proxy whose X-Forwarded-For/-Proto are believed "
+                                "(comma-separated); empty: none, the peer address is the client")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

@@ -213,7 +213,7 @@ async def stream(ws: WebSocket) -> None:
     """Telemetry batches (`TelemetryBatch`), 55 a second, while the socket is open."""
     await ws.accept()
     store = ws.app.state.store
-    if not auth.origin_ok(ws.headers.get("origin"), ws.headers.get("host")):
+    if not auth.origin_ok(ws.headers.get("origin"), ws.headers.get("host"), ws.url.scheme):
         await ws.close(CLOSE_FORBIDDEN, "foreign origin")
         return
     token = ws.cookies.get(auth.COOKIE_NAME)

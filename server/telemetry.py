@@ -76,8 +76,8 @@ class Telemetry:
             return Reply(False, "no controller is attached to this server", {})
         try:
             return self._mailbox.send(command, timeout_s)
-        except TimeoutError as exc:
-            return Reply(False, str(exc), {})
+        except TimeoutError as exc:   # sent, no answer: it may still be applied
+            return Reply(False, str(exc), {"unconfirmed": True})
 
     def config(self) -> dict | None:
         """The controller's applied configuration and run-time flags (None if unknown)."""

@@ -144,7 +144,10 @@ class Records:
 
     def add_trial(self, session_id: int, step_index: int, condition: str, slot: int, control_mode: str,
                   impedance: str, humrac: bool, speed_m_s: float, config: dict, user: str) -> Trial:
-        """Record the start of a trial (status running) with its configuration snapshot."""
+        """Record the start of a trial (status running) with its configuration snapshot.
+
+        The row and its audit entry are one transaction: both are stored or neither.
+        """
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
@@ -159,16 +162,16 @@ class Records:
                      json.dumps(config["schedule"]), json.dumps(config), time.time(), user))
                 tid = cur.lastrowid
                 self._db.execute("UPDATE trials SET recording = ? WHERE id = ?", (relative_recording_path(tid), tid))
+                self.store.audit(user, "trial.start", None,
+                                 {"control_mode": control_mode, "condition": condition, "slot": slot,
+                                  "schedule_version": config["schedule"]["version"]},
+                                 applied=True, detail=f"session {session_id} trial {tid}")
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
         t = self.trial(tid)
         self._set_aside_old_recording(t.recording)
-        self.store.audit(user, "trial.start", None,
-                         {"control_mode": control_mode, "condition": condition, "slot": slot,
-                          "schedule_version": config["schedule"]["version"]},
-                         applied=True, detail=f"session {session_id} trial {tid}")
         return t
 
     def _set_aside_old_recording(self, relative: str) -> None:
@@ -181,14 +184,21 @@ class Records:
             path.rename(path.with_name(f"{path.name}.set-aside-{int(time.time())}"))
 
     def end_trial(self, trial_id: int, status: str, user: str, reason: str = "") -> Trial:
-        """Mark a running trial done or aborted."""
+        """Mark a running trial done or aborted (the row and its audit entry in one transaction)."""
         t = self.trial(trial_id)
         if t.status != "running":
             raise Conflict(f"trial {trial_id} is not running (it is {t.status})")
         with self._lock:
-            self._db.execute("UPDATE trials SET status = ?, ended_at = ? WHERE id = ?", (status, time.time(), trial_id))
-        self.store.audit(user, "trial.stop", "running", status, applied=True, reason=reason,
-                         detail=f"session {t.session_id} trial {trial_id}")
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute("UPDATE trials SET status = ?, ended_at = ? WHERE id = ?",
+                                 (status, time.time(), trial_id))
+                self.store.audit(user, "trial.stop", "running", status, applied=True, reason=reason,
+                                 detail=f"session {t.session_id} trial {trial_id}")
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
         return self.trial(trial_id)
 
     def trial(self, trial_id: int) -> Trial:

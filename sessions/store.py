@@ -6,7 +6,9 @@ run, so opening an older file brings it up to date and a newer file is refused. 
 * ``users``: dashboard accounts (argon2 hash, role);
 * ``login_sessions``: browser sessions, keyed by the SHA-256 of the cookie token (the token
   itself is never stored), with their CSRF token;
-* ``audit``: the append-only log of every change (triggers refuse UPDATE and DELETE).
+* ``audit``: the append-only log of every change (triggers refuse DELETE, and UPDATE except
+  the one step of a ``pending`` entry to its outcome: a change to the controller is written
+  before it is sent, then marked ``applied``, ``refused`` or ``unconfirmed``).
 
 One `Store` is shared by the server's threads; a lock serialises its single connection.
 """
@@ -139,6 +141,21 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER safety_no_delete BEFORE DELETE ON safety_events
         BEGIN SELECT RAISE(ABORT, 'safety events are append-only'); END;
     """,
+    # 3: audit before apply. ``status`` of an entry: pending (written, not yet sent or not yet
+    # answered), applied, refused, unconfirmed (sent, the controller did not answer in time).
+    # Only a pending entry may change, once, and only its status, applied flag and detail.
+    """
+    ALTER TABLE audit ADD COLUMN status TEXT NOT NULL DEFAULT 'applied'
+        CHECK (status IN ('pending', 'applied', 'refused', 'unconfirmed'));
+    DROP TRIGGER audit_no_update;
+    UPDATE audit SET status = 'refused' WHERE applied = 0;
+    CREATE TRIGGER audit_no_update BEFORE UPDATE ON audit
+        WHEN NOT (OLD.status = 'pending' AND NEW.status IN ('applied', 'refused', 'unconfirmed')
+                  AND NEW.id = OLD.id AND NEW.at = OLD.at AND NEW.user_name = OLD.user_name
+                  AND NEW.action = OLD.action AND NEW.old IS OLD.old AND NEW.new IS OLD.new
+                  AND NEW.reason = OLD.reason AND NEW.applied = (NEW.status = 'applied'))
+        BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+    """,
 )
 
 
@@ -171,7 +188,11 @@ class LoginSession:
 
 @dataclass(frozen=True)
 class AuditEntry:
-    """One line of the audit log; ``old`` and ``new`` are JSON values (or None)."""
+    """One line of the audit log; ``old`` and ``new`` are JSON values (or None).
+
+    ``status``: ``pending`` (written before the change was sent; it stays so if the outcome
+    could not be written), ``applied``, ``refused`` or ``unconfirmed``.
+    """
 
     id: int
     at: float
@@ -182,6 +203,7 @@ class AuditEntry:
     reason: str
     applied: bool
     detail: str
+    status: str = "applied"
 
 
 def token_digest(token: str) -> str:
@@ -205,6 +227,7 @@ class Store:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10)
         self._db.row_factory = sqlite3.Row
         self._lock = threading.RLock()
+        self._deferred: list[tuple] = []   # audit entries a full disk refused (`audit_later`)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.execute("PRAGMA synchronous=NORMAL")
@@ -320,14 +343,64 @@ class Store:
     # -- audit ---------------------------------------------------------------------------
     def audit(self, user_name: str, action: str, old: Any, new: Any, *, applied: bool,
               reason: str = "", detail: str = "") -> AuditEntry:
-        """Append one entry; ``old`` and ``new`` are stored as JSON."""
-        at = time.time()
+        """Append one entry; ``old`` and ``new`` are stored as JSON.
+
+        Raises `sqlite3.Error` (e.g. the disk is full) when it cannot be written.
+        """
+        return self._append_audit(user_name, action, old, new, "applied" if applied else "refused", reason, detail)
+
+    def audit_pending(self, user_name: str, action: str, old: Any, new: Any, *, reason: str = "",
+                      detail: str = "") -> AuditEntry:
+        """Append a ``pending`` entry for a change about to be sent (`audit_outcome` completes it)."""
+        return self._append_audit(user_name, action, old, new, "pending", reason, detail)
+
+    def audit_outcome(self, entry_id: int, status: str, detail: str = "") -> None:
+        """Mark a pending entry ``applied``, ``refused`` or ``unconfirmed`` (once; `sqlite3.Error` if not)."""
         with self._lock:
-            cur = self._db.execute(
-                "INSERT INTO audit (at, user_name, action, old, new, reason, applied, detail) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (at, user_name, action, json.dumps(old), json.dumps(new), reason, int(applied), detail))
-        return AuditEntry(cur.lastrowid, at, user_name, action, old, new, reason, applied, detail)
+            cur = self._db.execute("UPDATE audit SET status = ?, applied = ?, detail = ? "
+                                   "WHERE id = ? AND status = 'pending'",
+                                   (status, int(status == "applied"), detail, entry_id))
+        if cur.rowcount != 1:
+            raise sqlite3.IntegrityError(f"audit entry {entry_id} is not pending")
+
+    def audit_later(self, user_name: str, action: str, old: Any, new: Any, *, applied: bool,
+                    reason: str = "", detail: str = "") -> None:
+        """Keep an entry that could not be written (a full disk) in memory; the next write stores it.
+
+        Only for what must happen whatever the disk (latching the e-stop); its time is kept.
+        """
+        with self._lock:
+            self._deferred.append((time.time(), user_name, action, old, new, "applied" if applied else "refused",
+                                   reason, detail))
+
+    def flush_deferred(self) -> int:
+        """Write entries kept by `audit_later`; returns how many are still waiting."""
+        with self._lock:
+            while self._deferred:
+                at, *rest = self._deferred[0]
+                try:
+                    self._insert_audit(at, *rest)
+                except sqlite3.Error:
+                    break
+                self._deferred.pop(0)
+            return len(self._deferred)
+
+    def _insert_audit(self, at, user_name, action, old, new, status, reason, detail) -> int:
+        cur = self._db.execute(
+            "INSERT INTO audit (at, user_name, action, old, new, reason, applied, detail, status) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (at, user_name, action, json.dumps(old), json.dumps(new), reason, int(status == "applied"), detail,
+             status))
+        return cur.lastrowid
+
+    def _append_audit(self, user_name, action, old, new, status, reason, detail) -> AuditEntry:
+        at = time.time()
+        applied = status == "applied"
+        with self._lock:
+            if self._deferred:
+                self.flush_deferred()
+            entry_id = self._insert_audit(at, user_name, action, old, new, status, reason, detail)
+        return AuditEntry(entry_id, at, user_name, action, old, new, reason, applied, detail, status)
 
     def audit_entries(self, limit: int = 100, before_id: int | None = None,
                       action: str | None = None) -> list[AuditEntry]:
@@ -342,7 +415,8 @@ class Store:
         with self._lock:
             rows = self._db.execute(sql, args).fetchall()
         return [AuditEntry(r["id"], r["at"], r["user_name"], r["action"], json.loads(r["old"]),
-                           json.loads(r["new"]), r["reason"], bool(r["applied"]), r["detail"]) for r in rows]
+                           json.loads(r["new"]), r["reason"], bool(r["applied"]), r["detail"], r["status"])
+                for r in rows]
 
 
 #: File name of the store inside the data directory.

@@ -52,7 +52,8 @@ def make_app(store: Store, controller) -> FastAPI:
 
     Without ``with TestClient(app)`` the lifespan does not run (no setup banner, no viser).
     """
-    app = create_app(Settings(data_dir=tempfile.mkdtemp(prefix="kneetune-test-"), shm_name=None, view_3d=False))
+    app = create_app(Settings(data_dir=tempfile.mkdtemp(prefix="kneetune-test-"), shm_name=None, view_3d=False,
+                              allowed_hosts=("testserver",)))  # the Host of TestClient's requests
     app.state.store.close()
     app.state.store = store
     app.state.limiter = LoginLimiter(max_failures=3, window_s=60)

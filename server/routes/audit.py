@@ -13,7 +13,11 @@ router = APIRouter(prefix="/api/audit", tags=["audit"])
 
 
 class AuditPublic(BaseModel):
-    """One change: who, when (Unix time, s), old -> new, why, and whether the controller applied it."""
+    """One change: who, when (Unix time, s), old -> new, why, and whether the controller applied it.
+
+    ``status``: ``applied``, ``refused``, ``unconfirmed`` (sent, no answer in time) or ``pending``
+    (written before sending; it stays so when the outcome could not be written).
+    """
 
     id: int
     at: float
@@ -24,6 +28,7 @@ class AuditPublic(BaseModel):
     reason: str
     applied: bool
     detail: str
+    status: str
 
 
 @router.get("", summary="the audit log, newest first")
@@ -32,5 +37,5 @@ def get_audit(_: ViewerDep, store: StoreDep,
               before: Annotated[int | None, Query(ge=1, le=2**62, description="entries older than this id")] = None,
               action: Annotated[str | None, Query(max_length=40)] = None) -> list[AuditPublic]:
     return [AuditPublic(id=e.id, at=e.at, user=e.user_name, action=e.action, old=e.old, new=e.new,
-                        reason=e.reason, applied=e.applied, detail=e.detail)
+                        reason=e.reason, applied=e.applied, detail=e.detail, status=e.status)
             for e in store.audit_entries(limit, before, action)]

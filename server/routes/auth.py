@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import hashlib
+
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from pydantic import BaseModel, Field
 
 from sessions.store import User, UserExists
 
 from .. import auth
-from ..deps import LimiterDep, SessionDep, SetupTokenDep, StoreDep
+from ..deps import DevicesDep, LimiterDep, SessionDep, SetupTokenDep, StoreDep
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
 #: Lifetime of a browser session, s (a clinic day).
 SESSION_TTL_S = 12 * 3600.0
+#: Lifetime of the device cookie that admits a known browser past the account's failure window, s.
+DEVICE_TTL_S = 400 * 86400.0
 
 
 class Credentials(BaseModel):
@@ -63,7 +67,7 @@ def _start_session(response: Response, request: Request, store, user: User) -> M
 
 
 def _check_origin(request: Request) -> None:
-    if not auth.origin_ok(request.headers.get("origin"), request.headers.get("host")):
+    if not auth.origin_ok(request.headers.get("origin"), request.headers.get("host"), request.url.scheme):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "request from a foreign origin refused")
 
 
@@ -71,19 +75,29 @@ def _check_origin(request: Request) -> None:
              responses={401: {"description": "wrong name or password"},
                         429: {"description": "too many failed attempts"}})
 def login(body: Credentials, request: Request, response: Response, store: StoreDep,
-          limiter: LimiterDep) -> Me:
+          limiter: LimiterDep, devices: DevicesDep) -> Me:
+    """Failures count per address and per account for unknown browsers; a browser this account
+    logged in from before (device cookie) is counted on its own, so strangers cannot lock it out."""
     _check_origin(request)
-    keys = (f"ip:{request.client.host if request.client else '?'}", f"user:{body.username.lower()}")
+    cookie = request.cookies.get(auth.DEVICE_COOKIE)
+    name = body.username.lower()
+    if devices.knows(cookie, name):
+        keys: tuple[str, ...] = (f"device:{name}:{hashlib.sha256(cookie.encode()).hexdigest()[:16]}",)
+    else:
+        keys = (f"ip:{request.client.host if request.client else '?'}", f"user:{name}")
     wait = limiter.retry_after_s(*keys)
     if wait > 0:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
-                            f"too many failed logins: try again in {int(wait) + 1} s",
+                            f"too many failed logins: try again in {int(wait) + 1} s (from a browser that logged "
+                            "in to this account before, the right password is still admitted)",
                             headers={"Retry-After": str(int(wait) + 1)})
     user = auth.authenticate(store, body.username, body.password)
     if user is None:
         limiter.failed(*keys)
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong name or password")
     limiter.succeeded(*keys)
+    response.set_cookie(auth.DEVICE_COOKIE, devices.add(cookie, name), max_age=int(DEVICE_TTL_S),
+                        path="/api/auth", httponly=True, samesite="strict", secure=request.url.scheme == "https")
     return _start_session(response, request, store, user)
 
 

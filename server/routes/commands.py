@@ -1,12 +1,19 @@
 """Talking to the controller on behalf of a route: read what runs, send a change, audit it.
 
-Every change follows one path: validate -> send through the mailbox -> wait for the
-controller's accepted/refused reply -> append an audit entry saying whether it was applied.
+Every change follows one path: validate -> write a ``pending`` audit entry -> send through the
+mailbox -> wait for the controller's reply -> mark the entry ``applied``, ``refused`` or
+``unconfirmed`` (no reply in time: it may still apply). If the pending entry cannot be written
+(the data disk is full) nothing is sent and the answer is 503. The one exception is latching the
+e-stop (``safety=True``): it is sent whatever the disk, and its entry waits in memory until the
+disk takes it (`sessions.store.Store.audit_later`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sqlite3
+import sys
 
 from fastapi import HTTPException, status
 
@@ -36,17 +43,38 @@ def applied_config(ctl: ControllerLink) -> ControllerConfig:
                             "restart `kneetune serve`") from None
 
 
-def jsonable(value):
-    """``value`` with non-finite floats as text, so any echoed input can be sent as JSON."""
+#: Characters of an echoed input value kept in an error body.
+ECHO_CHARS = 80
+#: Containers deeper than this are echoed as "..." (the parser's own limit is in `server.limits`).
+ECHO_DEPTH = 4
+
+
+def _text(s: str) -> str:
+    s = s if len(s) <= ECHO_CHARS else s[:ECHO_CHARS] + "..."
+    return s.encode("utf-8", "backslashreplace").decode("utf-8")  # a lone surrogate as \ud800
+
+
+def jsonable(value, _depth: int = 0):
+    """A short, JSON-encodable echo of an input value for an error body.
+
+    Non-finite floats become text, strings are cut to `ECHO_CHARS` (lone surrogates escaped),
+    containers keep their first 10 items and `ECHO_DEPTH` levels: an error never repeats a
+    large or deep input.
+    """
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if value is None or isinstance(value, str | int | float | bool):
+    if isinstance(value, str):
+        return _text(value)
+    if value is None or isinstance(value, int | float | bool):
         return value
-    return repr(value)
+    if isinstance(value, dict | list | tuple):
+        if _depth >= ECHO_DEPTH:
+            return "..."
+        items = list(value.items())[:10] if isinstance(value, dict) else list(value)[:10]
+        if isinstance(value, dict):
+            return {_text(str(k)): jsonable(v, _depth + 1) for k, v in items}
+        return [jsonable(v, _depth + 1) for v in items]
+    return _text(repr(value))
 
 
 def refused_422(exc: ParameterError) -> HTTPException:
@@ -55,20 +83,53 @@ def refused_422(exc: ParameterError) -> HTTPException:
                          {"message": "refused, nothing applied", "problems": jsonable(exc.problems)})
 
 
-def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict, *,
-                   action: str, old, new, reason: str = "") -> Reply:
-    """Send ``command``; audit it as applied or not; 409 if the controller refused or did not answer.
+#: What a 503 says when the audit log cannot be written.
+AUDIT_FAILED = ("the audit log cannot be written ({why}), so nothing was sent to the controller: "
+                "free space on the data disk (see the disk figures in /api/status) and try again")
 
-    503, with nothing sent or audited, when no controller has published its configuration.
+
+def _warn(msg: str) -> None:
+    with contextlib.suppress(OSError, ValueError):  # the console may be a file on the full disk
+        print(f"kneetune: {msg}", file=sys.stderr, flush=True)
+
+
+def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict, *,
+                   action: str, old, new, reason: str = "", safety: bool = False) -> Reply:
+    """Audit ``command`` as pending, send it, mark the entry with the outcome.
+
+    409 if the controller refused or did not answer (the entry says ``refused`` or
+    ``unconfirmed``); 503, nothing sent, when no controller runs or the audit entry cannot be
+    written. With ``safety`` (the e-stop latch) the command is sent even then, and the entry is
+    kept in memory until the disk takes it.
     """
     if ctl.config() is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the controller is not running")
     try:
+        entry = store.audit_pending(user.name, action, old, new, reason=reason)
+    except sqlite3.Error as exc:
+        if not safety:
+            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, AUDIT_FAILED.format(why=exc)) from None
+        entry = None
+        _warn(f"{action}: the audit log cannot be written ({exc}); sent anyway, the entry waits in memory")
+    try:
         reply = ctl.send(command, REPLY_TIMEOUT_S)
     except TimeoutError as exc:  # a link that raises instead of replying
-        reply = Reply(False, str(exc), {})
-    store.audit(user.name, action, old, new, applied=reply.accepted, reason=reason,
-                detail="" if reply.accepted else f"refused by the controller: {reply.reason}")
+        reply = Reply(False, str(exc), {"unconfirmed": True})
+    outcome = "applied" if reply.accepted else "unconfirmed" if (reply.detail or {}).get("unconfirmed") \
+        else "refused"
+    detail = {"applied": "", "refused": f"refused by the controller: {reply.reason}",
+              "unconfirmed": f"no answer from the controller, it may still apply: {reply.reason}"}[outcome]
+    if entry is None:
+        store.audit_later(user.name, action, old, new, applied=reply.accepted, reason=reason,
+                          detail=f"{detail} (written late: the disk was full)".lstrip())
+    else:
+        try:
+            store.audit_outcome(entry.id, outcome, detail)
+        except sqlite3.Error as exc:   # the change went out: say so, the entry stays pending
+            _warn(f"{action}: audit entry {entry.id} stays 'pending', its outcome ({outcome}) "
+                  f"could not be written: {exc}")
     if not reply.accepted:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused: {reply.reason}")
+        raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused: {reply.reason}"
+                            if outcome == "refused" else f"the controller did not confirm: {reply.reason}; "
+                            "reload to see what runs")
     return reply

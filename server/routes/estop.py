@@ -19,7 +19,7 @@ class EstopPublic(BaseModel):
 
 @router.post("", summary="latch the e-stop")
 def estop(user: TherapistDep, ctl: ControllerDep, store: StoreDep) -> EstopPublic:
-    send_and_audit(ctl, store, user, {"op": "estop"}, action="estop", old=None, new=True)
+    send_and_audit(ctl, store, user, {"op": "estop"}, action="estop", old=None, new=True, safety=True)
     return EstopPublic(estop=True)
 
 

@@ -19,7 +19,7 @@ from controller.errors import ParameterError
 from controller.params import ControllerConfig, GainSchedule, StateGains, parse
 
 from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .commands import applied_config, refused_422, send_and_audit
+from .commands import applied_config, jsonable, refused_422, send_and_audit
 
 router = APIRouter(prefix="/api/gains", tags=["gains"])
 
@@ -89,7 +89,7 @@ def _public(schedule: GainSchedule, response: Response) -> GainsPublic:
 
 def _version_of(if_match: str) -> int | None:
     tag = if_match.strip().removeprefix("W/").strip('"')
-    return int(tag) if tag.isdigit() and len(tag) < 19 else None
+    return int(tag) if tag.isascii() and tag.isdigit() and len(tag) < 19 else None  # "²".isdigit() is True
 
 
 @router.get("", summary="the running gain schedule and its version")
@@ -128,7 +128,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
     if based_on is None:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                             {"message": "If-Match must be a schedule version number",
-                             "problems": [{"field": "If-Match", "value": if_match[:40],
+                             "problems": [{"field": "If-Match", "value": jsonable(if_match[:40]),
                                            "bound": "integer >= 0", "message": "not a version"}]})
     with lock:
         config = applied_config(ctl)

@@ -5,10 +5,18 @@ mode changes are), stores the trial with the configuration snapshot that runs, t
 ``trial_start`` with the trial's id: from that tick on the controller tags every record and
 the recorder process writes them. Stopping sends ``trial_stop``, waits briefly for the
 recorder's end marker and records safety flags seen in the recording.
+
+Controller and store agree in every failure order: the store says ``running`` before the
+controller tags a record, and a trial the controller did not confirm is stopped there and
+marked aborted. If the store cannot be written (a full disk) the answer is 503 and the same
+request can be sent again: a stop whose trial the controller no longer runs only marks the store.
+No trial starts while the data disk is below ``trial_min_bytes`` (507).
 """
 
 from __future__ import annotations
 
+import contextlib
+import sqlite3
 import time
 
 import numpy as np
@@ -23,7 +31,8 @@ from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
 from sessions.recording import RecordingError, read_recording
 
-from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from ..disk import too_full_for_a_trial
 from .clinical import DataDirDep, RecordsDep
 from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit
 
@@ -59,9 +68,10 @@ class TrialPublic(BaseModel):
 
 
 @router.post("/api/sessions/{session_id}/trials", status_code=status.HTTP_201_CREATED,
-             summary="start the walk of a plan step", responses={409: {"description": "not now"}})
+             summary="start the walk of a plan step",
+             responses={409: {"description": "not now"}, 507: {"description": "the data disk is too full"}})
 def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
-                store: StoreDep, lock: CommandLockDep) -> Trial:
+                store: StoreDep, lock: CommandLockDep, settings: SettingsDep) -> Trial:
     sess = records.session(session_id)
     if sess.closed_at is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is closed")
@@ -80,6 +90,9 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
     running = records.running_trial()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {running.id} is running: stop it first")
+    full = too_full_for_a_trial(settings.data_dir, settings.trial_min_bytes)
+    if full:
+        raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, full)
     imp, humrac = MODES[step.mode]
     reason = f"session {session_id} step {step.index + 1}: {step.mode}"
     with lock:
@@ -102,8 +115,11 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
                               "label": f"session {session_id} {step.condition}/{step.slot} {step.mode}"},
                              REPLY_TIMEOUT_S)
         except TimeoutError as exc:
-            reply = Reply(False, str(exc), {})
+            reply = Reply(False, str(exc), {"unconfirmed": True})
         if not reply.accepted:
+            if (reply.detail or {}).get("unconfirmed"):   # it may start late: make sure it does not run
+                with contextlib.suppress(TimeoutError):
+                    ctl.send({"op": "trial_stop", "trial_id": trial.id}, REPLY_TIMEOUT_S)
             records.end_trial(trial.id, "aborted", user.name, reason=f"the controller refused: {reply.reason}")
             raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused to start the trial: {reply.reason}")
     return records.trial(trial.id)
@@ -124,7 +140,12 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     if not reply.accepted and "no trial is running" not in reply.reason and not body.abort:
         raise HTTPException(status.HTTP_409_CONFLICT,
                             f"the controller refused to stop the trial: {reply.reason}; stop with abort")
-    t = records.end_trial(trial_id, "aborted" if body.abort else "done", user.name, reason=body.reason)
+    try:
+        t = records.end_trial(trial_id, "aborted" if body.abort else "done", user.name, reason=body.reason)
+    except sqlite3.Error as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"the controller stopped trial {trial_id}, but the store could not mark it ({exc}): "
+                            "free space on the data disk, then press stop again") from None
     status_ = read_status(data_dir)
     recorder_alive = status_ is not None and time.time() - status_.get("at", 0) < 3.0
     end = time.monotonic() + (RECORDER_WAIT_S if recorder_alive else 0.0)
