@@ -305,7 +305,8 @@ def announce_setup(store: Store, setup: SetupToken, host: str, port: int) -> str
     if ":" in shown:
         shown = f"[{shown}]"
     link = f"http://{shown}:{port}/#setup={setup.issue()}"
-    print("kneetune: no dashboard account exists yet. Open this one-time link to create the first admin\n"
-          f"          (valid until used; or run `kneetune user add NAME --role admin`):\n          {link}",
-          file=sys.stderr, flush=True)
+    with contextlib.suppress(OSError, ValueError):   # a console on a full disk must not stop the server
+        print("kneetune: no dashboard account exists yet. Open this one-time link to create the first admin\n"
+              f"          (valid until used; or run `kneetune user add NAME --role admin`):\n          {link}",
+              file=sys.stderr, flush=True)
     return link

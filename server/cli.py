@@ -31,6 +31,15 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--viser-port", type=int, default=8081, help="port of the 3D view (default 8081, loopback)")
     serve.add_argument("--viser-host", help="address the 3D view listens on (default 127.0.0.1: it has no login)")
     serve.add_argument("--data-dir", help="data directory (default $KNEETUNE_DATA_DIR, else the user data dir)")
+    serve.add_argument("--forwarded-allow-ips", metavar="ADDRS",
+                       help="addresses of a reverse proxy whose X-Forwarded-For/-Proto headers are believed "
+                            "(comma-separated; default: none, the peer address is the client)")
+    serve.add_argument("--allowed-host", action="append", metavar="NAME",
+                       help="a further name the dashboard is opened by (Host header); repeatable")
+    serve.add_argument("--disk-warn-mb", type=float, metavar="MB",
+                       help="warn when the data disk has less free (default 2000 MB, about 2.5 h of recording)")
+    serve.add_argument("--trial-min-mb", type=float, metavar="MB",
+                       help="refuse to start a trial with less free on the data disk (default 200 MB)")
     _target(serve, "server.supervisor:main")
 
     user = sub.add_parser("user", help="manage dashboard accounts")

@@ -19,7 +19,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     die_with_parent(args.parent_pid)
     settings = Settings()
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    # X-Forwarded-For/-Proto are believed only from the proxy named by --forwarded-allow-ips
+    # (uvicorn would otherwise believe them from loopback, and the login limit keys on the address)
+    proxy = settings.forwarded_allow_ips.strip()
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
+                proxy_headers=bool(proxy), forwarded_allow_ips=proxy or None, server_header=False)
     return 0
 
 

@@ -23,6 +23,8 @@ plant that callable returns.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -56,8 +58,11 @@ def _describe_exit(code: int) -> str:
     return f"exited with code {code}"
 
 
-def _say(msg: str) -> None:
-    print(f"kneetune: {msg}", file=sys.stderr, flush=True)
+def _say(msg: str, stream=None) -> None:
+    """Print to the console; never raises. When the console is a file on a full disk, a failing
+    print must not end the supervisor: its death would stop the server and the controller."""
+    with contextlib.suppress(OSError, ValueError):
+        print(msg if stream is sys.stdout else f"kneetune: {msg}", file=stream or sys.stderr, flush=True)
 
 
 class Supervisor:
@@ -73,10 +78,12 @@ class Supervisor:
     data_dir : Path
     viser_host : str or None
         Address of the 3D view (it has no login); None: the server's default, loopback.
+    server_env : dict or None
+        Further ``KNEETUNE_*`` settings of the server (proxy, host names, disk thresholds).
     """
 
     def __init__(self, plant: str, profile: str | None, host: str, port: int, viser_port: int,
-                 data_dir: Path, viser_host: str | None = None):
+                 data_dir: Path, viser_host: str | None = None, server_env: dict[str, str] | None = None):
         self.plant = plant
         self.profile = profile
         self.host = host
@@ -84,6 +91,7 @@ class Supervisor:
         self.viser_port = viser_port
         self.viser_host = viser_host
         self.data_dir = data_dir
+        self.server_env = dict(server_env or {})
         self.seg: Segment | None = None
         self.controller: subprocess.Popen | None = None
         self.server: subprocess.Popen | None = None
@@ -104,6 +112,7 @@ class Supervisor:
                    KNEETUNE_DATA_DIR=str(self.data_dir), KNEETUNE_PLANT=self.plant)
         if self.viser_host:
             env["KNEETUNE_VISER_HOST"] = self.viser_host
+        env.update(self.server_env)
         return env
 
     def _spawn(self, argv: list[str]) -> subprocess.Popen:
@@ -263,7 +272,7 @@ class Supervisor:
                      "choose another with --port)")
                 return 1
             host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
-            print(f"kneetune: dashboard at http://{host}:{self.port}/  (Ctrl-C to stop)", flush=True)
+            _say(f"kneetune: dashboard at http://{host}:{self.port}/  (Ctrl-C to stop)", sys.stdout)
             while self._stop_signal is None:
                 self._check_controller()
                 self._check_server()
@@ -281,6 +290,15 @@ def main(args) -> int:
     """Entry point of ``kneetune serve`` (arguments from `server.cli`)."""
     plant = "hardware" if args.hardware else "sim"
     data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
+    server_env = {}
+    if getattr(args, "forwarded_allow_ips", None):
+        server_env["KNEETUNE_FORWARDED_ALLOW_IPS"] = args.forwarded_allow_ips
+    if getattr(args, "allowed_host", None):
+        server_env["KNEETUNE_ALLOWED_HOSTS"] = json.dumps(args.allowed_host)
+    if getattr(args, "disk_warn_mb", None) is not None:
+        server_env["KNEETUNE_DISK_WARN_BELOW_BYTES"] = str(int(args.disk_warn_mb * 1e6))
+    if getattr(args, "trial_min_mb", None) is not None:
+        server_env["KNEETUNE_TRIAL_MIN_BYTES"] = str(int(args.trial_min_mb * 1e6))
     sup = Supervisor(plant, args.hardware, args.host, args.port, args.viser_port, data_dir,
-                     getattr(args, "viser_host", None))
+                     getattr(args, "viser_host", None), server_env)
     return sup.run()

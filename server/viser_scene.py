@@ -174,6 +174,29 @@ class LegScene:
 
 
 
+def guard(server: viser.ViserServer, origin_ok) -> None:
+    """Refuse websocket clients whose ``Origin``/``Host`` ``origin_ok(origin, host)`` rejects, and
+    never open a share tunnel (viser 1.1.1 acts on a client's share request, button hidden or not).
+
+    The check runs first among the connection callbacks, before the scene is replayed to the
+    client, so a foreign page gets no pose, gait state or torque.
+    """
+    from viser import _messages as viser_messages
+
+    ws = server._websock_server
+
+    async def check(conn) -> None:
+        live = ws._live_connections.get(conn.client_id)
+        headers = getattr(getattr(live, "request", None), "headers", None)
+        if live is not None and (headers is None or not origin_ok(headers.get("Origin"), headers.get("Host"))):
+            await live.close(1008, "foreign origin")
+
+    ws._client_connect_cb.insert(0, check)
+    if viser_messages.ShareUrlRequest in ws._incoming_handlers:
+        ws.unregister_handler(viser_messages.ShareUrlRequest)
+    server.request_share_url = lambda *args, **kwargs: None
+
+
 def start_for(app) -> LegScene | None:
     """Start the 3D view for a server app (``settings.view_3d``), following its telemetry.
 
@@ -189,6 +212,28 @@ def start_for(app) -> LegScene | None:
         print(f"kneetune: the 3D view could not start ({exc}); the dashboard runs without it",
               file=sys.stderr, flush=True)
         return None
+    guard(scene.server, lambda origin, host: _viser_origin_ok(settings, scene.port, origin, host))
     scene.follow(app.state.telemetry)
     app.state.leg_scene = scene
     return scene
+
+
+def _viser_origin_ok(settings, viser_port: int, origin: str | None, host: str | None) -> bool:
+    # The 3D view's own page (its port) or the dashboard (its port), on a host this server serves.
+    from urllib.parse import urlsplit
+
+    from .auth import host_allowed
+
+    bind = getattr(settings, "viser_host", "127.0.0.1")
+    extra = tuple(getattr(settings, "allowed_hosts", ()))
+    if not host_allowed(host, bind, extra):
+        return False
+    if origin is None:
+        return True   # not a browser (a browser always sends Origin on a websocket)
+    try:
+        o = urlsplit(origin)
+        port = o.port or {"http": 80, "https": 443}.get(o.scheme)
+    except ValueError:
+        return False
+    return o.scheme in ("http", "https") and port in (viser_port, settings.port) \
+        and (host_allowed(o.netloc, bind, extra) or host_allowed(o.netloc, settings.host, extra))

@@ -24,6 +24,8 @@ import os
 import signal
 import sys
 import time
+from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,16 +37,34 @@ from .recording import RecordingWriter, has_end_marker, recording_path
 #: Poll, write and fsync period, s (the issue allows at most 100 ms of loss).
 PERIOD_S = 0.05
 STATUS_NAME = "recorder.json"
-#: Records kept in memory per trial while its file cannot be written (2 min at 1 kHz).
+#: Records kept in memory per trial while its file cannot be written (2 min at 1 kHz, 25 MB).
 PENDING_MAX = 120_000
-
+#: The same warning is printed at most once in this many seconds.
+WARN_EVERY_S = 10.0
 
 def _warn(msg: str) -> None:
-    print(f"kneetune recorder: {msg}", file=sys.stderr, flush=True)
+    """Print to stderr; never raises (the log may be a file on the very disk that is full)."""
+    with contextlib.suppress(OSError, ValueError):
+        print(f"kneetune recorder: {msg}", file=sys.stderr, flush=True)
+
+
+@dataclass
+class _Trial:
+    """One trial the recorder writes: its file and what waits for the disk, oldest first."""
+
+    writer: RecordingWriter | None = None
+    pending: deque = field(default_factory=deque)   # np.ndarray records, or ("gap", after_tick, n, reason)
+    pending_records: int = 0
+    dropped: int = 0          # records given up to keep `PENDING_MAX` (noted as disk gaps)
+    ending: bool = False      # its records stopped: write the end marker once the rest is written
 
 
 class Recorder:
     """Ring -> recording files. `poll` does one period's work; `run` loops it.
+
+    Every disk error (data, gap note, end marker, fsync, file creation, status file) keeps the
+    records in memory, oldest first, and is retried the next period; a trial's backlog is
+    capped at `PENDING_MAX` records, and what is given up is noted in the file as a disk gap.
 
     Parameters
     ----------
@@ -55,82 +75,160 @@ class Recorder:
     def __init__(self, seg: Segment, data_dir: str | Path):
         self.data_dir = Path(data_dir)
         self.reader = RingReader(seg, start="oldest")
-        self.writers: dict[int, RecordingWriter] = {}
+        self.trials: dict[int, _Trial] = {}
         self.finished: set[int] = set()
-        self.pending: dict[int, np.ndarray] = {}   # records a disk error kept from their file
         self.polls = 0
         self.records = 0
+        self.disk_error = ""
         self._stop = False
         self._status_at = 0.0
+        self._warned: dict[str, float] = {}
 
-    def _writer(self, tid: int) -> RecordingWriter | None:
-        w = self.writers.get(tid)
-        if w is None and tid in self.finished and not recording_path(self.data_dir, tid).exists():
+    def _warn(self, msg: str, kind: str) -> None:
+        """`_warn`, at most once per `WARN_EVERY_S` for one ``kind``."""
+        now = time.monotonic()
+        if now - self._warned.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
+            self._warned[kind] = now
+            _warn(msg)
+
+    @property
+    def writers(self) -> dict[int, RecordingWriter]:
+        """Open files by trial id."""
+        return {t: tr.writer for t, tr in self.trials.items() if tr.writer is not None}
+
+    @property
+    def pending(self) -> dict[int, int]:
+        """Records waiting for the disk, by trial id (trials with none are left out)."""
+        return {t: tr.pending_records for t, tr in self.trials.items() if tr.pending_records}
+
+    def _trial(self, tid: int) -> _Trial | None:
+        tr = self.trials.get(tid)
+        if tr is None and tid in self.finished and not recording_path(self.data_dir, tid).exists():
             self.finished.discard(tid)   # the id was given again (a new store): a new trial
-        if w is None and tid not in self.finished:
+        if tr is None and tid not in self.finished:
+            tr = self.trials[tid] = _Trial()
+        return tr
+
+    def _open(self, tid: int, tr: _Trial) -> bool:
+        if tr.writer is None:
             w = RecordingWriter(recording_path(self.data_dir, tid), tid)
             if w.ended:  # stopped and closed in an earlier run
                 w.close()
+                self.trials.pop(tid, None)
                 self.finished.add(tid)
-                return None
-            self.writers[tid] = w
-        return w
+                return False
+            tr.writer = w
+        return True
 
-    def _append(self, tid: int, recs: np.ndarray, lost: int) -> int:
-        """Append (after anything still pending for ``tid``); on a disk error keep the records pending."""
-        if tid in self.pending:
-            recs = np.concatenate([self.pending.pop(tid), recs])
+    def _queue(self, tid: int, item) -> None:
+        tr = self._trial(tid)
+        if tr is None:
+            return
+        tr.pending.append(item)
+        if not isinstance(item, tuple):
+            tr.pending_records += len(item)
+        while tr.pending_records > PENDING_MAX:   # give up the oldest records: a disk gap, noted in the file
+            idx = next(i for i, x in enumerate(tr.pending) if not isinstance(x, tuple))
+            head = tr.pending[idx]
+            cut = min(tr.pending_records - PENDING_MAX, len(head))
+            if cut < len(head):
+                tr.pending[idx] = head[cut:]
+            else:
+                del tr.pending[idx]
+            prev = tr.pending[idx - 1] if idx else None
+            if prev is not None and prev[3] == "disk":
+                tr.pending[idx - 1] = ("gap", prev[1], prev[2] + cut, "disk")
+            else:
+                tr.pending.insert(idx, ("gap", int(head["tick"][0]) - 1, cut, "disk"))
+            tr.pending_records -= cut
+            tr.dropped += cut
+
+    def _drain(self, tid: int, tr: _Trial) -> int:
+        """Write what waits for ``tid``, oldest first, until the disk refuses; returns records written."""
+        n = 0
         try:
-            w = self._writer(tid)
-            return 0 if w is None else w.append(recs, lost)
+            if tr.pending and not self._open(tid, tr):
+                return 0
+            while tr.pending:
+                item = tr.pending[0]
+                if isinstance(item, tuple):
+                    _, after, count, reason = item
+                    tr.writer.note_gap(after, count, reason)
+                else:
+                    n += tr.writer.append(item)
+                    tr.pending_records -= len(item)
+                tr.pending.popleft()
+            self.disk_error = ""
         except OSError as exc:
-            _warn(f"trial {tid}: cannot write {len(recs)} records ({exc}); retrying")
-            self.pending[tid] = recs[-PENDING_MAX:]
-            bad = self.writers.pop(tid, None)
-            if bad is not None:
-                with contextlib.suppress(OSError):
-                    bad.close()
-            return 0
+            self.disk_error = str(exc)
+            self._warn(f"trial {tid}: cannot write {tr.pending_records} records ({exc}); they wait in memory "
+                  f"(up to {PENDING_MAX // 1000} s) and are retried every {PERIOD_S * 1000:.0f} ms", f"write {tid}")
+        return n
 
     def poll(self) -> int:
         """Read the ring, append and fsync; returns the records written."""
         batch = self.reader.read_new()
         recs = batch.records
-        n = 0
+        last = int(recs["trial_id"][-1]) if len(recs) else None
         if len(recs):
             tids = recs["trial_id"]
-            last = int(tids[-1])
+            if batch.lost and last > 0 and last in self.trials:   # (not the catch-up of a restarted recorder)
+                first = recs[tids == last]
+                self._queue(last, ("gap", int(first["tick"][0]) - batch.lost - 1, batch.lost, "ring"))
             for tid in np.unique(tids[tids > 0]).tolist():
-                n += self._append(tid, recs[tids == tid], batch.lost if tid == last else 0)
-            for tid in [t for t in self.writers if t != last and t not in self.pending]:
-                try:
-                    self.writers.pop(tid).end()
-                except OSError as exc:
-                    _warn(f"trial {tid}: could not write the end marker: {exc}")
-                self.finished.add(tid)
-        elif batch.lost:
-            for w in self.writers.values():
-                w.lost_total += batch.lost
-        for tid, w in self.writers.items():
+                self._queue(tid, recs[tids == tid])
+            for tid, tr in self.trials.items():
+                if tid != last:
+                    tr.ending = True
+        n = sum(self._drain(tid, tr) for tid, tr in list(self.trials.items()))
+        for tid, tr in list(self.trials.items()):
+            if tr.writer is None:
+                continue
             try:
-                w.sync()
-            except OSError as exc:
-                _warn(f"trial {tid}: fsync failed: {exc}")
+                tr.writer.sync()
+            except OSError as exc:   # the unsynced pages may be gone: write them again
+                self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", f"sync {tid}")
+                try:
+                    back = tr.writer.rollback()
+                except OSError:
+                    back = None
+                    with contextlib.suppress(OSError):
+                        tr.writer.close()
+                    tr.writer = None   # reopened (torn tail cut) at the next write
+                if back is not None and len(back):
+                    tr.pending.appendleft(back)
+                    tr.pending_records += len(back)
+                    n -= len(back)
+                continue
+            if tr.ending and not tr.pending:
+                try:
+                    tr.writer.end()
+                except OSError as exc:
+                    self._warn(f"trial {tid}: cannot write the end marker yet ({exc}); retrying", f"end {tid}")
+                    continue
+                del self.trials[tid]
+                self.finished.add(tid)
         self.polls += 1
         self.records += n
         return n
 
     def write_status(self) -> None:
-        """Publish what is open to ``recordings/recorder.json`` (atomic replace)."""
+        """Publish what is open to ``recordings/recorder.json`` (atomic replace; a full disk only skips it)."""
         path = self.data_dir / "recordings" / STATUS_NAME
-        path.parent.mkdir(parents=True, exist_ok=True)
         doc = {"pid": os.getpid(), "at": time.time(), "polls": self.polls, "records": self.records,
-               "lost_in_reader": self.reader.lost_total,
-               "open": {str(t): {"records": w.records_written, "lost": w.lost_total}
-                        for t, w in self.writers.items()}}
+               "lost_in_reader": self.reader.lost_total, "disk_error": self.disk_error,
+               "open": {str(t): {"records": tr.writer.records_written if tr.writer else 0,
+                                 "pending": tr.pending_records, "dropped": tr.dropped}
+                        for t, tr in self.trials.items()}}
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(doc))
-        os.replace(tmp, path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps(doc))
+            os.replace(tmp, path)
+        except OSError as exc:
+            self._warn(f"cannot write {path.name} ({exc})", "status")
+            with contextlib.suppress(OSError):
+                tmp.unlink()
 
     def stop(self) -> None:
         """End `run` after the current period (safe from a signal handler)."""
@@ -152,9 +250,13 @@ class Recorder:
                 time.sleep(max(0.0, next_t - time.monotonic()))
             self.poll()
         finally:
-            for w in self.writers.values():
-                w.close()
-            self.writers.clear()
+            for tid, tr in self.trials.items():
+                if tr.pending_records:
+                    _warn(f"trial {tid}: stopping with {tr.pending_records} records the disk did not take")
+                if tr.writer is not None:
+                    with contextlib.suppress(OSError):
+                        tr.writer.close()
+            self.trials.clear()
 
 
 def trial_complete(data_dir: str | Path, trial_id: int) -> bool:
@@ -186,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     rec = Recorder(Segment.attach(args.shm), args.data_dir)
     signal.signal(signal.SIGTERM, lambda *_: rec.stop())
     signal.signal(signal.SIGINT, lambda *_: rec.stop())
-    print(f"kneetune recorder: writing trials to {Path(args.data_dir) / 'recordings'}", file=sys.stderr, flush=True)
+    _warn(f"writing trials to {Path(args.data_dir) / 'recordings'}")
     rec.run(args.period_ms / 1000)
     return 0
 

@@ -9,16 +9,28 @@ Layout (little-endian)::
 The JSON header names the fields and their formats (``FIELDS`` of `controller.ipc`), the trial
 id and the creation time, so a file reads without this version of kneetune. The payload is
 ``n_records`` packed records (8 bytes per field, no padding). ``kind`` 0 is data, 1 is the
-end marker written when the trial stopped (a file without it was cut by a crash). ``lost_total``
-counts ring records the recorder never saw up to this block (it fell behind the ring).
+end marker written when the trial stopped (a file without it was cut by a crash), 2 a gap
+note: ``n_records`` 0 and a JSON payload ``{"after_tick", "records", "reason"}`` saying that
+the recorder dropped ``records`` samples after tick ``after_tick`` and why (``"ring"``: it fell
+behind the ring; ``"disk"``: the disk refused them longer than the recorder could hold them).
+``lost_total`` in a block header counts the ring records the recorder never saw (informational).
 
-The writer appends whole blocks with one ``write`` and `sync` fsyncs the file; the reader
-keeps every block up to the first one that is short or fails its CRC (a torn tail) and says
-so: a crash can only tear the last block, so everything before it stays intact.
+What is missing is counted from the records themselves, exactly: ``tick`` numbers the 1 ms
+schedule and ``overruns`` counts the controller's missed deadlines, so between two records
+``tick`` gap - 1 ticks are absent, ``overruns`` difference of them were never executed (missed
+deadlines: no sample exists) and the rest are samples lost (`Recording.lost_total`).
+
+The writer appends whole blocks, checks that each ``write`` took the whole block (a full disk
+may take part of it: the part is cut off again and the block retried later) and `sync` fsyncs
+the file; the reader keeps every block up to the first one that is short or fails its CRC (a
+torn tail) and says so: a crash can only tear the last block, so everything before it stays
+intact.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import struct
@@ -36,6 +48,9 @@ BLOCK_MAGIC = b"KTB1"
 _BLOCK = struct.Struct("<4sIIIqI")   # magic, kind, n_records, payload_bytes, lost_total, crc
 KIND_DATA = 0
 KIND_END = 1
+KIND_GAP = 2
+#: Why samples can be missing from a file (`Recording.lost_by_reason`).
+GAP_REASONS = ("ring", "disk", "unexplained")
 
 #: Packed record of a file written by this version.
 FILE_DTYPE = np.dtype([(name, "<i8" if code == "q" else "<f8") for name, code, _ in FIELDS])
@@ -70,6 +85,11 @@ class RecordingWriter:
     torn tail and continues after its last record; `last_tick` tells which ticks it has. A file
     whose header is damaged is renamed ``<name>.damaged-<ns>`` and a new file is started.
 
+    Every write that fails, or takes only part of a block, raises `OSError` with the file cut
+    back to its last whole block, so the same records can be appended again. Records appended
+    since the last successful `sync` are kept until then; `rollback` hands them back when the
+    sync failed.
+
     Parameters
     ----------
     path : Path
@@ -86,6 +106,8 @@ class RecordingWriter:
         self.lost_total = 0
         self.last_tick = -1
         self.ended = False
+        self._fd = -1
+        self._unsynced: list[np.ndarray] = []
         rec = None
         if self.path.exists() and self.path.stat().st_size > 0:
             try:
@@ -94,55 +116,106 @@ class RecordingWriter:
                 os.replace(self.path, self.path.with_name(f"{self.path.name}.damaged-{time.time_ns()}"))
         if rec is not None:
             self.records_written = len(rec.records)
-            self.lost_total = rec.lost_total
+            self.lost_total = rec.recorder_lost
             self.last_tick = int(rec.records["tick"][-1]) if len(rec.records) else -1
             self.ended = rec.complete
             self._fd = os.open(self.path, os.O_WRONLY)
             os.ftruncate(self._fd, rec.valid_bytes)
             os.lseek(self._fd, rec.valid_bytes, os.SEEK_SET)
             os.fsync(self._fd)
+            self._pos = rec.valid_bytes
         else:
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
-            doc = {"format": "kneetune recording", "version": 1, "trial_id": trial_id,
+            doc = {"format": "kneetune recording", "version": 2, "trial_id": trial_id,   # 2: gap notes
                    "created_at": time.time(), "rate_hz": 1000,
                    "fields": [{"name": n, "format": "<i8" if c == "q" else "<f8", "unit": u} for n, c, u in FIELDS],
                    **(meta or {})}
-            os.write(self._fd, _header_bytes(doc))
-            os.fsync(self._fd)
-            _fsync_dir(self.path.parent)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
+            self._pos = 0
+            try:
+                self._write_block(_header_bytes(doc))
+                os.fsync(self._fd)
+                _fsync_dir(self.path.parent)
+            except OSError:   # a full disk: no half-made file is left to be read as damaged
+                os.close(self._fd)
+                self._fd = -1
+                self.path.unlink(missing_ok=True)
+                raise
+        self._synced = (self._pos, self.records_written, self.last_tick)
+
+    def _write_block(self, data: bytes) -> None:
+        # One block, whole or not at all: a short write is cut off again and reported as ENOSPC.
+        try:
+            n = os.write(self._fd, data)
+        except OSError:
+            self._cut()
+            raise
+        if n != len(data):
+            self._cut()
+            raise OSError(errno.ENOSPC, f"short write ({n} of {len(data)} bytes); the part was cut off again")
+        self._pos += n
+
+    def _cut(self) -> None:
+        os.ftruncate(self._fd, self._pos)
+        os.lseek(self._fd, self._pos, os.SEEK_SET)
 
     def append(self, records: np.ndarray, lost: int = 0) -> int:
-        """Append ring or file records newer than `last_tick` as one block; returns how many."""
+        """Append ring or file records newer than `last_tick` as one block; returns how many.
+
+        Raises `OSError` (the file cut back to its last whole block) if the disk refused them.
+        """
         if self.ended:
             return 0
-        self.lost_total += lost
         if len(records) and int(records["tick"][0]) <= self.last_tick:
             records = records[records["tick"] > self.last_tick]
         if not len(records):
+            self.lost_total += lost
             return 0
         packed = records if records.dtype == FILE_DTYPE else pack(records)
-        os.write(self._fd, _block(KIND_DATA, packed.tobytes(), len(packed), self.lost_total))
+        self._write_block(_block(KIND_DATA, packed.tobytes(), len(packed), self.lost_total + lost))
+        self.lost_total += lost
         self.records_written += len(packed)
         self.last_tick = int(packed["tick"][-1])
+        self._unsynced.append(packed)
         return len(packed)
 
+    def note_gap(self, after_tick: int, records: int, reason: str) -> None:
+        """Write a gap note: ``records`` samples after ``after_tick`` were dropped, and why."""
+        payload = json.dumps({"after_tick": int(after_tick), "records": int(records), "reason": reason}).encode()
+        self._write_block(_block(KIND_GAP, payload, 0, self.lost_total))
+
     def sync(self) -> None:
-        """fsync: every appended block is on disk when this returns."""
+        """fsync: every appended block is on disk when this returns (`OSError` if not: see `rollback`)."""
         os.fsync(self._fd)
+        self._synced = (self._pos, self.records_written, self.last_tick)
+        self._unsynced.clear()
+
+    def rollback(self) -> np.ndarray:
+        """After a failed `sync`: cut the file back to the last synced block; the records after it.
+
+        The kernel may have dropped those pages, so they are written again rather than trusted.
+        """
+        self._pos, self.records_written, self.last_tick = self._synced
+        self._cut()
+        out = np.concatenate(self._unsynced) if self._unsynced else np.empty(0, FILE_DTYPE)
+        self._unsynced.clear()
+        return out
 
     def end(self) -> None:
-        """Write the end marker, fsync and close."""
+        """Write the end marker, fsync and close (`OSError`, still open, if the disk refused)."""
         if not self.ended:
-            os.write(self._fd, _block(KIND_END, b"", 0, self.lost_total))
+            self._write_block(_block(KIND_END, b"", 0, self.lost_total))
+            self.sync()
             self.ended = True
         self.close()
 
     def close(self) -> None:
-        """fsync and close without an end marker."""
+        """fsync and close without an end marker (closed even if the fsync fails)."""
         if self._fd >= 0:
-            os.fsync(self._fd)
-            os.close(self._fd)
-            self._fd = -1
+            try:
+                os.fsync(self._fd)
+            finally:
+                os.close(self._fd)
+                self._fd = -1
 
 
 def _fsync_dir(path: Path) -> None:
@@ -170,8 +243,16 @@ class Recording:
     valid_bytes : int
         Length of the intact prefix.
     lost_total : int
-        Ring records the recorder missed (from the last intact block).
+        Samples the controller made that are not in the file, counted from ``tick`` and
+        ``overruns`` between the first and the last record (missed deadlines are not samples).
     blocks : int
+    missed_deadlines : int
+        Ticks the controller skipped between the first and the last record (no sample exists).
+    lost_by_reason : dict
+        ``lost_total`` split by `GAP_REASONS`: ``ring`` and ``disk`` from the recorder's gap
+        notes, ``unexplained`` the rest (e.g. a recorder down for longer than the ring holds).
+    recorder_lost : int
+        The recorder's own count of ring records it never saw (block headers; informational).
     """
 
     meta: dict
@@ -182,6 +263,9 @@ class Recording:
     valid_bytes: int
     lost_total: int
     blocks: int
+    missed_deadlines: int = 0
+    lost_by_reason: dict | None = None
+    recorder_lost: int = 0
 
 
 def read_recording(path: str | Path) -> Recording:
@@ -206,7 +290,8 @@ def read_recording(path: str | Path) -> Recording:
     dtype = np.dtype([(f["name"], f["format"]) for f in meta["fields"]])
     pos = 16 + n
     view = memoryview(data)
-    chunks, complete, lost_total, blocks, reason = [], False, 0, 0, ""
+    chunks, complete, recorder_lost, blocks, reason = [], False, 0, 0, ""
+    noted = dict.fromkeys(GAP_REASONS, 0)
     while pos < len(data):
         if len(data) - pos < _BLOCK.size:
             reason = "a block header is cut short"
@@ -221,18 +306,43 @@ def read_recording(path: str | Path) -> Recording:
             break
         payload = view[pos + _BLOCK.size:end]
         if zlib.crc32(payload, zlib.crc32(data[pos:pos + _BLOCK.size - 4])) != crc \
-                or nbytes != nrec * dtype.itemsize:
+                or (kind != KIND_GAP and nbytes != nrec * dtype.itemsize):
             reason = "a block fails its CRC"
             break
         if kind == KIND_DATA:
             chunks.append(payload)
         elif kind == KIND_END:
             complete = True
-        lost_total = lost
+        elif kind == KIND_GAP:
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                gap = json.loads(bytes(payload))
+                noted[gap["reason"] if gap["reason"] in noted else "unexplained"] += int(gap["records"])
+        recorder_lost = lost
         blocks += 1
         pos = end
     records = np.frombuffer(b"".join(chunks), dtype) if chunks else np.empty(0, dtype)
-    return Recording(meta, records, complete, len(data) - pos, reason, pos, lost_total, blocks)
+    missed, lost = count_missing(records)
+    by_reason = {"ring": min(noted["ring"], lost)}
+    by_reason["disk"] = min(noted["disk"], lost - by_reason["ring"])
+    by_reason["unexplained"] = lost - by_reason["ring"] - by_reason["disk"]
+    return Recording(meta, records, complete, len(data) - pos, reason, pos, lost, blocks, missed, by_reason,
+                     recorder_lost)
+
+
+def count_missing(records: np.ndarray) -> tuple[int, int]:
+    """(missed deadlines, lost samples) between the first and the last of ``records``.
+
+    Ticks absent from the ``tick`` sequence are either missed deadlines (the controller skipped
+    them: ``overruns`` counts them) or samples lost on their way to the file.
+    """
+    if len(records) < 2:
+        return 0, 0
+    ticks = records["tick"].astype(np.int64)
+    absent = int(ticks[-1] - ticks[0] + 1 - len(ticks))
+    names = records.dtype.names or ()
+    missed = int(records["overruns"][-1] - records["overruns"][0]) if "overruns" in names else 0
+    missed = max(0, min(missed, absent))
+    return missed, absent - missed
 
 
 def has_end_marker(path: str | Path) -> bool:
@@ -261,5 +371,5 @@ def relative_recording_path(trial_id: int) -> str:
     return f"recordings/trial-{trial_id:06d}.ktrec"
 
 
-__all__ = ["FILE_DTYPE", "RECORD_DTYPE", "Recording", "RecordingError", "RecordingWriter", "has_end_marker", "pack",
-           "read_recording", "recording_path", "relative_recording_path"]
+__all__ = ["FILE_DTYPE", "GAP_REASONS", "RECORD_DTYPE", "Recording", "RecordingError", "RecordingWriter",
+           "count_missing", "has_end_marker", "pack", "read_recording", "recording_path", "relative_recording_path"]

@@ -212,9 +212,9 @@ def test_a_disk_error_keeps_the_records_pending_until_the_disk_takes_them(tmp_pa
 
         monkeypatch.setattr(RecordingWriter, "append", flaky)
         publish(0, 100, 5)
-        assert rec.poll() == 0 and len(rec.pending[5]) == 100
+        assert rec.poll() == 0 and rec.pending[5] == 100
         publish(100, 100, 5)
-        assert rec.poll() == 0 and len(rec.pending[5]) == 200
+        assert rec.poll() == 0 and rec.pending[5] == 200
         publish(200, 50, 5)
         publish(250, 10, 0)     # the trial stops while its records are still pending
         rec.poll()
