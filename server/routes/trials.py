@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import sqlite3
+import sys
 import time
 
 import numpy as np
@@ -58,13 +59,20 @@ class TrialStop(BaseModel):
 
 
 class TrialPublic(BaseModel):
-    """A trial and the state of its recording."""
+    """A trial and the state of its recording.
+
+    ``lost`` counts samples the controller made that are not in the file, ``lost_by_reason``
+    splits them (``ring``, ``disk``, ``unexplained``); ``missed_deadlines`` counts ticks the
+    controller skipped (no sample exists for them, so they are not lost).
+    """
 
     trial: Trial
     recording_complete: bool
     samples: int | None
     torn_tail_bytes: int | None
     lost: int | None
+    lost_by_reason: dict[str, int] | None = None
+    missed_deadlines: int | None = None
 
 
 @router.post("/api/sessions/{session_id}/trials", status_code=status.HTTP_201_CREATED,
@@ -151,7 +159,10 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     end = time.monotonic() + (RECORDER_WAIT_S if recorder_alive else 0.0)
     while time.monotonic() < end and not trial_complete(data_dir, trial_id):
         time.sleep(0.02)
-    _note_safety(records, t, data_dir, ctl, reply)
+    try:
+        _note_safety(records, t, data_dir, ctl, reply)
+    except sqlite3.Error as exc:   # the trial is stopped and stored; only its notes could not be
+        print(f"kneetune: trial {trial_id}: safety events not stored ({exc})", file=sys.stderr, flush=True)
     return _public(t, data_dir)
 
 
@@ -182,15 +193,18 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
     if not rec.complete:
         records.add_safety_event(t.session_id, t.id, "recording cut", "no end marker: the recorder did not finish")
     if rec.lost_total or rec.torn_tail_bytes:
+        why = ", ".join(f"{n} {k}" for k, n in (rec.lost_by_reason or {}).items() if n)
         records.add_safety_event(t.session_id, t.id, "recording gap",
-                                 f"{rec.lost_total} samples lost, torn tail {rec.torn_tail_bytes} B")
+                                 f"{rec.lost_total} samples lost ({why or 'none'}), torn tail {rec.torn_tail_bytes} B; "
+                                 f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
 
 
 def _public(t: Trial, data_dir) -> TrialPublic:
     try:
         rec = read_recording(data_dir / t.recording)
         return TrialPublic(trial=t, recording_complete=rec.complete, samples=len(rec.records),
-                           torn_tail_bytes=rec.torn_tail_bytes, lost=rec.lost_total)
+                           torn_tail_bytes=rec.torn_tail_bytes, lost=rec.lost_total, lost_by_reason=rec.lost_by_reason,
+                           missed_deadlines=rec.missed_deadlines)
     except (OSError, RecordingError):
         return TrialPublic(trial=t, recording_complete=False, samples=None, torn_tail_bytes=None, lost=None)
 
