@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import errno
-import sqlite3
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi import FastAPI
 
 from sessions.store import open_store
 
@@ -51,21 +48,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(RequestLimits, bind_host=settings.host, allowed_hosts=settings.allowed_hosts,
                        max_body_bytes=settings.max_body_bytes, json_max_depth=settings.json_max_depth)
     routes.install(app)  # the dashboard's routers, then the web UI at / (last)
-    app.add_exception_handler(sqlite3.OperationalError, _store_unavailable)
-    app.add_exception_handler(OSError, _disk_error)
     return app
 
-
-_FREE_SPACE = "free space on the data disk (see the disk figures in /api/status) and try again"
-
-
-async def _store_unavailable(request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
-    """A store that cannot be written (a full disk, a locked file) is a 503 saying so, not a 500."""
-    return JSONResponse({"detail": f"the session store could not be written ({exc}), nothing was changed: "
-                                   f"{_FREE_SPACE}"}, status_code=503)
-
-
-async def _disk_error(request: Request, exc: OSError) -> JSONResponse:
-    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return JSONResponse({"detail": f"the data disk is full ({exc.strerror}): {_FREE_SPACE}"}, status_code=503)
-    raise exc

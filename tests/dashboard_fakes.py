@@ -41,7 +41,7 @@ class FakeController:
         with self._lock:
             self.sent.append(command)
             if not self.answering:
-                return Reply(False, "the controller did not answer within 2 s; is it running?", {})
+                return Reply(False, "the controller did not answer within 2 s; is it running?", {"unconfirmed": True})
             ok, reason, detail = self.loop.handle(command)
             return Reply(ok, reason, detail)
 

@@ -1,7 +1,8 @@
 """HTTP routers, one per resource, and the error bodies they share.
 
 `install` adds every dashboard router to an app and makes every error a JSON ``detail``:
-a string, or for a refused change ``{"message", "problems": [{field, value, bound, message}]}``.
+a string, or for a refused change ``{"message", "problems": [{field, value, bound, message}]}``;
+a store or disk that cannot be written is a 503 saying to free space, never a 500.
 Every response carries security headers: a Content-Security-Policy (own scripts only, the
 3D view's origin as the one frame source, never framed itself), nosniff, no referrer, and
 ``Cache-Control: no-store`` on ``/api``.
@@ -9,6 +10,8 @@ Every response carries security headers: a Content-Security-Policy (own scripts 
 
 from __future__ import annotations
 
+import errno
+import sqlite3
 from pathlib import Path
 
 from fastapi import FastAPI, Request
@@ -38,6 +41,22 @@ def _problem(err: dict) -> dict:
                   if k in ctx), None)
     return {"field": ".".join(loc) or "(body)", "value": jsonable(err.get("input")) if loc else None,
             "bound": bound, "message": err.get("msg", "invalid")}
+
+
+_FREE_SPACE = "free space on the data disk (see the disk figures in /api/status) and try again"
+
+
+async def _store_unavailable(request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
+    """A store that cannot be written (a full disk, a locked file) is a 503 saying so, not a 500."""
+    return JSONResponse({"detail": f"the session store could not be written ({exc}), nothing was changed: "
+                                   f"{_FREE_SPACE}"}, status_code=http_status.HTTP_503_SERVICE_UNAVAILABLE)
+
+
+async def _disk_error(request: Request, exc: OSError) -> JSONResponse:
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return JSONResponse({"detail": f"the data disk is full ({exc.strerror}): {_FREE_SPACE}"},
+                            status_code=http_status.HTTP_503_SERVICE_UNAVAILABLE)
+    raise exc
 
 
 async def _malformed(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -101,6 +120,8 @@ def install(app: FastAPI, web: bool = True) -> None:
     for router in ROUTERS:
         app.include_router(router)
     app.add_exception_handler(RequestValidationError, _malformed)
+    app.add_exception_handler(sqlite3.OperationalError, _store_unavailable)
+    app.add_exception_handler(OSError, _disk_error)
     app.openapi = _openapi_with_refusals(app)
     app.middleware("http")(_security_headers)
     if web:
