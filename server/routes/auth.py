@@ -96,9 +96,10 @@ def login(body: Credentials, request: Request, response: Response, store: StoreD
         limiter.failed(*keys)
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong name or password")
     limiter.succeeded(*keys)
+    me = _start_session(response, request, store, user)
     response.set_cookie(auth.DEVICE_COOKIE, devices.add(cookie, name), max_age=int(DEVICE_TTL_S),
                         path="/api/auth", httponly=True, samesite="strict", secure=request.url.scheme == "https")
-    return _start_session(response, request, store, user)
+    return me
 
 
 @router.post("/logout", summary="end this session")
