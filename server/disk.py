@@ -1,6 +1,6 @@
 """Free space on the data disk: the dashboard warns below a threshold, a trial needs a minimum.
 
-A trial writes 208 B per tick (26 fields of 8 bytes) at 1 kHz: 0.75 MB a minute, 45 MB an hour.
+A trial writes 208 B per tick (26 fields of 8 bytes) at 1 kHz: 12.5 MB a minute, 750 MB an hour.
 The default warning at 2 GB leaves about 2.5 h of recording; below the minimum a trial needs
 (default 200 MB, about 16 min of recording plus room for the store and its log) no trial starts.
 """
