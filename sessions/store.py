@@ -143,7 +143,8 @@ MIGRATIONS: tuple[str, ...] = (
     """,
     # 3: audit before apply. ``status`` of an entry: pending (written, not yet sent or not yet
     # answered), applied, refused, unconfirmed (sent, the controller did not answer in time).
-    # Only a pending entry may change, once, and only its status, applied flag and detail.
+    # Only a pending entry may change, once, and only its status, applied flag and detail (and
+    # ``new`` if it was null: what a tare measured is known only at its end).
     """
     ALTER TABLE audit ADD COLUMN status TEXT NOT NULL DEFAULT 'applied'
         CHECK (status IN ('pending', 'applied', 'refused', 'unconfirmed'));
@@ -152,7 +153,7 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER audit_no_update BEFORE UPDATE ON audit
         WHEN NOT (OLD.status = 'pending' AND NEW.status IN ('applied', 'refused', 'unconfirmed')
                   AND NEW.id = OLD.id AND NEW.at = OLD.at AND NEW.user_name = OLD.user_name
-                  AND NEW.action = OLD.action AND NEW.old IS OLD.old AND NEW.new IS OLD.new
+                  AND NEW.action = OLD.action AND NEW.old IS OLD.old AND (NEW.new IS OLD.new OR OLD.new = 'null')
                   AND NEW.reason = OLD.reason AND NEW.applied = (NEW.status = 'applied'))
         BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
     """,
@@ -354,12 +355,16 @@ class Store:
         """Append a ``pending`` entry for a change about to be sent (`audit_outcome` completes it)."""
         return self._append_audit(user_name, action, old, new, "pending", reason, detail)
 
-    def audit_outcome(self, entry_id: int, status: str, detail: str = "") -> None:
-        """Mark a pending entry ``applied``, ``refused`` or ``unconfirmed`` (once; `sqlite3.Error` if not)."""
+    def audit_outcome(self, entry_id: int, status: str, detail: str = "", new: Any = None) -> None:
+        """Mark a pending entry ``applied``, ``refused`` or ``unconfirmed`` (once; `sqlite3.Error` if not).
+
+        ``new`` fills in the new value of an entry written with none (e.g. what a tare measured).
+        """
         with self._lock:
-            cur = self._db.execute("UPDATE audit SET status = ?, applied = ?, detail = ? "
+            cur = self._db.execute("UPDATE audit SET status = ?, applied = ?, detail = ?, "
+                                   "new = CASE WHEN new = 'null' THEN ? ELSE new END "
                                    "WHERE id = ? AND status = 'pending'",
-                                   (status, int(status == "applied"), detail, entry_id))
+                                   (status, int(status == "applied"), detail, json.dumps(new), entry_id))
         if cur.rowcount != 1:
             raise sqlite3.IntegrityError(f"audit entry {entry_id} is not pending")
 

@@ -6,11 +6,14 @@ samples and then sets each thigh and shank filter's gyro bias and mounting offse
 controller refuses a tare, with its reason, when the leg moves, a trial runs, or the plant has
 no IMUs (the simulator). ``POST`` waits for the outcome and audits it: 200 with the offsets
 set, 409 with the reason if it was refused (at the start or because the leg moved), 202 if
-the controller did not publish the outcome in time (``GET`` reports it later).
+the controller did not publish the outcome in time (``GET`` reports it later). The audit
+entry is written (pending) before the tare is sent: if it cannot be, nothing is sent (503).
 """
 
 from __future__ import annotations
 
+import sqlite3
+import sys
 import time
 
 from fastapi import APIRouter, HTTPException, Response, status
@@ -19,7 +22,7 @@ from pydantic import BaseModel
 from controller.ipc import Reply
 
 from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .commands import REPLY_TIMEOUT_S
+from .commands import AUDIT_FAILED, REPLY_TIMEOUT_S
 
 router = APIRouter(prefix="/api/tare", tags=["tare"])
 
@@ -67,34 +70,44 @@ def tare(user: TherapistDep, ctl: ControllerDep, store: StoreDep, response: Resp
     if ctl.config() is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the controller is not running")
     try:
+        entry = store.audit_pending(user.name, "tare", None, None)
+    except sqlite3.Error as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, AUDIT_FAILED.format(why=exc)) from None
+
+    def outcome(state: str, detail: str = "", new=None) -> None:
+        try:
+            store.audit_outcome(entry.id, state, detail, new)
+        except sqlite3.Error as exc:   # the tare went out: the entry stays pending
+            print(f"kneetune: tare: audit entry {entry.id} stays pending ({exc})", file=sys.stderr, flush=True)
+
+    try:
         reply = ctl.send({"op": "tare"}, REPLY_TIMEOUT_S)
     except TimeoutError as exc:
-        reply = Reply(False, str(exc), {})
+        reply = Reply(False, str(exc), {"unconfirmed": True})
     if not reply.accepted:
-        store.audit(user.name, "tare", None, None, applied=False,
-                    detail=f"refused by the controller: {reply.reason}")
+        unconfirmed = bool((reply.detail or {}).get("unconfirmed"))
+        outcome("unconfirmed" if unconfirmed else "refused", f"refused by the controller: {reply.reason}")
         raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused: {reply.reason}")
     started = (reply.detail or {}).get("tare") or {}
     seq = started.get("seq", 0)
     duration = float(started.get("duration_s") or 1.0)
-    outcome = None
+    result = None
     deadline = time.monotonic() + duration + OUTCOME_MARGIN_S
     while time.monotonic() < deadline:
         pub = _published(ctl)
         if pub is None:   # a controller that does not publish outcomes
             break
         if pub.get("seq") == seq and pub.get("state") in ("done", "refused"):
-            outcome = pub
+            result = pub
             break
         time.sleep(0.05)
-    if outcome is None:
-        store.audit(user.name, "tare", None, {"seq": seq}, applied=True,
-                    detail="tare started; its outcome was not published in time")
+    if result is None:
+        outcome("unconfirmed", "tare started; its outcome was not published in time", {"seq": seq})
         response.status_code = status.HTTP_202_ACCEPTED
         return TarePublic(state="running", seq=seq, duration_s=duration)
-    if outcome["state"] == "refused":
-        reason = outcome.get("reason", "")
-        store.audit(user.name, "tare", None, None, applied=False, detail=f"tare not applied: {reason}")
+    if result["state"] == "refused":
+        reason = result.get("reason", "")
+        outcome("refused", f"tare not applied: {reason}")
         raise HTTPException(status.HTTP_409_CONFLICT, f"the tare was not applied: {reason}")
-    store.audit(user.name, "tare", None, outcome.get("segments"), applied=True)
-    return TarePublic(**outcome)
+    outcome("applied", "", result.get("segments"))
+    return TarePublic(**result)
