@@ -13,6 +13,10 @@ A restarted recorder starts from the oldest record still in the ring (32 s), reo
 files of trials without an end marker and continues after their last tick: a restart within
 the ring's span loses nothing. ``<data_dir>/recordings/recorder.json`` tells the server what
 it is doing (written about once a second, atomically).
+
+No disk error ends the recorder (a full disk, a failing fsync): the records wait in memory, up
+to `PENDING_MAX` per trial, and are retried every period (`Recorder`); what it had to give up is
+noted in the file, so `sessions.recording.read_recording` can say what is missing and why.
 """
 
 from __future__ import annotations
@@ -90,11 +94,6 @@ class Recorder:
         if now - self._warned.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
             self._warned[kind] = now
             _warn(msg)
-
-    @property
-    def writers(self) -> dict[int, RecordingWriter]:
-        """Open files by trial id."""
-        return {t: tr.writer for t, tr in self.trials.items() if tr.writer is not None}
 
     @property
     def pending(self) -> dict[int, int]:

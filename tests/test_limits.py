@@ -147,6 +147,21 @@ def test_if_match_is_ascii_digits_only(served, therapist, tag):
     assert _gains(therapist)["version"] == v
 
 
+ODD_JSON = [b'{"schedule": {"state1": {"K": ' + b"9" * 5000 + b'}}}', b'{"schedule": {"state1": {"K": 1e999}}}',
+            b'{"schedule": {"state1": {"K": NaN}}}', b'{"schedule": {"\\ud800": 1}}', b'"\\udfff"', b'[]', b'null',
+            b'{"schedule": {"state1": {"K": -0}}, "reason": "\\ud83d\\ude00 ok"}', b'{"schedule": {}, "x": {}}']
+
+
+def test_no_json_the_parser_accepts_is_a_5xx(served, therapist):
+    for body in ODD_JSON:
+        v = _gains(therapist)["version"]
+        r = therapist.put("/api/gains", content=body, headers={"If-Match": str(v), "Content-Type": "application/json"})
+        assert 400 <= r.status_code < 500 or r.status_code == 200, (body[:60], r.status_code, r.text[:200])
+        r = httpx.post(served.url + "/api/auth/login", content=body, headers={"Content-Type": "application/json"},
+                       timeout=10)
+        assert 400 <= r.status_code < 500, (body[:60], r.status_code, r.text[:200])
+
+
 # -- hosts and origins ----------------------------------------------------------------------------
 
 def test_a_rebound_host_name_reaches_nothing(served):
