@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -16,6 +18,14 @@ from .routes import clinical
 from .routes.status import router as status_router
 from .settings import Settings
 from .telemetry import Telemetry
+
+
+def _last_audit_flush(store) -> None:
+    """Audit entries a full disk kept in memory: written now, or printed so they are not lost silently."""
+    if store.flush_deferred():
+        for entry in store.deferred_entries():
+            with contextlib.suppress(OSError, ValueError):
+                print(f"kneetune: audit entry not written (disk full): {entry!r}", file=sys.stderr, flush=True)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -36,6 +46,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if scene is not None:
             scene.stop()
         app.state.telemetry.close()
+        _last_audit_flush(app.state.store)
         app.state.store.close()
 
     app = FastAPI(title="kneetune", version="0.1.0", lifespan=lifespan,

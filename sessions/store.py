@@ -390,6 +390,11 @@ class Store:
                 self._deferred.pop(0)
             return len(self._deferred)
 
+    def deferred_entries(self) -> list[tuple]:
+        """Entries `audit_later` still holds: (at, user, action, old, new, status, reason, detail)."""
+        with self._lock:
+            return list(self._deferred)
+
     def _insert_audit(self, at, user_name, action, old, new, status, reason, detail) -> int:
         cur = self._db.execute(
             "INSERT INTO audit (at, user_name, action, old, new, reason, applied, detail, status) "
