@@ -88,8 +88,9 @@ AUDIT_FAILED = ("the audit log cannot be written ({why}), so nothing was sent to
                 "free space on the data disk (see the disk figures in /api/status) and try again")
 
 
-def _warn(msg: str) -> None:
-    with contextlib.suppress(OSError, ValueError):  # the console may be a file on the full disk
+def warn(msg: str) -> None:
+    """A line on the server's console; never raises (the console may be a file on the full disk)."""
+    with contextlib.suppress(OSError, ValueError):
         print(f"kneetune: {msg}", file=sys.stderr, flush=True)
 
 
@@ -110,7 +111,7 @@ def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict,
         if not safety:
             raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, AUDIT_FAILED.format(why=exc)) from None
         entry = None
-        _warn(f"{action}: the audit log cannot be written ({exc}); sent anyway, the entry waits in memory")
+        warn(f"{action}: the audit log cannot be written ({exc}); sent anyway, the entry waits in memory")
     try:
         reply = ctl.send(command, REPLY_TIMEOUT_S)
     except TimeoutError as exc:  # a link that raises instead of replying
@@ -126,7 +127,7 @@ def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict,
         try:
             store.audit_outcome(entry.id, outcome, detail)
         except sqlite3.Error as exc:   # the change went out: say so, the entry stays pending
-            _warn(f"{action}: audit entry {entry.id} stays 'pending', its outcome ({outcome}) "
+            warn(f"{action}: audit entry {entry.id} stays 'pending', its outcome ({outcome}) "
                   f"could not be written: {exc}")
     if not reply.accepted:
         raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused: {reply.reason}"

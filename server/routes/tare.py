@@ -13,7 +13,6 @@ entry is written (pending) before the tare is sent: if it cannot be, nothing is 
 from __future__ import annotations
 
 import sqlite3
-import sys
 import time
 
 from fastapi import APIRouter, HTTPException, Response, status
@@ -22,7 +21,7 @@ from pydantic import BaseModel
 from controller.ipc import Reply
 
 from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .commands import AUDIT_FAILED, REPLY_TIMEOUT_S
+from .commands import AUDIT_FAILED, REPLY_TIMEOUT_S, warn
 
 router = APIRouter(prefix="/api/tare", tags=["tare"])
 
@@ -78,7 +77,7 @@ def tare(user: TherapistDep, ctl: ControllerDep, store: StoreDep, response: Resp
         try:
             store.audit_outcome(entry.id, state, detail, new)
         except sqlite3.Error as exc:   # the tare went out: the entry stays pending
-            print(f"kneetune: tare: audit entry {entry.id} stays pending ({exc})", file=sys.stderr, flush=True)
+            warn(f"tare: audit entry {entry.id} stays pending ({exc})")
 
     try:
         reply = ctl.send({"op": "tare"}, REPLY_TIMEOUT_S)

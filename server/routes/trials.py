@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import sqlite3
-import sys
 import time
 
 import numpy as np
@@ -35,7 +34,7 @@ from sessions.recording import RecordingError, read_recording
 from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
 from ..disk import too_full_for_a_trial
 from .clinical import DataDirDep, RecordsDep
-from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit
+from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit, warn
 
 router = APIRouter(tags=["trials"])
 
@@ -162,7 +161,7 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     try:
         _note_safety(records, t, data_dir, ctl, reply)
     except sqlite3.Error as exc:   # the trial is stopped and stored; only its notes could not be
-        print(f"kneetune: trial {trial_id}: safety events not stored ({exc})", file=sys.stderr, flush=True)
+        warn(f"trial {trial_id}: safety events not stored ({exc})")
     return _public(t, data_dir)
 
 
