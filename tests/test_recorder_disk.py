@@ -8,6 +8,7 @@ system against a really full filesystem is `tests/test_disk_full.py`.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 
@@ -178,3 +179,28 @@ def test_beyond_the_memory_bound_the_oldest_records_go_and_are_noted_as_a_disk_g
     assert r.complete and len(r.records) == 400
     assert r.lost_total == 200 and r.lost_by_reason == {"ring": 0, "disk": 200, "unexplained": 0}
     assert r.missed_deadlines == 0
+
+
+def test_console_output_to_a_full_disk_never_raises(monkeypatch):
+    # /dev/full answers every write with ENOSPC, as a log file on a full disk does: a failing print
+    # once ended the supervisor (and with it the server and the controller)
+    from server import supervisor
+    from server.auth import SetupToken, announce_setup
+    from server.routes.commands import warn
+    from sessions.store import Store
+
+    full = open("/dev/full", "w")  # noqa: SIM115 (its close fails too: the text stays buffered)
+    try:
+        with pytest.raises(OSError):
+            print("x", file=full, flush=True)
+        monkeypatch.setattr("sys.stderr", full)
+        monkeypatch.setattr("sys.stdout", full)
+        supervisor._say("the recorder exited with code 1; restarting it")
+        supervisor._say("dashboard at http://127.0.0.1:8000/", full)
+        recorder_mod._warn("cannot write")
+        warn("audit entry stays pending")
+        assert announce_setup(Store(":memory:"), SetupToken(), "127.0.0.1", 8000).startswith("http://")
+    finally:
+        monkeypatch.undo()
+        with contextlib.suppress(OSError):
+            full.close()
