@@ -26,7 +26,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 PROTOCOL = {"id": "disk", "version": 1, "title": "two short walks", "speed_m_s": 0.75,
             "familiarisation": [], "familiarisation_min_s": 0, "mode_min_s": 1.0,
             "conditions": [{"label": "1", "modes": ["viscimp", "neurimp"]}]}
-FULL_S = 4.0
+FULL_S = float(os.environ.get("KNEETUNE_DISK_FULL_S", "4"))   # held full, s
 
 
 @pytest.fixture
