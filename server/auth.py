@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import functools
 import hashlib
 import hmac
 import ipaddress
@@ -130,8 +131,9 @@ def origin_ok(origin: str | None, host: str | None, scheme: str = "http") -> boo
     return origin.lower().rstrip("/") == f"{web}://{host.lower()}"
 
 
+@functools.cache
 def local_names() -> frozenset[str]:
-    """Names of this machine a browser may use: loopback names, the host name and its FQDN."""
+    """Names of this machine a browser may use: loopback names, the host name and its FQDN (looked up once)."""
     names = {"localhost", "127.0.0.1", "::1"}
     with contextlib.suppress(OSError):
         names.update({socket.gethostname().lower(), socket.getfqdn().lower()})
