@@ -152,3 +152,12 @@ def test_an_unconfirmed_start_is_stopped_at_the_controller_and_recorded_as_abort
     assert r.status_code == 409
     assert client.ctl.loop.trial_id == 0
     assert [t["status"] for t in client.get(f"/api/sessions/{sess}").json()["trials"]] == ["aborted"]
+
+
+def test_no_trial_starts_below_the_disk_minimum(client):
+    sess = _session(client)
+    client.app.state.settings = client.app.state.settings.model_copy(update={"trial_min_bytes": 10**18})
+    sent = len(client.ctl.sent)
+    r = client.post(f"/api/sessions/{sess}/trials", json={"step_index": 0})
+    assert r.status_code == 507 and "free space" in r.json()["detail"] and "MB free" in r.json()["detail"]
+    assert client.ctl.sent[sent:] == [] and client.get(f"/api/sessions/{sess}").json()["trials"] == []

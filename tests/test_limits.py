@@ -72,6 +72,16 @@ def _gains(c) -> dict:
     return c.get("/api/gains").json()
 
 
+def test_status_reports_the_data_disk_as_the_dashboard_expects(served, therapist):
+    import shutil
+
+    disk = therapist.get("/api/status").json()["disk"]
+    assert set(disk) == {"free_bytes", "warn_below_bytes", "trial_min_bytes", "low"}
+    assert (disk["warn_below_bytes"], disk["trial_min_bytes"]) == (2_000_000_000, 200_000_000)
+    assert abs(disk["free_bytes"] - shutil.disk_usage(served.data_dir).free) < 50_000_000
+    assert disk["low"] == (disk["free_bytes"] < disk["warn_below_bytes"])
+
+
 # -- bodies ---------------------------------------------------------------------------------------
 
 def test_a_12_mb_body_is_413_at_once_and_costs_the_server_no_memory(served, therapist):
