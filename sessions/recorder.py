@@ -161,7 +161,8 @@ class Recorder:
         except OSError as exc:
             self.disk_error = str(exc)
             self._warn(f"trial {tid}: cannot write {tr.pending_records} records ({exc}); they wait in memory "
-                  f"(up to {PENDING_MAX // 1000} s) and are retried every {PERIOD_S * 1000:.0f} ms", f"write {tid}")
+                       f"(up to {PENDING_MAX // 1000} s) and are retried every {PERIOD_S * 1000:.0f} ms",
+                       f"write {tid}")
         return n
 
     def poll(self) -> int:
@@ -187,14 +188,14 @@ class Recorder:
                 tr.writer.sync()
             except OSError as exc:   # the unsynced pages may be gone: write them again
                 self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", f"sync {tid}")
+                back = tr.writer.unsynced_records()
                 try:
-                    back = tr.writer.rollback()
-                except OSError:
-                    back = None
+                    tr.writer.rollback()
+                except OSError:   # reopened at the next write: what the file still has is skipped then
                     with contextlib.suppress(OSError):
                         tr.writer.close()
-                    tr.writer = None   # reopened (torn tail cut) at the next write
-                if back is not None and len(back):
+                    tr.writer = None
+                if len(back):
                     tr.pending.appendleft(back)
                     tr.pending_records += len(back)
                     n -= len(back)

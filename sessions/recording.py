@@ -87,8 +87,8 @@ class RecordingWriter:
 
     Every write that fails, or takes only part of a block, raises `OSError` with the file cut
     back to its last whole block, so the same records can be appended again. Records appended
-    since the last successful `sync` are kept until then; `rollback` hands them back when the
-    sync failed.
+    since the last successful `sync` are kept until then (`unsynced_records`) and written again
+    after a failed one (`rollback`).
 
     Parameters
     ----------
@@ -189,16 +189,19 @@ class RecordingWriter:
         self._synced = (self._pos, self.records_written, self.last_tick)
         self._unsynced.clear()
 
-    def rollback(self) -> np.ndarray:
-        """After a failed `sync`: cut the file back to the last synced block; the records after it.
+    def unsynced_records(self) -> np.ndarray:
+        """The records appended since the last successful `sync` (file records)."""
+        return np.concatenate(self._unsynced) if self._unsynced else np.empty(0, FILE_DTYPE)
 
-        The kernel may have dropped those pages, so they are written again rather than trusted.
+    def rollback(self) -> None:
+        """After a failed `sync`: cut the file back to the last synced block (`OSError` if it cannot).
+
+        The kernel may have dropped the pages after it, so `unsynced_records` are written again
+        rather than trusted.
         """
         self._pos, self.records_written, self.last_tick = self._synced
-        self._cut()
-        out = np.concatenate(self._unsynced) if self._unsynced else np.empty(0, FILE_DTYPE)
         self._unsynced.clear()
-        return out
+        self._cut()
 
     def end(self) -> None:
         """Write the end marker, fsync and close (`OSError`, still open, if the disk refused)."""

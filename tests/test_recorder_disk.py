@@ -122,6 +122,37 @@ def test_a_failed_fsync_writes_the_unsynced_blocks_again(tmp_path, ring, monkeyp
     assert r.complete and np.array_equal(r.records["tick"], np.arange(150))
 
 
+def test_a_failed_fsync_that_cannot_even_cut_the_file_reopens_it_and_loses_nothing(tmp_path, ring, monkeypatch):
+    seg, publish = ring
+    rec = recorder_mod.Recorder(seg, tmp_path)
+    publish(range(0, 100), 7)
+    rec.poll()
+    real_fsync, real_truncate = os.fsync, os.ftruncate
+    fail = {"fsync": 1, "truncate": 1}
+
+    def flaky_fsync(fd):
+        if fail["fsync"]:
+            fail["fsync"] -= 1
+            raise OSError(errno.EIO, "Input/output error")
+        return real_fsync(fd)
+
+    def flaky_truncate(fd, n):
+        if fail["truncate"]:
+            fail["truncate"] -= 1
+            raise OSError(errno.EIO, "Input/output error")
+        return real_truncate(fd, n)
+
+    monkeypatch.setattr(recording_mod.os, "fsync", flaky_fsync)
+    monkeypatch.setattr(recording_mod.os, "ftruncate", flaky_truncate)
+    publish(range(100, 150), 7)
+    rec.poll()
+    assert rec.trials[7].writer is None and rec.pending[7] == 50
+    publish(range(150, 170), 0)
+    rec.poll()
+    r = read_recording(recording_path(tmp_path, 7))
+    assert r.complete and np.array_equal(r.records["tick"], np.arange(150))
+
+
 def test_the_end_marker_the_header_and_the_status_are_retried(tmp_path, ring, monkeypatch):
     seg, publish = ring
     rec = recorder_mod.Recorder(seg, tmp_path)
