@@ -368,15 +368,14 @@ class Store:
         if cur.rowcount != 1:
             raise sqlite3.IntegrityError(f"audit entry {entry_id} is not pending")
 
-    def audit_later(self, user_name: str, action: str, old: Any, new: Any, *, applied: bool,
+    def audit_later(self, user_name: str, action: str, old: Any, new: Any, *, status: str,
                     reason: str = "", detail: str = "") -> None:
         """Keep an entry that could not be written (a full disk) in memory; the next write stores it.
 
         Only for what must happen whatever the disk (latching the e-stop); its time is kept.
         """
         with self._lock:
-            self._deferred.append((time.time(), user_name, action, old, new, "applied" if applied else "refused",
-                                   reason, detail))
+            self._deferred.append((time.time(), user_name, action, old, new, status, reason, detail))
 
     def flush_deferred(self) -> int:
         """Write entries kept by `audit_later`; returns how many are still waiting."""

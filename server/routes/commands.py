@@ -121,14 +121,14 @@ def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict,
     detail = {"applied": "", "refused": f"refused by the controller: {reply.reason}",
               "unconfirmed": f"no answer from the controller, it may still apply: {reply.reason}"}[outcome]
     if entry is None:
-        store.audit_later(user.name, action, old, new, applied=reply.accepted, reason=reason,
+        store.audit_later(user.name, action, old, new, status=outcome, reason=reason,
                           detail=f"{detail} (written late: the disk was full)".lstrip())
     else:
         try:
             store.audit_outcome(entry.id, outcome, detail)
         except sqlite3.Error as exc:   # the change went out: say so, the entry stays pending
             warn(f"{action}: audit entry {entry.id} stays 'pending', its outcome ({outcome}) "
-                  f"could not be written: {exc}")
+                 f"could not be written: {exc}")
     if not reply.accepted:
         raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused: {reply.reason}"
                             if outcome == "refused" else f"the controller did not confirm: {reply.reason}; "
