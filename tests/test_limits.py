@@ -87,6 +87,7 @@ def test_status_reports_the_data_disk_as_the_dashboard_expects(served, therapist
 def test_a_12_mb_body_is_413_at_once_and_costs_the_server_no_memory(served, therapist):
     pid = _server_pid(served)
     before = _rss_mb(pid)
+    p99_before = therapist.get("/api/status").json()["controller"]["period_err_p99_us"]
     big = b'{"schedule": {"state1": {"K": 1}}, "reason": "' + b"x" * 12_000_000 + b'"}'
     r = therapist.put("/api/gains", content=big, headers={"If-Match": "0", "Content-Type": "application/json"})
     assert r.status_code == 413 and len(r.content) < 1000 and "at most" in r.json()["detail"]
@@ -104,8 +105,10 @@ def test_a_12_mb_body_is_413_at_once_and_costs_the_server_no_memory(served, ther
     assert anon.status_code == 413
     rss = {"before": before, "after_12mb_declared": declared, "after_12mb_chunked": after,
            "after_10mb_login": _rss_mb(pid)}
+    ctl = therapist.get("/api/status").json()["controller"]   # the last second: these requests
     print(json.dumps({"server_rss_mb": {k: round(v, 1) for k, v in rss.items()},
-                      "growth_mb": round(rss["after_10mb_login"] - before, 1)}))
+                      "growth_mb": round(rss["after_10mb_login"] - before, 1),
+                      "loop_period_err_p99_us": {"before": p99_before, "last_second": ctl["period_err_p99_us"]}}))
     assert _rss_mb(pid) - before < 50
 
 
