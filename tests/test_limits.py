@@ -9,6 +9,7 @@ last: they fill the loopback address's failure window.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -66,6 +67,16 @@ def _raw(port: int, head: str, body: bytes = b"") -> tuple[int, bytes]:
             data += chunk
     status = int(data.split(b" ", 2)[1])
     return status, data.partition(b"\r\n\r\n")[2]
+
+
+@contextlib.contextmanager
+def _server_only(data_dir, cls):
+    s = cls(data_dir)
+    try:
+        s.wait_ready()
+        yield s
+    finally:
+        s.stop()
 
 
 def _gains(c) -> dict:
@@ -238,9 +249,21 @@ def test_the_3d_view_never_opens_a_share_tunnel(tmp_path):
         scene.stop()
 
 
-def test_x_forwarded_headers_are_not_believed_without_a_named_proxy(served, therapist):
-    r = therapist.get("/api/view", headers={"X-Forwarded-Proto": "https", "X-Forwarded-Host": "evil.example"})
-    assert r.json()["url"].startswith("http://127.0.0.1")
+def test_x_forwarded_headers_are_not_believed_without_a_named_proxy(served):
+    # believed, X-Forwarded-Proto would make this an https request and the https Origin its own
+    r = httpx.post(served.url + "/api/auth/login", json={"username": "viewer", "password": PASSWORD}, timeout=10,
+                   headers={"X-Forwarded-Proto": "https", "Origin": f"https://127.0.0.1:{served.port}"})
+    assert r.status_code == 403 and "secure" not in r.headers.get("set-cookie", "").lower()
+
+
+def test_a_proxy_named_by_forwarded_allow_ips_is_believed(tmp_path, monkeypatch):
+    from tests.dashboard_server import ServerOnly
+
+    monkeypatch.setenv("KNEETUNE_FORWARDED_ALLOW_IPS", "127.0.0.1")   # what --forwarded-allow-ips sets
+    with _server_only(tmp_path, ServerOnly) as s:
+        r = httpx.post(s.url + "/api/auth/login", json={"username": "viewer", "password": PASSWORD}, timeout=10,
+                       headers={"X-Forwarded-Proto": "https", "Origin": f"https://127.0.0.1:{s.port}"})
+        assert r.status_code == 200 and "secure" in r.headers.get("set-cookie", "").lower()
 
 
 # -- login throttling (last: fills the loopback address's window) ---------------------------------
