@@ -148,6 +148,10 @@ def test_a_full_data_disk_loses_no_sample_and_no_audit_entry_and_stops_no_proces
 
             audit = _audit(c)
             assert not [e for e in audit if e["status"] == "pending"], audit[:5]
+            answered = dict(codes)
+            for action, what in (("gains", "PUT /api/gains"), ("humrac", "PUT /api/mode")):   # applied <=> audited
+                entries = [e for e in audit if e["action"] == action]
+                assert len(entries) == (answered[what] == 200) and all(e["status"] == "applied" for e in entries)
             latched = [e for e in audit if e["action"] == "estop" and e["new"] is True]
             assert latched and latched[0]["status"] == "applied" and latched[0]["at"] < t_free
             for what, code in codes:
