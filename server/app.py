@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -11,10 +13,19 @@ from sessions.store import open_store
 from . import routes, viser_scene
 from .auth import announce_setup
 from .deps import attach_state
+from .limits import RequestLimits
 from .routes import clinical
 from .routes.status import router as status_router
 from .settings import Settings
 from .telemetry import Telemetry
+
+
+def _last_audit_flush(store) -> None:
+    """Audit entries a full disk kept in memory: written now, or printed so they are not lost silently."""
+    if store.flush_deferred():
+        for entry in store.deferred_entries():
+            with contextlib.suppress(OSError, ValueError):
+                print(f"kneetune: audit entry not written (disk full): {entry!r}", file=sys.stderr, flush=True)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -36,6 +47,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if scene is not None:
             scene.stop()
         app.state.telemetry.close()
+        _last_audit_flush(app.state.store)
         app.state.store.close()
 
     app = FastAPI(title="kneetune", version="0.1.0", lifespan=lifespan,
@@ -45,5 +57,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(status_router)
     attach_state(app, open_store(settings.data_dir))
     clinical.install(app)  # subjects, sessions, trials, questionnaires, reports (before the UI mount)
+    app.add_middleware(RequestLimits, bind_host=settings.host, allowed_hosts=settings.allowed_hosts,
+                       max_body_bytes=settings.max_body_bytes, json_max_depth=settings.json_max_depth)
     routes.install(app)  # the dashboard's routers, then the web UI at / (last)
     return app
+

@@ -6,12 +6,14 @@ it. The audit entry and the answer name who did it; a trial running at the time 
 
 from __future__ import annotations
 
+import sqlite3
+
 from fastapi import APIRouter
 from pydantic import BaseModel
 
 from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
 from .clinical import RecordsDep
-from .commands import send_and_audit
+from .commands import send_and_audit, warn
 
 router = APIRouter(prefix="/api/estop", tags=["estop"])
 
@@ -27,11 +29,15 @@ class EstopPublic(BaseModel):
 @router.post("", summary="latch the e-stop (any logged-in role)")
 def estop(user: ViewerDep, ctl: ControllerDep, store: StoreDep, records: RecordsDep) -> EstopPublic:
     send_and_audit(ctl, store, user, {"op": "estop"}, action="estop", old=None, new=True,
-                   reason=f"latched by {user.name} ({user.role})")
-    trial = records.mark_running_trial(estop=True)
-    if trial is not None:
-        records.add_safety_event(trial.session_id, trial.id, "estop latched",
-                                 f"the e-stop was latched by {user.name} ({user.role}) during the trial")
+                   reason=f"latched by {user.name} ({user.role})", safety=True)
+    try:
+        trial = records.mark_running_trial(estop=True)
+        if trial is not None:
+            records.add_safety_event(trial.session_id, trial.id, "estop latched",
+                                     f"the e-stop was latched by {user.name} ({user.role}) during the trial")
+    except sqlite3.Error as exc:   # latched all the same: the recording's safety flags still show it
+        warn(f"e-stop latched by {user.name}; the running trial could not be marked ({exc})")
+        trial = None
     return EstopPublic(estop=True, by=user.name, trial_id=trial.id if trial else None)
 
 

@@ -20,7 +20,7 @@ from controller.params import ControllerConfig, GainSchedule, StateGains, parse
 
 from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
 from .clinical import RecordsDep
-from .commands import applied_config, plain_message, refused_422, require_reason, send_and_audit
+from .commands import applied_config, jsonable, plain_message, refused_422, require_reason, send_and_audit
 
 router = APIRouter(prefix="/api/gains", tags=["gains"])
 
@@ -104,7 +104,7 @@ def _public(schedule: GainSchedule, response: Response) -> GainsPublic:
 
 def _version_of(if_match: str) -> int | None:
     tag = if_match.strip().removeprefix("W/").strip('"')
-    return int(tag) if tag.isdigit() and len(tag) < 19 else None
+    return int(tag) if tag.isascii() and tag.isdigit() and len(tag) < 19 else None  # "²".isdigit() is True
 
 
 @router.get("", summary="the running gain schedule and its version")
@@ -143,7 +143,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
     if based_on is None:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                             {"message": "If-Match must be a schedule version number",
-                             "problems": [{"field": "If-Match", "value": if_match[:40],
+                             "problems": [{"field": "If-Match", "value": jsonable(if_match[:40]),
                                            "bound": "integer >= 0", "message": "not a version"}]})
     reason = require_reason(body.reason, "gain change")
     with lock:

@@ -1,4 +1,5 @@
-"""``/api/status``: is the controller running, how well does it keep time, is it safe, is the recorder alive."""
+"""``/api/status``: is the controller running, how well does it keep time, is it safe, is the recorder
+alive, is there disk."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from fastapi import APIRouter
 
 from sessions.recorder import read_status
 
-from ..deps import TelemetryDep, ViewerDep
+from ..deps import SettingsDep, StoreDep, TelemetryDep, ViewerDep
+from ..disk import disk_status
 from .clinical import DataDirDep
 
 router = APIRouter(prefix="/api/status", tags=["status"])
@@ -28,14 +30,21 @@ def recorder_status(data_dir) -> dict:
 
 
 @router.get("")
-def get_status(telemetry: TelemetryDep, _: ViewerDep, data_dir: DataDirDep) -> dict:
-    """Controller life cycle, gait state, loop rate and jitter over the last second, safety, recorder.
+def get_status(telemetry: TelemetryDep, settings: SettingsDep, store: StoreDep, _: ViewerDep,
+               data_dir: DataDirDep) -> dict:
+    """Controller life cycle, gait state, loop rate and jitter over the last second, safety, recorder, free disk.
 
     Returns
     -------
     dict
         ``{"controller": {"running", "plant", "state" (1-4), "loop_hz", "period_err_p99_us",
         "overruns", "trial_id", ...}, "safety": {"estop", "events", "mode"},
-        "recorder": {"known", "alive", "age_s", "recording"}}``.
+        "recorder": {"known", "alive", "age_s", "recording"}, "disk": {"free_bytes",
+        "warn_below_bytes", "trial_min_bytes", "low"}, "audit_waiting": int}``;
+        ``audit_waiting`` counts audit entries a full disk keeps in memory (an e-stop latched then).
     """
-    return {**telemetry.status(), "recorder": recorder_status(data_dir)}
+    body = telemetry.status()
+    body["recorder"] = recorder_status(data_dir)
+    body["disk"] = disk_status(settings.data_dir, settings.disk_warn_below_bytes, settings.trial_min_bytes)
+    body["audit_waiting"] = store.flush_deferred()
+    return body

@@ -7,10 +7,18 @@ the recorder process writes them. Stopping sends ``trial_stop``, waits briefly f
 recorder's end marker and records safety flags seen in the recording. A trial shorter than its
 step's minimum, or one that saw an e-stop, leaves the step due unless the therapist accepts it
 (``accept`` on the stop, or ``POST /api/trials/{id}/accept`` afterwards).
+
+Controller and store agree in every failure order: the store says ``running`` before the
+controller tags a record, and a trial the controller did not confirm is stopped there and
+marked aborted. If the store cannot be written (a full disk) the answer is 503 and the same
+request can be sent again: a stop whose trial the controller no longer runs only marks the store.
+No trial starts while the data disk is below ``trial_min_bytes`` (507).
 """
 
 from __future__ import annotations
 
+import contextlib
+import sqlite3
 import time
 
 import numpy as np
@@ -25,9 +33,10 @@ from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
 from sessions.recording import RecordingError, read_recording
 
-from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from ..disk import too_full_for_a_trial
 from .clinical import DataDirDep, RecordsDep
-from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit
+from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit, warn
 
 router = APIRouter(tags=["trials"])
 
@@ -60,19 +69,27 @@ class TrialAccept(BaseModel):
 
 
 class TrialPublic(BaseModel):
-    """A trial and the state of its recording."""
+    """A trial and the state of its recording.
+
+    ``lost`` counts samples the controller made that are not in the file, ``lost_by_reason``
+    splits them (``ring``, ``disk``, ``unexplained``); ``missed_deadlines`` counts ticks the
+    controller skipped (no sample exists for them, so they are not lost).
+    """
 
     trial: Trial
     recording_complete: bool
     samples: int | None
     torn_tail_bytes: int | None
     lost: int | None
+    lost_by_reason: dict[str, int] | None = None
+    missed_deadlines: int | None = None
 
 
 @router.post("/api/sessions/{session_id}/trials", status_code=status.HTTP_201_CREATED,
-             summary="start the walk of a plan step", responses={409: {"description": "not now"}})
+             summary="start the walk of a plan step",
+             responses={409: {"description": "not now"}, 507: {"description": "the data disk is too full"}})
 def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
-                store: StoreDep, lock: CommandLockDep) -> Trial:
+                store: StoreDep, lock: CommandLockDep, settings: SettingsDep) -> Trial:
     sess = records.session(session_id)
     if sess.closed_at is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is closed")
@@ -91,6 +108,9 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
     running = records.running_trial()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {running.id} is running: stop it first")
+    full = too_full_for_a_trial(settings.data_dir, settings.trial_min_bytes)
+    if full:
+        raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, full)
     imp, humrac = MODES[step.mode]
     reason = f"session {session_id} step {step.index + 1}: {step.mode}"
     with lock:
@@ -113,8 +133,11 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
                               "label": f"session {session_id} {step.condition}/{step.slot} {step.mode}"},
                              REPLY_TIMEOUT_S)
         except TimeoutError as exc:
-            reply = Reply(False, str(exc), {})
+            reply = Reply(False, str(exc), {"unconfirmed": True})
         if not reply.accepted:
+            if (reply.detail or {}).get("unconfirmed"):   # it may start late: make sure it does not run
+                with contextlib.suppress(TimeoutError):
+                    ctl.send({"op": "trial_stop", "trial_id": trial.id}, REPLY_TIMEOUT_S)
             records.end_trial(trial.id, "aborted", user.name, reason=f"the controller refused: {reply.reason}")
             raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused to start the trial: {reply.reason}")
     return records.trial(trial.id)
@@ -135,13 +158,21 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     if not reply.accepted and "no trial is running" not in reply.reason and not body.abort:
         raise HTTPException(status.HTTP_409_CONFLICT,
                             f"the controller refused to stop the trial: {reply.reason}; stop with abort")
-    t = records.end_trial(trial_id, "aborted" if body.abort else "done", user.name, reason=body.reason)
+    try:
+        t = records.end_trial(trial_id, "aborted" if body.abort else "done", user.name, reason=body.reason)
+    except sqlite3.Error as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"the controller stopped trial {trial_id}, but the store could not mark it ({exc}): "
+                            "free space on the data disk, then press stop again") from None
     status_ = read_status(data_dir)
     recorder_alive = status_ is not None and time.time() - status_.get("at", 0) < 3.0
     end = time.monotonic() + (RECORDER_WAIT_S if recorder_alive else 0.0)
     while time.monotonic() < end and not trial_complete(data_dir, trial_id):
         time.sleep(0.02)
-    _note_safety(records, t, data_dir, ctl, reply)
+    try:
+        _note_safety(records, t, data_dir, ctl, reply)
+    except sqlite3.Error as exc:   # the trial is stopped and stored; only its notes could not be
+        warn(f"trial {trial_id}: safety events not stored ({exc})")
     if body.accept and not body.abort:
         records.accept_trial(trial_id, user.name, body.reason.strip() or "accepted when stopped")
     return _public(records.trial(trial_id), data_dir)
@@ -184,15 +215,18 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
     if not rec.complete:
         records.add_safety_event(t.session_id, t.id, "recording cut", "no end marker: the recorder did not finish")
     if rec.lost_total or rec.torn_tail_bytes:
+        why = ", ".join(f"{n} {k}" for k, n in (rec.lost_by_reason or {}).items() if n)
         records.add_safety_event(t.session_id, t.id, "recording gap",
-                                 f"{rec.lost_total} samples lost, torn tail {rec.torn_tail_bytes} B")
+                                 f"{rec.lost_total} samples lost ({why or 'none'}), torn tail {rec.torn_tail_bytes} B; "
+                                 f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
 
 
 def _public(t: Trial, data_dir) -> TrialPublic:
     try:
         rec = read_recording(data_dir / t.recording)
         return TrialPublic(trial=t, recording_complete=rec.complete, samples=len(rec.records),
-                           torn_tail_bytes=rec.torn_tail_bytes, lost=rec.lost_total)
+                           torn_tail_bytes=rec.torn_tail_bytes, lost=rec.lost_total, lost_by_reason=rec.lost_by_reason,
+                           missed_deadlines=rec.missed_deadlines)
     except (OSError, RecordingError):
         return TrialPublic(trial=t, recording_complete=False, samples=None, torn_tail_bytes=None, lost=None)
 
