@@ -148,7 +148,8 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
                          options: AnalysisOptions | None = None, progress=_no_progress) -> bytes:
     """The session as a de-identified zip (see the module docstring).
 
-    ``progress(fraction 0..1, what)`` is called per trial, for the dashboard's progress bar.
+    ``progress(fraction 0..1, what)`` is called per trial, for the dashboard's progress bar (the browser
+    translates each ``what``: web/messages.js, jobSteps).
     """
     sess = records.session(session_id)
     subj = records.subject(sess.subject_id)

@@ -107,7 +107,7 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
         Where the recordings are (``trial.recording`` is relative to it).
     options : AnalysisOptions
     progress : callable
-        ``progress(fraction 0..1, what)``.
+        ``progress(fraction 0..1, what)``; the browser translates each ``what`` (web/messages.js, jobSteps).
     """
     opt = options or AnalysisOptions()
     sess = records.session(session_id)

@@ -366,6 +366,20 @@ def test_the_german_ui_has_no_missing_text(browser, served):
         return out;
     }""")
     assert missing == [], missing
+    # no words are written into the pages' HTML (a placeholder such as "–" may be): each comes from the catalogue
+    bare = pg.evaluate("""async () => {
+        const out = [];
+        for (const url of ["/", "/sessions.html"]) {
+          const doc = new DOMParser().parseFromString(await (await fetch(url)).text(), "text/html");
+          for (const e of doc.body.querySelectorAll("*")) {
+            const own = [...e.childNodes].filter((n) => n.nodeType === Node.TEXT_NODE).map((n) => n.textContent)
+              .join("").trim();
+            if (/\\p{L}/u.test(own) && !e.dataset.t) out.push(`${url} <${e.localName}#${e.id}>: ${own}`);
+          }
+        }
+        return out;
+    }""")
+    assert bare == [], bare
     pg.fill("#login-form [name=username]", "therapist")
     pg.fill("#login-form [name=password]", PASSWORD)
     pg.click("#login-form button[type=submit]")

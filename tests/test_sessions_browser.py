@@ -198,6 +198,27 @@ def test_the_sessions_page_in_german(page, served):
             .filter((e) => !e.closest('[hidden]') && e.textContent.trim() === '').map((e) => e.dataset.t)""")
         assert empty == [], empty
         assert "1,80 m" in page.inner_text("#subject-facts")      # numbers in the German format
+        # the notes box and the archive job speak German too, and the report is built in German
+        assert page.inner_text("#archive-build") == "De-identifiziertes Archiv erstellen"
+        notes = page.inner_text("#notes-form")
+        assert "Notizen zur Sitzung" in notes and "Notizen zur Person" in notes and "Notizen speichern" in notes
+        page.fill("#notes-session", "Schaft neu angepasst.")
+        page.click("#notes-form button[type=submit]")
+        page.wait_for_selector("#toast:has-text('Notizen gespeichert.')")
+        page.wait_for_selector("#notes-state:has-text('zuletzt bearbeitet von therapist')")
+        page.click("#archive-build")
+        page.wait_for_selector("#archive-links a:has-text('De-identifiziertes Archiv (zip)')", timeout=60000)
+        took = page.inner_text("#archive-what")
+        assert re.fullmatch(r"fertig in \d+(,\d)? s", took), took
+        steps = page.evaluate("""async () => { const { jobStep } = await import("/messages.js");
+            return ["queued", "reading the session", "analysing trial 3", "tables", "figure 2", "audit log",
+                    "trial 4", "done", "something new"].map(jobStep); }""")
+        assert steps == ["in der Warteschlange", "Sitzung wird gelesen", "Versuch 3 wird analysiert", "Tabellen",
+                         "Abbildung 2", "Änderungsprotokoll", "Versuch 4", "fertig", "something new"]
+        with page.expect_request("**/report?lang=*") as req:
+            page.click("#report-build")
+        assert req.value.url.endswith("lang=de")
+        page.wait_for_selector("#report-links a:has-text('Bericht (PDF)')", timeout=120000)
         assert "Sitzungen von" in page.inner_text("#sessions-card")
         page.select_option("#language", "en")                      # the switch on this page
         page.wait_for_selector("#estop:has-text('E-STOP')")

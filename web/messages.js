@@ -305,6 +305,17 @@ const en = {
   reportHtml: "Report (HTML)",
   reportPdf: "Report (PDF)",
   archive: "De-identified archive (zip)",
+  archiveBuild: "Build de-identified archive",
+  archiveFailed: "the archive failed",
+  // a background job's step as the server names it (sessions/report.py, sessions/export.py); see jobStep
+  jobSteps: { queued: "queued", "reading the session": "reading the session", tables: "tables",
+              "audit log": "audit log", done: "done", analysing: (id) => `analysing trial ${id}`,
+              trial: (id) => `trial ${id}`, figure: (c) => `figure ${c}` },
+  sessionNotes: "Session notes",
+  subjectNotes: "Subject notes",
+  saveNotes: "Save notes",
+  notesEditedBy: (name, w) => `last edited by ${name}, ${w}`,
+  notesSaved: "Notes saved.",
 
   // the questionnaire
   qCondition: (c, first, second) => `Condition ${c}: ${first}, then ${second}`,
@@ -623,6 +634,16 @@ const de = {
   reportHtml: "Bericht (HTML)",
   reportPdf: "Bericht (PDF)",
   archive: "De-identifiziertes Archiv (zip)",
+  archiveBuild: "De-identifiziertes Archiv erstellen",
+  archiveFailed: "das Archiv ist fehlgeschlagen",
+  jobSteps: { queued: "in der Warteschlange", "reading the session": "Sitzung wird gelesen", tables: "Tabellen",
+              "audit log": "Änderungsprotokoll", done: "fertig", analysing: (id) => `Versuch ${id} wird analysiert`,
+              trial: (id) => `Versuch ${id}`, figure: (c) => `Abbildung ${c}` },
+  sessionNotes: "Notizen zur Sitzung",
+  subjectNotes: "Notizen zur Person",
+  saveNotes: "Notizen speichern",
+  notesEditedBy: (name, w) => `zuletzt bearbeitet von ${name}, ${w}`,
+  notesSaved: "Notizen gespeichert.",
 
   qCondition: (c, first, second) => `Bedingung ${c}: ${first}, dann ${second}`,
   qBlinded: " (verblindet)",
@@ -670,6 +691,14 @@ export function translatePage(root = document) {
   }
   for (const el of root.querySelectorAll("[data-ph]")) el.placeholder = T[el.dataset.ph] ?? "";
   for (const el of root.querySelectorAll("[data-title]")) el.title = T[el.dataset.title] ?? "";
+}
+
+/** A report or archive job's step, named in English by the server, in the active language (else as sent). */
+export function jobStep(what) {
+  const steps = T.jobSteps;
+  const m = /^(analysing trial|trial|figure) (.+)$/.exec(what);
+  if (m) return steps[m[1] === "analysing trial" ? "analysing" : m[1]](m[2]);
+  return typeof steps[what] === "string" ? steps[what] : what;
 }
 
 const formats = {};

@@ -1,7 +1,7 @@
 // The sessions page: subjects, sessions, the protocol runner (where the session is, what comes next,
 // a timer, the marks of each trial), questionnaires, report with progress, exports. Same login, roles,
 // language and safety strip as the dashboard.
-import { LANGUAGES, T, dateTime, language, num, parseNumber, setLanguage, translatePage } from "./messages.js";
+import { LANGUAGES, T, dateTime, jobStep, language, num, parseNumber, setLanguage, translatePage } from "./messages.js";
 import { api, setCsrf, problemText } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { openQuestionnaire } from "./questionnaire.js";
@@ -275,7 +275,7 @@ $("report-build").addEventListener("click", async () => {
     bar.hidden = false;
     while (job.state === "running") {
       bar.value = job.progress;
-      $("report-what").textContent = job.what;
+      $("report-what").textContent = jobStep(job.what);
       await new Promise((r) => setTimeout(r, 250));
       job = (await api("GET", `/api/reports/${job.id}`)).data;
     }
@@ -288,8 +288,8 @@ $("report-build").addEventListener("click", async () => {
   } catch (err) { toast(err.message); bar.hidden = true; }
 });
 
-// The report's language follows the page's (en unless the page is German).
-const reportLang = () => ((document.documentElement.lang || "en").startsWith("de") ? "de" : "en");
+// The report is written in the language the page shows (the user's choice, else the browser's).
+const reportLang = () => language();
 
 // -- de-identified archive: a background job with progress, like the report ------------------
 $("archive-build").addEventListener("click", async () => {
@@ -300,15 +300,15 @@ $("archive-build").addEventListener("click", async () => {
     bar.hidden = false;
     while (job.state === "running") {
       bar.value = job.progress;
-      $("archive-what").textContent = job.what;
+      $("archive-what").textContent = jobStep(job.what);
       await new Promise((r) => setTimeout(r, 250));
       job = (await api("GET", `/api/archives/${job.id}`)).data;
     }
     bar.value = 1;
-    if (job.state !== "done") throw new Error(job.error || "the archive failed");
-    $("archive-what").textContent = `done in ${job.took_s.toFixed(1)} s`;
+    if (job.state !== "done") throw new Error(job.error || T.archiveFailed);
+    $("archive-what").textContent = T.reportDone(num(job.took_s, 1));
     $("archive-links").replaceChildren(
-      el("a", { href: `/api/archives/${job.id}/archive.zip`, text: "De-identified archive (zip)" }));
+      el("a", { href: `/api/archives/${job.id}/archive.zip`, text: T.archive }));
   } catch (err) { toast(err.message); bar.hidden = true; }
 });
 
@@ -319,7 +319,7 @@ function renderNotes(data) {
   f.subject.value = data.subject.notes || "";
   f.dataset.session = data.session.id;   // loaded: what is typed from now on is kept
   const by = data.session.notes_updated_by;
-  $("notes-state").textContent = by ? `last edited by ${by}, ${when(data.session.notes_updated_at)}` : "";
+  $("notes-state").textContent = by ? T.notesEditedBy(by, when(data.session.notes_updated_at)) : "";
 }
 
 $("notes-form").addEventListener("submit", async (ev) => {
@@ -336,7 +336,7 @@ $("notes-form").addEventListener("submit", async (ev) => {
     }
     await refresh();
     renderNotes(S.state);
-    toast("Notes saved.");
+    toast(T.notesSaved);
   } catch (err) { showError(f, err); }
 });
 
