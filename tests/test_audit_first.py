@@ -16,6 +16,9 @@ import pytest
 from sessions.store import Store
 from tests.sessions_fakes import QUICK_PROTOCOL, SUBJECT, make_client, write_protocol
 
+#: A valid gain change with its reason.
+K_35 = {"schedule": {"state1": {"K": 3.5}}, "reason": "test"}
+
 
 @pytest.fixture
 def client(tmp_path):
@@ -44,7 +47,7 @@ def test_a_change_is_pending_before_it_is_sent_and_marked_after(client):
 
     client.ctl.send = send
     v = client.get("/api/gains").json()["version"]
-    r = client.put("/api/gains", headers={"If-Match": str(v)}, json={"schedule": {"state1": {"K": 3.5}}})
+    r = client.put("/api/gains", headers={"If-Match": str(v)}, json=K_35)
     assert r.status_code == 200
     assert seen == [[("gains", "pending")]]
     assert (_audit(client)[0]["status"], _audit(client)[0]["applied"]) == ("applied", True)
@@ -54,9 +57,9 @@ def test_when_the_audit_cannot_be_written_nothing_is_sent(client):
     v = client.get("/api/gains").json()["version"]
     sent = len(client.ctl.sent)
     _store_refuses(client, True)
-    r = client.put("/api/gains", headers={"If-Match": str(v)}, json={"schedule": {"state1": {"K": 3.5}}})
+    r = client.put("/api/gains", headers={"If-Match": str(v)}, json=K_35)
     assert r.status_code == 503 and "nothing was sent" in r.json()["detail"]
-    r = client.put("/api/mode", json={"humrac": True})
+    r = client.put("/api/mode", json={"humrac": True, "reason": "test"})
     assert r.status_code == 503
     r = client.post("/api/estop/reset")
     assert r.status_code == 503
@@ -80,11 +83,11 @@ def test_the_estop_latches_whatever_the_store_and_is_audited_once_it_can_be(clie
 def test_an_unanswered_change_is_marked_unconfirmed(client):
     v = client.get("/api/gains").json()["version"]
     client.ctl.answering = False
-    r = client.put("/api/gains", headers={"If-Match": str(v)}, json={"schedule": {"state1": {"K": 3.5}}})
+    r = client.put("/api/gains", headers={"If-Match": str(v)}, json=K_35)
     assert r.status_code == 409 and "did not confirm" in r.json()["detail"]
     assert _audit(client)[0]["status"] == "unconfirmed"
     client.ctl.answering = True
-    r = client.put("/api/mode", json={"impedance": "viscimp"})
+    r = client.put("/api/mode", json={"impedance": "viscimp", "reason": "test"})
     assert r.status_code == 200
     entries = _audit(client)
     assert [(e["action"], e["status"]) for e in entries[:2]] == [("impedance", "applied"), ("gains", "unconfirmed")]

@@ -101,7 +101,7 @@ def test_a_full_data_disk_loses_no_sample_and_no_audit_entry_and_stops_no_proces
             else:
                 assert r.status_code == 200 and after["version"] == gains["version"] + 1, r.text
             mode = c.get("/api/mode").json()
-            r = c.put("/api/mode", json={"humrac": not mode["humrac"]})
+            r = c.put("/api/mode", json={"humrac": not mode["humrac"], "reason": "disk full"})
             codes.append(("PUT /api/mode", r.status_code))
             want = mode["humrac"] if r.status_code == 503 else not mode["humrac"]
             assert c.get("/api/mode").json()["humrac"] == want, r.text
@@ -123,7 +123,8 @@ def test_a_full_data_disk_loses_no_sample_and_no_audit_entry_and_stops_no_proces
             codes.append(("POST /api/estop/reset", r.status_code))
             assert r.status_code == 200, r.text
             time.sleep(0.5)
-            r = c.post(f"/api/trials/{trial['id']}/stop", json={})
+            # the e-stop marked the trial; accepted, so that the next step is due
+            r = c.post(f"/api/trials/{trial['id']}/stop", json={"accept": True, "reason": "e-stop tested"})
             codes.append(("POST stop", r.status_code))
             assert r.status_code == 200, r.text
             body = r.json()
