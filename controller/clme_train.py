@@ -109,7 +109,8 @@ def default_data_dir() -> Path:
 
 def _rows(path: Path) -> list[dict[str, str]]:
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: pass --data DIR with the gait CSVs (e.g. /work/shared/data)")
+        raise FileNotFoundError(f"{path} not found: pass --data DIR with the gait CSVs "
+                                "(the package ships them in controller/sim/data)")
     with path.open(newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))
 

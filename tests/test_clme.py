@@ -27,11 +27,10 @@ KINDS = ["linear", "quadratic", "mlp"]
 
 
 def _data_dir() -> Path:
-    candidates = [clme_train.default_data_dir(), os.environ.get("KNEETUNE_GAIT_DATA"), ROOT.parent / "shared" / "data"]
-    for d in candidates:
-        if d and all((Path(d) / f).is_file() for f in FILES):
-            return Path(d)
-    pytest.skip(f"gait CSVs {FILES} not found in controller/sim/data, $KNEETUNE_GAIT_DATA or ../shared/data")
+    d = clme_train.default_data_dir()   # the gait data ships with the package
+    missing = [f for f in FILES if not (d / f).is_file()]
+    assert not missing, f"the package's gait data lacks {missing} in {d}"
+    return d
 
 
 @pytest.fixture(scope="module")
