@@ -40,6 +40,15 @@ class _Record:
         return f"{type(self).__name__}({body})"
 
 
+class Contact:
+    """Bits of `SensorFrame.contacts`: which part of which foot touches the ground."""
+
+    PROSTHETIC_HEEL = 1
+    PROSTHETIC_TOE = 2
+    SOUND_HEEL = 4
+    SOUND_TOE = 8
+
+
 class SensorFrame(_Record):
     """One tick's sensor readings.
 
@@ -63,6 +72,18 @@ class SensorFrame(_Record):
         Gait events of the prosthetic side detected this tick.
     board_estop : bool
         Hardware emergency stop input reported by the board.
+    falls : int
+        Falls of a simulated patient since the plant started (cumulative; 0 on hardware).
+    fallen : bool
+        A simulated patient is down after a fall (until it is set back standing).
+    contacts : int
+        Ground contacts, `Contact` bits; -1 when the plant does not sense them (hardware).
+    hip_height_m, trunk_angle_deg : float
+        Height of the hip joint above the ground, m, and the absolute trunk (HAT) angle, hip
+        to shoulders, deg (upright = 90, leaning forward < 90); NaN when not measured (hardware).
+    foot_angle_deg, sound_foot_angle_deg : float
+        Absolute angle of the prosthetic and sound foot, heel to toe (flat = 0, toe up > 0),
+        deg; NaN when not measured.
     """
 
     __slots__ = (
@@ -73,6 +94,8 @@ class SensorFrame(_Record):
         "sound_shank_angle_deg", "sound_shank_velocity_deg_s",
         "reference_knee_angle_deg", "reference_knee_velocity_deg_s",
         "heel_strike", "toe_off", "board_estop",
+        "falls", "fallen", "contacts",
+        "hip_height_m", "trunk_angle_deg", "foot_angle_deg", "sound_foot_angle_deg",
     )
 
     def __init__(self) -> None:
@@ -93,6 +116,13 @@ class SensorFrame(_Record):
         self.heel_strike = False
         self.toe_off = False
         self.board_estop = False
+        self.falls = 0
+        self.fallen = False
+        self.contacts = -1
+        self.hip_height_m = NAN
+        self.trunk_angle_deg = NAN
+        self.foot_angle_deg = NAN
+        self.sound_foot_angle_deg = NAN
 
 
 class Command(_Record):

@@ -79,6 +79,13 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("period_ns", "q", "time since the previous executed tick's wake-up, ns"),
     ("compute_ns", "q", "read + step + write of this tick, ns"),
     ("overruns", "q", "missed deadlines since start (cumulative)"),
+    ("falls", "q", "falls of the simulated patient since the plant started (cumulative; 0 on hardware)"),
+    ("fallen", "q", "1 while the simulated patient is down after a fall, else 0"),
+    ("contacts", "q", "ground contacts, controller.frames.Contact bits; -1 not sensed"),
+    ("hip_height_m", "d", "hip joint above the ground, m (NaN: not measured)"),
+    ("trunk_angle_deg", "d", "trunk (HAT), absolute, upright 90, forward lean < 90, deg (NaN: not measured)"),
+    ("foot_angle_deg", "d", "prosthetic foot heel to toe, absolute, flat 0, deg (NaN: not measured)"),
+    ("sound_foot_angle_deg", "d", "sound foot heel to toe, absolute, flat 0, deg (NaN: not measured)"),
 )
 
 FIELD_NAMES = tuple(f[0] for f in FIELDS)
@@ -344,7 +351,9 @@ class RingWriter:
             cmd.tau_impedance_nm, cmd.tau_adaptive_nm, cmd.knee_torque_nm, frame.knee_torque_nm,
             frame.thigh_angle_deg, frame.sound_thigh_angle_deg, frame.sound_shank_angle_deg,
             frame.sound_thigh_velocity_deg_s, frame.sound_shank_velocity_deg_s,
-            lateness_ns, period_ns, compute_ns, overruns)
+            lateness_ns, period_ns, compute_ns, overruns,
+            frame.falls, 1 if frame.fallen else 0, frame.contacts, frame.hip_height_m,
+            frame.trunk_angle_deg, frame.foot_angle_deg, frame.sound_foot_angle_deg)
         self._seq[slot] = n + n + 2
         n += 1
         self._hdr[5] = n  # H.WRITE_COUNT

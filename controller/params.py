@@ -115,6 +115,23 @@ class GainSchedule(_Frozen):
         return (self.state1, self.state2, self.state3, self.state4)[s - 1]
 
 
+def merge_schedule(current: GainSchedule, change: dict[str, Any], version: int) -> dict[str, Any]:
+    """``current`` as JSON with ``change`` laid over it (one level into each state), at ``version``.
+
+    The shape ``PUT /api/gains`` and ``kneetune simulate --gains`` take: fields left out keep
+    their values, so ``{"state4": {"B": 0.02}}`` changes one gain. Validate the result with
+    `parse`.
+    """
+    data = current.model_dump(mode="json")
+    for key, value in change.items():
+        if key in ("state1", "state2", "state3", "state4") and isinstance(value, dict):
+            data[key] = {**data[key], **value}
+        elif key != "version":
+            data[key] = value
+    data["version"] = version
+    return data
+
+
 class Limits(_Frozen):
     """Safety limits, enforced in one place (`controller.safety`)."""
 

@@ -10,6 +10,12 @@ import argparse
 import importlib
 import sys
 
+#: Control modes (sessions.protocol.MODES) and the virtual patient's subjects, spelled out so
+#: that ``--help`` imports nothing heavy.
+CONTROL_MODES = ("viscimp", "neurimp", "neurimp+humrac", "viscimp+humrac")
+SUBJECTS = ("S1", "S2", "A")
+SIM_PLANTS = ("patient", "replay")
+
 
 def _target(parser: argparse.ArgumentParser, spec: str) -> None:
     parser.set_defaults(_run=spec)
@@ -24,8 +30,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     serve = sub.add_parser("serve", help="run the controller, recorder and dashboard (simulator by default)")
     plant = serve.add_mutually_exclusive_group()
-    plant.add_argument("--sim", action="store_true", help="drive the walking simulator (default)")
+    plant.add_argument("--sim", action="store_true", help="drive the simulated patient (default)")
     plant.add_argument("--hardware", metavar="PROFILE", help="drive the ANGELAA hardware described by PROFILE (JSON)")
+    serve.add_argument("--sim-plant", choices=SIM_PLANTS, default="patient",
+                       help="what --sim drives: the closed-loop virtual patient on MuJoCo (default), or "
+                            "'replay': the older walking simulator whose thigh replays Winter's stride")
+    serve.add_argument("--subject", choices=SUBJECTS, default="S1",
+                       help="the virtual patient's body: the paper's subjects (default S1, 1.78 m / 85 kg)")
     serve.add_argument("--host", default="127.0.0.1", help="address the dashboard listens on (default 127.0.0.1)")
     serve.add_argument("--port", type=int, default=8000, help="dashboard port (default 8000)")
     serve.add_argument("--viser-port", type=int, default=8081, help="port of the 3D view (default 8081, loopback)")
@@ -49,19 +60,37 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=int, default=7, help="seed of the perturbation (default 7)")
     _target(rep, "controller.sim.reproduce:main")
 
+    simu = sub.add_parser("simulate", help="one offline walk of the virtual patient; prints its gait metrics")
+    simu.add_argument("--mode", default="neurimp", choices=CONTROL_MODES, help="control mode (default neurimp)")
+    simu.add_argument("--seconds", type=float, default=60.0, help="walking time, s (default 60)")
+    body = simu.add_mutually_exclusive_group()
+    body.add_argument("--subject", choices=SUBJECTS,
+                      help="one of the paper's subjects: S1 1.78 m / 85 kg, S2 1.78 m / 60 kg, A 1.86 m / 75 kg "
+                           "(default S1)")
+    body.add_argument("--height", type=float, metavar="M", help="body height, m (with --mass)")
+    simu.add_argument("--mass", type=float, metavar="KG", help="body mass, kg (with --height)")
+    simu.add_argument("--seed", type=int, default=0, help="seed of variability and sensor noise (default 0)")
+    simu.add_argument("--gains", metavar="FILE",
+                      help='gain schedule change as JSON, the body PUT /api/gains takes, e.g. {"state4": {"B": 0.02}}')
+    simu.add_argument("--speed", type=float, metavar="M_S", help="walking speed, m/s (default: the patient's)")
+    simu.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    _target(simu, "controller.sim.cli:simulate")
+
     bench = sub.add_parser("bench", help="measure speed: tick, sim, loop, soak")
     bsub = bench.add_subparsers(metavar="WHAT", required=True)
     btick = bsub.add_parser("tick", help="per-tick cost of step() for each impedance model")
     btick.add_argument("--ticks", type=int, default=200_000)
     btick.add_argument("--json", action="store_true")
     _target(btick, "controller.bench:tick")
-    bsim = bsub.add_parser("sim", help="real-time factor of the closed-loop walking simulation")
+    bsim = bsub.add_parser("sim", help="real-time factor of the simulated patient (and of the replay simulator)")
     bsim.add_argument("--seconds", type=float, default=20.0, help="simulated seconds (default 20)")
     bsim.add_argument("--json", action="store_true")
     _target(bsim, "controller.bench:sim")
     bloop = bsub.add_parser("loop", help="timing of the real 1 kHz loop on this machine")
     bloop.add_argument("--seconds", type=float, default=10.0)
-    bloop.add_argument("--plant", default="sim", choices=["sim", "emulated"])
+    bloop.add_argument("--plant", default="sim", choices=["sim", "replay", "emulated"],
+                       help="the simulated patient (default), the replay walking simulator, or the hardware "
+                            "plant on the device emulators")
     bloop.add_argument("--with-reader", action="store_true", help="attach a telemetry reader process")
     bloop.add_argument("--json", action="store_true")
     _target(bloop, "controller.bench:loop")
@@ -90,9 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="faults to inject: device:kind[:count[:duration_s]][@t_s],... "
                           "(kinds: drop, bad_checksum, wrong_length, stall, stuck, garbage, unplug, jitter)")
     emu.add_argument("--stand", action="store_true", help="quiet standing instead of walking")
-    emu.add_argument("--physics", default="sim", choices=["sim", "replay"],
-                     help="walking on the walking simulator driven by the actuator's torque (default), "
-                          "or Winter's recorded stride played back whatever the torque")
+    emu.add_argument("--physics", default="patient", choices=["patient", "walking", "replay"],
+                     help="what moves the knee: the virtual patient driven by the actuator's torque "
+                          "(default), the older walking simulator (thigh replayed from Winter's stride, "
+                          "knee driven by the torque), or Winter's recorded stride played back whatever "
+                          "the torque")
     _target(emu, "controller.hw.cli:emulate")
     ports = sub.add_parser("ports", help="list serial ports (for the hardware profile)")
     _target(ports, "controller.hw.cli:ports")

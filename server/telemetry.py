@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from controller.frames import Contact
 from controller.ipc import (
     Flag,
     IpcError,
@@ -24,6 +25,12 @@ from controller.loop import PERIOD_NS
 from controller.safety import describe
 
 from .settings import Settings
+
+
+def describe_contacts(bits: int) -> list[str]:
+    """Names of the `controller.frames.Contact` bits set in ``bits``, e.g. ``["prosthetic_heel"]``."""
+    return [name.lower() for name in ("PROSTHETIC_HEEL", "PROSTHETIC_TOE", "SOUND_HEEL", "SOUND_TOE")
+            if bits & getattr(Contact, name)]
 
 
 class Telemetry:
@@ -86,14 +93,16 @@ class Telemetry:
         return self._reader.config()
 
     def status(self) -> dict:
-        """The body of ``GET /api/status``: loop health over the last window, and safety."""
+        """The body of ``GET /api/status``: loop health over the last window, safety, and the
+        simulated patient (``None`` for a plant that does not sense a body, e.g. the hardware)."""
         seg = self._attach()
         ctl = {"running": False, "plant": self.settings.plant, "lifecycle": "absent", "state": None,
                "loop_hz": None, "period_err_p99_us": None, "overruns": None, "ticks": None,
                "late_gt_1ms": None, "rt_priority": False, "pid": None, "exit_code": None, "error": ""}
         safety = {"estop": None, "events": [], "mode": None}
+        patient = None
         if seg is None:
-            return {"controller": ctl, "safety": safety}
+            return {"controller": ctl, "safety": safety, "patient": patient}
         c = self._reader.counters()
         age_s = (time.perf_counter_ns() - c["heartbeat_ns"]) / 1e9 if c["heartbeat_ns"] else None
         running = c["state"] == "running" and age_s is not None and age_s < self.settings.heartbeat_timeout_s
@@ -117,4 +126,7 @@ class Telemetry:
             ev = int(np.bitwise_or.reduce(rec["safety_events"]))
             safety.update(estop=bool(last["flags"] & Flag.ESTOP), events=describe(ev),
                           mode={0: "off", 1: "passive_damping", 2: "torque"}.get(int(last["mode"])))
-        return {"controller": ctl, "safety": safety}
+            if int(last["contacts"]) >= 0:   # a simulated patient: it senses its body
+                patient = {"falls": int(last["falls"]), "fallen": bool(last["fallen"]),
+                           "contacts": describe_contacts(int(last["contacts"]))}
+        return {"controller": ctl, "safety": safety, "patient": patient}

@@ -1,14 +1,24 @@
-"""The 3D leg view: a viser 1.1.1 scene in a thread of the server process, shown by iframe.
+"""The 3D body view: a viser 1.1.1 scene in a thread of the server process, shown by iframe.
 
-Pelvis and both legs (thigh, shank, foot) in the sagittal plane (x walking direction, z up),
-the prosthetic side in its own colour, its knee sphere coloured by the commanded torque
-(blue extension, grey none, red flexion), and a label with gait state, knee angle and torque.
-Every handle is made once and only its pose or text is assigned afterwards, so the scene
-(replayed to each new browser) does not grow over hours.
+The whole body in the sagittal plane (x walking direction, z up, a treadmill's frame: the
+pelvis stays above the origin): trunk, pelvis and both legs (thigh, shank, foot), the
+prosthetic side in its own colour, its knee sphere coloured by the commanded torque (blue
+extension, grey none, red flexion), a marker under each heel and toe while it touches the
+ground, and a label with gait state, knee angle and torque (and a fall). Every handle is made
+once and only its pose, visibility or text is assigned afterwards, so the scene (replayed to
+each new browser) does not grow over hours.
+
+What the plant does not measure degrades the view, not the loop: the hardware has no trunk,
+hip height, foot angles or ground contacts in its frame (NaN / -1 in the ring), so there the
+trunk is hidden, the pelvis stands at `HIP_HEIGHT_M`, the feet are kept level and no contact
+is shown: the two legs of the encoder and the IMUs. Segment lengths are those of a 1.80 m
+adult whatever the subject: the view shows angles, not anthropometry.
 
 Angles follow Winter: absolute segment angles counter-clockwise from +x, vertical = 90 deg,
-knee = thigh - shank (flexion positive). A segment hanging down along -z rotated by
-phi = 90 - theta about +y points along theta; a child's rotation is the difference.
+knee = thigh - shank (flexion positive); the trunk runs hip to shoulders (upright 90), the
+foot heel to toe (flat 0). A segment hanging down along -z (or standing up along +z) rotated
+by phi = 90 - theta about +y points along theta; a foot along +x rotated by -theta; a child's
+rotation is the difference.
 """
 
 from __future__ import annotations
@@ -20,11 +30,16 @@ import time
 
 import viser
 
+from controller.frames import Contact
+
 #: Segment lengths, m (a 1.80 m adult, Winter's anthropometric ratios).
 THIGH_M = 0.44
 SHANK_M = 0.44
 HIP_HEIGHT_M = 0.92
 HIP_HALF_WIDTH_M = 0.10
+TRUNK_M = 0.50
+#: Heel and toe of a foot in its ankle frame (x forward along the foot, z up), m.
+HEEL_X_M, TOE_X_M, SOLE_Z_M = -0.05, 0.19, -0.07
 #: Torque at which the knee sphere is fully coloured, Nm.
 TORQUE_FULL_NM = 40.0
 UPDATE_HZ = 30.0
@@ -34,6 +49,7 @@ STATE_NAMES = {1: "early-mid stance", 2: "late stance", 3: "swing flexion", 4: "
 _SOUND = (196, 178, 160)
 _PROSTHETIC = (70, 110, 150)
 _PELVIS = (150, 150, 158)
+_CONTACT = (60, 170, 90)
 
 
 def _ry(phi_rad: float) -> tuple[float, float, float, float]:
@@ -50,17 +66,24 @@ def torque_colour(tau_nm: float) -> tuple[int, int, int]:
     return tuple(round(b + (t - b) * a) for b, t in zip(base, target, strict=True))
 
 
-def leg_rotations(thigh_deg: float, knee_deg: float) -> tuple[tuple, tuple, tuple]:
+def leg_rotations(thigh_deg: float, knee_deg: float, foot_deg: float = math.nan) -> tuple[tuple, tuple, tuple]:
     """Hip, knee and ankle frame rotations (wxyz, each relative to its parent) of one leg.
 
-    The hip rotation is absolute (the pelvis frame is unrotated); the foot is kept level.
+    The hip rotation is absolute (the pelvis frame is unrotated); the foot takes its absolute
+    angle ``foot_deg`` (heel to toe, flat 0, toe up > 0), or is kept level when that is NaN.
     """
     if not (math.isfinite(thigh_deg) and math.isfinite(knee_deg)):
         thigh_deg, knee_deg = 90.0, 0.0
     phi_thigh = math.radians(90.0 - thigh_deg)
     phi_knee = math.radians(knee_deg)
-    phi_ankle = -(phi_thigh + phi_knee)
+    phi_foot = -math.radians(foot_deg) if math.isfinite(foot_deg) else 0.0
+    phi_ankle = phi_foot - (phi_thigh + phi_knee)
     return _ry(phi_thigh), _ry(phi_knee), _ry(phi_ankle)
+
+
+def trunk_rotation(trunk_deg: float) -> tuple[float, float, float, float]:
+    """Rotation (wxyz) of the trunk frame on the pelvis: its +z runs hip to shoulders at ``trunk_deg``."""
+    return _ry(math.radians(90.0 - trunk_deg)) if math.isfinite(trunk_deg) else _ry(0.0)
 
 
 class _Leg:
@@ -77,13 +100,22 @@ class _Leg:
         self.ankle = scene.add_frame(f"{root}/knee/ankle", show_axes=False, position=(0, 0, -SHANK_M))
         scene.add_box(f"{root}/knee/ankle/foot", color=colour, dimensions=(0.25, 0.09, 0.06),
                       position=(0.07, 0, -0.04))
+        self.heel = scene.add_icosphere(f"{root}/knee/ankle/heel_contact", radius=0.025, color=_CONTACT,
+                                        position=(HEEL_X_M, 0, SOLE_Z_M), visible=False)
+        self.toe = scene.add_icosphere(f"{root}/knee/ankle/toe_contact", radius=0.025, color=_CONTACT,
+                                       position=(TOE_X_M, 0, SOLE_Z_M), visible=False)
 
-    def set(self, thigh_deg: float, knee_deg: float) -> None:
-        self.hip.wxyz, self.knee.wxyz, self.ankle.wxyz = leg_rotations(thigh_deg, knee_deg)
+    def set(self, thigh_deg: float, knee_deg: float, foot_deg: float = math.nan,
+            heel: bool = False, toe: bool = False) -> None:
+        self.hip.wxyz, self.knee.wxyz, self.ankle.wxyz = leg_rotations(thigh_deg, knee_deg, foot_deg)
+        if self.heel.visible != heel:
+            self.heel.visible = heel
+        if self.toe.visible != toe:
+            self.toe.visible = toe
 
 
 class LegScene:
-    """The viser server and its leg scene.
+    """The viser server and its body scene.
 
     Parameters
     ----------
@@ -104,6 +136,10 @@ class LegScene:
         self.pelvis = scene.add_frame("/body/pelvis", show_axes=False, position=(0.0, 0.0, HIP_HEIGHT_M))
         scene.add_box("/body/pelvis/box", color=_PELVIS, dimensions=(0.18, 2 * HIP_HALF_WIDTH_M + 0.12, 0.12),
                       position=(0, 0, 0.04))
+        self.trunk = scene.add_frame("/body/pelvis/trunk", show_axes=False, visible=False)
+        scene.add_box("/body/pelvis/trunk/box", color=_PELVIS, dimensions=(0.16, 2 * HIP_HALF_WIDTH_M + 0.10, TRUNK_M),
+                      position=(0, 0, 0.10 + TRUNK_M / 2))
+        scene.add_icosphere("/body/pelvis/trunk/head", radius=0.10, color=_PELVIS, position=(0, 0, 0.22 + TRUNK_M))
         # Prosthetic side nearest the camera (camera on -y).
         self.prosthetic = _Leg(scene, "prosthetic", -HIP_HALF_WIDTH_M, _PROSTHETIC, prosthetic=True)
         self.sound = _Leg(scene, "sound", HIP_HALF_WIDTH_M, _SOUND, prosthetic=False)
@@ -113,7 +149,8 @@ class LegScene:
         self.server.initial_camera.position = (0.6, -3.4, 1.0)
         self.server.initial_camera.look_at = (0.1, 0.0, 0.5)
         # Some panel content, so that the panel shows a legend rather than the connection settings.
-        self.server.gui.add_markdown("Blue: prosthesis · knee red/blue: flexion/extension torque")
+        self.server.gui.add_markdown("Blue: prosthesis · knee red/blue: flexion/extension torque · "
+                                     "green dots: heel/toe on the ground")
         self.server.gui.main_panel.minimize()  # the legs need the room; one click opens it
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -129,19 +166,45 @@ class LegScene:
         """Scene nodes that exist (constant after construction)."""
         return len(self.server.scene._handle_from_node_name)
 
-    def show(self, thigh_deg, knee_deg, sound_thigh_deg, sound_shank_deg, gait_state: int, torque_nm: float) -> None:
-        """Pose the legs, colour the knee by torque; the label text changes at most `LABEL_HZ` times/s."""
+    def show(self, thigh_deg, knee_deg, sound_thigh_deg, sound_shank_deg, gait_state: int, torque_nm: float,
+             hip_height_m: float = math.nan, trunk_deg: float = math.nan, foot_deg: float = math.nan,
+             sound_foot_deg: float = math.nan, contacts: int = -1, fallen: bool = False) -> None:
+        """Pose the body, colour the knee by torque; the label text changes at most `LABEL_HZ` times/s.
+
+        The whole-body arguments (deg, m; ``contacts``: `controller.frames.Contact` bits) are
+        optional: NaN / -1 (not measured) hides the trunk and the contacts, keeps a foot level
+        and the pelvis at `HIP_HEIGHT_M`.
+        """
+        c = contacts if contacts >= 0 else 0
         with self.server.atomic():
-            self.prosthetic.set(thigh_deg, knee_deg)
-            self.sound.set(sound_thigh_deg, sound_thigh_deg - sound_shank_deg)
+            z = hip_height_m if math.isfinite(hip_height_m) else HIP_HEIGHT_M
+            self.pelvis.position = (0.0, 0.0, z)
+            has_trunk = math.isfinite(trunk_deg)
+            if self.trunk.visible != has_trunk:
+                self.trunk.visible = has_trunk
+            if has_trunk:
+                self.trunk.wxyz = trunk_rotation(trunk_deg)
+            self.prosthetic.set(thigh_deg, knee_deg, foot_deg, bool(c & Contact.PROSTHETIC_HEEL),
+                                bool(c & Contact.PROSTHETIC_TOE))
+            self.sound.set(sound_thigh_deg, sound_thigh_deg - sound_shank_deg, sound_foot_deg,
+                           bool(c & Contact.SOUND_HEEL), bool(c & Contact.SOUND_TOE))
             self.prosthetic.joint.color = torque_colour(torque_nm)
         now = time.monotonic()
         if now - self._last_label_s >= 1.0 / LABEL_HZ:
             self._last_label_s = now
             knee = f"{knee_deg:.0f}°" if math.isfinite(knee_deg) else "–"
             tau = f"{torque_nm:+.0f} Nm" if math.isfinite(torque_nm) else "–"
-            self.label.text = f"{gait_state} · {STATE_NAMES.get(gait_state, '?')}\nknee {knee}   {tau}"
+            state = f"{gait_state} · {STATE_NAMES.get(gait_state, '?')}"
+            head = "FALLEN · being set back standing" if fallen else state
+            self.label.text = f"{head}\nknee {knee}   {tau}"
         self.updates += 1
+
+    def show_record(self, r) -> None:
+        """`show` one telemetry ring record (`controller.ipc.RECORD_DTYPE`)."""
+        self.show(float(r["thigh_angle_deg"]), float(r["knee_angle_deg"]), float(r["sound_thigh_angle_deg"]),
+                  float(r["sound_shank_angle_deg"]), int(r["gait_state"]), float(r["knee_torque_nm"]),
+                  float(r["hip_height_m"]), float(r["trunk_angle_deg"]), float(r["foot_angle_deg"]),
+                  float(r["sound_foot_angle_deg"]), int(r["contacts"]), bool(r["fallen"]))
 
     def follow(self, telemetry) -> None:
         """Animate from the controller's ring at `UPDATE_HZ` in a daemon thread (latest tick only)."""
@@ -154,10 +217,7 @@ class LegScene:
                         reader = telemetry.reader("latest")
                     rec = reader.latest(1)
                     if rec.size:
-                        r = rec[-1]
-                        self.show(float(r["thigh_angle_deg"]), float(r["knee_angle_deg"]),
-                                  float(r["sound_thigh_angle_deg"]), float(r["sound_shank_angle_deg"]),
-                                  int(r["gait_state"]), float(r["knee_torque_nm"]))
+                        self.show_record(rec[-1])
                 except Exception:  # no controller yet, or it restarted: try again later
                     reader = None
                     self._stop.wait(0.5)

@@ -33,6 +33,15 @@ def test_segments_point_along_winter_angles():
     assert leg_rotations(math.nan, 10) == leg_rotations(90, 0)
 
 
+def test_a_measured_foot_and_trunk_take_their_absolute_angles():
+    hip, knee, ankle = leg_rotations(thigh_deg=100.0, knee_deg=20.0, foot_deg=15.0)   # toe up 15 deg
+    foot = tf.SO3(np.asarray(hip)) @ tf.SO3(np.asarray(knee)) @ tf.SO3(np.asarray(ankle))
+    toe = foot.apply(np.array([1.0, 0, 0]))
+    assert math.degrees(math.atan2(toe[2], toe[0])) == pytest.approx(15.0)
+    up = tf.SO3(np.asarray(viser_scene.trunk_rotation(80.0))).apply(np.array([0, 0, 1.0]))
+    assert math.degrees(math.atan2(up[2], up[0])) == pytest.approx(80.0)   # leaning forward: 10 deg
+
+
 def test_torque_colour_runs_from_blue_through_grey_to_red():
     assert torque_colour(0) == (170, 170, 170)
     assert torque_colour(1000) == (215, 48, 39)
@@ -86,3 +95,19 @@ def test_normative_band_is_schwartz_over_the_gait_cycle():
     assert all(lo <= m <= hi for lo, m, hi in zip(b["minus_sd_deg"], b["mean_deg"], b["plus_sd_deg"], strict=True))
     assert 50 < max(b["mean_deg"]) < 75  # peak swing flexion
     assert c.get("/api/normative", params={"speed_m_s": 99}).status_code == 422
+
+
+def test_the_whole_body_shows_trunk_hip_height_and_ground_contacts(scene):
+    """A simulated patient's record poses the trunk, lifts the pelvis and marks the loaded heel and toe;
+    a hardware record (no trunk, no contacts: NaN and -1) degrades to the two legs."""
+    from controller.frames import Contact
+    n = scene.node_count()
+    scene.show(100, 10, 80, 75, 1, 5.0, hip_height_m=0.88, trunk_deg=84.0, foot_deg=-5.0, sound_foot_deg=20.0,
+               contacts=Contact.PROSTHETIC_HEEL | Contact.SOUND_TOE)
+    assert scene.trunk.visible and scene.pelvis.position[2] == pytest.approx(0.88)
+    assert (scene.prosthetic.heel.visible, scene.prosthetic.toe.visible) == (True, False)
+    assert (scene.sound.heel.visible, scene.sound.toe.visible) == (False, True)
+    scene.show(90, 0, 90, 90, 1, 0.0, fallen=True)        # the hardware's defaults
+    assert not scene.trunk.visible and scene.pelvis.position[2] == pytest.approx(viser_scene.HIP_HEIGHT_M)
+    assert not any(x.visible for x in (scene.prosthetic.heel, scene.prosthetic.toe, scene.sound.heel, scene.sound.toe))
+    assert scene.node_count() == n

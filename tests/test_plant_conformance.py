@@ -13,8 +13,10 @@ from controller.plant import Plant
 
 from .plants import PLANT_FACTORIES
 
-#: Fields that may be NaN by contract (not measured / to be estimated by CLME).
-MAY_BE_NAN = {"knee_torque_nm", "reference_knee_angle_deg", "reference_knee_velocity_deg_s"}
+#: Fields that may be NaN by contract (not measured / to be estimated by CLME; the whole-body
+#: pose only a simulated patient has).
+MAY_BE_NAN = {"knee_torque_nm", "reference_knee_angle_deg", "reference_knee_velocity_deg_s",
+              "hip_height_m", "trunk_angle_deg", "foot_angle_deg", "sound_foot_angle_deg"}
 
 
 @pytest.fixture(params=[f for _, f in PLANT_FACTORIES], ids=[n for n, _ in PLANT_FACTORIES])
@@ -54,7 +56,8 @@ def test_read_write_stop(plant):
         if isinstance(v, float) and name not in MAY_BE_NAN:
             assert math.isfinite(v), f"{name} = {v}"
     assert isinstance(f.heel_strike, bool) and isinstance(f.toe_off, bool)
-    assert isinstance(f.board_estop, bool)
+    assert isinstance(f.board_estop, bool) and isinstance(f.fallen, bool)
+    assert isinstance(f.falls, int) and f.falls >= 0 and isinstance(f.contacts, int) and -1 <= f.contacts <= 15
     assert 0 < f.knee_t_ns <= f.t_ns and 0 < f.imu_t_ns <= f.t_ns
     # every mode is accepted, and a non-finite torque neither raises nor reaches the plant as such
     for mode, tau in ((DriveMode.TORQUE, 2.0), (DriveMode.TORQUE, math.nan), (DriveMode.OFF, 0.0),

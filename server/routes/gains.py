@@ -16,7 +16,7 @@ from fastapi import APIRouter, Header, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
-from controller.params import ControllerConfig, GainSchedule, StateGains, parse
+from controller.params import ControllerConfig, GainSchedule, StateGains, merge_schedule, parse
 
 from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
 from .commands import applied_config, refused_422, send_and_audit
@@ -102,18 +102,6 @@ def get_gains_meta(_: ViewerDep) -> GainsMeta:
     return _META
 
 
-def merge(current: GainSchedule, change: dict[str, Any], version: int) -> dict[str, Any]:
-    """``current`` as JSON with ``change`` laid over it (one level into each state), at ``version``."""
-    data = current.model_dump(mode="json")
-    for key, value in change.items():
-        if key in STATES and isinstance(value, dict):
-            data[key] = {**data[key], **value}
-        elif key != "version":
-            data[key] = value
-    data["version"] = version
-    return data
-
-
 @router.put("", summary="change the schedule (If-Match: the version it was based on)",
             responses={409: {"description": "stale version or refused by the controller"},
                        422: {"description": "invalid: each field, value and bound; nothing applied"},
@@ -139,7 +127,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
                                             f"version {current.version} runs): reload and apply again",
                                  "version": current.version})
         try:
-            new = parse(GainSchedule, merge(current, body.schedule, current.version + 1))
+            new = parse(GainSchedule, merge_schedule(current, body.schedule, current.version + 1))
             parse(ControllerConfig, {**config.model_dump(mode="json"), "schedule": new.model_dump(mode="json")})
         except ParameterError as exc:
             raise refused_422(exc) from None

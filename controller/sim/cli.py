@@ -1,0 +1,154 @@
+"""``kneetune simulate``: one offline walk of the virtual patient, its gait metrics printed.
+
+The walk itself is `controller.sim.patient.run_walk` (the real tick against the patient, as
+fast as it runs); this module reads the arguments, checks a ``--gains`` file before anything
+runs, shows a progress bar on a terminal and prints the metrics as a table or as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+#: Exit status of a refused argument or gains file: nothing was run.
+EXIT_USAGE = 2
+
+
+class UsageError(ValueError):
+    """An argument or the gains file is refused; the message says what to fix."""
+
+
+def load_gains(path: str | Path, mode: str):
+    """The Table I schedule changed by the JSON file at ``path``, validated with its bounds.
+
+    The file holds what ``PUT /api/gains`` takes: ``{"schedule": {...}, "reason": ...}``, or
+    the schedule change alone, e.g. ``{"state4": {"B": 0.02}}``; fields left out keep their
+    Table I values.
+
+    Returns
+    -------
+    controller.params.GainSchedule
+
+    Raises
+    ------
+    UsageError
+        The file cannot be read, is not JSON of that shape, sets an impedance other than the
+        one of ``mode``, or a gain is out of its bounds (each problem named).
+    """
+    from ..errors import ParameterError
+    from ..params import GainSchedule, merge_schedule, parse
+
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise UsageError(f"cannot read the gains file {path}: {exc.strerror}") from None
+    try:
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise UsageError(f"the gains file {path} is not JSON: {exc}") from None
+    if isinstance(doc, dict) and set(doc) <= {"schedule", "reason"} and isinstance(doc.get("schedule"), dict):
+        doc = doc["schedule"]
+    if not isinstance(doc, dict):
+        raise UsageError(f'the gains file {path} must hold a JSON object such as {{"state4": {{"B": 0.02}}}}')
+    impedance = "neurimp" if mode.startswith("neurimp") else "viscimp"
+    if doc.get("impedance", impedance) != impedance:
+        raise UsageError(f"the gains file {path} sets impedance {doc['impedance']!r} but --mode is {mode}: "
+                         "choose the impedance with --mode and leave it out of the file")
+    try:
+        return parse(GainSchedule, merge_schedule(GainSchedule(impedance=impedance), doc, 1))
+    except ParameterError as exc:
+        raise UsageError(f"the gains file {path} is {exc}") from None
+
+
+def patient_options(args):
+    """`PatientOptions` from the command line (subject, or height and mass; seed; speed)."""
+    from ..errors import ParameterError
+    from ..params import parse
+    from .patient import PatientOptions
+
+    if (args.height is None) != (args.mass is None):
+        raise UsageError("give --height M and --mass KG together (or --subject S1|S2|A)")
+    doc: dict = {"seed": args.seed}
+    if args.height is not None:
+        doc.update(subject=None, height_m=args.height, mass_kg=args.mass)
+    else:
+        doc["subject"] = args.subject or "S1"
+    if args.speed is not None:
+        doc["speed_m_s"] = args.speed
+    try:
+        return parse(PatientOptions, doc)
+    except ParameterError as exc:
+        raise UsageError(f"the patient is {exc}") from None
+
+
+class ProgressBar:
+    """A one-line bar on a terminal: ``progress(fraction)`` with fraction 0..1."""
+
+    WIDTH = 30
+
+    def __init__(self, stream, label: str):
+        self.stream = stream
+        self.label = label
+        self._t0 = time.monotonic()
+        self._shown = -1
+
+    def __call__(self, fraction: float, *_ignored) -> None:
+        n = max(0, min(self.WIDTH, int(fraction * self.WIDTH)))
+        pct = int(100 * fraction)
+        if pct == self._shown:
+            return
+        self._shown = pct
+        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (self.WIDTH - n)}] {pct:3d} % "
+                          f"{time.monotonic() - self._t0:5.1f} s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Clear the line."""
+        self.stream.write("\r" + " " * (len(self.label) + self.WIDTH + 20) + "\r")
+        self.stream.flush()
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v).lower() if isinstance(v, bool) else "-"
+    if isinstance(v, float):
+        return "nan" if not math.isfinite(v) else f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    if isinstance(v, dict):
+        return "  ".join(f"{k} {_fmt(x)}" for k, x in v.items())
+    if isinstance(v, list | tuple):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def format_table(metrics: dict) -> str:
+    """The metrics as aligned ``name  value`` lines (nested dicts on one line)."""
+    width = max((len(k) for k in metrics), default=0)
+    return "\n".join(f"{k:<{width}}  {_fmt(v)}" for k, v in metrics.items())
+
+
+def simulate(args) -> int:
+    """Entry point of ``kneetune simulate`` (arguments from `server.cli`)."""
+    try:
+        if not (math.isfinite(args.seconds) and args.seconds > 0):
+            raise UsageError("--seconds must be a positive number of seconds")
+        schedule = load_gains(args.gains, args.mode) if args.gains else None
+        options = patient_options(args)
+    except UsageError as exc:
+        print(f"kneetune simulate: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    from .patient import run_walk
+
+    bar = ProgressBar(sys.stderr, f"{args.mode} {args.seconds:g} s") if sys.stderr.isatty() else None
+    try:
+        metrics = run_walk(args.mode, args.seconds, options, gains=schedule, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print(format_table(metrics))
+    return 0
