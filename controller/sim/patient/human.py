@@ -1,0 +1,282 @@
+"""The human who walks on the prosthesis: a SIMBICON-style balance controller with amputee
+strategies, driven by joint torques only, compiled with numba.
+
+It senses what a person senses: its own joint angles and rates (the prosthetic knee through
+the socket), the trunk's pitch and motion (vestibular), and ground contact under each heel
+and toe. It never sees the prosthesis' FSM state or its commanded torque.
+
+Control (Yin, Loken & van de Panne 2007, SIMBICON): one leg is the stance leg, the other the
+swing leg; they swap when the swing foot touches the ground after ``t_swing_min_s``. The
+swing hip tracks an absolute thigh angle ``theta_0 + c_d d + c_v (v - v_des)`` (d: hip ahead of
+the stance ankle, m; v: hip speed, m/s), the trunk is held at a forward lean by the stance hip
+(``tau_stance = -tau_torso - tau_swing``), the sound knee and ankle run state-dependent PDs, the
+sound ankle pushes off late in stance. The prosthetic ankle is passive (in the MJCF).
+
+Amputee strategies, each bounded and reported:
+
+* stance hip extensor moment after prosthetic contact (``A_ext`` for ``T_ext_s``): a closed
+  chain, so it extends the knee and may finish a late 4 -> 1 just after heel strike;
+* pre-swing hip flexion when the prosthetic leg becomes the swing leg (``A_flex`` for
+  ``T_flex_s``) to throw the shank;
+* hip hiking: a bounded rise of the prosthetic hip in early swing (slide joint);
+* handrails: a bounded support force on the trunk (vertical, fore-aft and pitch);
+* per-stride adaptation at each prosthetic contact: the knee angle felt at contact moves the
+  prosthetic swing-hip target and the extensor moment, within bounds.
+
+Hip torques are limited by value (``hip_max_nm_kg``) and by rate (``hip_rate_nm_kg_s``); the
+time at the value limit is counted.
+
+Arrays: ``P`` parameters (``P_*`` indices; body constants and the `HumanParams` fields), ``S``
+state and statistics (``S_*``), ``rn`` a seeded buffer of standard normal draws (one per stride
+for variability), ``ctrl`` the MuJoCo controls, ``frc`` the trunk's applied force (MuJoCo
+``xfrc_applied`` row: fx, fy, fz, tx, ty, tz).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from pydantic import BaseModel, ConfigDict, Field
+
+from .body import (
+    A_HIKE,
+    A_P_HIP,
+    A_S_ANKLE,
+    A_S_HIP,
+    A_S_KNEE,
+    Q_HIKE,
+    Q_P_HIP,
+    Q_P_KNEE,
+    Q_PITCH,
+    Q_S_ANKLE,
+    Q_S_HIP,
+    Q_S_KNEE,
+    Q_X,
+    Q_Z,
+    S_P_HEEL,
+    S_P_TOE,
+    S_S_HEEL,
+    S_S_TOE,
+)
+
+G = 9.81
+
+
+class HumanParams(BaseModel):
+    """The human controller's parameters (found offline, `controller.sim.patient.search`).
+
+    Angles in rad, torques per kg of body mass (Nm/kg), times in s.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    theta0: float = Field(default=0.30, ge=0.0, le=0.7, description="swing thigh target beyond vertical, rad")
+    c_d: float = Field(default=0.5, ge=0.0, le=2.0, description="swing target per m of hip ahead of the stance ankle, rad/m")
+    c_v: float = Field(default=0.3, ge=0.0, le=1.5, description="swing target per m/s of speed above v_des, rad s/m")
+    kp_hip: float = Field(default=6.0, ge=0.5, le=20.0, description="swing hip stiffness, Nm/rad/kg")
+    kd_hip: float = Field(default=0.6, ge=0.05, le=3.0, description="swing hip damping, Nm s/rad/kg")
+    lean: float = Field(default=0.06, ge=-0.1, le=0.3, description="trunk forward lean target, rad")
+    kp_trunk: float = Field(default=10.0, ge=1.0, le=30.0, description="trunk stiffness, Nm/rad/kg")
+    kd_trunk: float = Field(default=1.0, ge=0.1, le=5.0, description="trunk damping, Nm s/rad/kg")
+    knee_swing1: float = Field(default=1.0, ge=0.3, le=1.4, description="sound knee flexion target in early swing, rad")
+    knee_swing2: float = Field(default=0.1, ge=0.0, le=0.5, description="sound knee target in late swing, rad")
+    t_knee_s: float = Field(default=0.25, ge=0.1, le=0.5, description="sound knee early-swing duration, s")
+    knee_stance: float = Field(default=0.15, ge=0.0, le=0.5, description="sound knee stance target, rad")
+    kp_knee: float = Field(default=3.0, ge=0.3, le=10.0, description="sound knee stiffness, Nm/rad/kg")
+    ankle_swing: float = Field(default=0.1, ge=-0.2, le=0.4, description="sound ankle dorsiflexion in swing, rad")
+    kp_ankle: float = Field(default=3.0, ge=0.3, le=10.0, description="sound ankle stiffness, Nm/rad/kg")
+    push: float = Field(default=0.8, ge=0.0, le=1.6, description="sound ankle push-off moment, Nm/kg")
+    d_push: float = Field(default=0.10, ge=-0.1, le=0.4, description="hip ahead of the sound ankle when push-off starts, m")
+    t_swing_min_s: float = Field(default=0.25, ge=0.1, le=0.5, description="earliest swap after the last one, s")
+    A_ext: float = Field(default=0.4, ge=0.0, le=1.5, description="prosthetic hip extensor moment after contact, Nm/kg")
+    T_ext_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
+    A_flex: float = Field(default=0.5, ge=0.0, le=1.5, description="prosthetic pre-swing hip flexion moment, Nm/kg")
+    T_flex_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
+    p_offset: float = Field(default=0.0, ge=-0.2, le=0.3, description="prosthetic swing target offset, rad")
+    hike_m: float = Field(default=0.02, ge=0.0, le=0.04, description="hip hiking of the prosthetic swing side, m")
+    T_hike_s: float = Field(default=0.3, ge=0.0, le=0.6, description="hiking duration from swing start, s")
+    rail_max_bw: float = Field(default=0.1, ge=0.0, le=0.2, description="largest handrail force, body weights")
+    rail_k: float = Field(default=2.0, ge=0.0, le=10.0, description="handrail vertical support per m of hip drop, BW/m")
+    rail_b: float = Field(default=0.2, ge=0.0, le=2.0, description="handrail fore-aft damping on speed error, BW s/m")
+    rail_pitch: float = Field(default=1.0, ge=0.0, le=5.0, description="handrail pitch support, Nm/rad/kg")
+    eta_knee: float = Field(default=0.3, ge=0.0, le=1.0, description="adaptation per rad of knee flexion at contact, -")
+    knee_hs_target: float = Field(default=0.2, ge=0.0, le=0.5, description="knee flexion a person accepts at contact, rad")
+    stride_sd: float = Field(default=0.02, ge=0.0, le=0.1, description="stride-to-stride variability of theta0, rad")
+
+
+#: order of the HumanParams fields in P (after the body constants)
+NAMES = tuple(HumanParams.model_fields)
+
+# body and limit constants in P
+(P_M, P_LT, P_LS, P_HIP_H, P_V_DES, P_HIP_MAX, P_HIP_RATE, P_KNEE_MAX, P_ANKLE_MAX, P_DT,
+ P_HIKE_K, P_HIKE_B) = range(12)
+P_H0 = 12
+P_SIZE = P_H0 + len(NAMES)
+_I = {n: P_H0 + i for i, n in enumerate(NAMES)}
+(H_THETA0, H_CD, H_CV, H_KPH, H_KDH, H_LEAN, H_KPT, H_KDT, H_KSW1, H_KSW2, H_TKNEE, H_KST, H_KPK,
+ H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_POFF, H_HIKE, H_THIKE,
+ H_RMAX, H_RK, H_RB, H_RPITCH, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
+
+# state and statistics in S
+(S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
+ S_PEAK_PH, S_PEAK_SH, S_LIM_PH, S_LIM_SH, S_RAIL_SUM, S_TICKS, S_SWAPS, S_CONTACT_P, S_CONTACT_S,
+ S_RAIL_F, S_HX0, S_STEPS_P) = range(21)
+S_SIZE = 24
+STANCE_PROSTHETIC, STANCE_SOUND = 0.0, 1.0
+
+
+def fill_params(P: np.ndarray, hp: HumanParams) -> None:
+    """Write the `HumanParams` fields into their slots of ``P``."""
+    for n in NAMES:
+        P[_I[n]] = getattr(hp, n)
+
+
+@njit(cache=True)
+def _clip(x, lo, hi):
+    return lo if x < lo else hi if x > hi else x
+
+
+@njit(cache=True)
+def _limit(tau, prev, lim, step):
+    """Value then rate limit; returns the torque."""
+    tau = _clip(tau, -lim, lim)
+    return _clip(tau, prev - step, prev + step)
+
+
+@njit(cache=True)
+def control(q, qd, touch, P, S, rn, ctrl, frc):
+    """One 1 ms step of the human: fill ``ctrl`` (hips, sound knee and ankle, hike) and ``frc``.
+
+    Returns 1 on a swap of stance legs into prosthetic stance, 2 into sound stance, else 0.
+    """
+    M = P[P_M]
+    dt = P[P_DT]
+    W = M * G
+    S[S_T] += dt
+    S[S_T_STATE] += dt
+    S[S_TICKS] += 1.0
+    fc = 0.02 * W
+    cp = touch[S_P_HEEL] + touch[S_P_TOE] > fc
+    cs = touch[S_S_HEEL] + touch[S_S_TOE] > fc
+    S[S_CONTACT_P] = 1.0 if cp else 0.0
+    S[S_CONTACT_S] = 1.0 if cs else 0.0
+    swap = 0
+    stance = S[S_STANCE]
+    if S[S_T_STATE] > P[H_TSWMIN]:
+        if stance == STANCE_SOUND and cp:
+            # the prosthetic foot lands: feel the knee, adapt within bounds, then swap
+            e = q[Q_P_KNEE] - P[H_KHS]
+            if e < 0.0:
+                e = 0.0
+            S[S_ADAPT_OFF] = _clip(0.8 * S[S_ADAPT_OFF] - P[H_ETA] * e, -0.15, 0.0)
+            S[S_ADAPT_EXT] = _clip(0.8 * S[S_ADAPT_EXT] + P[H_ETA] * e, 0.0, 0.5)
+            stance = STANCE_PROSTHETIC
+            swap = 1
+        elif stance == STANCE_PROSTHETIC and cs:
+            stance = STANCE_SOUND
+            swap = 2
+        if swap:
+            S[S_STANCE] = stance
+            S[S_T_STATE] = 0.0
+            S[S_SWAPS] += 1.0
+            i = int(S[S_RN_I]) % rn.shape[0]
+            S[S_NOISE] = P[H_SD] * rn[i]
+            S[S_RN_I] = i + 1
+    ts = S[S_T_STATE]
+
+    # kinematics (absolute angles, CCW from +x; a vertical segment is pi/2)
+    pitch, dpitch = q[Q_PITCH], qd[Q_PITCH]
+    th_p, w_p = 0.5 * math.pi + pitch + q[Q_P_HIP], dpitch + qd[Q_P_HIP]
+    th_s, w_s = 0.5 * math.pi + pitch + q[Q_S_HIP], dpitch + qd[Q_S_HIP]
+    hip_x, hip_z = q[Q_X], P[P_HIP_H] + q[Q_Z]
+    vx, vz = qd[Q_X], qd[Q_Z]
+    Lt, Ls = P[P_LT], P[P_LS]
+    ank_p = hip_x - Lt * math.cos(th_p) - Ls * math.cos(th_p - q[Q_P_KNEE])
+    ank_s = hip_x - Lt * math.cos(th_s) - Ls * math.cos(th_s - q[Q_S_KNEE])
+
+    # trunk: the torque the hips must put on it (CCW); lean forward is clockwise
+    phi_err = (-P[H_LEAN]) - pitch
+    tau_torso = M * (P[H_KPT] * phi_err - P[H_KDT] * dpitch)
+
+    # swing thigh target (absolute): forward placement with distance and speed (SIMBICON)
+    if stance == STANCE_PROSTHETIC:
+        d = hip_x - ank_p
+        th_sw, w_sw = th_s, w_s
+        off = S[S_NOISE]
+    else:
+        d = hip_x - ank_s
+        th_sw, w_sw = th_p, w_p
+        off = S[S_NOISE] + P[H_POFF] + S[S_ADAPT_OFF]
+    target = 0.5 * math.pi + pitch * 0.0 + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
+    tau_sw = M * (P[H_KPH] * (target - th_sw) - P[H_KDH] * w_sw)
+    tau_st = -tau_torso - tau_sw
+    if stance == STANCE_PROSTHETIC:
+        tau_s_hip, tau_p_hip = tau_sw, tau_st
+        if ts < P[H_TEXT]:
+            tau_p_hip -= M * (P[H_AEXT] + S[S_ADAPT_EXT])
+    else:
+        tau_p_hip, tau_s_hip = tau_sw, tau_st
+        if ts < P[H_TFLEX]:
+            tau_p_hip += M * P[H_AFLEX]
+
+    lim = P[P_HIP_MAX] * M
+    step = P[P_HIP_RATE] * M * dt
+    tau_p_hip = _limit(tau_p_hip, S[S_TAU_PH], lim, step)
+    tau_s_hip = _limit(tau_s_hip, S[S_TAU_SH], lim, step)
+    S[S_TAU_PH], S[S_TAU_SH] = tau_p_hip, tau_s_hip
+    a_p, a_s = abs(tau_p_hip) / M, abs(tau_s_hip) / M
+    if a_p > S[S_PEAK_PH]:
+        S[S_PEAK_PH] = a_p
+    if a_s > S[S_PEAK_SH]:
+        S[S_PEAK_SH] = a_s
+    if abs(tau_p_hip) >= 0.99 * lim:
+        S[S_LIM_PH] += 1.0
+    if abs(tau_s_hip) >= 0.99 * lim:
+        S[S_LIM_SH] += 1.0
+
+    # sound knee and ankle
+    kp_k, kp_a = P[H_KPK] * M, P[H_KPA] * M
+    kd_k, kd_a = 0.1 * kp_k, 0.1 * kp_a
+    if stance == STANCE_SOUND:
+        k_t = P[H_KST]
+        a_t = 0.0
+        push = 0.0
+        if hip_x - ank_s > P[H_DPUSH]:
+            push = P[H_PUSH] * M
+    else:
+        k_t = P[H_KSW1] if ts < P[H_TKNEE] else P[H_KSW2]
+        a_t = P[H_ASW]
+        push = 0.0
+        if ts < 0.08:   # push-off continues briefly into double support
+            push = P[H_PUSH] * M * (1.0 - ts / 0.08)
+    tau_k = kp_k * (k_t - q[Q_S_KNEE]) - kd_k * qd[Q_S_KNEE]
+    tau_a = kp_a * (a_t - q[Q_S_ANKLE]) - kd_a * qd[Q_S_ANKLE] - push
+    lk, la = P[P_KNEE_MAX] * M, P[P_ANKLE_MAX] * M
+    ctrl[A_P_HIP] = tau_p_hip
+    ctrl[A_S_HIP] = tau_s_hip
+    ctrl[A_S_KNEE] = _clip(tau_k, -lk, lk)
+    ctrl[A_S_ANKLE] = _clip(tau_a, -la, la)
+
+    # hip hiking of the prosthetic swing side (bounded by the joint's range)
+    h_t = P[H_HIKE] if (stance == STANCE_SOUND and ts < P[H_THIKE]) else 0.0
+    ctrl[A_HIKE] = _clip(P[P_HIKE_K] * (h_t - q[Q_HIKE]) - P[P_HIKE_B] * qd[Q_HIKE], -0.5 * W, 0.5 * W)
+
+    # handrails: bounded support on the trunk
+    fmax = P[H_RMAX] * W
+    drop = P[P_HIP_H] * 0.97 - hip_z
+    fz = _clip(P[H_RK] * W * drop - 0.1 * W * vz, 0.0, fmax)
+    fx = _clip(-P[H_RB] * W * (vx - P[P_V_DES]), -fmax, fmax)
+    ty = _clip(M * P[H_RPITCH] * phi_err, -fmax * 0.3, fmax * 0.3)
+    f = math.sqrt(fx * fx + fz * fz)
+    if f > fmax:
+        fx *= fmax / f
+        fz *= fmax / f
+        f = fmax
+    frc[0] = fx
+    frc[2] = fz
+    frc[4] = -ty         # MuJoCo's y torque; the pitch joint turns about -y
+    S[S_RAIL_F] = f
+    S[S_RAIL_SUM] += f / W
+    return swap

@@ -1,0 +1,211 @@
+"""One offline walk of the virtual patient under the real tick, and its metrics.
+
+`run_walk` runs `controller.law.step` in closed loop with `VirtualPatient` as fast as it goes
+(the configuration comes from `sessions.simulate.mode_config`, the path the simulated trials
+take) and returns the metrics of `kneetune simulate` as a JSON-ready dict (see `metrics`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ... import law
+from ...params import ControllerConfig, GainSchedule, parse
+from .plant import PatientOptions, VirtualPatient
+
+_STATES = ("state1", "state2", "state3", "state4")
+
+#: Thresholds of the diagnosis (what a clinician would call clearly worse than the pilot's gait).
+DIAGNOSIS_RMSE_DEG = 10.0
+DIAGNOSIS_SWING_MAX_DEG = 80.0
+DIAGNOSIS_STALL_S = 2.0
+DIAGNOSIS_CYCLES_MIN = 0.8
+
+
+def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
+    """Table I switched to ``mode``, with ``gains`` (the shape ``PUT /api/gains`` takes) laid over.
+
+    Raises
+    ------
+    controller.errors.ParameterError
+        If the changed schedule is out of bounds (nothing of it is used), or ``mode`` is unknown.
+    """
+    from sessions.protocol import MODES
+    from sessions.simulate import mode_config
+
+    if mode not in MODES:
+        from ...errors import ParameterError
+        raise ParameterError([{"field": "mode", "value": mode, "bound": " | ".join(MODES),
+                               "message": "unknown control mode"}])
+    base = ControllerConfig()
+    if gains:
+        if not isinstance(gains, dict):
+            from ...errors import ParameterError
+            raise ParameterError([{"field": "(gains)", "value": None, "bound": None,
+                                   "message": "a gain change is a JSON object such as {\"state4\": {\"B\": 0.02}}"}])
+        data = base.schedule.model_dump(mode="json")
+        for key, value in gains.items():
+            if key in _STATES and isinstance(value, dict):
+                data[key] = {**data[key], **value}
+            elif key != "version":
+                data[key] = value
+        sched = parse(GainSchedule, data)
+        base = parse(ControllerConfig, {**base.model_dump(mode="json"), "schedule": sched.model_dump(mode="json")})
+    return mode_config(mode, base)
+
+
+def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, gains: dict | None = None,
+             progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """Walk ``seconds`` of simulated time in control ``mode`` and measure the gait.
+
+    Parameters
+    ----------
+    mode : {"viscimp", "neurimp", "neurimp+humrac", "viscimp+humrac"}
+    seconds : float
+        Simulated time, s.
+    options : PatientOptions, optional
+    gains : dict, optional
+        A schedule change as ``PUT /api/gains`` takes it, e.g. ``{"state4": {"B": 0.02}}``;
+        refused whole (`controller.errors.ParameterError`) if any value is out of bounds.
+    progress : callable, optional
+        Called with the finished share (0-1) about every simulated second.
+
+    Returns
+    -------
+    dict
+        See `metrics`; plus ``mode``, ``seconds``, ``subject``, ``seed``, ``realtime_factor``.
+    """
+    if not (math.isfinite(seconds) and 0 < seconds <= 3600):
+        raise ValueError("seconds must be in (0, 3600]")
+    cfg = config_for(mode, gains)
+    options = options or PatientOptions()
+    tc = law.compile_config(cfg)
+    plant = VirtualPatient(options)
+    plant.start()
+    n = round(seconds * 1000)
+    knee = np.empty(n)
+    ref = np.empty(n)
+    state = np.empty(n, np.int8)
+    ev = np.empty(n, np.int8)
+    fallen = np.empty(n, np.bool_)
+    try:
+        f = plant.read()
+        st = law.new_state(tc, f.knee_angle_deg)
+        read, write, step = plant.read, plant.write, law.step
+        chunk = 1000
+        t0 = time.perf_counter()
+        for i in range(n):
+            f = read()
+            st, c = step(st, f, tc)
+            write(c)
+            knee[i] = f.knee_angle_deg
+            ref[i] = f.reference_knee_angle_deg
+            state[i] = c.gait_state
+            ev[i] = 1 if f.heel_strike else (2 if f.toe_off else 0)
+            fallen[i] = plant.fallen
+            if progress is not None and i % chunk == chunk - 1:
+                progress((i + 1) / n)
+        wall = time.perf_counter() - t0
+    finally:
+        plant.stop()
+    out = {"mode": mode, "seconds": seconds, "subject": options.subject, "height_m": plant.height_m,
+           "mass_kg": plant.mass_kg, "seed": options.seed, "speed_m_s": options.speed_m_s,
+           "actuator": options.actuator}
+    out.update(metrics(knee, ref, state, ev, fallen, plant))
+    out["realtime_factor"] = round(seconds / wall, 1) if wall > 0 else None
+    if progress is not None:
+        progress(1.0)
+    return out
+
+
+def _stats(x: list[float]) -> dict[str, float | None]:
+    if not x:
+        return {"mean": None, "sd": None}
+    a = np.asarray(x)
+    return {"mean": round(float(a.mean()), 2), "sd": round(float(a.std(ddof=1)) if len(a) > 1 else 0.0, 2)}
+
+
+def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, Any]:
+    """Gait metrics of one walk from its 1 kHz channels.
+
+    A stride runs from one prosthetic heel strike to the next, both while standing (not in a
+    fall's pause); stance is heel strike to the first toe-off. ``full_cycles`` counts the
+    FSM's 4 -> 1 transitions (each closes a 1 -> 2 -> 3 -> 4 -> 1 cycle, the FSM never goes
+    back); ``transition_41_after_heel_strike_ms`` is each 4 -> 1 relative to the nearest heel
+    strike within 400 ms (median; negative: before heel strike).
+    """
+    hs = np.flatnonzero(ev == 1)
+    to = np.flatnonzero(ev == 2)
+    rmse, peaks, knee_hs = [], [], []
+    strides = 0
+    for a, b in zip(hs[:-1], hs[1:], strict=True):
+        if fallen[a:b].any():
+            continue
+        strides += 1
+        t_off = to[(to > a) & (to < b)]
+        if not len(t_off):
+            continue
+        s = slice(a, int(t_off[0]))
+        r = ref[s]
+        if np.isfinite(r).all() and len(r):
+            rmse.append(float(np.sqrt(np.mean((knee[s] - r) ** 2))))
+        peaks.append(float(knee[int(t_off[0]):b].max()))
+        knee_hs.append(float(knee[b]))
+    trans = np.flatnonzero(np.diff(state.astype(np.int16)) != 0) + 1
+    t41 = trans[(state[trans] == 1) & (state[trans - 1] == 4)]
+    full = len(t41)
+    rel = []
+    for t in t41:
+        if len(hs):
+            j = hs[np.argmin(np.abs(hs - t))]
+            if abs(int(t) - int(j)) <= 400:
+                rel.append(int(t) - int(j))
+    # longest stay in one FSM state
+    bounds = np.concatenate(([0], trans, [len(state)]))
+    longest = int(np.max(np.diff(bounds))) if len(state) else 0
+    longest_state = int(state[bounds[np.argmax(np.diff(bounds))]]) if len(state) else 0
+    ss = plant.strategy_stats()
+    contacts = ss["prosthetic_contacts"]
+    out = {
+        "strides": strides,
+        "full_cycles": full,
+        "full_cycle_fraction": round(min(1.0, full / strides), 3) if strides else 0.0,
+        "falls": plant.falls,
+        "stance_rmse_deg": _stats(rmse),
+        "swing_peak_deg": _stats(peaks),
+        "knee_at_heel_strike_deg": _stats(knee_hs),
+        "hip_torque_peak_nm_kg": ss["hip_torque_peak_nm_kg"],
+        "hip_time_at_limit_pct": ss["hip_time_at_limit_pct"],
+        "handrail_load_pct_bw": ss["handrail_load_pct_bw"],
+        "transition_41_after_heel_strike_ms": float(np.median(rel)) if rel else None,
+        "heel_first_fraction": round(ss["heel_first_contacts"] / contacts, 3) if contacts else None,
+        "longest_state_s": round(longest / 1000.0, 2),
+        "strategies": ss,
+    }
+    out["diagnosis"] = diagnose(out, longest_state)
+    return out
+
+
+def diagnose(m: dict, longest_state: int) -> list[str]:
+    """Short plain-language findings: a fall, a stalled FSM, a clearly worse gait."""
+    d = []
+    if m["falls"]:
+        d.append(f"fall: the patient fell {m['falls']} time(s)")
+    if m["longest_state_s"] > DIAGNOSIS_STALL_S:
+        d.append(f"stalled FSM: {m['longest_state_s']} s in state {longest_state} at once")
+    if m["strides"] and m["full_cycle_fraction"] < DIAGNOSIS_CYCLES_MIN:
+        d.append(f"stalled FSM: only {100 * m['full_cycle_fraction']:.0f} % of strides ran 1->2->3->4->1")
+    r = m["stance_rmse_deg"]["mean"]
+    if r is not None and r > DIAGNOSIS_RMSE_DEG:
+        d.append(f"worse gait: stance RMSE {r} deg (> {DIAGNOSIS_RMSE_DEG})")
+    p = m["swing_peak_deg"]["mean"]
+    if p is not None and p > DIAGNOSIS_SWING_MAX_DEG:
+        d.append(f"worse gait: swing flexion peaks at {p} deg (> {DIAGNOSIS_SWING_MAX_DEG})")
+    if not m["strides"]:
+        d.append("no complete prosthetic stride")
+    return d
