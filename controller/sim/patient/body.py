@@ -102,7 +102,8 @@ def _foot(side: str, g: BodyGeometry, m: float, I: float) -> str:
     return f"""<inertial pos="{(xh + xt) / 2:.5f} 0 {zc / 2:.5f}" mass="{m:.5f}" diaginertia="{I:.6f} {I:.6f} {I:.6f}"/>
             <geom name="{side}_heel" type="sphere" size="{r}" pos="{xh:.5f} 0 {zc:.5f}" contype="2" conaffinity="1"/>
             <geom name="{side}_toe" type="sphere" size="{r}" pos="{xt:.5f} 0 {zc:.5f}" contype="2" conaffinity="1"/>
-            <geom type="capsule" size="{0.6 * r}" fromto="{xh:.5f} 0 {zc:.5f} {xt:.5f} 0 {zc:.5f}" contype="0" conaffinity="0"/>
+            <geom type="capsule" size="{0.6 * r}" fromto="{xh:.5f} 0 {zc:.5f} {xt:.5f} 0 {zc:.5f}"
+                  contype="0" conaffinity="0"/>
             <site name="{side}_heel" type="sphere" size="{1.6 * r}" pos="{xh:.5f} 0 {zc:.5f}"/>
             <site name="{side}_toe" type="sphere" size="{1.6 * r}" pos="{xt:.5f} 0 {zc:.5f}"/>"""
 
@@ -123,9 +124,11 @@ def mjcf(g: BodyGeometry, *, knee_stop_min_deg: float, knee_stop_max_deg: float,
         {_inertial(-g.c_t, g.m_t, g.I_t)}
         <geom type="capsule" size="{cap}" fromto="0 0 -0.05 0 0 {-g.L_t + 0.05:.5f}" contype="2" conaffinity="1"/>
         <body name="{side}_shank" pos="0 0 {-g.L_t:.5f}">
-          <joint name="{side}_knee" type="hinge" axis="0 1 0" range="{knee_range[0]} {knee_range[1]}" limited="true" {limit}/>
+          <joint name="{side}_knee" type="hinge" axis="0 1 0" range="{knee_range[0]} {knee_range[1]}"
+                 limited="true" {limit}/>
           {_inertial(-c_s, m_s, I_s)}
-          <geom type="capsule" size="{cap * 0.8}" fromto="0 0 -0.03 0 0 {-g.L_s + 0.06:.5f}" contype="2" conaffinity="1"/>
+          <geom type="capsule" size="{cap * 0.8}" fromto="0 0 -0.03 0 0 {-g.L_s + 0.06:.5f}"
+                contype="2" conaffinity="1"/>
           <body name="{side}_foot" pos="0 0 {-g.L_s:.5f}">
             <joint name="{side}_ankle" type="hinge" axis="0 -1 0" range="-40 30" limited="true" {ankle}/>
             {_foot(side, g, m_f, I_f).strip()}

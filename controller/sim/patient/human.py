@@ -73,7 +73,7 @@ class HumanParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     theta0: float = Field(default=0.30, ge=0.0, le=0.7, description="swing thigh target beyond vertical, rad")
-    c_d: float = Field(default=0.5, ge=0.0, le=2.0, description="swing target per m of hip ahead of the stance ankle, rad/m")
+    c_d: float = Field(default=0.5, ge=0.0, le=2.0, description="swing target per m of hip ahead of the ankle, rad/m")
     c_v: float = Field(default=0.3, ge=0.0, le=1.5, description="swing target per m/s of speed above v_des, rad s/m")
     kp_hip: float = Field(default=6.0, ge=0.5, le=20.0, description="swing hip stiffness, Nm/rad/kg")
     kd_hip: float = Field(default=0.6, ge=0.05, le=3.0, description="swing hip damping, Nm s/rad/kg")
@@ -88,7 +88,7 @@ class HumanParams(BaseModel):
     ankle_swing: float = Field(default=0.1, ge=-0.2, le=0.4, description="sound ankle dorsiflexion in swing, rad")
     kp_ankle: float = Field(default=3.0, ge=0.3, le=10.0, description="sound ankle stiffness, Nm/rad/kg")
     push: float = Field(default=0.8, ge=0.0, le=1.6, description="sound ankle push-off moment, Nm/kg")
-    d_push: float = Field(default=0.10, ge=-0.1, le=0.4, description="hip ahead of the sound ankle when push-off starts, m")
+    d_push: float = Field(default=0.10, ge=-0.1, le=0.4, description="hip ahead of sound ankle at push-off, m")
     t_swing_min_s: float = Field(default=0.25, ge=0.1, le=0.5, description="earliest swap after the last one, s")
     A_ext: float = Field(default=0.4, ge=0.0, le=1.5, description="prosthetic hip extensor moment after contact, Nm/kg")
     T_ext_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
@@ -102,7 +102,7 @@ class HumanParams(BaseModel):
     rail_b: float = Field(default=0.2, ge=0.0, le=2.0, description="handrail fore-aft damping on speed error, BW s/m")
     rail_pitch: float = Field(default=1.0, ge=0.0, le=5.0, description="handrail pitch support, Nm/rad/kg")
     eta_knee: float = Field(default=0.3, ge=0.0, le=1.0, description="adaptation per rad of knee flexion at contact, -")
-    knee_hs_target: float = Field(default=0.2, ge=0.0, le=0.5, description="knee flexion a person accepts at contact, rad")
+    knee_hs_target: float = Field(default=0.2, ge=0.0, le=0.5, description="knee flexion accepted at contact, rad")
     stride_sd: float = Field(default=0.02, ge=0.0, le=0.1, description="stride-to-stride variability of theta0, rad")
 
 

@@ -7,6 +7,7 @@ take) and returns the metrics of `kneetune simulate` as a JSON-ready dict (see `
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -15,10 +16,8 @@ from typing import Any
 import numpy as np
 
 from ... import law
-from ...params import ControllerConfig, GainSchedule, parse
+from ...params import ControllerConfig, GainSchedule, merge_schedule, parse
 from .plant import PatientOptions, VirtualPatient
-
-_STATES = ("state1", "state2", "state3", "state4")
 
 #: Thresholds of the diagnosis (what a clinician would call clearly worse than the pilot's gait).
 DIAGNOSIS_RMSE_DEG = 10.0
@@ -48,13 +47,7 @@ def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
             from ...errors import ParameterError
             raise ParameterError([{"field": "(gains)", "value": None, "bound": None,
                                    "message": "a gain change is a JSON object such as {\"state4\": {\"B\": 0.02}}"}])
-        data = base.schedule.model_dump(mode="json")
-        for key, value in gains.items():
-            if key in _STATES and isinstance(value, dict):
-                data[key] = {**data[key], **value}
-            elif key != "version":
-                data[key] = value
-        sched = parse(GainSchedule, data)
+        sched = parse(GainSchedule, merge_schedule(base.schedule, gains, base.schedule.version + 1))
         base = parse(ControllerConfig, {**base.model_dump(mode="json"), "schedule": sched.model_dump(mode="json")})
     return mode_config(mode, base)
 
@@ -143,7 +136,7 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
     to = np.flatnonzero(ev == 2)
     rmse, peaks, knee_hs = [], [], []
     strides = 0
-    for a, b in zip(hs[:-1], hs[1:], strict=True):
+    for a, b in itertools.pairwise(hs):
         if fallen[a:b].any():
             continue
         strides += 1
