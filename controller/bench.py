@@ -141,7 +141,10 @@ def loop(args) -> int:
     from .process import make_plant
 
     ticks = max(2, round(args.seconds * 1e9 / rt.PERIOD_NS))
-    plant, config, cleanup = make_plant("hardware-emulated" if args.plant == "emulated" else args.plant)
+    if args.plant == "emulated":
+        plant, config, cleanup = make_plant("hardware-emulated")
+    else:
+        plant, config, cleanup = make_plant("sim", sim_plant="patient" if args.plant == "sim" else "replay")
     seg = Segment.create()
     reader = lp = None
     try:

@@ -30,19 +30,27 @@ def die_with_parent(parent_pid: int | None) -> None:
         os.kill(os.getpid(), signal.SIGTERM)  # the parent was gone before the prctl
 
 
-def make_plant(kind: str, profile: str | None = None, factory: str | None = None):
+def make_plant(kind: str, profile: str | None = None, factory: str | None = None, sim_plant: str = "patient",
+               subject: str = "S1"):
     """Build the plant to drive.
 
     Parameters
     ----------
     kind : {"sim", "hardware", "hardware-emulated"}
-        The walking simulator, the ANGELAA hardware, or the hardware plant on the device
-        emulators (ptys driven by a child process, with the walking simulator as their
+        The simulator (see ``sim_plant``), the ANGELAA hardware, or the hardware plant on the
+        device emulators (ptys driven by a child process, with the virtual patient as their
         physics; for benchmarks and rehearsals).
     profile : str or None
         Hardware profile (JSON/TOML path), for ``kind == "hardware"``.
     factory : str or None
         ``module:callable`` returning a plant instead (developers and tests).
+    sim_plant : {"patient", "replay"}
+        The simulator: the closed-loop virtual patient on MuJoCo
+        (`controller.sim.patient_frame.PatientPlant`, the default), or the replay walking simulator
+        (`controller.sim.walking.WalkingSim`: the thigh replays Winter's stride on the data's
+        clock, so the FSM does not cycle with Table I; kept for comparison).
+    subject : str
+        The virtual patient's body: ``S1``, ``S2`` or ``A`` (the paper's subjects).
 
     Returns
     -------
@@ -54,10 +62,17 @@ def make_plant(kind: str, profile: str | None = None, factory: str | None = None
     if factory:
         mod, _, name = factory.partition(":")
         plant = getattr(importlib.import_module(mod), name)()
-    elif kind == "sim":
+    elif kind == "sim" and sim_plant == "replay":
         from .sim.walking import WalkingSim
 
         plant = WalkingSim()
+    elif kind == "sim":
+        if sim_plant != "patient":
+            raise ValueError(f"unknown simulator {sim_plant!r}: use patient or replay")
+        from .sim.patient import PatientOptions
+        from .sim.patient_frame import PatientPlant
+
+        plant = PatientPlant(PatientOptions(subject=subject))
     elif kind == "hardware":
         from .hw.angelaa import AngelaaHardware
         from .hw.profile import load_profile
@@ -69,9 +84,9 @@ def make_plant(kind: str, profile: str | None = None, factory: str | None = None
         from .hw.angelaa import AngelaaHardware
         from .hw.emulators import EmulatorRig
 
-        # the walking simulator's leg behind the emulated devices, driven by the actuator's torque;
+        # the virtual patient behind the emulated devices, its knee driven by the actuator's torque;
         # started before any real-time set-up: its process must not inherit it
-        rig = EmulatorRig(physics="sim").start()
+        rig = EmulatorRig().start()
         plant = AngelaaHardware(rig.profile)
         cleanup = rig.stop
     else:
@@ -90,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shm", required=True, help="name of the shared-memory segment")
     p.add_argument("--plant", default="sim", choices=["sim", "hardware"])
     p.add_argument("--profile", help="hardware profile (JSON)")
+    p.add_argument("--sim-plant", default="patient", choices=["patient", "replay"],
+                   help="the simulator: the virtual patient (default) or the replay walking simulator")
+    p.add_argument("--subject", default="S1", choices=["S1", "S2", "A"], help="the virtual patient's body")
     p.add_argument("--plant-factory", help=argparse.SUPPRESS)
     p.add_argument("--parent-pid", type=int)
     p.add_argument("--cpu", type=int, default=-1, help="CPU to pin the loop to (-1: the last one)")
@@ -118,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     try:
-        plant, config, cleanup = make_plant(args.plant, args.profile, args.plant_factory)
+        plant, config, cleanup = make_plant(args.plant, args.profile, args.plant_factory, args.sim_plant,
+                                            args.subject)
         try:
             lp = rt.Loop(plant, config, seg)
             lp.start_plant()   # JIT compiles and port opening at normal priority

@@ -73,11 +73,17 @@ class Supervisor:
     data_dir : Path
     viser_host : str or None
         Address of the 3D view (it has no login); None: the server's default, loopback.
+    sim_plant : {"patient", "replay"}
+        What the simulator is: the virtual patient, or the replay walking simulator.
+    subject : str
+        The virtual patient's body (``S1``, ``S2``, ``A``).
     """
 
     def __init__(self, plant: str, profile: str | None, host: str, port: int, viser_port: int,
-                 data_dir: Path, viser_host: str | None = None):
+                 data_dir: Path, viser_host: str | None = None, sim_plant: str = "patient", subject: str = "S1"):
         self.plant = plant
+        self.sim_plant = sim_plant
+        self.subject = subject
         self.profile = profile
         self.host = host
         self.port = port
@@ -115,9 +121,13 @@ class Supervisor:
         argv = ["-m", "controller.process", "--shm", self.seg.name, "--plant", self.plant]
         if self.profile:
             argv += ["--profile", self.profile]
+        else:
+            argv += ["--sim-plant", self.sim_plant, "--subject", self.subject]
         if os.environ.get("KNEETUNE_PLANT_FACTORY"):
             argv += ["--plant-factory", os.environ["KNEETUNE_PLANT_FACTORY"]]
-        _say(f"starting the controller ({'simulator' if self.plant == 'sim' else 'hardware'})")
+        what = ("hardware" if self.plant != "sim" else f"virtual patient {self.subject}"
+                if self.sim_plant == "patient" else "replay walking simulator")
+        _say(f"starting the controller ({what})")
         self.controller = self._spawn(argv)
         deadline = time.monotonic() + CONTROLLER_START_S
         while time.monotonic() < deadline and self._stop_signal is None:
@@ -282,5 +292,6 @@ def main(args) -> int:
     plant = "hardware" if args.hardware else "sim"
     data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
     sup = Supervisor(plant, args.hardware, args.host, args.port, args.viser_port, data_dir,
-                     getattr(args, "viser_host", None))
+                     getattr(args, "viser_host", None), getattr(args, "sim_plant", "patient"),
+                     getattr(args, "subject", "S1"))
     return sup.run()

@@ -1,4 +1,4 @@
-"""Simulated trials offline: the walking simulator and the real tick, as fast as they run.
+"""Simulated trials offline: the virtual patient and the real tick, as fast as they run.
 
 Produces exactly the records the controller publishes and the recorder writes (the fields of
 `controller.ipc.FIELDS`), without the 1 kHz clock: for tests, benchmarks and rehearsing a
@@ -30,21 +30,39 @@ def mode_config(mode: str, base: ControllerConfig | None = None) -> ControllerCo
 
 
 def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, speed_m_s: float = 0.75,
-                   height_m: float = 1.80, mass_kg: float = 85.0, stride_cv: float = 0.02,
-                   base: ControllerConfig | None = None) -> np.ndarray:
+                   subject: str | None = "S1", height_m: float | None = None, mass_kg: float | None = None,
+                   base: ControllerConfig | None = None, sim_plant: str = "patient") -> np.ndarray:
     """Walk ``seconds`` in control mode ``mode`` on the simulator.
+
+    Parameters
+    ----------
+    mode : str
+        A control mode of `sessions.protocol.MODES`.
+    subject, height_m, mass_kg : str, float, float
+        The virtual patient's body: a subject of the paper (``S1``, ``S2``, ``A``) or, with
+        ``subject=None``, a height (m) and mass (kg).
+    sim_plant : {"patient", "replay"}
+        The virtual patient (`controller.sim.patient_frame.PatientPlant`, the default), or the
+        replay walking simulator (`controller.sim.walking.WalkingSim`, its 1.80 m / 85 kg leg
+        with 2 % stride variability).
 
     Returns
     -------
     numpy.ndarray
         Records (`sessions.recording.FILE_DTYPE`), one per 1 ms tick.
     """
-    from controller.sim.walking import WalkingOptions, WalkingSim
-
     cfg = mode_config(mode, base)
     tc = law.compile_config(cfg)
-    plant = WalkingSim(WalkingOptions(seed=seed, speed_m_s=speed_m_s, height_m=height_m, mass_kg=mass_kg,
-                                      stride_cv=stride_cv))
+    if sim_plant == "replay":
+        from controller.sim.walking import WalkingOptions, WalkingSim
+
+        plant = WalkingSim(WalkingOptions(seed=seed, speed_m_s=speed_m_s, stride_cv=0.02))
+    else:
+        from controller.sim.patient import PatientOptions
+        from controller.sim.patient_frame import PatientPlant
+
+        plant = PatientPlant(PatientOptions(subject=subject, height_m=height_m, mass_kg=mass_kg, seed=seed,
+                                            speed_m_s=speed_m_s))
     plant.start()
     try:
         st = law.new_state(tc, plant.read().knee_angle_deg)
@@ -77,6 +95,13 @@ def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, 
             cols["sound_shank_angle_deg"][i] = f.sound_shank_angle_deg
             cols["sound_thigh_velocity_deg_s"][i] = f.sound_thigh_velocity_deg_s
             cols["sound_shank_velocity_deg_s"][i] = f.sound_shank_velocity_deg_s
+            cols["falls"][i] = f.falls
+            cols["fallen"][i] = f.fallen
+            cols["contacts"][i] = f.contacts
+            cols["hip_height_m"][i] = f.hip_height_m
+            cols["trunk_angle_deg"][i] = f.trunk_angle_deg
+            cols["foot_angle_deg"][i] = f.foot_angle_deg
+            cols["sound_foot_angle_deg"][i] = f.sound_foot_angle_deg
     finally:
         plant.stop()
     for name, col in cols.items():
@@ -116,13 +141,16 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
     """
     import time
 
+    from controller.sim.patient import SUBJECTS
+
     from .models import SessionIn, SubjectIn
     from .protocol import load_protocols, make_plan
     from .recording import recording_path
 
     code = f"SIM{len(records.subjects()) + 1:02d}"
-    subj = records.add_subject(SubjectIn(code=code, height_m=1.80, mass_kg=85.0, prosthetic_side="right",
-                                         amputation_level="none (simulator)"), user)
+    height_m, mass_kg = SUBJECTS["S1"]
+    subj = records.add_subject(SubjectIn(code=code, height_m=height_m, mass_kg=mass_kg, prosthetic_side="right",
+                                         amputation_level="transfemoral (virtual patient S1)"), user)
     plan = make_plan(load_protocols(Path(data_dir))[protocol_id], randomise=randomise, seed=seed if randomise else None)
     sess = records.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
                                plan.model_dump(mode="json"), user, "sim")
@@ -133,7 +161,7 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
             t = records.add_trial(sess.id, st.index, st.condition, st.slot, st.mode, imp, humrac,
                                   plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user)
             write_simulated_trial(recording_path(data_dir, t.id), st.mode, seconds, trial_id=t.id,
-                                  seed=seed + t.id)
+                                  seed=seed + t.id, speed_m_s=plan.protocol.speed_m_s)
             records.end_trial(t.id, "done", user)
             with records._lock:   # the simulated walk took `seconds`, not the wall time of its simulation
                 records._db.execute("UPDATE trials SET ended_at = started_at + ? WHERE id = ?", (seconds, t.id))

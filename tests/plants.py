@@ -12,6 +12,13 @@ def _walking_sim():
     return WalkingSim(WalkingOptions(seed=1))
 
 
+def _virtual_patient():
+    # the plant of `kneetune serve --sim`: the patient with its body in the frame
+    from controller.sim.patient import PatientOptions
+    from controller.sim.patient_frame import PatientPlant
+    return PatientPlant(PatientOptions(seed=1))
+
+
 def _angelaa_emulated():
     # the emulated board and IMUs on ptys; plant.stop() also ends them
     from controller.hw.angelaa import emulated_plant
@@ -19,6 +26,7 @@ def _angelaa_emulated():
 
 
 PLANT_FACTORIES = [
+    ("virtual_patient", _virtual_patient),
     ("walking_sim", _walking_sim),
     ("angelaa_emulated", _angelaa_emulated),
 ]

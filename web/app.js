@@ -174,11 +174,21 @@ async function pollStatus() {
     chip.textContent = c.running ? `${T.controllerRunning} · ${c.plant}` : (c.lifecycle === "absent" ? T.controllerAbsent : T.controllerStopped(c.lifecycle));
     chip.className = `chip ${c.running ? "ok" : "bad"}`;
     $("chip-loop").textContent = T.loop(c.loop_hz, c.period_err_p99_us);
+    showPatient(data.patient);
     if (data.safety && data.safety.estop !== null) showEstop(data.safety.estop);
   } catch (err) {
     if (err.status === 401) showGate();
     else { $("chip-controller").textContent = T.errors.network; $("chip-controller").className = "chip bad"; }
   }
+}
+
+// The simulated patient's falls (null for the hardware: no chip).
+function showPatient(p) {
+  const chip = $("chip-patient");
+  chip.hidden = !p;
+  if (!p) return;
+  chip.textContent = T.patient(p.falls, p.fallen);
+  chip.className = `chip ${p.fallen ? "bad" : p.falls ? "warn" : "muted"}`;
 }
 
 function showEstop(on) {

@@ -38,6 +38,9 @@ export const T = {
   controllerStopped: (s) => `Controller ${s}`,
   streamLost: "Telemetry interrupted — reconnecting…",
   loop: (hz, p99) => `Loop ${hz ?? "–"} Hz · p99 ${p99 ?? "–"} µs`,
+  patient: (falls, fallen) => fallen
+    ? `Simulated patient fell — standing up again (${falls} fall${falls === 1 ? "" : "s"})`
+    : `Simulated patient · ${falls === 0 ? "no falls" : `${falls} fall${falls === 1 ? "" : "s"}`}`,
 
   live: "Live gait",
   kneeAngle: "Knee angle",

@@ -21,8 +21,8 @@ class UsageError(ValueError):
     """An argument or the gains file is refused; the message says what to fix."""
 
 
-def load_gains(path: str | Path, mode: str):
-    """The Table I schedule changed by the JSON file at ``path``, validated with its bounds.
+def load_gains(path: str | Path, mode: str) -> dict:
+    """The schedule change in the JSON file at ``path``, checked against the bounds for ``mode``.
 
     The file holds what ``PUT /api/gains`` takes: ``{"schedule": {...}, "reason": ...}``, or
     the schedule change alone, e.g. ``{"state4": {"B": 0.02}}``; fields left out keep their
@@ -30,7 +30,8 @@ def load_gains(path: str | Path, mode: str):
 
     Returns
     -------
-    controller.params.GainSchedule
+    dict
+        The change, as `controller.sim.patient.run_walk` takes it.
 
     Raises
     ------
@@ -39,7 +40,7 @@ def load_gains(path: str | Path, mode: str):
         one of ``mode``, or a gain is out of its bounds (each problem named).
     """
     from ..errors import ParameterError
-    from ..params import GainSchedule, merge_schedule, parse
+    from .patient.walk import config_for
 
     try:
         text = Path(path).read_text()
@@ -58,9 +59,10 @@ def load_gains(path: str | Path, mode: str):
         raise UsageError(f"the gains file {path} sets impedance {doc['impedance']!r} but --mode is {mode}: "
                          "choose the impedance with --mode and leave it out of the file")
     try:
-        return parse(GainSchedule, merge_schedule(GainSchedule(impedance=impedance), doc, 1))
+        config_for(mode, doc)
     except ParameterError as exc:
         raise UsageError(f"the gains file {path} is {exc}") from None
+    return doc
 
 
 def patient_options(args):
@@ -124,9 +126,21 @@ def _fmt(v) -> str:
 
 
 def format_table(metrics: dict) -> str:
-    """The metrics as aligned ``name  value`` lines (nested dicts on one line)."""
+    """The metrics as aligned ``name  value`` lines; a nested dict of more than two entries and a
+    list get one indented line per entry."""
     width = max((len(k) for k in metrics), default=0)
-    return "\n".join(f"{k:<{width}}  {_fmt(v)}" for k, v in metrics.items())
+    lines = []
+    for k, v in metrics.items():
+        if isinstance(v, dict) and len(v) > 2:
+            lines.append(k)
+            w = max(len(x) for x in v)
+            lines += [f"  {x:<{w}}  {_fmt(y)}" for x, y in v.items()]
+        elif isinstance(v, list):
+            lines.append(k if v else f"{k:<{width}}  -")
+            lines += [f"  - {_fmt(x)}" for x in v]
+        else:
+            lines.append(f"{k:<{width}}  {_fmt(v)}")
+    return "\n".join(lines)
 
 
 def simulate(args) -> int:
@@ -134,7 +148,7 @@ def simulate(args) -> int:
     try:
         if not (math.isfinite(args.seconds) and args.seconds > 0):
             raise UsageError("--seconds must be a positive number of seconds")
-        schedule = load_gains(args.gains, args.mode) if args.gains else None
+        gains = load_gains(args.gains, args.mode) if args.gains else None
         options = patient_options(args)
     except UsageError as exc:
         print(f"kneetune simulate: {exc}", file=sys.stderr)
@@ -143,7 +157,7 @@ def simulate(args) -> int:
 
     bar = ProgressBar(sys.stderr, f"{args.mode} {args.seconds:g} s") if sys.stderr.isatty() else None
     try:
-        metrics = run_walk(args.mode, args.seconds, options, gains=schedule, progress=bar)
+        metrics = run_walk(args.mode, args.seconds, options, gains=gains, progress=bar)
     finally:
         if bar is not None:
             bar.close()

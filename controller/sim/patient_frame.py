@@ -1,0 +1,56 @@
+"""The virtual patient as the product drives it: its frame also carries the body.
+
+`PatientPlant` is `controller.sim.patient.VirtualPatient` whose ``read`` fills the frame's
+whole-body fields, which reach the telemetry ring, the recordings and the 3D view: falls so far,
+being down after a fall, ground contact of each heel and toe (`controller.frames.Contact`),
+hip height, trunk and foot angles. The hardware leaves them at their "not measured" defaults.
+Real-time: a few float reads of the MuJoCo state per tick, nothing allocated.
+
+Angles from the planar model's joints (``controller.sim.patient.body``: trunk pitch and hips,
+ankles counter-clockwise about -y, knees flexion-positive about +y): the trunk stands at
+90 deg + pitch, a foot's absolute angle (flat 0, toe up > 0) is pitch + hip - knee + ankle.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..frames import Contact, SensorFrame
+from .patient import VirtualPatient
+from .patient import body as B
+
+_R2D = 180.0 / math.pi
+#: Load under a heel or toe sphere that counts as contact, share of body weight (as
+#: `VirtualPatient.contacts`).
+CONTACT_BW = 0.005
+
+
+class PatientPlant(VirtualPatient):
+    """`VirtualPatient` with the whole body in its frame (a `controller.plant.Plant`)."""
+
+    def __init__(self, options=None):
+        super().__init__(options)
+        self._contact_n = CONTACT_BW * 9.81 * self.mass_kg
+        self._hip0_m = self.geometry.hip_height_m
+        self._qpos, self._touch_n = self.data.qpos, self.data.sensordata   # views, made once
+
+    def read(self) -> SensorFrame:
+        """The patient's frame plus falls, contacts, hip height, trunk and foot angles."""
+        # realtime: floats and ints only
+        f = VirtualPatient.read(self)
+        q = self._qpos
+        t = self._touch_n
+        n = self._contact_n
+        f.falls = self.falls
+        f.fallen = self.fallen
+        f.contacts = ((Contact.PROSTHETIC_HEEL if t[B.S_P_HEEL] > n else 0)
+                      | (Contact.PROSTHETIC_TOE if t[B.S_P_TOE] > n else 0)
+                      | (Contact.SOUND_HEEL if t[B.S_S_HEEL] > n else 0)
+                      | (Contact.SOUND_TOE if t[B.S_S_TOE] > n else 0))
+        pitch = float(q[B.Q_PITCH])
+        f.hip_height_m = self._hip0_m + float(q[B.Q_Z])
+        f.trunk_angle_deg = 90.0 + pitch * _R2D
+        f.foot_angle_deg = (pitch + float(q[B.Q_P_HIP]) - float(q[B.Q_P_KNEE]) + float(q[B.Q_P_ANKLE])) * _R2D
+        f.sound_foot_angle_deg = (pitch + float(q[B.Q_S_HIP]) - float(q[B.Q_S_KNEE])
+                                  + float(q[B.Q_S_ANKLE])) * _R2D
+        return f
