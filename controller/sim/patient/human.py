@@ -72,20 +72,20 @@ class HumanParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    theta0: float = Field(default=0.30, ge=0.0, le=0.7, description="swing thigh target beyond vertical, rad")
-    c_d: float = Field(default=0.5, ge=0.0, le=2.0, description="swing target per m of hip ahead of the ankle, rad/m")
+    theta0: float = Field(default=0.50, ge=0.0, le=0.7, description="swing thigh target beyond vertical, rad")
+    c_d: float = Field(default=0.3, ge=0.0, le=2.0, description="swing target per m of hip ahead of the ankle, rad/m")
     c_v: float = Field(default=0.3, ge=0.0, le=1.5, description="swing target per m/s of speed above v_des, rad s/m")
-    kp_hip: float = Field(default=6.0, ge=0.5, le=20.0, description="swing hip stiffness, Nm/rad/kg")
-    kd_hip: float = Field(default=0.6, ge=0.05, le=3.0, description="swing hip damping, Nm s/rad/kg")
+    kp_hip: float = Field(default=10.0, ge=0.5, le=20.0, description="swing hip stiffness, Nm/rad/kg")
+    kd_hip: float = Field(default=1.0, ge=0.05, le=3.0, description="swing hip damping, Nm s/rad/kg")
     lean: float = Field(default=0.06, ge=-0.1, le=0.3, description="trunk forward lean target, rad")
     kp_trunk: float = Field(default=10.0, ge=1.0, le=30.0, description="trunk stiffness, Nm/rad/kg")
     kd_trunk: float = Field(default=1.0, ge=0.1, le=5.0, description="trunk damping, Nm s/rad/kg")
-    knee_swing1: float = Field(default=1.0, ge=0.3, le=1.4, description="sound knee flexion target in early swing, rad")
+    knee_swing1: float = Field(default=0.9, ge=0.3, le=1.4, description="sound knee flexion target in early swing, rad")
     knee_swing2: float = Field(default=0.1, ge=0.0, le=0.5, description="sound knee target in late swing, rad")
     t_knee_s: float = Field(default=0.25, ge=0.1, le=0.5, description="sound knee early-swing duration, s")
     knee_stance: float = Field(default=0.15, ge=0.0, le=0.5, description="sound knee stance target, rad")
     kp_knee: float = Field(default=3.0, ge=0.3, le=10.0, description="sound knee stiffness, Nm/rad/kg")
-    ankle_swing: float = Field(default=0.1, ge=-0.2, le=0.4, description="sound ankle dorsiflexion in swing, rad")
+    ankle_swing: float = Field(default=0.3, ge=-0.2, le=0.4, description="sound ankle dorsiflexion in swing, rad")
     kp_ankle: float = Field(default=3.0, ge=0.3, le=10.0, description="sound ankle stiffness, Nm/rad/kg")
     push: float = Field(default=0.8, ge=0.0, le=1.6, description="sound ankle push-off moment, Nm/kg")
     d_push: float = Field(default=0.10, ge=-0.1, le=0.4, description="hip ahead of sound ankle at push-off, m")
@@ -101,6 +101,9 @@ class HumanParams(BaseModel):
     rail_k: float = Field(default=2.0, ge=0.0, le=10.0, description="handrail vertical support per m of hip drop, BW/m")
     rail_b: float = Field(default=0.2, ge=0.0, le=2.0, description="handrail fore-aft damping on speed error, BW s/m")
     rail_pitch: float = Field(default=1.0, ge=0.0, le=5.0, description="handrail pitch support, Nm/rad/kg")
+    k_knee: float = Field(default=3.0, ge=0.0, le=10.0, description="prosthetic hip extensor per rad of knee flexion felt in stance, Nm/rad/kg")
+    knee_lock: float = Field(default=0.2, ge=0.05, le=0.4, description="knee flexion below which the prosthesis is loaded fully, rad")
+    T_ds_max_s: float = Field(default=0.25, ge=0.0, le=0.6, description="longest double support waiting for the knee, s")
     eta_knee: float = Field(default=0.3, ge=0.0, le=1.0, description="adaptation per rad of knee flexion at contact, -")
     knee_hs_target: float = Field(default=0.2, ge=0.0, le=0.5, description="knee flexion accepted at contact, rad")
     stride_sd: float = Field(default=0.02, ge=0.0, le=0.1, description="stride-to-stride variability of theta0, rad")
@@ -117,14 +120,16 @@ P_SIZE = P_H0 + len(NAMES)
 _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 (H_THETA0, H_CD, H_CV, H_KPH, H_KDH, H_LEAN, H_KPT, H_KDT, H_KSW1, H_KSW2, H_TKNEE, H_KST, H_KPK,
  H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_POFF, H_HIKE, H_THIKE,
- H_RMAX, H_RK, H_RB, H_RPITCH, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
+ H_RMAX, H_RK, H_RB, H_RPITCH, H_KKNEE, H_KLOCK, H_TDS, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
 
 # state and statistics in S
 (S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
  S_PEAK_PH, S_PEAK_SH, S_LIM_PH, S_LIM_SH, S_RAIL_SUM, S_TICKS, S_SWAPS, S_CONTACT_P, S_CONTACT_S,
  S_RAIL_F, S_HX0, S_STEPS_P) = range(21)
 S_SIZE = 24
-STANCE_PROSTHETIC, STANCE_SOUND = 0.0, 1.0
+#: human gait phases: prosthetic stance (sound swing), sound stance (prosthetic swing), and double
+#: support after prosthetic contact while the knee is not yet extended (sound leg still loaded)
+STANCE_PROSTHETIC, STANCE_SOUND, DOUBLE_PROSTHETIC = 0.0, 1.0, 2.0
 
 
 def fill_params(P: np.ndarray, hp: HumanParams) -> None:
@@ -149,7 +154,8 @@ def _limit(tau, prev, lim, step):
 def control(q, qd, touch, P, S, rn, ctrl, frc):
     """One 1 ms step of the human: fill ``ctrl`` (hips, sound knee and ankle, hike) and ``frc``.
 
-    Returns 1 on a swap of stance legs into prosthetic stance, 2 into sound stance, else 0.
+    Returns 1 at prosthetic contact (into double support), 3 when the prosthesis takes the load,
+    2 at sound contact (into sound stance), else 0.
     """
     M = P[P_M]
     dt = P[P_DT]
@@ -162,30 +168,6 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     cs = touch[S_S_HEEL] + touch[S_S_TOE] > fc
     S[S_CONTACT_P] = 1.0 if cp else 0.0
     S[S_CONTACT_S] = 1.0 if cs else 0.0
-    swap = 0
-    stance = S[S_STANCE]
-    if S[S_T_STATE] > P[H_TSWMIN]:
-        if stance == STANCE_SOUND and cp:
-            # the prosthetic foot lands: feel the knee, adapt within bounds, then swap
-            e = q[Q_P_KNEE] - P[H_KHS]
-            if e < 0.0:
-                e = 0.0
-            S[S_ADAPT_OFF] = _clip(0.8 * S[S_ADAPT_OFF] - P[H_ETA] * e, -0.15, 0.0)
-            S[S_ADAPT_EXT] = _clip(0.8 * S[S_ADAPT_EXT] + P[H_ETA] * e, 0.0, 0.5)
-            stance = STANCE_PROSTHETIC
-            swap = 1
-        elif stance == STANCE_PROSTHETIC and cs:
-            stance = STANCE_SOUND
-            swap = 2
-        if swap:
-            S[S_STANCE] = stance
-            S[S_T_STATE] = 0.0
-            S[S_SWAPS] += 1.0
-            i = int(S[S_RN_I]) % rn.shape[0]
-            S[S_NOISE] = P[H_SD] * rn[i]
-            S[S_RN_I] = i + 1
-    ts = S[S_T_STATE]
-
     # kinematics (absolute angles, CCW from +x; a vertical segment is pi/2)
     pitch, dpitch = q[Q_PITCH], qd[Q_PITCH]
     th_p, w_p = 0.5 * math.pi + pitch + q[Q_P_HIP], dpitch + qd[Q_P_HIP]
@@ -196,28 +178,65 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     ank_p = hip_x - Lt * math.cos(th_p) - Ls * math.cos(th_p - q[Q_P_KNEE])
     ank_s = hip_x - Lt * math.cos(th_s) - Ls * math.cos(th_s - q[Q_S_KNEE])
 
+    swap = 0
+    stance = S[S_STANCE]
+    ts = S[S_T_STATE]
+    knee_p = q[Q_P_KNEE]
+    # a swing foot lands when it touches down ahead of the stance foot
+    if stance == STANCE_SOUND and cp and ts > P[H_TSWMIN] and ank_p > ank_s + 0.05:
+        # the prosthetic foot lands: feel the knee, adapt within bounds, wait for it in double support
+        e = knee_p - P[H_KHS]
+        if e < 0.0:
+            e = 0.0
+        S[S_ADAPT_OFF] = _clip(0.8 * S[S_ADAPT_OFF] - P[H_ETA] * e, -0.15, 0.0)
+        S[S_ADAPT_EXT] = _clip(0.8 * S[S_ADAPT_EXT] + P[H_ETA] * e, 0.0, 0.5)
+        stance = DOUBLE_PROSTHETIC
+        swap = 1
+    elif stance == DOUBLE_PROSTHETIC and ((knee_p < P[H_KLOCK] and ts > 0.02) or ts > P[H_TDS]):
+        stance = STANCE_PROSTHETIC
+        swap = 3
+    elif stance == STANCE_PROSTHETIC and cs and ts > P[H_TSWMIN] and ank_s > ank_p + 0.05:
+        stance = STANCE_SOUND
+        swap = 2
+    if swap:
+        S[S_STANCE] = stance
+        S[S_T_STATE] = 0.0
+        if swap != 3:
+            S[S_SWAPS] += 1.0
+            i = int(S[S_RN_I]) % rn.shape[0]
+            S[S_NOISE] = P[H_SD] * rn[i]
+            S[S_RN_I] = i + 1
+    ts = S[S_T_STATE]
+
     # trunk: the torque the hips must put on it (CCW); lean forward is clockwise
     phi_err = (-P[H_LEAN]) - pitch
     tau_torso = M * (P[H_KPT] * phi_err - P[H_KDT] * dpitch)
 
     # swing thigh target (absolute): forward placement with distance and speed (SIMBICON)
-    if stance == STANCE_PROSTHETIC:
-        d = hip_x - ank_p
-        th_sw, w_sw = th_s, w_s
-        off = S[S_NOISE]
-    else:
+    if stance == STANCE_SOUND:
         d = hip_x - ank_s
         th_sw, w_sw = th_p, w_p
         off = S[S_NOISE] + P[H_POFF] + S[S_ADAPT_OFF]
-    target = 0.5 * math.pi + pitch * 0.0 + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
+    else:
+        d = hip_x - ank_p
+        th_sw, w_sw = th_s, w_s
+        off = S[S_NOISE]
+    target = 0.5 * math.pi + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
     tau_sw = M * (P[H_KPH] * (target - th_sw) - P[H_KDH] * w_sw)
-    tau_st = -tau_torso - tau_sw
+    # the knee felt through the socket: hip extensor against buckling while the prosthesis is loaded
+    knee_fb = M * P[H_KKNEE] * max(knee_p - 0.5 * P[H_KLOCK], 0.0)
     if stance == STANCE_PROSTHETIC:
-        tau_s_hip, tau_p_hip = tau_sw, tau_st
+        tau_s_hip = tau_sw
+        tau_p_hip = -tau_torso - tau_sw - knee_fb
         if ts < P[H_TEXT]:
             tau_p_hip -= M * (P[H_AEXT] + S[S_ADAPT_EXT])
+    elif stance == DOUBLE_PROSTHETIC:
+        # both feet down: the prosthetic hip pulls the knee straight, the sound hip holds the trunk
+        tau_p_hip = -M * (P[H_AEXT] + S[S_ADAPT_EXT]) - knee_fb
+        tau_s_hip = -tau_torso - tau_p_hip
     else:
-        tau_p_hip, tau_s_hip = tau_sw, tau_st
+        tau_p_hip = tau_sw
+        tau_s_hip = -tau_torso - tau_sw
         if ts < P[H_TFLEX]:
             tau_p_hip += M * P[H_AFLEX]
 
@@ -239,14 +258,15 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     # sound knee and ankle
     kp_k, kp_a = P[H_KPK] * M, P[H_KPA] * M
     kd_k, kd_a = 0.1 * kp_k, 0.1 * kp_a
-    if stance == STANCE_SOUND:
+    if stance != STANCE_PROSTHETIC:
         k_t = P[H_KST]
         a_t = 0.0
         push = 0.0
-        if hip_x - ank_s > P[H_DPUSH]:
+        if hip_x - ank_s > P[H_DPUSH] or stance == DOUBLE_PROSTHETIC:
             push = P[H_PUSH] * M
     else:
-        k_t = P[H_KSW1] if ts < P[H_TKNEE] else P[H_KSW2]
+        # flexed for clearance until the time has passed and the knee is ahead of the stance foot
+        k_t = P[H_KSW1] if (ts < P[H_TKNEE] or hip_x - Lt * math.cos(th_s) < ank_p) else P[H_KSW2]
         a_t = P[H_ASW]
         push = 0.0
         if ts < 0.08:   # push-off continues briefly into double support

@@ -195,8 +195,9 @@ class VirtualPatient:
         self._noise_i = 0
         S = self._S
         S[:] = 0.0
-        S[H.S_STANCE] = H.STANCE_PROSTHETIC
+        S[H.S_STANCE] = H.DOUBLE_PROSTHETIC
         self._t_ns = 0
+        self.distance_m = 0.0
         self._stats_reset()
 
     def _stand(self) -> None:
@@ -207,7 +208,7 @@ class VirtualPatient:
         d.qvel[:] = qd
         mujoco.mj_forward(self.model, d)
         S = self._S
-        S[H.S_STANCE] = H.STANCE_PROSTHETIC
+        S[H.S_STANCE] = H.DOUBLE_PROSTHETIC
         S[H.S_T_STATE] = 0.0
         S[H.S_TAU_PH] = S[H.S_TAU_SH] = 0.0
         self.fallen = False
@@ -329,6 +330,7 @@ class VirtualPatient:
         else:
             self._tau_meas = knee_nm
         self._events()
+        self.distance_m += float(qd[B.Q_X]) * 0.001
         o = self.options
         if (self.data.ncon > B.FOOT_CONTACTS
                 or q[B.Q_Z] + self.geometry.hip_height_m < o.fall_hip_fraction * self.geometry.hip_height_m
@@ -407,6 +409,7 @@ class VirtualPatient:
             "adaptation_swing_offset_rad": round(float(S[H.S_ADAPT_OFF]), 4),
             "adaptation_extensor_nm_kg": round(float(S[H.S_ADAPT_EXT]), 4),
             "falls": self.falls,
+            "distance_m": round(self.distance_m, 3),
         }
 
 

@@ -163,12 +163,16 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
     longest = int(np.max(np.diff(bounds))) if len(state) else 0
     longest_state = int(state[bounds[np.argmax(np.diff(bounds))]]) if len(state) else 0
     ss = plant.strategy_stats()
+    down = np.flatnonzero(fallen)
+    standing_s = (len(fallen) - len(down)) / 1000.0
     contacts = ss["prosthetic_contacts"]
     out = {
         "strides": strides,
         "full_cycles": full,
         "full_cycle_fraction": round(min(1.0, full / strides), 3) if strides else 0.0,
         "falls": plant.falls,
+        "first_fall_s": round(float(down[0]) / 1000.0, 3) if len(down) else None,
+        "mean_speed_m_s": round(ss["distance_m"] / standing_s, 3) if standing_s > 0 else 0.0,
         "stance_rmse_deg": _stats(rmse),
         "swing_peak_deg": _stats(peaks),
         "knee_at_heel_strike_deg": _stats(knee_hs),
