@@ -201,13 +201,14 @@ def loop(args) -> int:
 # ---------------------------------------------------------------------------------------------
 
 def sim(args) -> int:
-    """``kneetune bench sim``: real-time factor of the closed-loop walking simulation."""
+    """``kneetune bench sim``: real-time factor of the virtual patient, then of the replay simulator."""
     from .sim.bench import realtime_factor
 
-    out = realtime_factor(args.seconds)
+    out = {name: realtime_factor(args.seconds, plant=name) for name in ("patient", "replay")}
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"real-time factor {out['realtime_factor']:.0f}x ({out['us_per_tick']:.2f} us per tick: "
-              f"plant {out['plant_us_per_tick']:.2f}, step() {out['step_us_per_tick']:.2f}; target {out['target']})")
+        for name, r in out.items():
+            print(f"{name:8s} real-time factor {r['realtime_factor']:6.0f}x ({r['us_per_tick']:.2f} us per tick: "
+                  f"plant {r['plant_us_per_tick']:.2f}, step() {r['step_us_per_tick']:.2f}; target {r['target']})")
     return 0

@@ -48,6 +48,7 @@ class TrialResult:
     recording_error: str
     analysis: TrialAnalysis | None
     safety_ticks: int
+    falls: int | None = None      # falls of the simulated patient in the trial; None: no patient
 
 
 @dataclass
@@ -77,6 +78,18 @@ def _version() -> str:
         return "kneetune (not installed)"
 
 
+def patient_falls(records: np.ndarray) -> int | None:
+    """Falls of the simulated patient within a recording (rises of its cumulative ``falls``).
+
+    None when the recording has no simulated patient: a plant that senses no body (the
+    hardware: ``contacts`` is -1 throughout) or a file from before the field existed.
+    """
+    names = records.dtype.names or ()
+    if "falls" not in names or not len(records) or (records["contacts"] < 0).all():
+        return None
+    return int(np.clip(np.diff(records["falls"]), 0, None).sum())
+
+
 def build_report(records: Records, session_id: int, data_dir: str | Path,
                  options: AnalysisOptions | None = None, progress: Progress = _no_progress) -> Report:
     """Collect and analyse one session.
@@ -101,16 +114,17 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     results: list[TrialResult] = []
     for i, t in enumerate(trials):
         progress(0.05 + 0.75 * i / max(1, len(trials)), f"analysing trial {t.id}")
-        rec, err, an, safety_ticks = None, "", None, 0
+        rec, err, an, safety_ticks, falls = None, "", None, 0, None
         try:
             rec = read_recording(Path(data_dir) / t.recording)
             an = analyse_trial(rec.records, opt, band)
             safety_ticks = int(np.count_nonzero(rec.records["safety_events"]))
+            falls = patient_falls(rec.records)
         except FileNotFoundError:
             err = "no recording (was the recorder running?)"
         except RecordingError as exc:
             err = str(exc)
-        results.append(TrialResult(t, rec, err, an, safety_ticks))
+        results.append(TrialResult(t, rec, err, an, safety_ticks, falls))
     progress(0.8, "tables")
     # The latest done trial of each walk step counts.
     by_step: dict[int, TrialResult] = {}
@@ -281,9 +295,10 @@ def _sections(rep: Report) -> list[tuple[str, list[str], list[list]]]:
         sm = r.analysis.summary() if r.analysis else {}
         t_rows.append([t.id, t.condition, t.slot or "F", MODE_LABELS[t.control_mode], _when(t.started_at), dur,
                        t.status, len(rec.records) if rec is not None else 0, sm.get("n_strides", "-"),
-                       _fmt(sm.get("rmse_mean_deg")), r.safety_ticks, state])
-    out.append(("Trials", ["trial", "cond.", "mode", "control mode", "started", "s", "status", "samples", "strides",
-                           "RMSE", "safety ticks", "recording"], t_rows))
+                       _fmt(sm.get("rmse_mean_deg")), r.safety_ticks, "-" if r.falls is None else r.falls, state])
+    out.append(("Trials (falls: of the simulated patient; - on hardware)",
+                ["trial", "cond.", "mode", "control mode", "started", "s", "status", "samples", "strides",
+                 "RMSE", "safety ticks", "falls", "recording"], t_rows))
     g_rows = []
     for r in rep.trials:
         sch = r.trial.schedule

@@ -83,9 +83,12 @@ def test_delta_pct_as_in_table_iv():
     assert delta_pct(None, 3.0) is None
 
 
-def test_simulated_humrac_lowers_the_stance_rmse():
-    plain = analyse_trial(simulate_trial("neurimp", 20.0, seed=4))
-    adaptive = analyse_trial(simulate_trial("neurimp+humrac", 20.0, seed=4))
+def test_humrac_lowers_the_stance_rmse_on_the_replay_simulator():
+    """On the replay walking simulator (thigh on Winter's stride, the reference its knee) HuMRAC
+    pulls the knee toward the reference; on the virtual patient that direction is a measurement
+    of the simulator's validation (docs/simulator.md), not pinned here."""
+    plain = analyse_trial(simulate_trial("neurimp", 20.0, seed=4, sim_plant="replay"))
+    adaptive = analyse_trial(simulate_trial("neurimp+humrac", 20.0, seed=4, sim_plant="replay"))
     assert plain.n_strides >= 10 and adaptive.n_strides >= 10
     d = delta_pct(plain.summary()["rmse_mean_deg"], adaptive.summary()["rmse_mean_deg"])
     assert d < -20, d

@@ -1,17 +1,40 @@
-"""Real-time factor of the closed-loop walking simulation (``kneetune bench sim``)."""
+"""Real-time factor of the closed-loop simulation (``kneetune bench sim``): the virtual patient
+(the default plant) and, as a second row, the replay walking simulator."""
 
 from __future__ import annotations
 
 import gc
 import time
 
+#: What each row measures: the plant and what compiles it.
+PLANTS = {"patient": "PatientPlant (MuJoCo mj_step + numba human controller, SEA knee)",
+          "replay": "WalkingSim (numba RK4 kernel, cache=True)"}
 
-def realtime_factor(seconds: float = 20.0, impedance: str = "neurimp", gain_scale: float = 1.0) -> dict:
-    """Run the walking simulator with the real tick for ``seconds`` of simulated time.
+
+def _plant(name: str):
+    if name == "patient":
+        from .patient import PatientOptions
+        from .patient_frame import PatientPlant
+
+        return PatientPlant(PatientOptions())
+    from .walking import WalkingOptions, WalkingSim
+
+    return WalkingSim(WalkingOptions())
+
+
+def realtime_factor(seconds: float = 20.0, impedance: str = "neurimp", gain_scale: float = 1.0,
+                    plant: str = "patient") -> dict:
+    """Run a simulator with the real tick for ``seconds`` of simulated time.
 
     Each tick is exactly what the 1 kHz loop does with the simulator: ``plant.read()``,
-    ``step()``, ``plant.write()``. The numba kernel is compiled (or loaded from its cache) and
-    warmed by ``plant.start()`` and 1000 untimed ticks before the measurement.
+    ``step()``, ``plant.write()``. The numba kernels are compiled (or loaded from their cache)
+    and warmed by ``plant.start()`` and 1000 untimed ticks before the measurement.
+
+    Parameters
+    ----------
+    plant : {"patient", "replay"}
+        The virtual patient (`PatientPlant`, what ``kneetune serve --sim`` drives) or the
+        replay walking simulator (`WalkingSim`).
 
     Returns
     -------
@@ -22,10 +45,8 @@ def realtime_factor(seconds: float = 20.0, impedance: str = "neurimp", gain_scal
     """
     from .. import law
     from ..params import ControllerConfig, GainSchedule
-    from .walking import WalkingOptions, WalkingSim
-
     cfg = law.compile_config(ControllerConfig(schedule=GainSchedule(impedance=impedance), gain_scale=gain_scale))
-    plant = WalkingSim(WalkingOptions())
+    name, plant = plant, _plant(plant)
     t0 = time.perf_counter()
     plant.start()
     warm_s = time.perf_counter() - t0
@@ -36,7 +57,7 @@ def realtime_factor(seconds: float = 20.0, impedance: str = "neurimp", gain_scal
         plant.write(cmd)
     plant.reset()
     st = law.new_state(cfg, plant.read().knee_angle_deg)
-    n = round(seconds / plant.options.dt_s)
+    n = round(seconds * 1000)
     read, write = plant.read, plant.write
     gc_was = gc.isenabled()
     gc.disable()
@@ -59,5 +80,5 @@ def realtime_factor(seconds: float = 20.0, impedance: str = "neurimp", gain_scal
     return {"realtime_factor": round(seconds / wall, 1), "simulated_s": seconds, "wall_s": round(wall, 3),
             "us_per_tick": round(us, 3), "step_us_per_tick": round(step_us, 3),
             "plant_us_per_tick": round(us - step_us, 3), "impedance": impedance, "gain_scale": gain_scale,
-            "plant": "WalkingSim (numba RK4 kernel, cache=True)", "kernel_warmup_s": round(warm_s, 3),
-            "target": ">= 200x"}
+            "plant": PLANTS[name], "kernel_warmup_s": round(warm_s, 3),
+            "target": ">= 50x" if name == "patient" else ">= 200x"}
