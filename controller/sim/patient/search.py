@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             gen += 1
     prov = {
         "method": "CMA-ES (cma) on the cohort S1, S2, A, all four control modes, Table I unscaled",
-        "cost": walk_cost.__doc__ + " " + __doc__.split("cost of one walk (lower is better)::")[-1].split("Run")[0].strip(),
+        "cost": " ".join(__doc__.split("(lower is better)::")[-1].split("Run")[0].split()),
         "best_cohort_mean_cost": round(best_cost, 3), "generations": gen, "popsize": a.popsize,
         "walk_seconds": a.seconds, "sigma0": a.sigma, "seed": a.seed, "searched": list(SEARCHED),
         "started_from": str(start_file.name), "date": _dt.date.today().isoformat(),
