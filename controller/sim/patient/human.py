@@ -192,7 +192,7 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         S[S_ADAPT_EXT] = _clip(0.8 * S[S_ADAPT_EXT] + P[H_ETA] * e, 0.0, 0.5)
         stance = DOUBLE_PROSTHETIC
         swap = 1
-    elif stance == DOUBLE_PROSTHETIC and ((knee_p < P[H_KLOCK] and ts > 0.02) or ts > P[H_TDS]):
+    elif stance == DOUBLE_PROSTHETIC and ((knee_p < P[H_KLOCK] and cp) or ts > P[H_TDS]):
         stance = STANCE_PROSTHETIC
         swap = 3
     elif stance == STANCE_PROSTHETIC and cs and ts > P[H_TSWMIN] and ank_s > ank_p + 0.05:
@@ -224,15 +224,18 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     target = 0.5 * math.pi + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
     tau_sw = M * (P[H_KPH] * (target - th_sw) - P[H_KDH] * w_sw)
     # the knee felt through the socket: hip extensor against buckling while the prosthesis is loaded
-    knee_fb = M * P[H_KKNEE] * max(knee_p - 0.5 * P[H_KLOCK], 0.0)
+    # (a closed chain only while the foot carries load: scaled by the load felt, up to 30 % BW)
+    load_p = min(1.0, (touch[S_P_HEEL] + touch[S_P_TOE]) / (0.3 * W))
+    knee_fb = load_p * M * P[H_KKNEE] * max(knee_p - 0.5 * P[H_KLOCK], 0.0)
+    ext = load_p * M * (P[H_AEXT] + S[S_ADAPT_EXT])
     if stance == STANCE_PROSTHETIC:
         tau_s_hip = tau_sw
         tau_p_hip = -tau_torso - tau_sw - knee_fb
         if ts < P[H_TEXT]:
-            tau_p_hip -= M * (P[H_AEXT] + S[S_ADAPT_EXT])
+            tau_p_hip -= ext
     elif stance == DOUBLE_PROSTHETIC:
         # both feet down: the prosthetic hip pulls the knee straight, the sound hip holds the trunk
-        tau_p_hip = -M * (P[H_AEXT] + S[S_ADAPT_EXT]) - knee_fb
+        tau_p_hip = -ext - knee_fb
         tau_s_hip = -tau_torso - tau_p_hip
     else:
         tau_p_hip = tau_sw

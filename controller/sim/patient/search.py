@@ -33,7 +33,8 @@ from .human import HumanParams
 #: The searched fields (the others keep their defaults): name -> (low, high) of the search box.
 SEARCHED = ("theta0", "c_d", "c_v", "kp_hip", "kd_hip", "lean", "kp_trunk", "kd_trunk", "knee_swing1", "t_knee_s",
             "knee_stance", "kp_knee", "ankle_swing", "push", "d_push", "t_swing_min_s", "A_ext", "T_ext_s",
-            "A_flex", "T_flex_s", "p_offset", "hike_m", "k_knee", "knee_lock", "T_ds_max_s", "eta_knee")
+            "A_flex", "T_flex_s", "p_offset", "hike_m", "k_knee", "knee_lock", "T_ds_max_s", "eta_knee",
+            "rail_k", "rail_b", "rail_pitch")
 MODES = ("viscimp", "neurimp", "neurimp+humrac", "viscimp+humrac")
 COHORT = ("S1", "S2", "A")
 
@@ -78,10 +79,10 @@ def evaluate(args) -> float:
     from .plant import PatientOptions
     from .walk import run_walk
 
-    hp_json, subject, seed, seconds = args
+    hp_json, subject, seed, seconds, modes = args
     hp = HumanParams(**json.loads(hp_json))
     costs = []
-    for mode in MODES:
+    for mode in modes:
         o = PatientOptions(subject=subject, seed=seed, human=hp)
         m = run_walk(mode, seconds, o)
         costs.append(walk_cost(m, seconds, o.speed_m_s))
@@ -99,9 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--popsize", type=int, default=16)
     ap.add_argument("--sigma", type=float, default=0.15, help="initial step in the unit box")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--modes", default=",".join(MODES), help="control modes each candidate walks, comma-separated")
     ap.add_argument("--start", type=Path, default=None, help="JSON with params to start from (default: shipped)")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("human_params.json"))
     a = ap.parse_args(argv)
+    modes = tuple(a.modes.split(","))
     start_file = a.start or Path(__file__).with_name("human_params.json")
     base = HumanParams(**json.loads(start_file.read_text())["params"])
     es = cma.CMAEvolutionStrategy(encode(base).tolist(), a.sigma,
@@ -114,13 +117,13 @@ def main(argv: list[str] | None = None) -> int:
             xs = es.ask()
             subject, seed = COHORT[gen % len(COHORT)], a.seed * 1000 + gen
             cands = [decode(np.asarray(x), base) for x in xs]
-            costs = pool.map(evaluate, [(c.model_dump_json(), subject, seed, a.seconds) for c in cands])
+            costs = pool.map(evaluate, [(c.model_dump_json(), subject, seed, a.seconds, modes) for c in cands])
             es.tell(xs, costs)
             i = int(np.argmin(costs))
             # re-check the generation's best on the other subjects before keeping it
             if costs[i] < best_cost + 10:
                 others = [s for s in COHORT if s != subject]
-                cc = pool.map(evaluate, [(cands[i].model_dump_json(), s, seed, a.seconds) for s in others])
+                cc = pool.map(evaluate, [(cands[i].model_dump_json(), s, seed, a.seconds, modes) for s in others])
                 mean = float(np.mean([costs[i], *cc]))
                 if mean < best_cost:
                     best, best_cost = cands[i], mean
@@ -129,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(history[-1]), flush=True)
             gen += 1
     prov = {
-        "method": "CMA-ES (cma) on the cohort S1, S2, A, all four control modes, Table I unscaled",
+        "method": "CMA-ES (cma) on the cohort S1, S2, A, Table I unscaled", "modes": list(modes),
         "cost": " ".join(__doc__.split("(lower is better)::")[-1].split("Run")[0].split()),
         "best_cohort_mean_cost": round(best_cost, 3), "generations": gen, "popsize": a.popsize,
         "walk_seconds": a.seconds, "sigma0": a.sigma, "seed": a.seed, "searched": list(SEARCHED),
