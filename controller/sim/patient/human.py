@@ -82,7 +82,7 @@ class HumanParams(BaseModel):
     kd_trunk: float = Field(default=1.0, ge=0.1, le=5.0, description="trunk damping, Nm s/rad/kg")
     knee_swing1: float = Field(default=0.9, ge=0.3, le=1.4, description="sound knee flexion target in early swing, rad")
     knee_swing2: float = Field(default=0.1, ge=0.0, le=0.5, description="sound knee target in late swing, rad")
-    t_knee_s: float = Field(default=0.25, ge=0.1, le=0.5, description="sound knee early-swing duration, s")
+    t_knee_s: float = Field(default=0.35, ge=0.1, le=0.5, description="sound knee early-swing duration, s")
     knee_stance: float = Field(default=0.15, ge=0.0, le=0.5, description="sound knee stance target, rad")
     kp_knee: float = Field(default=3.0, ge=0.3, le=10.0, description="sound knee stiffness, Nm/rad/kg")
     ankle_swing: float = Field(default=0.3, ge=-0.2, le=0.4, description="sound ankle dorsiflexion in swing, rad")
@@ -125,7 +125,7 @@ _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 # state and statistics in S
 (S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
  S_PEAK_PH, S_PEAK_SH, S_LIM_PH, S_LIM_SH, S_RAIL_SUM, S_TICKS, S_SWAPS, S_CONTACT_P, S_CONTACT_S,
- S_RAIL_F, S_HX0, S_STEPS_P) = range(21)
+ S_RAIL_F, S_LIFTED, S_STEPS_P) = range(21)
 S_SIZE = 24
 #: human gait phases: prosthetic stance (sound swing), sound stance (prosthetic swing), and double
 #: support after prosthetic contact while the knee is not yet extended (sound leg still loaded)
@@ -182,8 +182,8 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     stance = S[S_STANCE]
     ts = S[S_T_STATE]
     knee_p = q[Q_P_KNEE]
-    # a swing foot lands when it touches down ahead of the stance foot
-    if stance == STANCE_SOUND and cp and ts > P[H_TSWMIN] and ank_p > ank_s + 0.05:
+    # a swing foot lands when it touches down ahead of the stance foot (or stays down 50 ms anyway)
+    if stance == STANCE_SOUND and cp and ts > P[H_TSWMIN] and (ank_p > ank_s or ts > P[H_TSWMIN] + 0.1):
         # the prosthetic foot lands: feel the knee, adapt within bounds, wait for it in double support
         e = knee_p - P[H_KHS]
         if e < 0.0:
@@ -195,18 +195,23 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     elif stance == DOUBLE_PROSTHETIC and ((knee_p < P[H_KLOCK] and cp) or ts > P[H_TDS]):
         stance = STANCE_PROSTHETIC
         swap = 3
-    elif stance == STANCE_PROSTHETIC and cs and ts > P[H_TSWMIN] and ank_s > ank_p + 0.05:
+    elif stance == STANCE_PROSTHETIC and cs and ts > P[H_TSWMIN] and (ank_s > ank_p or ts > P[H_TSWMIN] + 0.1):
         stance = STANCE_SOUND
         swap = 2
     if swap:
         S[S_STANCE] = stance
         S[S_T_STATE] = 0.0
+        S[S_LIFTED] = 0.0
         if swap != 3:
             S[S_SWAPS] += 1.0
             i = int(S[S_RN_I]) % rn.shape[0]
             S[S_NOISE] = P[H_SD] * rn[i]
             S[S_RN_I] = i + 1
     ts = S[S_T_STATE]
+    # the swing leg swings once its foot is off the ground (or after 0.25 s): pre-swing before
+    if (stance == STANCE_PROSTHETIC and not cs) or (stance == STANCE_SOUND and not cp) or ts > 0.25:
+        S[S_LIFTED] = 1.0
+    lifted = S[S_LIFTED] > 0.0
 
     # trunk: the torque the hips must put on it (CCW); lean forward is clockwise
     phi_err = (-P[H_LEAN]) - pitch
@@ -223,14 +228,18 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         off = S[S_NOISE]
     target = 0.5 * math.pi + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
     tau_sw = M * (P[H_KPH] * (target - th_sw) - P[H_KDH] * w_sw)
+    # the trunk first: the swing hip gets what the stance hip can spare (SIMBICON has no limits)
+    lim = P[P_HIP_MAX] * M
+    room = max(lim - abs(tau_torso), 0.3 * lim)
+    tau_sw = _clip(tau_sw, -room, room)
     # the knee felt through the socket: hip extensor against buckling while the prosthesis is loaded
     # (a closed chain only while the foot carries load: scaled by the load felt, up to 30 % BW)
     load_p = min(1.0, (touch[S_P_HEEL] + touch[S_P_TOE]) / (0.3 * W))
     knee_fb = load_p * M * P[H_KKNEE] * max(knee_p - 0.5 * P[H_KLOCK], 0.0)
     ext = load_p * M * (P[H_AEXT] + S[S_ADAPT_EXT])
     if stance == STANCE_PROSTHETIC:
-        tau_s_hip = tau_sw
-        tau_p_hip = -tau_torso - tau_sw - knee_fb
+        tau_s_hip = tau_sw if lifted else 0.3 * tau_sw
+        tau_p_hip = -tau_torso - tau_s_hip - knee_fb
         if ts < P[H_TEXT]:
             tau_p_hip -= ext
     elif stance == DOUBLE_PROSTHETIC:
@@ -243,7 +252,6 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         if ts < P[H_TFLEX]:
             tau_p_hip += M * P[H_AFLEX]
 
-    lim = P[P_HIP_MAX] * M
     step = P[P_HIP_RATE] * M * dt
     tau_p_hip = _limit(tau_p_hip, S[S_TAU_PH], lim, step)
     tau_s_hip = _limit(tau_s_hip, S[S_TAU_SH], lim, step)
@@ -261,19 +269,17 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     # sound knee and ankle
     kp_k, kp_a = P[H_KPK] * M, P[H_KPA] * M
     kd_k, kd_a = 0.1 * kp_k, 0.1 * kp_a
-    if stance != STANCE_PROSTHETIC:
+    if stance != STANCE_PROSTHETIC or not lifted:
         k_t = P[H_KST]
         a_t = 0.0
         push = 0.0
-        if hip_x - ank_s > P[H_DPUSH] or stance == DOUBLE_PROSTHETIC:
+        if hip_x - ank_s > P[H_DPUSH] or stance != STANCE_SOUND:
             push = P[H_PUSH] * M
     else:
-        # flexed for clearance until the time has passed and the knee is ahead of the stance foot
-        k_t = P[H_KSW1] if (ts < P[H_TKNEE] or hip_x - Lt * math.cos(th_s) < ank_p) else P[H_KSW2]
+        # flexed for clearance until the thigh is nearly at its target (or the time has passed)
+        k_t = P[H_KSW1] if (ts < P[H_TKNEE] and th_s < target - 0.05) else P[H_KSW2]
         a_t = P[H_ASW]
         push = 0.0
-        if ts < 0.08:   # push-off continues briefly into double support
-            push = P[H_PUSH] * M * (1.0 - ts / 0.08)
     tau_k = kp_k * (k_t - q[Q_S_KNEE]) - kd_k * qd[Q_S_KNEE]
     tau_a = kp_a * (a_t - q[Q_S_ANKLE]) - kd_a * qd[Q_S_ANKLE] - push
     lk, la = P[P_KNEE_MAX] * M, P[P_ANKLE_MAX] * M
