@@ -19,47 +19,10 @@ rate (gyro), sound-leg thigh and shank, the commanded torque as the measured joi
 heel strike and toe-off events, and the data's knee angle as the reference (``theta_phys``).
 `SensorFrame` has no accelerometer fields yet, so no accelerations are produced.
 
-Known behaviour with Table I, and why (measured at 0.75 m/s, 1.80 m / 85 kg, Table I unscaled;
-numbers pinned by `tests/test_sim_walking.py`). The FSM does not cycle: 2-3 transitions in 60 s
-(0 of 38 strides run 1->2->3->4->1), stance RMSE 15.4 / 15.5 deg (NeurImp / ViscImp), swing
-33.5 / 14.7 deg. Three independent mismatches between Table I and a residual limb that follows
-Winter's able-bodied stride, each one enough to stop the cycle:
-
-* Loading response. The knee moment that holds the data's stance in this plant (inverse
-  dynamics: a stiff servo on the reference) swings from +40 Nm flexion 25 ms after heel strike
-  (Winter's 0.96 Nm/kg hip extensor moment at contact) to -63 Nm extension at 0.2 s, a span of
-  ~100 Nm; state 1 spans 3.84 Nm/deg x 10 deg = 38 Nm before its 10 deg exit. The knee first
-  extends to 0 deg (ViscImp) or -2 deg (NeurImp), then snaps through 10 and 20 deg within 30 ms
-  (1->2 at 0.12-0.13 s, 2->3 at 0.16 s): NeurImp's fast stiffness (k_i 2.09 Nm/deg in state 1,
-  the reflex comes 40 ms and a 2.2 Hz low-pass later) is below the buckling stiffness of a 1 BW
-  axial load on a straight knee, P L_s L_t / (L_s + L_t) ~ 3.2 Nm/deg. The hip holding then
-  carries up to 1020 N (more than body weight) with the knee at ~30 deg in state 3. Winter's
-  stride is normal-speed (1.43 m/s, 0.67 Nm/kg loading-response knee extensor moment); at 0.75
-  m/s (v* = 0.25) Schwartz et al. (2008) give 0.0-0.17 Nm/kg and 8-13 deg of loading-response
-  flexion, so time-stretching Winter's kinetics overstates the slow-walking knee demand
-  several-fold. Tried as experiments (not options) and measured: a prosthetic-side share of
-  0.6-0.8 of the feed-forward loads, vertical holding at 60 kN/m, the HAT (0.678 M) as a point
-  mass at the hip (Fig. 2b) and the user's hip extensors carrying 50-100 % of that knee demand
-  leave the snap-through in place (knee peak 26-35 deg); only ViscImp with the hip carrying all
-  of it holds the stance (peak 14.7 deg, 2->3 in pre-swing), NeurImp still snaps through at 0.35
-  s.
-* Swing flexion. From the data's own toe-off state (43.6 deg, 204 deg/s) with the thigh on the
-  data, state 3 (1.4 Nm/deg toward 20 deg, -39 Nm at 48 deg) stops the knee at 48.3 deg (50.5
-  deg at Winter's 1.43 m/s), so 3->4 (> 50 deg) cannot fire; without knee torque the same swing
-  peaks at 59.6 deg (data 60.0). Shank+foot 3-7 kg changes the peak by +-0.8 deg, its COM at
-  0.15-0.30 m from the knee and inertia 0.05-0.2 kg m^2 give 45-49 deg; an extra thigh flick of
-  +4 rad/s at toe-off adds < 1 deg when it returns to the data within ``thigh_blend_s`` = 0.05
-  s, 4 deg when it lasts 0.15 s (13 deg of extra hip flexion); a free thigh driven by Winter's
-  hip moment plus a hip PD (the hip's real action, a moment) peaks lower, 46-47.5 deg: a
-  prescribed thigh is the upper bound. Only the knee angle at toe-off moves the peak (+0.9 deg
-  per deg).
-* Terminal swing. From the data's swing peak, state 4 (0.18 Nm/deg, 0.2 Nms/deg: 56 Nm against
-  the data's 280 deg/s of extension) leaves the knee at 31 deg at heel strike, so 4->1 (< 15
-  deg) cannot fire in swing (without the damper the knee would slam to -52 deg).
-
-With gain_scale 5 the first stance tracks well but state 3 then holds the swing below 50 deg
-(peak 38-46 deg). The passive swing itself is sound: from the data's toe-off state at Winter's
-speed, without knee torque, it peaks at 65.7 deg against the data's 60 deg.
+This is the "replay" simulator (the human's thigh is the data's, so the human cannot react to
+the prosthesis); the default simulator is the closed-loop virtual patient,
+`controller.sim.patient`. Why Table I does not cycle on this replay, measured: docs/simulator.md
+("The replay simulator").
 """
 
 from __future__ import annotations

@@ -184,6 +184,7 @@ class VirtualPatient:
 
     def reset(self) -> None:
         """Back to the start pose (prosthetic heel strike at walking speed); seeds re-drawn."""
+        self._t_s = 0.0
         self._stand()
         self.falls = 0
         o = self.options
@@ -220,7 +221,7 @@ class VirtualPatient:
             self._sea.omega_m_rad_s = 0.0
             self._pi.reset()
         self._contact_p = True
-        self._t_hs_s = self._S[H.S_T]
+        self._t_hs_s = self._t_s
         self._t_to_s = math.nan
         self._t_stance_s, self._t_swing_s = 0.75, 0.45
         self._ev = 0
@@ -242,15 +243,15 @@ class VirtualPatient:
         """This tick's frame (the same preallocated object every tick)."""
         # realtime: floats only
         f = self._frame
-        q, qd = self._q, self._qd
+        q, qd = self._q.tolist(), self._qd.tolist()    # two small lists: cheaper than 12 numpy reads
         t_ns = self._t_ns
         f.t_ns = f.knee_t_ns = f.imu_t_ns = t_ns
-        pitch, dpitch = float(q[B.Q_PITCH]), float(qd[B.Q_PITCH])
-        knee, dknee = float(q[B.Q_P_KNEE]) * _R2D, float(qd[B.Q_P_KNEE]) * _R2D
-        thigh = (0.5 * math.pi + pitch + float(q[B.Q_P_HIP])) * _R2D
-        dthigh = (dpitch + float(qd[B.Q_P_HIP])) * _R2D
-        s_thigh = 0.5 * math.pi + pitch + float(q[B.Q_S_HIP])
-        s_dthigh = dpitch + float(qd[B.Q_S_HIP])
+        pitch, dpitch = q[B.Q_PITCH], qd[B.Q_PITCH]
+        knee, dknee = q[B.Q_P_KNEE] * _R2D, qd[B.Q_P_KNEE] * _R2D
+        thigh = (0.5 * math.pi + pitch + q[B.Q_P_HIP]) * _R2D
+        dthigh = (dpitch + qd[B.Q_P_HIP]) * _R2D
+        s_thigh = 0.5 * math.pi + pitch + q[B.Q_S_HIP]
+        s_dthigh = dpitch + qd[B.Q_S_HIP]
         if self._noise_on:
             n = self._noise_draw()
             a, r = self.options.noise_angle_deg, self.options.noise_rate_deg_s
@@ -259,8 +260,8 @@ class VirtualPatient:
         f.thigh_angle_deg, f.thigh_velocity_deg_s = thigh, dthigh
         f.knee_torque_nm = self._tau_meas
         f.sound_thigh_angle_deg, f.sound_thigh_velocity_deg_s = s_thigh * _R2D, s_dthigh * _R2D
-        f.sound_shank_angle_deg = (s_thigh - float(q[B.Q_S_KNEE])) * _R2D
-        f.sound_shank_velocity_deg_s = (s_dthigh - float(qd[B.Q_S_KNEE])) * _R2D
+        f.sound_shank_angle_deg = (s_thigh - q[B.Q_S_KNEE]) * _R2D
+        f.sound_shank_velocity_deg_s = (s_dthigh - qd[B.Q_S_KNEE]) * _R2D
         if self.options.provide_reference:
             f.reference_knee_angle_deg, f.reference_knee_velocity_deg_s = self._reference()
         f.heel_strike = self._ev == 1
@@ -269,7 +270,8 @@ class VirtualPatient:
 
     def _reference(self) -> tuple[float, float]:
         """theta_phys (Winter) at the gait phase: stance and swing normalised to the last stride's."""
-        t = self._S[H.S_T] - self._t_hs_s
+        t_s = self._t_s
+        t = t_s - self._t_hs_s
         sw = self._sigma_w
         if self._t_to_s != self._t_to_s:
             rate = sw / self._t_stance_s
@@ -278,7 +280,7 @@ class VirtualPatient:
                 ph = sw
         else:
             rate = (1.0 - sw) / self._t_swing_s
-            ph = sw + (self._S[H.S_T] - self._t_to_s) * rate
+            ph = sw + (t_s - self._t_to_s) * rate
             if ph > 0.999:
                 ph = 0.999
         u = ph * self._n_ref
@@ -290,13 +292,12 @@ class VirtualPatient:
     def write(self, command: Command) -> None:
         """Apply the command's knee torque over the next 1 ms and advance the body."""
         self._t_ns += self._dt_ns
+        self._t_s += 0.001
         if self._pause:
             self._pause -= 1
             self._ev = 0
-            self._S[H.S_T] += 0.001
             if not self._pause:
                 self._stand()
-                self._t_hs_s = self._S[H.S_T]
             return
         tau = command.knee_torque_nm
         if tau != tau or tau in (math.inf, -math.inf):
@@ -329,21 +330,22 @@ class VirtualPatient:
             self._tau_meas = sea.spring_torque_nm(float(q[B.Q_P_KNEE]))
         else:
             self._tau_meas = knee_nm
-        self._events()
-        self.distance_m += float(qd[B.Q_X]) * 0.001
+        tl = self._touch.tolist()
+        self._events(tl)
+        z, pitch, vx = float(q[B.Q_Z]), float(q[B.Q_PITCH]), float(qd[B.Q_X])
+        self.distance_m += vx * 0.001
         o = self.options
-        if (self.data.ncon > B.FOOT_CONTACTS
-                or q[B.Q_Z] + self.geometry.hip_height_m < o.fall_hip_fraction * self.geometry.hip_height_m
-                or abs(q[B.Q_PITCH]) * _R2D > o.fall_pitch_deg):
+        h0 = self.geometry.hip_height_m
+        if (self.data.ncon > B.FOOT_CONTACTS or z + h0 < o.fall_hip_fraction * h0
+                or abs(pitch) * _R2D > o.fall_pitch_deg):
             self.falls += 1
             self.fallen = True
             self._pause = max(1, round(o.fall_pause_s / 0.001))
 
-    def _events(self) -> None:
+    def _events(self, touch: list[float]) -> None:
         """Prosthetic heel strike / toe-off from the foot's own contact (debounced)."""
-        touch = self._touch
         on = touch[B.S_P_HEEL] + touch[B.S_P_TOE] > 0.02 * 9.81 * self.mass_kg
-        t = self._S[H.S_T]
+        t = self._t_s
         self._ev = 0
         if on and not self._contact_p and t - self._t_to_s > 0.1:
             self._ev = 1
