@@ -67,7 +67,8 @@ def locked():
 
 @pytest.fixture
 def walking():
-    plant, rig = emulated_plant(walk=True, start=True, realtime=True)
+    # the walking simulator's leg (a known 1.52 s stride) rather than the default virtual patient
+    plant, rig = emulated_plant(walk=True, start=True, realtime=True, physics="walking")
     yield plant, rig
     plant.stop()
     rig.stop()

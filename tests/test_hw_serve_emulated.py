@@ -1,7 +1,9 @@
 """``kneetune serve --hardware <emulated profile>``: live gait in the dashboard, as the simulator gives it.
 
 One real ``kneetune serve --hardware PROFILE`` drives the emulated board and six IMUs (a rig in
-this test's process tree, on real ptys, with the walking simulator as their physics). The
+this test's process tree, on real ptys, with the walking simulator as their physics, named:
+``physics="walking"``, for its known stride; the emulators' default, the virtual patient, is
+tested in tests/test_hw_patient_physics.py). The
 dashboard's ``GET /api/status`` and the telemetry ring it streams show the gait: the
 controller running on the hardware plant in torque mode through the gait states, the knee
 flexing in swing as the walking simulator's knee does under the same law (Table I: 47 deg),
@@ -54,7 +56,8 @@ def _wait(pred, timeout_s: float, what: str):
 def _serve(tmp: Path, walk: bool, mounting: dict[str, float] | None = None):
     """The rig, ``kneetune serve --hardware`` on it, a logged-in therapist and the ring."""
     (tmp / "ports").mkdir()
-    rig = EmulatorRig(emulated_profile(tmp / "ports"), walk=walk, process=True, realtime=True).start()
+    rig = EmulatorRig(emulated_profile(tmp / "ports"), walk=walk, process=True, realtime=True,
+                      physics="walking").start()
     for imu, deg in (mounting or {}).items():
         rig.set(imu, "mount_offset_deg", deg)
     save_profile(rig.profile, tmp / "profile.json")

@@ -1,5 +1,7 @@
-"""The emulated ANGELAA devices run on the walking simulator's physics (issue 8, item 6).
+"""The emulated ANGELAA devices on the older walking simulator's physics (``physics="walking"``).
 
+The emulators' default physics is the virtual patient (`controller.hw.emulators.PatientGait`,
+tested in tests/test_hw_patient_physics.py); this file keeps the `SimGait` option honest.
 `AngelaaHardware` on the emulators (real ptys, the rig in its own process) under
 `controller.law.step`: the knee the controller sees is the walking simulator's knee driven by
 the series-elastic actuator's torque. Three things a replay of recorded gait cannot produce:
@@ -75,7 +77,7 @@ def _sim_peaks(cfg, ticks=4600):
 def _passive_peaks(ticks=4600):
     """The emulator's own board (passive damping: it starts with its watchdog tripped) on the
     simulated leg, stepped here without ptys or host."""
-    devs = _build_devices(emulated_profile("/nonexistent"), True, None, "sim")
+    devs = _build_devices(emulated_profile("/nonexistent"), True, None, "walking")
     board = devs["board"]
     board.boot(0.0)
     knees, hs, last = [], [0], None
@@ -93,7 +95,7 @@ def _passive_peaks(ticks=4600):
 @pytest.fixture(scope="module")
 def runs():
     cfg = law.compile_config(ControllerConfig())
-    plant, rig = emulated_plant(walk=True, start=True, realtime=True)
+    plant, rig = emulated_plant(walk=True, start=True, realtime=True, physics="walking")
     try:
         with host_realtime():
             f = plant.read()

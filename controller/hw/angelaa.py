@@ -636,16 +636,17 @@ class AngelaaHardware:
 
 def emulated_plant(*, walk: bool = True, knee_locked_deg: float | None = None, process: bool = True,
                    start: bool = False, supervise: bool = True, stop_rig_with_plant: bool = False,
-                   realtime: bool = False, physics: str = "sim"):
+                   realtime: bool = False, physics: str = "patient"):
     """Start the emulated board and IMUs on ptys and build an `AngelaaHardware` on them.
 
     Parameters
     ----------
     walk : bool
         Emulate level walking (else quiet standing).
-    physics : {"sim", "replay"}
-        Walking on the walking simulator driven by the actuator's torque (default), or
-        Winter's (2009) stride played back whatever the torque (`EmulatorRig`).
+    physics : {"patient", "walking", "replay"}
+        Walking: the virtual patient on the actuator's torque (default), the older walking
+        simulator's leg driven by it, or Winter's (2009) stride played back whatever the torque
+        (`EmulatorRig`).
     knee_locked_deg : float or None
         Lock the knee joint at this angle instead (for torque-loop tests).
     process : bool

@@ -28,9 +28,10 @@ def emulate(args) -> int:
     profile = emulated_profile(d)
     path = d / "profile.json"
     save_profile(profile, path)
-    physics = getattr(args, "physics", "sim")
+    physics = getattr(args, "physics", "patient")
     rig = EmulatorRig(profile, walk=not args.stand, process=False, physics=physics).start()
-    what = "standing" if args.stand else ("walking simulator" if physics == "sim" else "replayed stride")
+    what = "standing" if args.stand else {"patient": "virtual patient", "walking": "walking simulator",
+                                          "replay": "replayed stride"}[physics]
     print(f"emulating the knee board and six IMUs ({what}); ports in {d}", flush=True)
     print(f"profile: {path}   (kneetune serve --hardware {path})", flush=True)
     done = threading.Event()

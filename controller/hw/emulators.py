@@ -7,16 +7,18 @@ loop keeps its core) or a thread. The driver under test opens the symlinks with 
 speaks the real byte protocols; nothing of the serial layer is mocked.
 
 Physics: the knee board integrates a series-elastic actuator (motor inertia, gear, spring).
-Walking (the default, ``physics="sim"``), its joint side is the walking simulator's knee
-(`SimGait` around `controller.sim.walking.WalkingSim`): the spring torque drives the simulated
-leg every 1 ms, so the controller's torque moves the emulated knee exactly as it moves the
-simulated one, and the encoder and the IMUs report that leg. ``physics="replay"`` plays
-Winter's (2009) recorded stride back instead, whatever the torque (`Gait`); standing and a
-locked knee are prescribed postures. The IMUs report the segment kinematics as corrected
-gyro (rad/s) and specific force (g) in a sensor frame whose x axis runs along the segment
-toward its proximal end and whose z axis measures sagittal rotation, counter-clockwise
-positive (Winter's convention), tilted by a settable mounting offset (``mount_offset_deg``)
-and with a settable gyro bias (``gyro_bias_rad_s``), which a static tare measures.
+Walking (the default, ``physics="patient"``), its joint side is the virtual patient's
+prosthetic knee (`PatientGait` around `controller.sim.patient.VirtualPatient`): the spring
+torque drives the patient every 1 ms, the patient's own human controller walks on it, and the
+encoder and the IMUs report that body. ``physics="walking"`` couples the older walking
+simulator's leg instead (`SimGait` around `controller.sim.walking.WalkingSim`, its thigh
+replayed from Winter's stride), ``physics="replay"`` plays Winter's (2009) recorded stride back
+whatever the torque (`Gait`); standing and a locked knee are prescribed postures. The IMUs
+report the segment kinematics as corrected gyro (rad/s) and specific force (g) in a sensor
+frame whose x axis runs along the segment toward its proximal end and whose z axis measures
+sagittal rotation, counter-clockwise positive (Winter's convention), tilted by a settable
+mounting offset (``mount_offset_deg``) and with a settable gyro bias (``gyro_bias_rad_s``),
+which a static tare measures.
 
 Faults (`Fault`), per device: ``drop`` N frames, ``bad_checksum`` on N frames,
 ``wrong_length`` N frames, ``stall`` (send nothing and ignore input for ``duration_s``),
@@ -362,6 +364,147 @@ class SimGait:
                 "in_stance": x[K.X_MODE] == 0.0, "sim_knee_deg": self.knee_deg,
                 "sim_thigh_deg": float(x[K.X_THIGH]), "sim_torque_nm": self.torque_nm,
                 "stride_s": self.sim.stride_s}
+
+
+class PatientGait:
+    """The virtual patient (`controller.sim.patient.VirtualPatient`) as the physics behind the devices.
+
+    The default physics of the emulators. The knee board's series-elastic actuator is coupled
+    to the patient's prosthetic knee as it is to `SimGait`'s leg: every 1 ms the actuator runs
+    four 250 us sub-steps against the knee (extrapolated with its velocity) and the mean spring
+    torque drives the patient's next step as an ideal joint torque (``actuator="ideal"``: the
+    SEA is the board's, not the patient's own). The human walks on it with its own controller,
+    so the joint encoder and the six IMUs report a person who reacts to the prosthesis.
+
+    The IMUs read the patient's segments from the MuJoCo state: absolute angles and rates of
+    both thighs and shanks (Winter's convention), the foot as Winter's foot segment (toe to
+    ankle, so a flat foot reads 180 deg minus the ankle-over-toe angle), and the world-frame
+    accelerations of mid-thigh, mid-shank and the ankle from the planar kinematics (the
+    velocities exact, one 1 ms difference for the acceleration). The trunk's translation and
+    pitch and the prosthetic hip hike enter the hip. While the patient lies after a fall its
+    segments are still (zero rates); being set back standing is a jump in angle that no gyro
+    sees, which the plant's inclination filters follow within their time constant (~1 s).
+
+    Parameters
+    ----------
+    side : {"right", "left"}
+        The prosthetic side.
+    options : controller.sim.patient.PatientOptions or None
+        The patient (default: ``kneetune serve``'s, subject S1); its actuator is replaced by
+        the ideal source the board's SEA drives.
+    """
+
+    coupled = True
+    walk = True
+    DT_S = 0.001
+    SUB_STEPS = 4
+    MAX_CATCH_UP = 5
+
+    def __init__(self, side: str = "right", options=None):
+        from ..frames import Command, DriveMode
+        from ..sim.patient import PatientOptions, VirtualPatient
+        from ..sim.patient import body as B
+
+        self.B = B
+        opts = (options or PatientOptions()).model_copy(update={"actuator": "ideal"})
+        self.patient = VirtualPatient(opts)
+        g = self.patient.geometry
+        self.L_t, self.L_s = g.L_t, g.L_s
+        # Winter's foot segment runs toe -> ankle: its angle on a flat foot, rad
+        self.foot_flat_rad = math.pi - math.atan2(g.ankle_height_m, g.foot_length_m - g.heel_back_m)
+        self.side = side
+        self._cmd = Command()
+        self._cmd.mode = DriveMode.TORQUE
+        self._q, self._qd = self.patient.data.qpos, self.patient.data.qvel
+        self._zero = [0.0] * len(self._qd)
+        self._seg: dict[tuple[str, str], tuple[float, float, float, float]] = {}
+        self._v_prev: dict[tuple[str, str], tuple[float, float]] = {}
+        self.t_next_s = 0.0
+        self.steps = 0
+        self.knee_deg = self.knee_rad = self.knee_rad_s = self.torque_nm = 0.0
+        self.start()
+
+    def start(self) -> None:
+        """Compile or load the human controller and put the patient at its start pose."""
+        self.patient.start()
+        self.patient.reset()
+        self.steps = 0
+        self._v_prev.clear()
+        self._refresh(0.0)
+
+    def due(self, now_s: float) -> int:
+        """1 ms steps due by ``now_s`` (rig time); a pause longer than `MAX_CATCH_UP` is skipped."""
+        n = int((now_s - self.t_next_s) / self.DT_S) + 1 if now_s >= self.t_next_s else 0
+        if n > self.MAX_CATCH_UP:
+            self.t_next_s = now_s - (self.MAX_CATCH_UP - 1) * self.DT_S
+            n = self.MAX_CATCH_UP
+        return n
+
+    def step(self, tau_nm: float) -> None:
+        """Advance the patient by 1 ms under the flexion-positive knee torque ``tau_nm``."""
+        self._cmd.knee_torque_nm = tau_nm
+        self.torque_nm = tau_nm
+        self.patient.write(self._cmd)
+        self.t_next_s += self.DT_S
+        self.steps += 1
+        self._refresh(self.DT_S)
+
+    def _leg(self, side: str, vx: float, vz: float, th_t: float, w_t: float,
+             knee: float, dknee: float, ankle: float, dankle: float, dt_s: float) -> None:
+        th_s, w_s = th_t - knee, w_t - dknee
+        ct, st, cs, ss = math.cos(th_t), math.sin(th_t), math.cos(th_s), math.sin(th_s)
+        L_t, L_s = self.L_t, self.L_s
+        # points below the hip along -e(theta): p = hip - L e, v = v_hip - L w (-sin, cos)
+        kvx, kvz = vx + L_t * w_t * st, vz - L_t * w_t * ct
+        pts = {"thigh": (vx + 0.5 * L_t * w_t * st, vz - 0.5 * L_t * w_t * ct),
+               "leg": (kvx + 0.5 * L_s * w_s * ss, kvz - 0.5 * L_s * w_s * cs),
+               "foot": (kvx + L_s * w_s * ss, kvz - L_s * w_s * cs)}
+        angles = {"thigh": (th_t, w_t), "leg": (th_s, w_s),
+                  "foot": (th_s - 0.5 * math.pi + ankle + self.foot_flat_rad, w_s + dankle)}
+        for seg, (pvx, pvz) in pts.items():
+            prev = self._v_prev.get((seg, side))
+            ax, az = ((pvx - prev[0]) / dt_s, (pvz - prev[1]) / dt_s) if prev is not None and dt_s > 0 else (0.0, 0.0)
+            self._v_prev[(seg, side)] = (pvx, pvz)
+            th, w = angles[seg]
+            self._seg[(seg, side)] = (math.degrees(th), w, ax, az)
+
+    def _refresh(self, dt_s: float) -> None:
+        B, q = self.B, self._q
+        # a patient down after a fall lies still (its MuJoCo state is frozen, its velocities
+        # stale): rates and accelerations are zero, and none is differenced across the reset
+        qd = self._zero if self.patient.fallen else self._qd
+        if self.patient.fallen:
+            self._v_prev.clear()
+        pitch, dpitch = float(q[B.Q_PITCH]), float(qd[B.Q_PITCH])
+        vx, vz = float(qd[B.Q_X]), float(qd[B.Q_Z])
+        h, dh = float(q[B.Q_HIKE]), float(qd[B.Q_HIKE])
+        sp, cp = math.sin(pitch), math.cos(pitch)
+        # the hike slides along the trunk's axis, (-sin, cos) of its pitch
+        pvx, pvz = vx - dh * sp - h * dpitch * cp, vz + dh * cp - h * dpitch * sp
+        sound = "left" if self.side == "right" else "right"
+        self._leg(self.side, pvx, pvz, 0.5 * math.pi + pitch + float(q[B.Q_P_HIP]),
+                  dpitch + float(qd[B.Q_P_HIP]), float(q[B.Q_P_KNEE]), float(qd[B.Q_P_KNEE]),
+                  float(q[B.Q_P_ANKLE]), float(qd[B.Q_P_ANKLE]), dt_s)
+        self._leg(sound, vx, vz, 0.5 * math.pi + pitch + float(q[B.Q_S_HIP]), dpitch + float(qd[B.Q_S_HIP]),
+                  float(q[B.Q_S_KNEE]), float(qd[B.Q_S_KNEE]), float(q[B.Q_S_ANKLE]), float(qd[B.Q_S_ANKLE]), dt_s)
+        self.knee_rad, self.knee_rad_s = float(q[B.Q_P_KNEE]), float(qd[B.Q_P_KNEE])
+        self.knee_deg = math.degrees(self.knee_rad)
+
+    # -- the Gait interface the devices read ---------------------------------------------------
+    def segment(self, seg: str, side: str, t_s: float = 0.0) -> tuple[float, float, float, float]:
+        """(theta_deg, omega_rad_s, ax_m_s2, ay_m_s2) of one segment now (``t_s`` is not used)."""
+        return self._seg[(seg, side)]
+
+    def knee(self, side: str, t_s: float = 0.0) -> tuple[float, float]:
+        """(knee flexion deg, knee velocity deg/s) of the patient's prosthetic knee now."""
+        return self.knee_deg, math.degrees(self.knee_rad_s)
+
+    def truth(self) -> dict:
+        """Ground truth for tests: the patient now."""
+        p = self.patient
+        return {"sim_t_s": self.steps * self.DT_S, "sim_knee_deg": self.knee_deg,
+                "sim_thigh_deg": self._seg[("thigh", self.side)][0], "sim_torque_nm": self.torque_nm,
+                "falls": p.falls, "fallen": p.fallen}
 
 
 def _interp_sorted(t: list[float], x: list[float], at: float) -> float:
@@ -875,16 +1018,20 @@ def emulated_profile(directory: str | Path, *, prosthetic_side: str = "right",
     })
 
 
-#: what moves the emulated knee and segments: the walking simulator's leg, driven by the
-#: actuator's torque ("sim"), or Winter's recorded stride played back whatever the torque ("replay")
-PHYSICS = ("sim", "replay")
+#: what moves the emulated knee and segments: the virtual patient walking on the actuator's
+#: torque ("patient", `PatientGait`), the older walking simulator's leg driven by it ("walking",
+#: `SimGait`: the thigh replays Winter's stride), or Winter's recorded stride played back
+#: whatever the torque ("replay", `Gait`)
+PHYSICS = ("patient", "walking", "replay")
 
 
 def _build_devices(profile: HardwareProfile, walk: bool, knee_locked_deg: float | None,
-                   physics: str = "sim"):
+                   physics: str = "patient"):
     if physics not in PHYSICS:
         raise ValueError(f"unknown physics {physics!r}; use one of {PHYSICS}")
-    if physics == "sim" and walk and knee_locked_deg is None:
+    if physics == "patient" and walk and knee_locked_deg is None:
+        gait = PatientGait(profile.prosthetic_side)
+    elif physics == "walking" and walk and knee_locked_deg is None:
         gait = SimGait(profile.prosthetic_side)
     else:  # standing and a locked knee are postures, not walking: nothing to simulate
         gait = Gait(walk=walk, knee_locked_deg=knee_locked_deg)
@@ -910,7 +1057,7 @@ REALTIME_PRIORITY = 10
 
 
 def _rig_loop(profile_json: str, directory: str, walk: bool, knee_locked_deg, conn,
-              own_process: bool = False, realtime: bool = False, physics: str = "sim") -> None:
+              own_process: bool = False, realtime: bool = False, physics: str = "patient") -> None:
     """Run all devices until told to stop; ``conn`` carries faults, queries and 'stop'."""
     profile = HardwareProfile.model_validate_json(profile_json)
     devs = _build_devices(profile, walk, knee_locked_deg, physics)  # compiles before going real-time
@@ -1023,16 +1170,17 @@ class EmulatorRig:
         Run that process under SCHED_FIFO (priority ``REALTIME_PRIORITY``) where permitted,
         else at nice -10: on a busy machine the emulated devices keep their 1 kHz like real
         ones. It sleeps between cycles and needs about a tenth of a core.
-    physics : {"sim", "replay"}
-        What moves a walking knee: the walking simulator driven by the actuator's torque
-        (`SimGait`, the default), or Winter's stride played back whatever the torque (`Gait`).
+    physics : {"patient", "walking", "replay"}
+        What moves a walking knee: the virtual patient walking on the actuator's torque
+        (`PatientGait`, the default), the older walking simulator's leg driven by it (`SimGait`),
+        or Winter's stride played back whatever the torque (`Gait`).
 
     Use as a context manager, or call `start` / `stop`. `profile` holds the ports to open.
     """
 
     def __init__(self, profile: HardwareProfile | None = None, *, walk: bool = True,
                  knee_locked_deg: float | None = None, process: bool = True, realtime: bool = False,
-                 physics: str = "sim"):
+                 physics: str = "patient"):
         if physics not in PHYSICS:
             raise ValueError(f"unknown physics {physics!r}; use one of {PHYSICS}")
         self.physics = physics
