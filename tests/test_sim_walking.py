@@ -178,22 +178,17 @@ def _proper_cycles(rows):
     return good, len(hs) - 1
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Table I does not cycle on a residual limb that follows Winter's able-bodied stride: the "
-    "loading response snaps through 1->2->3, state 3 caps the swing below 50 deg and state 4 "
-    "leaves > 15 deg at heel strike (see the tests below and controller.sim.walking)"))
-@pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
-def test_table_i_cycles_once_per_stride(imp):
-    """The dashboard's target: Table I unscaled cycles 1->2->3->4->1 once per stride (>= 90 % of
-    strides over 60 s at 0.75 m/s), knee within a plausible band of the reference, no NaN."""
-    rows = _walk_table_i(imp, 60.0)
-    assert np.isfinite(rows).all()
-    good, n = _proper_cycles(rows)
-    assert n >= 35 and good >= 0.9 * n, f"{good} of {n} strides cycle"
-    e = rows[:, 2] - rows[:, 3]
-    stance = rows[:, 1] == 1.0
-    assert np.sqrt(np.mean(e[stance] ** 2)) < 8.0       # the paper's experiments: 3.2-7.3 deg in stance
-    assert np.sqrt(np.mean(e[~stance] ** 2)) < 12.0
+def test_table_i_does_not_cycle_on_the_replay_simulator():
+    """Table I unscaled on a residual limb that follows Winter's able-bodied stride: the loading
+    response snaps through 1->2->3, state 3 caps the swing below 50 deg and state 4 leaves > 15 deg
+    at heel strike (see the tests below), so hardly a stride runs 1->2->3->4->1. This is why the
+    default simulator is the closed-loop virtual patient (tests/test_virtual_patient_wiring.py
+    holds the same target on it)."""
+    for imp in ("viscimp", "neurimp"):
+        rows = _walk_table_i(imp, 60.0)
+        assert np.isfinite(rows).all()
+        good, n = _proper_cycles(rows)
+        assert n >= 35 and good < 0.1 * n, f"{imp}: {good} of {n} strides cycle"
 
 
 def _from_data(sim, t):

@@ -120,6 +120,23 @@ def test_the_simulator_is_the_virtual_patient_and_replay_is_named():
         make_plant("sim", sim_plant="bogus")
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "measured on the virtual patient (seed 1, 60 s): ViscImp 29 falls, 49 % of 59 strides "
+    "cycle, stance RMSE 12.2 deg; NeurImp 24 falls, 36 % of 73, 28.1 deg: the human controller does "
+    "not yet walk on Table I (docs/simulator.md)"))
+@pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
+def test_table_i_cycles_once_per_stride(imp):
+    """The dashboard's target, on the default simulator: Table I unscaled cycles 1->2->3->4->1 once
+    per stride (>= 90 % of strides over 60 s at 0.75 m/s), without a fall, stance RMSE < 8 deg
+    (the paper's pilot: 3.2-7.3 deg, Table IV)."""
+    from controller.sim.patient import PatientOptions, run_walk
+
+    m = run_walk(imp, 60.0, PatientOptions(seed=1))
+    assert m["falls"] == 0
+    assert m["strides"] >= 35 and m["full_cycle_fraction"] >= 0.9, m
+    assert m["stance_rmse_deg"]["mean"] < 8.0
+
+
 # -- the whole body through the ring into the 3D view ----------------------------------------------
 
 class _Telemetry:
