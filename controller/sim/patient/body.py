@@ -109,7 +109,8 @@ def _foot(side: str, g: BodyGeometry, m: float, I: float) -> str:
 
 
 def mjcf(g: BodyGeometry, *, knee_stop_min_deg: float, knee_stop_max_deg: float, prosthetic_ankle_nm_rad: float,
-         prosthetic_ankle_nms_rad: float, hike_max_m: float, friction: float = 1.0) -> str:
+         prosthetic_ankle_nms_rad: float, hike_max_m: float, prosthetic_ankle_rest_deg: float = 0.0,
+         friction: float = 1.0) -> str:
     """The model as MJCF text (1 ms step, implicitfast)."""
     cap = 0.04
     limit = 'solreflimit="0.002 1" solimplimit="0.95 0.99 0.001"'
@@ -136,7 +137,8 @@ def mjcf(g: BodyGeometry, *, knee_stop_min_deg: float, knee_stop_max_deg: float,
         </body>
       </body>"""
 
-    p_ankle = f'stiffness="{prosthetic_ankle_nm_rad:.2f}" damping="{prosthetic_ankle_nms_rad:.2f}"'
+    p_ankle = (f'stiffness="{prosthetic_ankle_nm_rad:.2f}" damping="{prosthetic_ankle_nms_rad:.2f}" '
+               f'springref="{prosthetic_ankle_rest_deg:.2f}"')
     s_ankle = 'damping="1"'
     z0 = g.hip_height_m
     return f"""<mujoco model="virtual_patient">

@@ -85,7 +85,7 @@ class HumanParams(BaseModel):
     t_knee_s: float = Field(default=0.35, ge=0.1, le=0.5, description="sound knee early-swing duration, s")
     knee_stance: float = Field(default=0.15, ge=0.0, le=0.5, description="sound knee stance target, rad")
     kp_knee: float = Field(default=3.0, ge=0.3, le=10.0, description="sound knee stiffness, Nm/rad/kg")
-    ankle_swing: float = Field(default=0.3, ge=-0.2, le=0.4, description="sound ankle dorsiflexion in swing, rad")
+    ankle_swing: float = Field(default=0.3, ge=-0.2, le=0.4, description="sound foot toe-up in swing (world), rad")
     kp_ankle: float = Field(default=3.0, ge=0.3, le=10.0, description="sound ankle stiffness, Nm/rad/kg")
     push: float = Field(default=0.8, ge=0.0, le=1.6, description="sound ankle push-off moment, Nm/kg")
     d_push: float = Field(default=0.10, ge=-0.1, le=0.4, description="hip ahead of sound ankle at push-off, m")
@@ -94,8 +94,10 @@ class HumanParams(BaseModel):
     T_ext_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
     A_flex: float = Field(default=0.5, ge=0.0, le=1.5, description="prosthetic pre-swing hip flexion moment, Nm/kg")
     T_flex_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
+    retract: float = Field(default=0.15, ge=0.0, le=0.4, description="prosthetic terminal-swing retraction, rad")
+    t_retract_s: float = Field(default=0.25, ge=0.1, le=0.6, description="retraction starts this long into swing, s")
     p_offset: float = Field(default=0.0, ge=-0.2, le=0.3, description="prosthetic swing target offset, rad")
-    hike_m: float = Field(default=0.02, ge=0.0, le=0.04, description="hip hiking of the prosthetic swing side, m")
+    hike_m: float = Field(default=0.04, ge=0.0, le=0.05, description="hip hiking of the prosthetic swing side, m")
     T_hike_s: float = Field(default=0.3, ge=0.0, le=0.6, description="hiking duration from swing start, s")
     rail_max_bw: float = Field(default=0.1, ge=0.0, le=0.2, description="largest handrail force, body weights")
     rail_k: float = Field(default=2.0, ge=0.0, le=10.0, description="handrail vertical support per m of hip drop, BW/m")
@@ -119,7 +121,7 @@ P_H0 = 12
 P_SIZE = P_H0 + len(NAMES)
 _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 (H_THETA0, H_CD, H_CV, H_KPH, H_KDH, H_LEAN, H_KPT, H_KDT, H_KSW1, H_KSW2, H_TKNEE, H_KST, H_KPK,
- H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_POFF, H_HIKE, H_THIKE,
+ H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_RETR, H_TRETR, H_POFF, H_HIKE, H_THIKE,
  H_RMAX, H_RK, H_RB, H_RPITCH, H_KKNEE, H_KLOCK, H_TDS, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
 
 # state and statistics in S
@@ -227,6 +229,9 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         th_sw, w_sw = th_s, w_s
         off = S[S_NOISE]
     target = 0.5 * math.pi + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
+    if stance == STANCE_SOUND and ts > P[H_TRETR]:
+        # swing-leg retraction before contact: the hip decelerates the thigh, the shank extends the knee
+        target -= P[H_RETR]
     tau_sw = M * (P[H_KPH] * (target - th_sw) - P[H_KDH] * w_sw)
     # the trunk first: the swing hip gets what the stance hip can spare (SIMBICON has no limits)
     lim = P[P_HIP_MAX] * M
@@ -273,12 +278,14 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         k_t = P[H_KST]
         a_t = 0.0
         push = 0.0
-        if hip_x - ank_s > P[H_DPUSH] or stance != STANCE_SOUND:
+        # push-off late in sound stance and in pre-swing; never while waiting for the prosthetic knee
+        if (stance == STANCE_SOUND and hip_x - ank_s > P[H_DPUSH]) or stance == STANCE_PROSTHETIC:
             push = P[H_PUSH] * M
     else:
         # flexed for clearance until the thigh is nearly at its target (or the time has passed)
         k_t = P[H_KSW1] if (ts < P[H_TKNEE] and th_s < target - 0.05) else P[H_KSW2]
-        a_t = P[H_ASW]
+        # the swing foot is held toe-up in the world (clearance), whatever the shank does
+        a_t = _clip(P[H_ASW] - (pitch + q[Q_S_HIP] - q[Q_S_KNEE]), -0.6, 0.5)
         push = 0.0
     tau_k = kp_k * (k_t - q[Q_S_KNEE]) - kd_k * qd[Q_S_KNEE]
     tau_a = kp_a * (a_t - q[Q_S_ANKLE]) - kd_a * qd[Q_S_ANKLE] - push

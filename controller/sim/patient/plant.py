@@ -63,9 +63,11 @@ class PatientOptions(BaseModel):
     prosthesis_foot_kg: float = Field(default=0.9, gt=0.2, le=3, description="prosthetic foot mass, kg")
     prosthetic_ankle_nm_rad: float = Field(default=500.0, ge=50, le=3e3, description="prosthetic ankle, Nm/rad")
     prosthetic_ankle_nms_rad: float = Field(default=5.0, ge=0, le=100, description="its damping, Nms/rad")
+    prosthetic_ankle_rest_deg: float = Field(default=5.0, ge=-10, le=15,
+                                             description="foot's rest angle to the shank, deg (dorsiflexion +)")
     knee_stop_min_deg: float = Field(default=-5.0, ge=-15, le=5, description="mechanical hyperextension stop, deg")
     knee_stop_max_deg: float = Field(default=120.0, ge=90, le=150, description="mechanical flexion stop, deg")
-    hike_max_m: float = Field(default=0.03, ge=0, le=0.05, description="largest hip hike of the prosthetic side, m")
+    hike_max_m: float = Field(default=0.05, ge=0, le=0.06, description="largest hip hike of the prosthetic side, m")
     hip_max_nm_kg: float = Field(default=2.0, gt=0, le=4, description="hip torque limit, Nm/kg")
     hip_rate_nm_kg_s: float = Field(default=30.0, gt=0, le=200, description="hip torque rate limit, Nm/kg/s")
     knee_max_nm_kg: float = Field(default=1.5, gt=0, le=4, description="sound knee torque limit, Nm/kg")
@@ -129,7 +131,7 @@ class VirtualPatient:
         self.model = mujoco.MjModel.from_xml_string(B.mjcf(
             g, knee_stop_min_deg=o.knee_stop_min_deg, knee_stop_max_deg=o.knee_stop_max_deg,
             prosthetic_ankle_nm_rad=o.prosthetic_ankle_nm_rad, prosthetic_ankle_nms_rad=o.prosthetic_ankle_nms_rad,
-            hike_max_m=o.hike_max_m))
+            hike_max_m=o.hike_max_m, prosthetic_ankle_rest_deg=o.prosthetic_ankle_rest_deg))
         self.data = mujoco.MjData(self.model)
         d = self.data
         self._q, self._qd, self._touch, self._ctrl = d.qpos, d.qvel, d.sensordata, d.ctrl
@@ -187,6 +189,8 @@ class VirtualPatient:
         self._t_s = 0.0
         self._stand()
         self.falls = 0
+        #: falls by what detected them: "hip low", "trunk pitch", "contact" (a non-foot contact)
+        self.fall_reasons: dict[str, int] = {}
         o = self.options
         rng = np.random.default_rng(o.seed)
         self._rn = rng.standard_normal(4096)
@@ -336,8 +340,10 @@ class VirtualPatient:
         self.distance_m += vx * 0.001
         o = self.options
         h0 = self.geometry.hip_height_m
-        if (self.data.ncon > B.FOOT_CONTACTS or z + h0 < o.fall_hip_fraction * h0
-                or abs(pitch) * _R2D > o.fall_pitch_deg):
+        reason = ("contact" if self.data.ncon > B.FOOT_CONTACTS else "hip low" if z + h0 < o.fall_hip_fraction * h0
+                  else "trunk pitch" if abs(pitch) * _R2D > o.fall_pitch_deg else "")
+        if reason:
+            self.fall_reasons[reason] = self.fall_reasons.get(reason, 0) + 1
             self.falls += 1
             self.fallen = True
             self._pause = max(1, round(o.fall_pause_s / 0.001))
@@ -411,6 +417,7 @@ class VirtualPatient:
             "adaptation_swing_offset_rad": round(float(S[H.S_ADAPT_OFF]), 4),
             "adaptation_extensor_nm_kg": round(float(S[H.S_ADAPT_EXT]), 4),
             "falls": self.falls,
+            "fall_reasons": dict(self.fall_reasons),
             "distance_m": round(self.distance_m, 3),
         }
 

@@ -33,8 +33,8 @@ from .human import HumanParams
 #: The searched fields (the others keep their defaults): name -> (low, high) of the search box.
 SEARCHED = ("theta0", "c_d", "c_v", "kp_hip", "kd_hip", "lean", "kp_trunk", "kd_trunk", "knee_swing1", "t_knee_s",
             "knee_stance", "kp_knee", "ankle_swing", "push", "d_push", "t_swing_min_s", "A_ext", "T_ext_s",
-            "A_flex", "T_flex_s", "p_offset", "hike_m", "k_knee", "knee_lock", "T_ds_max_s", "eta_knee",
-            "rail_k", "rail_b", "rail_pitch")
+            "A_flex", "T_flex_s", "retract", "t_retract_s", "p_offset", "hike_m", "T_hike_s", "k_knee", "knee_lock",
+            "T_ds_max_s", "eta_knee", "rail_k", "rail_b", "rail_pitch")
 MODES = ("viscimp", "neurimp", "neurimp+humrac", "viscimp+humrac")
 COHORT = ("S1", "S2", "A")
 
