@@ -192,7 +192,8 @@ def diagnose(m: dict, longest_state: int) -> list[str]:
     """Short plain-language findings: a fall, a stalled FSM, a clearly worse gait."""
     d = []
     if m["falls"]:
-        d.append(f"fall: the patient fell {m['falls']} time(s)")
+        why = ", ".join(f"{k} {v}" for k, v in m["strategies"].get("fall_reasons", {}).items())
+        d.append(f"fall: the patient fell {m['falls']} time(s), first at {m['first_fall_s']} s ({why})")
     if m["longest_state_s"] > DIAGNOSIS_STALL_S:
         d.append(f"stalled FSM: {m['longest_state_s']} s in state {longest_state} at once")
     if m["strides"] and m["full_cycle_fraction"] < DIAGNOSIS_CYCLES_MIN:
