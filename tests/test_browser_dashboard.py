@@ -99,6 +99,18 @@ def test_plots_and_3d_leg_move(page, served):
     assert len(seen) >= 3, seen
 
 
+def test_the_simulated_patient_shows_its_falls_body_and_strides(page, served):
+    """The header's patient chip, the trunk in the 3D view, heel strikes for the gait-cycle plot."""
+    page.wait_for_function("() => !document.querySelector('#chip-patient').hidden", timeout=15000, polling=200)
+    assert page.locator("#chip-patient").text_content().startswith("Simulated patient")
+    frame = next(f for f in page.frames if f"127.0.0.1:{served.viser_port}" in f.url)
+    trunk = "() => window.__viserMutable?.nodeRefFromName?.['/body/pelvis/trunk']?.quaternion?.toArray()"
+    frame.wait_for_function(trunk, timeout=30000, polling=250)
+    # two heel strides 0.4-3 s apart: what the gait-cycle plot draws against the normative band
+    page.wait_for_function("""() => { const h = window.__kneetune.buf.heel;
+        return h.some((t, i) => i > 0 && t - h[i - 1] > 0.4 && t - h[i - 1] < 3); }""", timeout=30000, polling=250)
+
+
 def test_change_a_gain(page, served):
     v = _api(page, served, "/api/gains")["version"]
     cell = page.locator("input[data-state=state2][data-field=K]")
