@@ -95,6 +95,7 @@ class HumanParams(BaseModel):
     A_flex: float = Field(default=0.5, ge=0.0, le=1.5, description="prosthetic pre-swing hip flexion moment, Nm/kg")
     T_flex_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
     retract: float = Field(default=0.15, ge=0.0, le=0.4, description="prosthetic terminal-swing retraction, rad")
+    flick: float = Field(default=0.0, ge=0.0, le=2.0, description="more retraction per rad of knee still flexed, -")
     t_retract_s: float = Field(default=0.25, ge=0.1, le=0.6, description="retraction starts this long into swing, s")
     p_offset: float = Field(default=0.0, ge=-0.2, le=0.3, description="prosthetic swing target offset, rad")
     hike_m: float = Field(default=0.04, ge=0.0, le=0.05, description="hip hiking of the prosthetic swing side, m")
@@ -121,8 +122,8 @@ P_H0 = 12
 P_SIZE = P_H0 + len(NAMES)
 _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 (H_THETA0, H_CD, H_CV, H_KPH, H_KDH, H_LEAN, H_KPT, H_KDT, H_KSW1, H_KSW2, H_TKNEE, H_KST, H_KPK,
- H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_RETR, H_TRETR, H_POFF, H_HIKE, H_THIKE,
- H_RMAX, H_RK, H_RB, H_RPITCH, H_KKNEE, H_KLOCK, H_TDS, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
+ H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_RETR, H_FLICK, H_TRETR, H_POFF,
+ H_HIKE, H_THIKE, H_RMAX, H_RK, H_RB, H_RPITCH, H_KKNEE, H_KLOCK, H_TDS, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
 
 # state and statistics in S
 (S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
@@ -231,7 +232,8 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     target = 0.5 * math.pi + P[H_THETA0] + off + P[H_CD] * d + P[H_CV] * (vx - P[P_V_DES])
     if stance == STANCE_SOUND and ts > P[H_TRETR]:
         # swing-leg retraction before contact: the hip decelerates the thigh, the shank extends the knee
-        target -= P[H_RETR]
+        # (harder while the knee is still flexed beyond the FSM's 15 deg: a hip flick extends it)
+        target -= P[H_RETR] + P[H_FLICK] * max(knee_p - 0.26, 0.0)
     tau_sw = M * (P[H_KPH] * (target - th_sw) - P[H_KDH] * w_sw)
     # the trunk first: the swing hip gets what the stance hip can spare (SIMBICON has no limits)
     lim = P[P_HIP_MAX] * M
