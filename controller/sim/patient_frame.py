@@ -4,7 +4,8 @@
 whole-body fields, which reach the telemetry ring, the recordings and the 3D view: falls so far,
 being down after a fall, ground contact of each heel and toe (`controller.frames.Contact`),
 hip height, trunk and foot angles. The hardware leaves them at their "not measured" defaults.
-Real-time: a few float reads of the MuJoCo state per tick, nothing allocated.
+Real-time: a few float reads of the MuJoCo state per tick (two small lists, as the patient's
+own ``read`` takes them; about 1 us on top of it).
 
 Angles from the planar model's joints (``controller.sim.patient.body``: trunk pitch and hips,
 ankles counter-clockwise about -y, knees flexion-positive about +y): the trunk stands at
@@ -36,10 +37,10 @@ class PatientPlant(VirtualPatient):
 
     def read(self) -> SensorFrame:
         """The patient's frame plus falls, contacts, hip height, trunk and foot angles."""
-        # realtime: floats and ints only
+        # realtime: two small lists (as the patient's own read), cheaper than nine numpy reads
         f = VirtualPatient.read(self)
-        q = self._qpos
-        t = self._touch_n
+        q = self._qpos.tolist()
+        t = self._touch_n.tolist()
         n = self._contact_n
         f.falls = self.falls
         f.fallen = self.fallen
@@ -47,10 +48,9 @@ class PatientPlant(VirtualPatient):
                       | (Contact.PROSTHETIC_TOE if t[B.S_P_TOE] > n else 0)
                       | (Contact.SOUND_HEEL if t[B.S_S_HEEL] > n else 0)
                       | (Contact.SOUND_TOE if t[B.S_S_TOE] > n else 0))
-        pitch = float(q[B.Q_PITCH])
-        f.hip_height_m = self._hip0_m + float(q[B.Q_Z])
+        pitch = q[B.Q_PITCH]
+        f.hip_height_m = self._hip0_m + q[B.Q_Z]
         f.trunk_angle_deg = 90.0 + pitch * _R2D
-        f.foot_angle_deg = (pitch + float(q[B.Q_P_HIP]) - float(q[B.Q_P_KNEE]) + float(q[B.Q_P_ANKLE])) * _R2D
-        f.sound_foot_angle_deg = (pitch + float(q[B.Q_S_HIP]) - float(q[B.Q_S_KNEE])
-                                  + float(q[B.Q_S_ANKLE])) * _R2D
+        f.foot_angle_deg = (pitch + q[B.Q_P_HIP] - q[B.Q_P_KNEE] + q[B.Q_P_ANKLE]) * _R2D
+        f.sound_foot_angle_deg = (pitch + q[B.Q_S_HIP] - q[B.Q_S_KNEE] + q[B.Q_S_ANKLE]) * _R2D
         return f
