@@ -1,6 +1,6 @@
 """``kneetune bench soak``: a whole ``kneetune serve`` under a simulated clinic session, for minutes or hours.
 
-What runs: a real ``kneetune serve`` (supervisor, controller on the walking simulator, uvicorn
+What runs: a real ``kneetune serve`` (supervisor, controller on the virtual patient, uvicorn
 server with the 3D view, and the recorder once the supervisor starts one) on free loopback
 ports with a throw-away data directory and one therapist account. Attached to it:
 
