@@ -133,7 +133,7 @@ def test_the_ring_shows_the_simulators_gait(served):
     assert np.median(peaks) == pytest.approx(47.2, abs=3.0)                       # WalkingSim, Table I
     assert thigh.max() - thigh.min() > 25.0                                       # the thigh swings
     assert 70.0 < thigh.mean() < 110.0
-    # Table I's FSM rarely leaves state 3 on this simulated gait (controller/sim/walking.py), so a
+    # Table I's FSM rarely leaves state 3 on this simulated gait (docs/simulator.md), so a
     # 7 s window need not hold a transition: only check the states are the FSM's
     assert set(rec["gait_state"].tolist()) <= {1, 2, 3, 4}
 

@@ -148,7 +148,7 @@ def test_reference_velocity_is_the_derivative_of_the_reference_angle():
 
 
 # -- Table I on the walking simulator: the cycling target and what stands in its way ----------------
-# See the module docstring of `controller.sim.walking` for the measurements behind these bounds.
+# docs/simulator.md ("The replay simulator") gives the measurements behind these bounds.
 
 def _walk_table_i(imp, seconds, options=None):
     """Closed loop with Table I unscaled: per tick (stride time, in stance, knee, reference, gait state)."""
