@@ -169,3 +169,20 @@ def test_human_never_sees_the_prosthesis_state():
     import inspect
     src = inspect.signature(H.control.py_func)
     assert list(src.parameters) == ["q", "qd", "touch", "P", "S", "rn", "ctrl", "frc"]
+
+
+def test_search_box_round_trips_and_costs_falls():
+    from controller.sim.patient import search
+
+    hp = H.HumanParams()
+    back = search.decode(search.encode(hp), hp)
+    for n in search.SEARCHED:
+        assert getattr(back, n) == pytest.approx(getattr(hp, n))
+    # out-of-box values are clipped to the bounds, never outside them
+    lo = search.decode(np.full(len(search.SEARCHED), -1.0), hp)
+    assert lo.theta0 == H.HumanParams.model_fields["theta0"].metadata[0].ge
+    base = {"first_fall_s": None, "full_cycle_fraction": 1.0, "stance_rmse_deg": {"mean": 5.0},
+            "hip_time_at_limit_pct": 0.0, "handrail_load_pct_bw": 0.0, "heel_first_fraction": 1.0,
+            "mean_speed_m_s": 0.75}
+    assert search.walk_cost(base, 10.0, 0.75) == 0.0
+    assert search.walk_cost({**base, "first_fall_s": 2.0}, 10.0, 0.75) == pytest.approx(80.0)
