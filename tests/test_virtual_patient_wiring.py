@@ -7,6 +7,7 @@ The patient's own behaviour (does it walk, how well) is tested and documented wi
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -57,6 +58,33 @@ def test_simulate_json_has_the_metrics_and_is_deterministic_for_a_seed():
         return {k: v for k, v in m.items() if k not in ("realtime_factor", "seed")}
     assert walked(a) == walked(b) and a["seed"] == b["seed"] == 3
     assert c["seed"] == 4 and walked(c) != walked(a)
+
+
+def test_simulate_shows_a_progress_bar_on_a_terminal():
+    """stderr on a real pseudo-terminal: a bar; stdout (a pipe) still holds only the JSON."""
+    import threading
+
+    master, slave = os.openpty()
+    bar = bytearray()
+
+    def drain():                                   # read as it comes: a full pty would block the child
+        with contextlib.suppress(OSError):         # EIO once the child closed its end
+            while chunk := os.read(master, 4096):
+                bar.extend(chunk)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    try:
+        p = subprocess.Popen([sys.executable, "-m", "server.cli", "simulate", "--seconds", "3", "--json"],
+                             cwd=ROOT, stdout=subprocess.PIPE, stderr=slave, text=True,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+        os.close(slave)
+        out, _ = p.communicate(timeout=300)
+        reader.join(timeout=10)
+    finally:
+        os.close(master)
+    assert p.returncode == 0 and json.loads(out)["seconds"] == 3
+    assert b"\r" in bar and b"100 %" in bar and b"#" in bar, bytes(bar)
 
 
 def test_simulate_prints_a_table_without_json():
