@@ -116,15 +116,20 @@ class Supervisor:
         return subprocess.Popen([sys.executable, *argv, "--parent-pid", str(os.getpid())],
                                 env=self._env(), start_new_session=True, stdin=subprocess.DEVNULL)
 
-    def start_controller(self) -> bool:
-        """Start the controller and wait until it runs; False (with a message) if it did not."""
-        argv = ["-m", "controller.process", "--shm", self.seg.name, "--plant", self.plant]
+    def controller_argv(self, shm_name: str) -> list[str]:
+        """The controller process's arguments (after the interpreter) for segment ``shm_name``."""
+        argv = ["-m", "controller.process", "--shm", shm_name, "--plant", self.plant]
         if self.profile:
             argv += ["--profile", self.profile]
         else:
             argv += ["--sim-plant", self.sim_plant, "--subject", self.subject]
         if os.environ.get("KNEETUNE_PLANT_FACTORY"):
             argv += ["--plant-factory", os.environ["KNEETUNE_PLANT_FACTORY"]]
+        return argv
+
+    def start_controller(self) -> bool:
+        """Start the controller and wait until it runs; False (with a message) if it did not."""
+        argv = self.controller_argv(self.seg.name)
         what = ("hardware" if self.plant != "sim" else f"virtual patient {self.subject}"
                 if self.sim_plant == "patient" else "replay walking simulator")
         _say(f"starting the controller ({what})")

@@ -165,6 +165,20 @@ def test_table_i_cycles_once_per_stride(imp):
     assert m["stance_rmse_deg"]["mean"] < 8.0
 
 
+def test_serve_passes_the_simulator_and_subject_to_the_controller(monkeypatch):
+    from controller.process import build_parser as controller_parser
+    from server.cli import build_parser
+    from server.supervisor import Supervisor
+
+    monkeypatch.delenv("KNEETUNE_PLANT_FACTORY", raising=False)
+    for argv, want in ((["serve"], ("patient", "S1")), (["serve", "--sim-plant", "replay"], ("replay", "S1")),
+                       (["serve", "--sim", "--subject", "A"], ("patient", "A"))):
+        a = build_parser().parse_args(argv)
+        sup = Supervisor("sim", None, "127.0.0.1", 0, 0, ROOT, sim_plant=a.sim_plant, subject=a.subject)
+        c = controller_parser().parse_args(sup.controller_argv("seg")[2:])
+        assert (c.plant, c.sim_plant, c.subject) == ("sim", *want)
+
+
 # -- the whole body through the ring into the 3D view ----------------------------------------------
 
 class _Telemetry:
