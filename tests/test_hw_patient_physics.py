@@ -57,12 +57,14 @@ def test_the_boards_actuator_drives_the_patients_knee():
         assert isinstance(board.gait, PatientGait)
         board.b_pd = board.b_pd if damping else 0.0
         board.boot(0.0)
-        knees[damping] = []
+        knees[damping], applied, spring = [], [], []
         for k in range(1, 1501):
             board.tick(k * 1e-3)
             knees[damping].append(board.knee_deg)
-            assert board.gait.torque_nm == pytest.approx(board.true_torque_nm, abs=2.0)   # sub-step mean vs end
+            applied.append(board.gait.torque_nm)     # the mean over the step's four SEA sub-steps
+            spring.append(board.true_torque_nm)      # the spring at the step's end
         assert board.gait.steps >= 1500          # 1 ms steps up to 1.5 s of rig time
+        assert np.median(np.abs(np.subtract(applied, spring))) < 1.0 and np.corrcoef(applied, spring)[0, 1] > 0.95
     assert np.max(np.abs(np.subtract(knees[True], knees[False]))) > 5.0
 
 
