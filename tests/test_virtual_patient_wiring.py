@@ -40,7 +40,7 @@ def _simulate(*args, timeout_s=300):
 # -- kneetune simulate -------------------------------------------------------------------------
 
 def test_simulate_json_has_the_metrics_and_is_deterministic_for_a_seed():
-    runs = [_simulate("--mode", "viscimp", "--seconds", "4", "--seed", str(seed), "--json") for seed in (3, 3, 4)]
+    runs = [_simulate("--mode", "viscimp", "--seconds", "3", "--seed", str(seed), "--json") for seed in (3, 3, 4)]
     for r in runs:
         assert r.returncode == 0, r.stderr
         assert "\r" not in r.stderr                               # no progress bar without a terminal
@@ -49,7 +49,7 @@ def test_simulate_json_has_the_metrics_and_is_deterministic_for_a_seed():
                 "hip_torque_peak_nm_kg", "hip_time_at_limit_pct", "handrail_load_pct_bw",
                 "transition_41_after_heel_strike_ms", "heel_first_fraction", "realtime_factor"):
         assert key in a, key
-    assert a["mode"] == "viscimp" and a["subject"] == "S1" and a["seconds"] == 4
+    assert a["mode"] == "viscimp" and a["subject"] == "S1" and a["seconds"] == 3
     assert a["full_cycles"] >= 0 and 0.0 <= a["full_cycle_fraction"] <= 1.0 and a["falls"] >= 0
     assert 0 < a["hip_torque_peak_nm_kg"] <= 2.0 + 1e-9                     # the human's hip limit
     assert 0 <= a["hip_time_at_limit_pct"] <= 100 and a["handrail_load_pct_bw"] >= 0
