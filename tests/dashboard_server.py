@@ -44,10 +44,11 @@ class Served:
     """One running ``kneetune serve`` on free loopback ports with a temporary data directory.
 
     Accounts ``viewer``, ``therapist``, ``admin`` (password `PASSWORD`) exist unless
-    ``users=False``. The log (stdout and stderr) is in ``log_path``.
+    ``users=False``. The log (stdout and stderr) is in ``log_path``; ``args`` are more options
+    of ``kneetune serve`` (e.g. ``("--sim-plant", "replay")``).
     """
 
-    def __init__(self, data_dir: Path, users: bool = True):
+    def __init__(self, data_dir: Path, users: bool = True, args: tuple[str, ...] = ()):
         self.data_dir = data_dir
         self.port = free_port()
         self.viser_port = free_port()
@@ -64,7 +65,7 @@ class Served:
         self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in stop)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--viser-port",
-             str(self.viser_port), "--data-dir", str(data_dir)],
+             str(self.viser_port), "--data-dir", str(data_dir), *args],
             cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
     def log(self) -> str:

@@ -279,3 +279,12 @@ def test_a_hopeless_schedule_makes_the_patient_fall_and_status_shows_it(therapis
         v = therapist.get("/api/gains").json()["version"]
         therapist.put("/api/gains", headers={"If-Match": str(v)}, json={"schedule": table_i, "reason": "back"})
     assert falls > before and fallen_seen, (before, falls, fallen_seen)
+
+
+@pytest.mark.slow
+def test_serve_with_the_replay_simulator_reports_no_patient(tmp_path):
+    with serving(tmp_path, args=("--sim-plant", "replay")) as s, httpx.Client(base_url=s.url, timeout=10) as c:
+        login(c, "therapist")
+        body = wait_controller(c)
+        assert body["controller"]["plant"] == "sim" and body["patient"] is None
+        assert "replay walking simulator" in s.log()
