@@ -128,7 +128,7 @@ _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 # state and statistics in S
 (S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
  S_PEAK_PH, S_PEAK_SH, S_LIM_PH, S_LIM_SH, S_RAIL_SUM, S_TICKS, S_SWAPS, S_CONTACT_P, S_CONTACT_S,
- S_RAIL_F, S_LIFTED, S_STEPS_P) = range(21)
+ S_RAIL_F, S_LIFTED) = range(20)
 S_SIZE = 24
 #: human gait phases: prosthetic stance (sound swing), sound stance (prosthetic swing), and double
 #: support after prosthetic contact while the knee is not yet extended (sound leg still loaded)

@@ -143,7 +143,8 @@ class VirtualPatient:
         P[H.P_V_DES], P[H.P_DT] = o.speed_m_s, self.model.opt.timestep
         P[H.P_HIP_MAX], P[H.P_HIP_RATE] = o.hip_max_nm_kg, o.hip_rate_nm_kg_s
         P[H.P_KNEE_MAX], P[H.P_ANKLE_MAX] = o.knee_max_nm_kg, o.ankle_max_nm_kg
-        P[H.P_HIKE_K], P[H.P_HIKE_B] = 30.0 * self.mass_kg * 9.81, 3.0 * self.mass_kg * 9.81 * 0.1
+        # the hike is a stiff servo (30 body weights per m, 0.3 BW s/m): the joint's range bounds it
+        P[H.P_HIKE_K], P[H.P_HIKE_B] = 30.0 * self.mass_kg * 9.81, 0.3 * self.mass_kg * 9.81
         H.fill_params(P, self.human)
         if not o.noise:
             P[H.H_SD] = 0.0
@@ -203,7 +204,8 @@ class VirtualPatient:
         S[H.S_STANCE] = H.DOUBLE_PROSTHETIC
         self._t_ns = 0
         self.distance_m = 0.0
-        self._stats_reset()
+        self._heel_first = 0
+        self._contacts_seen = 0
 
     def _stand(self) -> None:
         d = self.data
@@ -218,7 +220,6 @@ class VirtualPatient:
         S[H.S_TAU_PH] = S[H.S_TAU_SH] = 0.0
         self.fallen = False
         self._pause = 0
-        self._tau_nm = 0.0
         self._tau_meas = 0.0
         if self._sea is not None:
             self._sea.reset(float(q[B.Q_P_KNEE]))
@@ -229,10 +230,6 @@ class VirtualPatient:
         self._t_to_s = math.nan
         self._t_stance_s, self._t_swing_s = 0.75, 0.45
         self._ev = 0
-
-    def _stats_reset(self) -> None:
-        self._heel_first = 0
-        self._contacts_seen = 0
 
     # -- Plant ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -325,7 +322,6 @@ class VirtualPatient:
             knee_nm = 0.25 * acc
         else:
             knee_nm = tau if mode == _TORQUE else (-self._b_pd_nms_rad * w0 if mode == _PASSIVE else 0.0)
-        self._tau_nm = tau
         self._ctrl[B.A_P_KNEE] = knee_nm
         S = self._S
         H.control(q, qd, self._touch, self._P, S, self._rn, self._ctrl, self._frc)
