@@ -16,8 +16,11 @@ Amputee strategies, each bounded and reported:
 
 * stance hip extensor moment after prosthetic contact (``A_ext`` for ``T_ext_s``): a closed
   chain, so it extends the knee and may finish a late 4 -> 1 just after heel strike;
+* double support after prosthetic contact, with the prosthetic hip extending against the knee
+  felt (``k_knee``), until the knee is below ``knee_lock`` (or ``T_ds_max_s``);
 * pre-swing hip flexion when the prosthetic leg becomes the swing leg (``A_flex`` for
-  ``T_flex_s``) to throw the shank;
+  ``T_flex_s``) to throw the shank, and swing-leg retraction before contact (``retract``,
+  optionally more while the knee is still flexed: ``flick``);
 * hip hiking: a bounded rise of the prosthetic hip in early swing (slide joint);
 * handrails: a bounded support force on the trunk (vertical, fore-aft and pitch);
 * per-stride adaptation at each prosthetic contact: the knee angle felt at contact moves the
