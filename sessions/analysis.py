@@ -185,6 +185,8 @@ def analyse_trial(records: np.ndarray, options: AnalysisOptions | None = None,
     knee = records["knee_angle_deg"] if n else np.empty(0)
     ref = records["reference_knee_angle_deg"] if n else np.empty(0)
     tau = records["knee_torque_nm"] if n else np.empty(0)
+    # a simulated patient's fall (a recording from before the field has none)
+    fallen = records["fallen"] if n and "fallen" in (records.dtype.names or ()) else None
     step = max(1, round(1.0 / (opt.rate_hz * dt_s)))
     rejected: dict[str, int] = {}
     rmse, stride_s, stance_pct, kc, tc, rc = [], [], [], [], [], []
@@ -192,6 +194,9 @@ def analyse_trial(records: np.ndarray, options: AnalysisOptions | None = None,
         dur = (b - a) * dt_s
         if not opt.min_stride_s <= dur <= opt.max_stride_s:
             rejected["stride duration out of range"] = rejected.get("stride duration out of range", 0) + 1
+            continue
+        if fallen is not None and fallen[a:b].any():
+            rejected["a fall in the stride"] = rejected.get("a fall in the stride", 0) + 1
             continue
         k = np.searchsorted(to, a, side="right")
         if k >= len(to) or to[k] >= b:

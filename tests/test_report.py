@@ -67,7 +67,7 @@ def test_table_iv_analogue_compares_each_condition_on_its_strides(report):
     rows = {r["condition"]: r for r in rep.table_iv}
     assert set(rows) == {"1", "2", "3"}
     for r in rows.values():
-        assert r["n_1"] >= 7 and r["n_2"] >= 7 and r["sd_1"] is not None
+        assert r["n_1"] >= 2 and r["n_2"] >= 2 and r["sd_1"] is not None   # strides with a fall left out
         assert r["delta_pct"] == pytest.approx(100.0 * (r["rmse_2"] - r["rmse_1"]) / r["rmse_1"])
 
 

@@ -58,6 +58,17 @@ def test_bad_strides_are_left_out_and_counted():
     assert a.rejected == {"no toe off": 1, "reference or angle not finite": 1, "stride duration out of range": 1}
 
 
+def test_a_stride_with_a_fall_of_the_simulated_patient_is_left_out():
+    r = _synthetic([1.0, 1.0, 1.0])
+    r["fallen"][STRIDE + 100:STRIDE + 300] = 1
+    a = analyse_trial(r)
+    assert a.n_strides == 2 and a.rejected == {"a fall in the stride": 1}
+    old = np.zeros(len(r), [(n, FILE_DTYPE[n]) for n in FILE_DTYPE.names if n not in ("falls", "fallen")])
+    for n in old.dtype.names:
+        old[n] = r[n]
+    assert analyse_trial(old).n_strides == 3        # a recording from before the field: nothing to leave out
+
+
 def test_normative_reference_and_band_by_speed():
     band = normative_band(0.75, 1.80)
     assert band.band == "Slow" and band.v_star == pytest.approx(0.75 / math.sqrt(9.81 * 0.53 * 1.8))
