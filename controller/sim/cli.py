@@ -15,6 +15,8 @@ from pathlib import Path
 
 #: Exit status of a refused argument or gains file: nothing was run.
 EXIT_USAGE = 2
+#: Longest walk `run_walk` takes, s.
+MAX_SECONDS = 3600.0
 
 
 class UsageError(ValueError):
@@ -146,8 +148,8 @@ def format_table(metrics: dict) -> str:
 def simulate(args) -> int:
     """Entry point of ``kneetune simulate`` (arguments from `server.cli`)."""
     try:
-        if not (math.isfinite(args.seconds) and args.seconds > 0):
-            raise UsageError("--seconds must be a positive number of seconds")
+        if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_SECONDS):
+            raise UsageError(f"--seconds must be a walking time from 0 to {MAX_SECONDS:g} s")
         gains = load_gains(args.gains, args.mode) if args.gains else None
         options = patient_options(args)
     except UsageError as exc:
