@@ -117,6 +117,7 @@ def test_status_shows_the_hardware_plant_walking_in_torque_mode(served):
     assert ctl["running"] and ctl["plant"] == "hardware"
     assert ctl["state"] in (1, 2, 3, 4)
     assert st["safety"]["mode"] == "torque" and st["safety"]["estop"] is False
+    assert st["patient"] is None          # a real knee has no body model: no falls, no patient chip
 
 
 def test_the_ring_shows_the_simulators_gait(served):

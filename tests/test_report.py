@@ -78,6 +78,20 @@ def test_falls_of_the_simulated_patient_are_counted_per_trial(report):
         assert r.falls == int(np.count_nonzero(fallen[1:] & ~fallen[:-1]))   # each fall: a pause on the ground
 
 
+def test_falls_need_a_patient_in_the_recording():
+    from sessions.recording import FILE_DTYPE
+    from sessions.report import patient_falls
+
+    r = np.zeros(5, FILE_DTYPE)
+    r["falls"] = [3, 3, 4, 4, 5]                  # cumulative since the controller started
+    r["contacts"] = [1, 0, 0, 4, 5]
+    assert patient_falls(r) == 2
+    r["contacts"] = -1                            # the hardware senses no body
+    assert patient_falls(r) is None
+    old = np.zeros(5, [(n, FILE_DTYPE[n]) for n in FILE_DTYPE.names if n != "falls"])
+    assert patient_falls(old) is None             # a recording from before the field
+
+
 def test_html_is_self_contained_and_holds_the_tables(report):
     rep, _, _ = report
     html = render_html(rep)
