@@ -209,8 +209,10 @@ def test_the_whole_body_reaches_the_3d_view_through_the_ring():
             st, cmd = law.step(st, f, tc)
             plant.write(cmd)
             ring.publish(k, f, cmd, 0, 1, 0, 0, 1_000_000, 0, 0)
-            if k % 100 == 99:
-                time.sleep(0.05)                    # let the 30 Hz follower see this part of the walk
+            if k % 100 == 99:                       # let the 30 Hz follower show this part of the walk
+                seen, deadline = scene.updates, time.monotonic() + 2.0
+                while scene.updates < seen + 2 and time.monotonic() < deadline:
+                    time.sleep(0.01)
                 hips.append(scene.pelvis.position[2])
                 trunks.append(scene.trunk.visible)
                 contacts.add(tuple(x.visible for x in (scene.prosthetic.heel, scene.prosthetic.toe,
