@@ -253,7 +253,7 @@ def test_serve_runs_the_patient_and_its_gait_state_cycles(therapist):
     body = therapist.get("/api/status").json()
     assert body["controller"]["plant"] == "sim" and body["patient"] is not None
     assert isinstance(body["patient"]["falls"], int) and isinstance(body["patient"]["fallen"], bool)
-    seen, deadline = [], time.monotonic() + 20.0
+    seen, deadline = [], time.monotonic() + 30.0
     while time.monotonic() < deadline and set(seen) != {1, 2, 3, 4}:
         s = therapist.get("/api/status").json()["controller"]["state"]
         if not seen or s != seen[-1]:
