@@ -78,12 +78,12 @@ def test_deterministic_for_a_seed():
 
 
 def test_a_fall_is_an_event_then_the_patient_stands_again():
-    # a knee with no torque at all (drive off) cannot carry a person: the patient falls
+    # a knee driven into flexion (a hopeless command) cannot carry a person: the patient falls
     p = VirtualPatient(PatientOptions(seed=1, fall_pause_s=0.2))
     p.start()
     cmd = Command()
-    cmd.mode = DriveMode.OFF
-    cmd.knee_torque_nm = 0.0
+    cmd.mode = DriveMode.TORQUE
+    cmd.knee_torque_nm = 50.0
     fallen_seen = stood_again = False
     for _ in range(8000):
         f = p.read()
