@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ... import law
+from ...errors import ParameterError
 from ...params import ControllerConfig, GainSchedule, merge_schedule, parse
 from .plant import PatientOptions, VirtualPatient
 
@@ -38,13 +39,11 @@ def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
     from sessions.simulate import mode_config
 
     if mode not in MODES:
-        from ...errors import ParameterError
         raise ParameterError([{"field": "mode", "value": mode, "bound": " | ".join(MODES),
                                "message": "unknown control mode"}])
     base = ControllerConfig()
     if gains:
         if not isinstance(gains, dict):
-            from ...errors import ParameterError
             raise ParameterError([{"field": "(gains)", "value": None, "bound": None,
                                    "message": "a gain change is a JSON object such as {\"state4\": {\"B\": 0.02}}"}])
         sched = parse(GainSchedule, merge_schedule(base.schedule, gains, base.schedule.version + 1))
