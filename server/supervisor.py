@@ -81,11 +81,18 @@ class Supervisor:
         Address of the 3D view (it has no login); None: the server's default, loopback.
     server_env : dict or None
         Further ``KNEETUNE_*`` settings of the server (proxy, host names, disk thresholds).
+    sim_plant : {"patient", "replay"}
+        What the simulator is: the virtual patient, or the replay walking simulator.
+    subject : str
+        The virtual patient's body (``S1``, ``S2``, ``A``).
     """
 
     def __init__(self, plant: str, profile: str | None, host: str, port: int, viser_port: int,
-                 data_dir: Path, viser_host: str | None = None, server_env: dict[str, str] | None = None):
+                 data_dir: Path, viser_host: str | None = None, server_env: dict[str, str] | None = None,
+                 sim_plant: str = "patient", subject: str = "S1"):
         self.plant = plant
+        self.sim_plant = sim_plant
+        self.subject = subject
         self.profile = profile
         self.host = host
         self.port = port
@@ -123,14 +130,23 @@ class Supervisor:
         return subprocess.Popen([sys.executable, *argv, "--parent-pid", str(os.getpid())],
                                 env=self._env(), start_new_session=True, stdin=subprocess.DEVNULL)
 
-    def start_controller(self) -> bool:
-        """Start the controller and wait until it runs; False (with a message) if it did not."""
-        argv = ["-m", "controller.process", "--shm", self.seg.name, "--plant", self.plant]
+    def controller_argv(self, shm_name: str) -> list[str]:
+        """The controller process's arguments (after the interpreter) for segment ``shm_name``."""
+        argv = ["-m", "controller.process", "--shm", shm_name, "--plant", self.plant]
         if self.profile:
             argv += ["--profile", self.profile]
+        else:
+            argv += ["--sim-plant", self.sim_plant, "--subject", self.subject]
         if os.environ.get("KNEETUNE_PLANT_FACTORY"):
             argv += ["--plant-factory", os.environ["KNEETUNE_PLANT_FACTORY"]]
-        _say(f"starting the controller ({'simulator' if self.plant == 'sim' else 'hardware'})")
+        return argv
+
+    def start_controller(self) -> bool:
+        """Start the controller and wait until it runs; False (with a message) if it did not."""
+        argv = self.controller_argv(self.seg.name)
+        what = ("hardware" if self.plant != "sim" else f"virtual patient {self.subject}"
+                if self.sim_plant == "patient" else "replay walking simulator")
+        _say(f"starting the controller ({what})")
         self.controller = self._spawn(argv)
         deadline = time.monotonic() + CONTROLLER_START_S
         while time.monotonic() < deadline and self._stop_signal is None:
@@ -331,5 +347,6 @@ def main(args) -> int:
     if getattr(args, "trial_min_mb", None) is not None:
         server_env["KNEETUNE_TRIAL_MIN_BYTES"] = str(int(args.trial_min_mb * 1e6))
     sup = Supervisor(plant, args.hardware, args.host, args.port, args.viser_port, data_dir,
-                     getattr(args, "viser_host", None), server_env)
+                     getattr(args, "viser_host", None), server_env, getattr(args, "sim_plant", "patient"),
+                     getattr(args, "subject", "S1"))
     return sup.run()

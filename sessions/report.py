@@ -65,6 +65,7 @@ class TrialResult:
     analysis: TrialAnalysis | None
     safety: list[dict]
     marks: dict
+    falls: int | None = None      # falls of the simulated patient in the trial; None: no patient
 
 
 @dataclass
@@ -95,6 +96,18 @@ def _version() -> str:
         return "kneetune (not installed)"
 
 
+def patient_falls(records: np.ndarray) -> int | None:
+    """Falls of the simulated patient within a recording (rises of its cumulative ``falls``).
+
+    None when the recording has no simulated patient: a plant that senses no body (the
+    hardware: ``contacts`` is -1 throughout) or a file from before the field existed.
+    """
+    names = records.dtype.names or ()
+    if "falls" not in names or not len(records) or (records["contacts"] < 0).all():
+        return None
+    return int(np.clip(np.diff(records["falls"]), 0, None).sum())
+
+
 def build_report(records: Records, session_id: int, data_dir: str | Path,
                  options: AnalysisOptions | None = None, progress: Progress = _no_progress) -> Report:
     """Collect and analyse one session.
@@ -119,16 +132,17 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     results: list[TrialResult] = []
     for i, t in enumerate(trials):
         progress(0.05 + 0.75 * i / max(1, len(trials)), f"analysing trial {t.id}")
-        rec, err, an, flags = None, "", None, []
+        rec, err, an, flags, falls = None, "", None, [], None
         try:
             rec = read_recording(Path(data_dir) / t.recording)
             an = analyse_trial(rec.records, opt, band)
             flags = recorded_safety(rec.records)
+            falls = patient_falls(rec.records)
         except FileNotFoundError:
             err = "missing"
         except RecordingError as exc:
             err = str(exc)
-        results.append(TrialResult(t, rec, err, an, flags, {}))
+        results.append(TrialResult(t, rec, err, an, flags, {}, falls))
     progress(0.8, "tables")
     # The latest done trial of each walk step counts.
     by_step: dict[int, TrialResult] = {}
@@ -408,10 +422,10 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                        "-" if t.ended_at is None else tx.num(t.ended_at - t.started_at, 1), tx(f"status_{t.status}"),
                        tx.count(len(r.recording.records)) if r.recording is not None else "0",
                        sm.get("n_strides", "-"), tx.num(sm.get("rmse_mean_deg")), _marks_cell(r, tx),
-                       _recording_cell(r, tx)])
+                       "-" if r.falls is None else r.falls, _recording_cell(r, tx)])
     out.append((tx("sec_trials"), [tx("h_trial"), tx("h_cond"), tx("h_slot"), tx("h_control_mode"), tx("h_started"),
                                    tx("h_duration"), tx("h_status"), tx("h_samples"), tx("h_strides"), tx("h_rmse"),
-                                   tx("h_marks"), tx("h_recording")], t_rows))
+                                   tx("h_marks"), tx("h_falls"), tx("h_recording")], t_rows))
     g_rows = []
     for r in rep.trials:
         sch = r.trial.schedule

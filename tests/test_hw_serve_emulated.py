@@ -1,7 +1,9 @@
 """``kneetune serve --hardware <emulated profile>``: live gait in the dashboard, as the simulator gives it.
 
 One real ``kneetune serve --hardware PROFILE`` drives the emulated board and six IMUs (a rig in
-this test's process tree, on real ptys, with the walking simulator as their physics). The
+this test's process tree, on real ptys, with the walking simulator as their physics, named:
+``physics="walking"``, for its known stride; the emulators' default, the virtual patient, is
+tested in tests/test_hw_patient_physics.py). The
 dashboard's ``GET /api/status`` and the telemetry ring it streams show the gait: the
 controller running on the hardware plant in torque mode through the gait states, the knee
 flexing in swing as the walking simulator's knee does under the same law (Table I: 47 deg),
@@ -54,7 +56,8 @@ def _wait(pred, timeout_s: float, what: str):
 def _serve(tmp: Path, walk: bool, mounting: dict[str, float] | None = None):
     """The rig, ``kneetune serve --hardware`` on it, a logged-in therapist and the ring."""
     (tmp / "ports").mkdir()
-    rig = EmulatorRig(emulated_profile(tmp / "ports"), walk=walk, process=True, realtime=True).start()
+    rig = EmulatorRig(emulated_profile(tmp / "ports"), walk=walk, process=True, realtime=True,
+                      physics="walking").start()
     for imu, deg in (mounting or {}).items():
         rig.set(imu, "mount_offset_deg", deg)
     save_profile(rig.profile, tmp / "profile.json")
@@ -114,6 +117,7 @@ def test_status_shows_the_hardware_plant_walking_in_torque_mode(served):
     assert ctl["running"] and ctl["plant"] == "hardware"
     assert ctl["state"] in (1, 2, 3, 4)
     assert st["safety"]["mode"] == "torque" and st["safety"]["estop"] is False
+    assert st["patient"] is None          # a real knee has no body model: no falls, no patient chip
 
 
 def test_the_ring_shows_the_simulators_gait(served):
@@ -130,7 +134,7 @@ def test_the_ring_shows_the_simulators_gait(served):
     assert np.median(peaks) == pytest.approx(47.2, abs=3.0)                       # WalkingSim, Table I
     assert thigh.max() - thigh.min() > 25.0                                       # the thigh swings
     assert 70.0 < thigh.mean() < 110.0
-    # Table I's FSM rarely leaves state 3 on this simulated gait (controller/sim/walking.py), so a
+    # Table I's FSM rarely leaves state 3 on this simulated gait (docs/simulator.md), so a
     # 7 s window need not hold a transition: only check the states are the FSM's
     assert set(rec["gait_state"].tolist()) <= {1, 2, 3, 4}
 

@@ -50,6 +50,10 @@ const en = {
   recorderSilent: (s) => `Recorder silent for ${s} s: trials are not being saved`,
   recorderNone: "Recorder not started: trials will not be saved",
   recording: (n) => `● Recording trial ${n}`,
+  patient: (falls, fallen) => fallen
+    ? `Simulated patient fell — standing up again (${falls} fall${falls === 1 ? "" : "s"})`
+    : `Simulated patient · ${falls === 0 ? "no falls" : `${falls} fall${falls === 1 ? "" : "s"}`}`,
+  patientTitle: "Falls of the simulated patient since the controller started",
   diskLow: (free, need) => `Disk almost full: ${free} free, a trial needs about ${need}. `
     + "Export and remove old data before the next trial.",
   streamLost: "Telemetry interrupted — reconnecting…",
@@ -375,6 +379,10 @@ const de = {
   recorderSilent: (s) => `Aufzeichnung seit ${s} s stumm: Versuche werden nicht gespeichert`,
   recorderNone: "Aufzeichnung nicht gestartet: Versuche werden nicht gespeichert",
   recording: (n) => `● Versuch ${n} wird aufgezeichnet`,
+  patient: (falls, fallen) => fallen
+    ? `Simulierte Person gestürzt — steht wieder auf (${falls} ${falls === 1 ? "Sturz" : "Stürze"})`
+    : `Simulierte Person · ${falls === 0 ? "keine Stürze" : `${falls} ${falls === 1 ? "Sturz" : "Stürze"}`}`,
+  patientTitle: "Stürze der simulierten Person seit dem Start des Reglers",
   diskLow: (free, need) => `Speicher fast voll: ${free} frei, ein Versuch braucht etwa ${need}. `
     + "Exportieren und entfernen Sie alte Daten vor dem nächsten Versuch.",
   streamLost: "Telemetrie unterbrochen — verbinde neu…",

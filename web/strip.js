@@ -36,6 +36,7 @@ export class SafetyStrip {
     this.loop = el("span", { id: "chip-loop", class: "chip muted", text: T.timingUnknown });
     this.rec = el("span", { id: "chip-recorder", class: "chip muted", text: "–" });
     this.trial = el("span", { id: "chip-trial", class: "chip rec", hidden: "" });
+    this.patient = el("span", { id: "chip-patient", class: "chip muted", title: T.patientTitle, hidden: "" });
     this.button = el("button", { id: "estop", class: "estop", type: "button", title: T.estopTitle, text: T.estop });
     this.reset = el("button", { id: "estop-reset", type: "button", text: T.estopReset });
     this.reset.hidden = !therapist;
@@ -45,7 +46,7 @@ export class SafetyStrip {
       therapist ? this.reset : el("span", { class: "small", text: T.estopResetByTherapist }));
     this.dead = el("div", { id: "server-banner", class: "banner danger", role: "alert", hidden: "" });
     this.disk = el("div", { id: "disk-banner", class: "banner warn", role: "alert", hidden: "" });
-    host.replaceChildren(el("div", { class: "strip-bar" }, this.ctl, this.loop, this.rec, this.trial,
+    host.replaceChildren(el("div", { class: "strip-bar" }, this.ctl, this.loop, this.rec, this.trial, this.patient,
                                 el("span", { class: "spacer" }), this.button), this.banner, this.dead, this.disk);
     host.classList.add("safety-strip");
     this.button.addEventListener("click", () => this.latch());
@@ -132,6 +133,12 @@ export class SafetyStrip {
     }
     this.trial.hidden = !c.trial_id;
     if (c.trial_id) this.trial.textContent = T.recording(c.trial_id);
+    const p = data.patient;   // the simulated patient's falls; null on the hardware: no chip
+    this.patient.hidden = !p;
+    if (p) {
+      this.patient.textContent = T.patient(p.falls, p.fallen);
+      this.patient.className = `chip ${p.fallen ? "bad" : p.falls ? "warn" : "muted"}`;
+    }
     const d = data.disk;
     this.disk.hidden = !(d && d.low);
     if (d && d.low) this.disk.textContent = T.diskLow(bytes(d.free_bytes), bytes(d.trial_min_bytes));

@@ -32,16 +32,19 @@ def recorder_status(data_dir) -> dict:
 @router.get("")
 def get_status(telemetry: TelemetryDep, settings: SettingsDep, store: StoreDep, _: ViewerDep,
                data_dir: DataDirDep) -> dict:
-    """Controller life cycle, gait state, loop rate and jitter over the last second, safety, recorder, free disk.
+    """Controller life cycle, gait state, loop rate and jitter over the last second, safety, recorder, free disk,
+    and the simulated patient's falls.
 
     Returns
     -------
     dict
         ``{"controller": {"running", "plant", "state" (1-4), "loop_hz", "period_err_p99_us",
-        "overruns", "trial_id", ...}, "safety": {"estop", "events", "mode"},
-        "recorder": {"known", "alive", "age_s", "recording"}, "disk": {"free_bytes",
-        "warn_below_bytes", "trial_min_bytes", "low"}, "audit_waiting": int}``;
-        ``audit_waiting`` counts audit entries a full disk keeps in memory (an e-stop latched then).
+        "overruns", "trial_id", ...}, "safety": {"estop", "events", "mode"}, "patient": {"falls" (since the
+        controller started), "fallen" (down now, being set back standing), "contacts"} or null
+        (a plant without a body model, e.g. the hardware), "recorder": {"known", "alive", "age_s",
+        "recording"}, "disk": {"free_bytes", "warn_below_bytes", "trial_min_bytes", "low"},
+        "audit_waiting": int}``; ``audit_waiting`` counts audit entries a full disk keeps in memory
+        (an e-stop latched then).
     """
     body = telemetry.status()
     body["recorder"] = recorder_status(data_dir)

@@ -1,0 +1,170 @@
+"""``kneetune simulate``: one offline walk of the virtual patient, its gait metrics printed.
+
+The walk itself is `controller.sim.patient.run_walk` (the real tick against the patient, as
+fast as it runs); this module reads the arguments, checks a ``--gains`` file before anything
+runs, shows a progress bar on a terminal and prints the metrics as a table or as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+#: Exit status of a refused argument or gains file: nothing was run.
+EXIT_USAGE = 2
+#: Longest walk `run_walk` takes, s.
+MAX_SECONDS = 3600.0
+
+
+class UsageError(ValueError):
+    """An argument or the gains file is refused; the message says what to fix."""
+
+
+def load_gains(path: str | Path, mode: str) -> dict:
+    """The schedule change in the JSON file at ``path``, checked against the bounds for ``mode``.
+
+    The file holds what ``PUT /api/gains`` takes: ``{"schedule": {...}, "reason": ...}``, or
+    the schedule change alone, e.g. ``{"state4": {"B": 0.02}}``; fields left out keep their
+    Table I values.
+
+    Returns
+    -------
+    dict
+        The change, as `controller.sim.patient.run_walk` takes it.
+
+    Raises
+    ------
+    UsageError
+        The file cannot be read, is not JSON of that shape, sets an impedance other than the
+        one of ``mode``, or a gain is out of its bounds (each problem named).
+    """
+    from ..errors import ParameterError
+    from .patient.walk import config_for
+
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise UsageError(f"cannot read the gains file {path}: {exc.strerror}") from None
+    try:
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise UsageError(f"the gains file {path} is not JSON: {exc}") from None
+    if isinstance(doc, dict) and set(doc) <= {"schedule", "reason"} and isinstance(doc.get("schedule"), dict):
+        doc = doc["schedule"]
+    if not isinstance(doc, dict):
+        raise UsageError(f'the gains file {path} must hold a JSON object such as {{"state4": {{"B": 0.02}}}}')
+    impedance = "neurimp" if mode.startswith("neurimp") else "viscimp"
+    if doc.get("impedance", impedance) != impedance:
+        raise UsageError(f"the gains file {path} sets impedance {doc['impedance']!r} but --mode is {mode}: "
+                         "choose the impedance with --mode and leave it out of the file")
+    try:
+        config_for(mode, doc)
+    except ParameterError as exc:
+        raise UsageError(f"the gains file {path} is {exc}") from None
+    return doc
+
+
+def patient_options(args):
+    """`PatientOptions` from the command line (subject, or height and mass; seed; speed)."""
+    from ..errors import ParameterError
+    from ..params import parse
+    from .patient import PatientOptions
+
+    if (args.height is None) != (args.mass is None):
+        raise UsageError("give --height M and --mass KG together (or --subject S1|S2|A)")
+    doc: dict = {"seed": args.seed}
+    if args.height is not None:
+        doc.update(subject=None, height_m=args.height, mass_kg=args.mass)
+    else:
+        doc["subject"] = args.subject or "S1"
+    if args.speed is not None:
+        doc["speed_m_s"] = args.speed
+    try:
+        return parse(PatientOptions, doc)
+    except ParameterError as exc:
+        raise UsageError(f"the patient is {exc}") from None
+
+
+class ProgressBar:
+    """A one-line bar on a terminal: ``progress(fraction)`` with fraction 0..1."""
+
+    WIDTH = 30
+
+    def __init__(self, stream, label: str):
+        self.stream = stream
+        self.label = label
+        self._t0 = time.monotonic()
+        self._shown = -1
+
+    def __call__(self, fraction: float, *_ignored) -> None:
+        n = max(0, min(self.WIDTH, int(fraction * self.WIDTH)))
+        pct = int(100 * fraction)
+        if pct == self._shown:
+            return
+        self._shown = pct
+        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (self.WIDTH - n)}] {pct:3d} % "
+                          f"{time.monotonic() - self._t0:5.1f} s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Clear the line."""
+        self.stream.write("\r" + " " * (len(self.label) + self.WIDTH + 20) + "\r")
+        self.stream.flush()
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v).lower() if isinstance(v, bool) else "-"
+    if isinstance(v, float):
+        return "nan" if not math.isfinite(v) else f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    if isinstance(v, dict):
+        return "  ".join(f"{k} {_fmt(x)}" for k, x in v.items())
+    if isinstance(v, list | tuple):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def format_table(metrics: dict) -> str:
+    """The metrics as aligned ``name  value`` lines; a nested dict of more than two entries and a
+    list get one indented line per entry."""
+    width = max((len(k) for k in metrics), default=0)
+    lines = []
+    for k, v in metrics.items():
+        if isinstance(v, dict) and len(v) > 2:
+            lines.append(k)
+            w = max(len(x) for x in v)
+            lines += [f"  {x:<{w}}  {_fmt(y)}" for x, y in v.items()]
+        elif isinstance(v, list):
+            lines.append(k if v else f"{k:<{width}}  -")
+            lines += [f"  - {_fmt(x)}" for x in v]
+        else:
+            lines.append(f"{k:<{width}}  {_fmt(v)}")
+    return "\n".join(lines)
+
+
+def simulate(args) -> int:
+    """Entry point of ``kneetune simulate`` (arguments from `server.cli`)."""
+    try:
+        if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_SECONDS):
+            raise UsageError(f"--seconds must be a walking time from 0 to {MAX_SECONDS:g} s")
+        gains = load_gains(args.gains, args.mode) if args.gains else None
+        options = patient_options(args)
+    except UsageError as exc:
+        print(f"kneetune simulate: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    from .patient import run_walk
+
+    bar = ProgressBar(sys.stderr, f"{args.mode} {args.seconds:g} s") if sys.stderr.isatty() else None
+    try:
+        metrics = run_walk(args.mode, args.seconds, options, gains=gains, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print(format_table(metrics))
+    return 0
