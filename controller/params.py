@@ -277,3 +277,21 @@ class ControllerConfig(_Frozen):
                         f"state{s}.k_GTO x gain_scale gives loop gain {gain:.3f} > {GTO_LOOP_GAIN_MAX}: "
                         "lower gain_scale or set scale_k_gto false")
         return self
+
+
+#: Control mode name -> (impedance model, HuMRAC on): the four modes of the protocol (Table III).
+CONTROL_MODES: dict[str, tuple[str, bool]] = {
+    "viscimp": ("viscimp", False),
+    "neurimp": ("neurimp", False),
+    "viscimp+humrac": ("viscimp", True),
+    "neurimp+humrac": ("neurimp", True),
+}
+
+
+def mode_config(mode: str, base: ControllerConfig | None = None) -> ControllerConfig:
+    """``base`` (default `ControllerConfig()`) switched to the control mode ``mode`` (a `CONTROL_MODES` key)."""
+    base = base or ControllerConfig()
+    imp, humrac = CONTROL_MODES[mode]
+    sched = base.schedule.model_dump()
+    sched["impedance"] = imp
+    return base.model_copy(update={"schedule": GainSchedule(**sched), "humrac_enabled": humrac})

@@ -22,16 +22,12 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from controller.errors import KneetuneError
+from controller.params import CONTROL_MODES
 
 from .models import load_data_file
 
 #: Control mode name -> (impedance model, HuMRAC on), and its label as in the paper.
-MODES: dict[str, tuple[str, bool]] = {
-    "viscimp": ("viscimp", False),
-    "neurimp": ("neurimp", False),
-    "viscimp+humrac": ("viscimp", True),
-    "neurimp+humrac": ("neurimp", True),
-}
+MODES = CONTROL_MODES
 MODE_LABELS = {"viscimp": "ViscImp", "neurimp": "NeurImp", "viscimp+humrac": "ViscImp + HuMRAC",
                "neurimp+humrac": "NeurImp + HuMRAC"}
 ModeName = Literal["viscimp", "neurimp", "viscimp+humrac", "neurimp+humrac"]

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
 from .analysis import AnalysisOptions, TrialAnalysis, analyse_trial, curve_stats, delta_pct, normative_band
 from .figures import HEIGHT as _FIG_H
 from .figures import WIDTH as _FIG_W

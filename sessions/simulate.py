@@ -14,19 +14,10 @@ import numpy as np
 
 from controller import law
 from controller.ipc import Flag
-from controller.params import ControllerConfig, GainSchedule
+from controller.params import ControllerConfig, mode_config
 
 from .protocol import MODES
 from .recording import FILE_DTYPE, RecordingWriter
-
-
-def mode_config(mode: str, base: ControllerConfig | None = None) -> ControllerConfig:
-    """``base`` (default `ControllerConfig()`) switched to the control mode ``mode``."""
-    base = base or ControllerConfig()
-    imp, humrac = MODES[mode]
-    sched = base.schedule.model_dump()
-    sched["impedance"] = imp
-    return base.model_copy(update={"schedule": GainSchedule(**sched), "humrac_enabled": humrac})
 
 
 def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, speed_m_s: float = 0.75,

@@ -1,8 +1,8 @@
 """One offline walk of the virtual patient under the real tick, and its metrics.
 
 `run_walk` runs `controller.law.step` in closed loop with `VirtualPatient` as fast as it goes
-(the configuration comes from `sessions.simulate.mode_config`, the path the simulated trials
-take) and returns the metrics of `kneetune simulate` as a JSON-ready dict (see `metrics`).
+(the configuration comes from `controller.params.mode_config`, as for the simulated trials) and
+returns the metrics of `kneetune simulate` as a JSON-ready dict (see `metrics`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from ... import law
 from ...errors import ParameterError
-from ...params import ControllerConfig, GainSchedule, merge_schedule, parse
+from ...params import CONTROL_MODES, ControllerConfig, GainSchedule, merge_schedule, mode_config, parse
 from .plant import PatientOptions, VirtualPatient
 
 #: Thresholds of the diagnosis (what a clinician would call clearly worse than the pilot's gait).
@@ -35,11 +35,8 @@ def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
     controller.errors.ParameterError
         If the changed schedule is out of bounds (nothing of it is used), or ``mode`` is unknown.
     """
-    from sessions.protocol import MODES
-    from sessions.simulate import mode_config
-
-    if mode not in MODES:
-        raise ParameterError([{"field": "mode", "value": mode, "bound": " | ".join(MODES),
+    if mode not in CONTROL_MODES:
+        raise ParameterError([{"field": "mode", "value": mode, "bound": " | ".join(CONTROL_MODES),
                                "message": "unknown control mode"}])
     base = ControllerConfig()
     if gains:
