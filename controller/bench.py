@@ -95,7 +95,7 @@ def tick(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# kneetune bench loop (issue 5: controller/loop.py, controller/ipc.py)
+# kneetune bench loop (controller/loop.py, controller/ipc.py)
 # ---------------------------------------------------------------------------------------------
 
 def loop_reader() -> None:
@@ -197,7 +197,7 @@ def loop(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# kneetune bench sim (issue 3: controller/sim/bench.py owns the measurement)
+# kneetune bench sim (controller/sim/bench.py owns the measurement)
 # ---------------------------------------------------------------------------------------------
 
 def sim(args) -> int:

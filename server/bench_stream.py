@@ -6,7 +6,7 @@ the tick-to-client latency (wake-up of the newest tick in a batch to its arrival
 CLOCK_MONOTONIC of this machine), the server process's CPU share, and the loop's period
 error p99 over every tick of the run (read from the telemetry ring) meanwhile.
 
-Targets (issue 6): >= 50 messages/s per client, latency p95 <= 50 ms, server <= 25 % of one
+Targets: >= 50 messages/s per client, latency p95 <= 50 ms, server <= 25 % of one
 core, loop period error p99 <= 100 us.
 """
 

@@ -63,7 +63,7 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER audit_no_delete BEFORE DELETE ON audit
         BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
     """,
-    # 2: clinical sessions (issue 7; queries in sessions.records). Subjects are pseudonymous:
+    # 2: clinical sessions (queries in sessions.records). Subjects are pseudonymous:
     # no name column, and no name-to-code key is kept by kneetune.
     """
     CREATE TABLE subjects (

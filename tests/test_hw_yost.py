@@ -116,7 +116,9 @@ def test_fuzz_mutated_streams(n, mutations):
 
 @pytest.fixture
 def rig():
-    r = EmulatorRig(walk=True, process=False).start()
+    # The walking simulator's smooth leg: the virtual patient's contact impacts and falls can exceed
+    # the sensor's range, which the driver rightly counts as implausible; here only injected faults count.
+    r = EmulatorRig(walk=True, process=False, physics="walking").start()
     yield r
     r.stop()
 

@@ -61,7 +61,7 @@ def _add_audit_at(records, at, user, action, old, new, reason=""):
 def report(tmp_path_factory):
     d = tmp_path_factory.mktemp("report")
     records = Records(open_store(d))
-    sid = simulated_session(records, d, seconds=15.0, randomise=True, seed=3)
+    sid = simulated_session(records, d, seconds=30.0, randomise=True, seed=3)
     records.add_safety_event(sid, None, "estop", "pressed by the therapist")
     trials = records.trials(sid)
     records.add_safety_event(sid, trials[2].id, "estop during trial", "e-stop latched in 412 ticks")
@@ -186,8 +186,11 @@ def test_first_page_is_a_clinical_summary(report, tmp_path):
     rep, _, _ = report
     page1 = _pdf_text(render_pdf(rep), tmp_path, "-l", "1")
     flat = " ".join(page1.split())
-    for phrase in ("SIMULATED", "Clinical summary", rep.subject["code"], "1.80 m", "85.0 kg", "Result per condition",
-                   "NeurImp + HuMRAC followed the reference", "Settings at the end", "Differences from Table I",
+    c2 = next(r for r in rep.table_iv if r["condition"] == "2")   # in words, whichever way it went
+    closer = "NeurImp + HuMRAC" if c2["delta_pct"] < 0 else "NeurImp"
+    for phrase in ("SIMULATED", "Clinical summary", rep.subject["code"], f"{rep.subject['height_m']:.2f} m",
+                   f"{rep.subject['mass_kg']:.1f} kg", "Result per condition", f"{closer} followed the reference",
+                   "Settings at the end", "Differences from Table I",
                    "Gain schedule version 3", "state 1 (early-mid stance): stiffness K (Nm/°) 3.84 → 4",
                    "Marked trials", f"e-stop in trial(s) {rep.trials[2].trial.id}",
                    f"e-stop during the trial ×1 (trials {rep.trials[2].trial.id})",
@@ -244,7 +247,8 @@ def test_german_report_has_every_text_and_german_numbers(report):
     html = render_html(rep, lang="de")
     assert html.startswith("<!doctype html><html lang=de>")
     for phrase in ("Klinische Zusammenfassung", "SIMULIERT", "Ergebnis je Bedingung", "Änderungsprotokoll",
-                   "Sicherheitsereignisse", "Spindel-Steifigkeit (Nm/°)", "1,80 m", "Versuch gestartet",
+                   "Sicherheitsereignisse", "Spindel-Steifigkeit (Nm/°)",
+                   f"{rep.subject['height_m']:.2f} m".replace(".", ","), "Versuch gestartet",
                    "Zustand 3 (Schwungbeugung): intrinsische Steifigkeit (Nm/°) 1,4 → 0,5"):
         assert phrase in html, phrase
     for english in ("Clinical summary", "Result per condition", "Safety events", "Audit log", "trial started",

@@ -1,4 +1,4 @@
-"""Static tare from the dashboard (issue 8, item 4): the mailbox command, the route, the hardware.
+"""Static tare from the dashboard: the mailbox command, the route, the hardware.
 
 - `Loop` refuses a tare, with the reason, for the simulator, a moving or flexed leg, a running
   trial, a bad duration or a tare already running; it accepts a still, upright leg, and
