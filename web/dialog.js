@@ -1,15 +1,7 @@
 // One confirmation dialog for every page: a title, a hint, a list, boxes to tick, a reason.
 // "OK" stays disabled until every box is ticked and, if asked, a reason is given.
 import { T } from "./messages.js";
-
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v; else if (k === "text") e.textContent = v; else e.setAttribute(k, v);
-  }
-  for (const k of kids) e.append(k);
-  return e;
-};
+import { el } from "./dom.js";
 
 function build() {
   const dlg = el("dialog", { id: "confirm", class: "dialog" });

@@ -4,15 +4,7 @@
 // the count of answers still to fix goes down as they are answered.
 import { T } from "./messages.js";
 import { api, ApiError } from "./api.js";
-
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v; else if (k === "text") e.textContent = v; else e.setAttribute(k, v);
-  }
-  for (const k of kids) e.append(k);
-  return e;
-};
+import { el } from "./dom.js";
 
 function likert(item, state) {
   const row = el("div", { class: "q-scale", role: "radiogroup", "aria-label": item.text });

@@ -6,16 +6,9 @@ import { api, setCsrf, problemText } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { openQuestionnaire } from "./questionnaire.js";
 import { SafetyStrip } from "./strip.js";
+import { el } from "./dom.js";
 
 const $ = (id) => document.getElementById(id);
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v; else if (k === "text") e.textContent = v; else e.setAttribute(k, v);
-  }
-  for (const k of kids) e.append(k);
-  return e;
-};
 
 const S = { me: null, subjects: [], subject: null, protocols: [], sessionId: null, state: null, timerId: null,
             strip: null };

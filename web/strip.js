@@ -4,15 +4,7 @@
 import { T, bytes, clock, num } from "./messages.js";
 import { api } from "./api.js";
 import { confirmDialog } from "./dialog.js";
-
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v; else if (k === "text") e.textContent = v; else e.setAttribute(k, v);
-  }
-  for (const k of kids) e.append(k);
-  return e;
-};
+import { el } from "./dom.js";
 
 // A loop within TIMING_OK_HZ of 1 kHz with a p99 period error below TIMING_OK_US is "steady".
 const TIMING_OK_HZ = 10;
