@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import tracemalloc
+from collections.abc import Callable
+
 from controller.frames import SensorFrame
 
 MS = 1_000_000
@@ -16,3 +19,13 @@ def frame(t_ms: float = 0.0, theta: float = 0.0, dtheta: float = 0.0, **fields) 
     for k, v in fields.items():
         setattr(f, k, v)
     return f
+
+
+def bytes_kept(run: Callable[[], object]) -> int:
+    """Bytes still allocated (by file, growth only) after ``run()``, measured with tracemalloc."""
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    run()
+    snap1 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    return sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)

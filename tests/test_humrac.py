@@ -11,7 +11,7 @@ from controller.law import compile_config, new_state, step
 from controller.params import ControllerConfig, GainSchedule, HumracParams, Limits
 from controller.safety import Event
 
-from .helpers import frame
+from .helpers import bytes_kept, frame
 
 LEG = dynamics.winter_leg(1.80, 85.0, phase="stance", with_hat=True)
 CO = humrac.chain_array(dynamics.stance_coeffs(LEG))
@@ -307,8 +307,6 @@ def test_neurimp_with_its_delay_has_negative_low_frequency_damping():
 
 
 def test_tick_with_humrac_and_the_default_clme_allocates_no_lasting_memory():
-    import tracemalloc
-
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance="neurimp"), humrac_enabled=True))
     assert cfg.source.humrac.reference == "clme" and cfg.clme.features == cfg.source.humrac.clme_model
     st = new_state(cfg, 12.0, gait_state=2)
@@ -316,11 +314,9 @@ def test_tick_with_humrac_and_the_default_clme_allocates_no_lasting_memory():
     for f in frames[:200]:
         st, cmd = step(st, f, cfg)
     assert not cmd.events & Event.REFERENCE_INVALID and cmd.tau_adaptive_nm != 0.0   # the CLME path runs
-    tracemalloc.start()
-    snap0 = tracemalloc.take_snapshot()
-    for f in frames:
-        step(st, f, cfg)
-    snap1 = tracemalloc.take_snapshot()
-    tracemalloc.stop()
-    grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
+    def run():
+        for f in frames:
+            step(st, f, cfg)
+
+    grown = bytes_kept(run)
     assert grown < 4096, f"{grown} bytes kept after 2000 ticks"

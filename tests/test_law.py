@@ -1,13 +1,12 @@
 """The whole tick: bumpless schedule changes, purity, no per-tick allocation of containers."""
 
-import tracemalloc
 
 import pytest
 
 from controller.law import compile_config, new_state, step
 from controller.params import ControllerConfig, GainSchedule, parse
 
-from .helpers import frame
+from .helpers import bytes_kept, frame
 
 
 def _schedule(**state2):
@@ -80,11 +79,9 @@ def test_step_allocates_no_lasting_memory(model):
     frames = [frame(i, 5.0 + (i % 50), 30.0 - (i % 60)) for i in range(2000)]
     for f in frames[:200]:
         step(st, f, cfg)
-    tracemalloc.start()
-    snap0 = tracemalloc.take_snapshot()
-    for f in frames:
-        step(st, f, cfg)
-    snap1 = tracemalloc.take_snapshot()
-    tracemalloc.stop()
-    grown = sum(s.size_diff for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0)
+    def run():
+        for f in frames:
+            step(st, f, cfg)
+
+    grown = bytes_kept(run)
     assert grown < 4096, f"{grown} bytes kept after 2000 ticks"

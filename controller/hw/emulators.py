@@ -164,7 +164,28 @@ class Gait:
         return self._lookup(self._knee, side, t_s)
 
 
-class SimGait:
+class _CoupledPhysics:
+    """What the two closed-loop physics share: 1 ms steps driven by the board's SEA, caught up
+    to the rig's clock (`due`); subclasses set ``t_next_s`` and implement ``step``."""
+
+    coupled = True
+    walk = True
+    DT_S = 0.001
+    SUB_STEPS = 4
+    #: most 1 ms steps one call catches up; a longer pause of the rig slows simulated time
+    MAX_CATCH_UP = 5
+    t_next_s = 0.0
+
+    def due(self, now_s: float) -> int:
+        """1 ms steps due by ``now_s`` (rig time); a pause longer than `MAX_CATCH_UP` is skipped."""
+        n = int((now_s - self.t_next_s) / self.DT_S) + 1 if now_s >= self.t_next_s else 0
+        if n > self.MAX_CATCH_UP:
+            self.t_next_s = now_s - (self.MAX_CATCH_UP - 1) * self.DT_S
+            n = self.MAX_CATCH_UP
+        return n
+
+
+class SimGait(_CoupledPhysics):
     """The walking simulator (`controller.sim.walking.WalkingSim`) as the physics behind the devices.
 
     The knee board's series-elastic actuator is coupled to the simulated leg: every 1 ms the
@@ -194,13 +215,6 @@ class SimGait:
     options : controller.sim.walking.WalkingOptions or None
         The simulator's options (default: those of ``kneetune serve``'s simulator).
     """
-
-    coupled = True
-    walk = True
-    DT_S = 0.001
-    SUB_STEPS = 4
-    #: most 1 ms steps one call catches up; a longer pause of the rig slows simulated time
-    MAX_CATCH_UP = 5
 
     def __init__(self, side: str = "right", options=None):
         from scipy.interpolate import CubicSpline
@@ -250,14 +264,6 @@ class SimGait:
         self._refresh(0.0, 0.0)
 
     # -- the coupling ------------------------------------------------------------------------
-    def due(self, now_s: float) -> int:
-        """1 ms steps due by ``now_s`` (rig time); a pause longer than `MAX_CATCH_UP` is skipped."""
-        n = int((now_s - self.t_next_s) / self.DT_S) + 1 if now_s >= self.t_next_s else 0
-        if n > self.MAX_CATCH_UP:
-            self.t_next_s = now_s - (self.MAX_CATCH_UP - 1) * self.DT_S
-            n = self.MAX_CATCH_UP
-        return n
-
     def step(self, tau_nm: float) -> None:
         """Advance the leg by 1 ms under the flexion-positive joint torque ``tau_nm``."""
         self._cmd.knee_torque_nm = tau_nm
@@ -366,7 +372,7 @@ class SimGait:
                 "stride_s": self.sim.stride_s}
 
 
-class PatientGait:
+class PatientGait(_CoupledPhysics):
     """The virtual patient (`controller.sim.patient.VirtualPatient`) as the physics behind the devices.
 
     The default physics of the emulators. The knee board's series-elastic actuator is coupled
@@ -393,12 +399,6 @@ class PatientGait:
         The patient (default: ``kneetune serve``'s, subject S1); its actuator is replaced by
         the ideal source the board's SEA drives.
     """
-
-    coupled = True
-    walk = True
-    DT_S = 0.001
-    SUB_STEPS = 4
-    MAX_CATCH_UP = 5
 
     def __init__(self, side: str = "right", options=None):
         from ..frames import Command, DriveMode
@@ -431,14 +431,6 @@ class PatientGait:
         self.steps = 0
         self._v_prev.clear()
         self._refresh(0.0)
-
-    def due(self, now_s: float) -> int:
-        """1 ms steps due by ``now_s`` (rig time); a pause longer than `MAX_CATCH_UP` is skipped."""
-        n = int((now_s - self.t_next_s) / self.DT_S) + 1 if now_s >= self.t_next_s else 0
-        if n > self.MAX_CATCH_UP:
-            self.t_next_s = now_s - (self.MAX_CATCH_UP - 1) * self.DT_S
-            n = self.MAX_CATCH_UP
-        return n
 
     def step(self, tau_nm: float) -> None:
         """Advance the patient by 1 ms under the flexion-positive knee torque ``tau_nm``."""
