@@ -209,7 +209,7 @@ def winter_leg(height_m: float = 1.80, mass_kg: float = 85.0, *, phase: str = "s
 
 
 #: Winter's Appendix A subject (56.7 kg). Its geometry is not tabulated; these values come from
-#: a regression of the A.5 segment moment balance (see shared notes/reproduction.md, sec. 1):
+#: a regression of the A.5 segment moment balance (least squares over the stride):
 #: thigh 0.312 m, shank 0.422 m, COM at 0.432 L from proximal, I_t 0.053, I_s 0.034 kg m^2.
 #: Masses are Winter's fractions of 56.7 kg. Use this for consistency checks against A.5 only.
 WINTER_SUBJECT_MASS_KG = 56.7

@@ -16,7 +16,7 @@ reader that falls more than ``n_slots`` behind loses the oldest records and is t
 
 Counter and sequence words are written through int64 numpy views: an aligned 8-byte store is
 atomic, whereas ``struct.pack_into`` zero-fills its target first, so a
-reader on another core can see a transient 0 (see ``notes/realtime.md``). Payloads use
+reader on another core can see a transient 0 (docs/realtime.md). Payloads use
 ``pack_into``; the seqlock covers them.
 
 Seqlock of ring slot ``n % n_slots`` carrying record ``n`` (0-based): the writer stores

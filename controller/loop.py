@@ -4,7 +4,7 @@ Each tick: wait for its deadline -> ``plant.read()`` -> ``law.step`` -> ``plant.
 publish the record to the telemetry ring -> (rarely) serve one mailbox command in the time
 left before the next deadline.
 
-Scheduling (measured in ``notes/realtime.md``): deadline ``i`` is ``t0 + i * period_ns`` on
+Scheduling (measured: docs/realtime.md, "Why the loop is built so"): deadline ``i`` is ``t0 + i * period_ns`` on
 ``time.perf_counter_ns`` (CLOCK_MONOTONIC). The loop sleeps until ``spin_ns`` before the
 deadline and spins for the rest, which removes the wake-up latency of ``sleep``. A wake-up
 that comes a whole period or more late has missed deadlines: they are counted as overruns and
@@ -38,7 +38,7 @@ from .ipc import Flag, H, MailboxServer, RingWriter, RtFlag, Segment
 from .params import ControllerConfig, GainSchedule, parse
 
 PERIOD_NS = 1_000_000
-#: Sleep until this long before the deadline, then spin (notes/realtime.md, section 1).
+#: Sleep until this long before the deadline, then spin (docs/realtime.md, "Why the loop is built so").
 SPIN_NS = 200_000
 RT_PRIORITY = 50
 
@@ -137,7 +137,7 @@ def freeze_heap() -> None:
     """Move the start-up heap out of the collector's reach, then switch automatic gc off.
 
     With the heap frozen a full collection would still cost ms; with gc off none happens in
-    the loop. The tick creates no reference cycles, so nothing leaks (notes/realtime.md).
+    the loop. The tick creates no reference cycles, so nothing leaks (docs/realtime.md).
     """
     gc.collect()
     gc.freeze()

@@ -2,7 +2,7 @@
 
 An instrument (a JSON file in ``sessions/instruments`` or ``<data_dir>/instruments``) has an
 id, a version and items of four types, stored as raw codes with their labels kept beside them
-(REDCap practice, ``notes/clinical-ux.md`` sec. 4):
+(as REDCap stores coded answers):
 
 * ``likert``: integer ``min``..``max`` with anchor texts by value;
 * ``vas``: visual analogue scale, a number ``min``..``max`` (default 0-100);

@@ -33,7 +33,7 @@ def test_cobs_decode_rejects_bad_blocks():
 
 
 def test_sample_frame_vector():
-    # notes/hardware.md 2.3: seq 513, t 123456789 us, knee 0x1F3A5, motor -12345, 1500 mA, status 0x21
+    # a worked SAMPLE vector: seq 513, t 123456789 us, knee 0x1F3A5, motor -12345, 1500 mA, status 0x21
     wire = kb.encode_frame(kb.MsgType.SAMPLE, 513, 123456789, 0x1F3A5, -12345, 1500, 0x0021)
     assert wire == bytes.fromhex("0B0101 0215CD5B07A5F3 0108C7CFFFFFDC0521 037B72 00".replace(" ", ""))
     assert len(wire) == 23

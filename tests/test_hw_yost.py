@@ -1,4 +1,4 @@
-"""Yost 3-Space binary protocol 2.0: byte vectors from notes/hardware.md, stream decoding and
+"""Yost 3-Space binary protocol 2.0: byte vectors from the vendor manual's examples, stream decoding and
 fuzzing, and the driver against the emulated sensor on a real pty."""
 
 from __future__ import annotations

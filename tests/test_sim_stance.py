@@ -9,7 +9,7 @@ from controller.sim.perturbation import draw_perturbation
 from controller.sim.stance import HipHold, StanceOptions, simulate_stance
 
 #: Winter's own subject, real time, moving ankle with the measured ankle moment: the plant that
-#: matches A.5 by inverse dynamics (notes/reproduction.md, sec. 2); the hip held exactly as in
+#: matches A.5 by inverse dynamics (as tested below); the hip held exactly as in
 #: the closed-loop runs (horizontal spring-damper, the default `HipHold`).
 CONSISTENT = StanceOptions(geometry="winter_subject", mass_kg=56.7, duration_s=0.601, ankle_moment=True,
                            ankle_motion=True)

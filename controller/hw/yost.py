@@ -1,6 +1,7 @@
 """Yost Labs / YEI 3-Space sensor, binary protocol 2.0: commands, streaming, the driver.
 
-Protocol facts are from ``notes/hardware.md`` section 1: a command is
+Protocol facts are from the Yost Labs 3-Space Sensor User's Manual, chapter "3-Space Sensor
+Usage/Protocol" (firmware 2.0 generation): a command is
 ``[start] [cmd] [args, big-endian] [checksum]`` with checksum = sum of the bytes after the
 start byte, mod 256; 0xF7 answers with bare data, 0xF9 with the response header. We stream
 corrected gyro (0x26, rad/s) and corrected accelerometer (0x27, g) with the 0x4F header

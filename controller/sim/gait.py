@@ -5,7 +5,7 @@ time-normalised, mass-scaled stance reference of the paper's simulation (Sec. II
 stance from right heel contact (HCR, frame 28) to right toe-off (TOR, frame 70), stretched to
 the simulated stance duration, forces and moments scaled by body mass.
 
-Pitfalls avoided (shared notes/reproduction.md, sec. 6): accelerations are Winter's tabulated
+Pitfalls avoided (each would corrupt the inverse dynamics): accelerations are Winter's tabulated
 ones, never second derivatives of the 69.9 Hz angles; angular velocities are the tabulated
 ones, divided by the time-stretch factor; tabulated accelerations by its square.
 """

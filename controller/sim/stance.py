@@ -10,7 +10,7 @@ step (zero-order hold, as the real loop does); loads and perturbation are evalua
 RK4 stages (t, t + dt/2, t + dt).
 
 Holding the leg up (`HipHold`). The literal plant is open-loop unstable: the leg falls about
-the ankle (Re lambda ~ +10..13 1/s) whatever the knee does (notes/reproduction.md, sec. 2). The
+the ankle (Re lambda ~ +10..13 1/s) whatever the knee does (eigenvalues of the linearised plant). The
 user's own hip holds the residual limb on its path, so by default the hip point is attached
 to the measured hip path through a horizontal spring-damper (20 kN/m, 2 kN s/m, the user's
 hip/pelvis stiffness order of magnitude); the vertical hip load stays purely feed-forward so

@@ -110,8 +110,8 @@ class WalkingSim:
 
     The hip is held in both axes in stance by default: unlike the single paper stance (where
     only x is held, gains x 5), the dashboard runs the patient's unscaled gains, under which a
-    purely feed-forward ~1 BW vertical hip load buckles the knee (notes/reproduction.md,
-    sec. 3); a walking user carries that load on the hip and the sound leg as the knee yields.
+    purely feed-forward ~1 BW vertical hip load buckles the knee (measured: docs/simulator.md);
+    a walking user carries that load on the hip and the sound leg as the knee yields.
     Pass ``hip_hold=HipHold(axes="x")`` for the paper's stance plant.
 
     Parameters
