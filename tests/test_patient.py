@@ -183,6 +183,11 @@ def test_search_box_round_trips_and_costs_falls():
     assert lo.theta0 == H.HumanParams.model_fields["theta0"].metadata[0].ge
     base = {"first_fall_s": None, "full_cycle_fraction": 1.0, "stance_rmse_deg": {"mean": 5.0},
             "hip_time_at_limit_pct": 0.0, "handrail_load_pct_bw": 0.0, "heel_first_fraction": 1.0,
-            "mean_speed_m_s": 0.75}
+            "mean_speed_m_s": 0.75, "prosthetic_stance_pct": {"mean": 60.0}, "stride_s": {"mean": 1.3},
+            "strategies": {"hip_drop_mean_cm": 3.0, "trunk_lean_mean_deg": 4.0}}
     assert search.walk_cost(base, 10.0, 0.75) == 0.0
+    # a hurried prosthetic stance, a crouch and a stoop cost what the docstring says
+    assert search.walk_cost({**base, "prosthetic_stance_pct": {"mean": 45.0}}, 10.0, 0.75) == pytest.approx(10.0)
+    assert search.walk_cost({**base, "strategies": {"hip_drop_mean_cm": 9.0, "trunk_lean_mean_deg": -12.0}},
+                            10.0, 0.75) == pytest.approx(24.0)
     assert search.walk_cost({**base, "first_fall_s": 2.0}, 10.0, 0.75) == pytest.approx(80.0)

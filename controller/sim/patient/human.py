@@ -80,19 +80,19 @@ class HumanParams(BaseModel):
     c_v: float = Field(default=0.3, ge=0.0, le=1.5, description="swing target per m/s of speed above v_des, rad s/m")
     kp_hip: float = Field(default=10.0, ge=0.5, le=20.0, description="swing hip stiffness, Nm/rad/kg")
     kd_hip: float = Field(default=1.0, ge=0.05, le=3.0, description="swing hip damping, Nm s/rad/kg")
-    lean: float = Field(default=0.06, ge=-0.1, le=0.3, description="trunk forward lean target, rad")
+    lean: float = Field(default=0.06, ge=-0.05, le=0.15, description="trunk forward lean target, rad")
     kp_trunk: float = Field(default=10.0, ge=1.0, le=30.0, description="trunk stiffness, Nm/rad/kg")
     kd_trunk: float = Field(default=1.0, ge=0.1, le=5.0, description="trunk damping, Nm s/rad/kg")
     knee_swing1: float = Field(default=0.9, ge=0.3, le=1.4, description="sound knee flexion target in early swing, rad")
     knee_swing2: float = Field(default=0.1, ge=0.0, le=0.5, description="sound knee target in late swing, rad")
     t_knee_s: float = Field(default=0.35, ge=0.1, le=0.5, description="sound knee early-swing duration, s")
-    knee_stance: float = Field(default=0.15, ge=0.0, le=0.5, description="sound knee stance target, rad")
-    kp_knee: float = Field(default=3.0, ge=0.3, le=10.0, description="sound knee stiffness, Nm/rad/kg")
+    knee_stance: float = Field(default=0.1, ge=0.0, le=0.25, description="sound knee stance target, rad")
+    kp_knee: float = Field(default=4.0, ge=2.0, le=10.0, description="sound knee stiffness, Nm/rad/kg")
     ankle_swing: float = Field(default=0.3, ge=-0.2, le=0.4, description="sound foot toe-up in swing (world), rad")
     kp_ankle: float = Field(default=3.0, ge=0.3, le=10.0, description="sound ankle stiffness, Nm/rad/kg")
     push: float = Field(default=0.8, ge=0.0, le=1.6, description="sound ankle push-off moment, Nm/kg")
     d_push: float = Field(default=0.10, ge=-0.1, le=0.4, description="hip ahead of sound ankle at push-off, m")
-    t_swing_min_s: float = Field(default=0.25, ge=0.1, le=0.5, description="earliest swap after the last one, s")
+    t_swing_min_s: float = Field(default=0.35, ge=0.3, le=0.6, description="earliest swap after the last one, s")
     A_ext: float = Field(default=0.4, ge=0.0, le=1.5, description="prosthetic hip extensor moment after contact, Nm/kg")
     T_ext_s: float = Field(default=0.15, ge=0.0, le=0.4, description="its duration, s")
     A_flex: float = Field(default=0.5, ge=0.0, le=1.5, description="prosthetic pre-swing hip flexion moment, Nm/kg")
@@ -108,6 +108,8 @@ class HumanParams(BaseModel):
     rail_b: float = Field(default=0.2, ge=0.0, le=2.0, description="handrail fore-aft damping on speed error, BW s/m")
     rail_pitch: float = Field(default=1.0, ge=0.0, le=5.0, description="handrail pitch support, Nm/rad/kg")
     k_knee: float = Field(default=3.0, ge=0.0, le=10.0, description="hip extensor per rad of knee felt, Nm/rad/kg")
+    kd_knee: float = Field(default=0.2, ge=0.0, le=1.0, description="and per rad/s of knee flexion rate, Nm s/rad/kg")
+    knee_set: float = Field(default=0.1, ge=0.0, le=0.25, description="knee flexion the hip holds in stance, rad")
     knee_lock: float = Field(default=0.2, ge=0.05, le=0.4, description="knee flexion to load the prosthesis, rad")
     T_ds_max_s: float = Field(default=0.25, ge=0.0, le=0.6, description="longest wait for the knee, s")
     eta_knee: float = Field(default=0.3, ge=0.0, le=1.0, description="adaptation per rad of knee flexion at contact, -")
@@ -126,12 +128,13 @@ P_SIZE = P_H0 + len(NAMES)
 _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 (H_THETA0, H_CD, H_CV, H_KPH, H_KDH, H_LEAN, H_KPT, H_KDT, H_KSW1, H_KSW2, H_TKNEE, H_KST, H_KPK,
  H_ASW, H_KPA, H_PUSH, H_DPUSH, H_TSWMIN, H_AEXT, H_TEXT, H_AFLEX, H_TFLEX, H_RETR, H_FLICK, H_TRETR, H_POFF,
- H_HIKE, H_THIKE, H_RMAX, H_RK, H_RB, H_RPITCH, H_KKNEE, H_KLOCK, H_TDS, H_ETA, H_KHS, H_SD) = (_I[n] for n in NAMES)
+ H_HIKE, H_THIKE, H_RMAX, H_RK, H_RB, H_RPITCH, H_KKNEE, H_KDKNEE, H_KSET, H_KLOCK, H_TDS, H_ETA, H_KHS,
+ H_SD) = (_I[n] for n in NAMES)
 
 # state and statistics in S
 (S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
  S_PEAK_PH, S_PEAK_SH, S_LIM_PH, S_LIM_SH, S_RAIL_SUM, S_TICKS, S_SWAPS, S_CONTACT_P, S_CONTACT_S,
- S_RAIL_F, S_LIFTED) = range(20)
+ S_RAIL_F, S_LIFTED, S_PITCH_SUM, S_DROP_SUM) = range(22)
 S_SIZE = 24
 #: human gait phases: prosthetic stance (sound swing), sound stance (prosthetic swing), and double
 #: support after prosthetic contact while the knee is not yet extended (sound leg still loaded)
@@ -160,7 +163,8 @@ def _limit(tau, prev, lim, step):
 def control(q, qd, touch, P, S, rn, ctrl, frc):
     """One 1 ms step of the human: fill ``ctrl`` (hips, sound knee and ankle, hike) and ``frc``.
 
-    Returns 1 at prosthetic contact (into double support), 3 when the prosthesis takes the load,
+    Returns 1 at prosthetic contact (into double support), 3 when the prosthesis takes the load, 4
+    when the prosthetic foot bounced off before it did (back to its swing),
     2 at sound contact (into sound stance), else 0.
     """
     M = P[P_M]
@@ -198,9 +202,13 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         S[S_ADAPT_EXT] = _clip(0.8 * S[S_ADAPT_EXT] + P[H_ETA] * e, 0.0, 0.5)
         stance = DOUBLE_PROSTHETIC
         swap = 1
-    elif stance == DOUBLE_PROSTHETIC and ((knee_p < P[H_KLOCK] and cp) or ts > P[H_TDS]):
+    elif stance == DOUBLE_PROSTHETIC and cp and (knee_p < P[H_KLOCK] or ts > P[H_TDS]):
         stance = STANCE_PROSTHETIC
         swap = 3
+    elif stance == DOUBLE_PROSTHETIC and not cp and ts > 0.05:
+        # the foot bounced off: the swing goes on, a new touch-down may come at once
+        stance = STANCE_SOUND
+        swap = 4
     elif stance == STANCE_PROSTHETIC and cs and ts > P[H_TSWMIN] and (ank_s > ank_p or ts > P[H_TSWMIN] + 0.1):
         stance = STANCE_SOUND
         swap = 2
@@ -208,7 +216,9 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         S[S_STANCE] = stance
         S[S_T_STATE] = 0.0
         S[S_LIFTED] = 0.0
-        if swap != 3:
+        if swap == 4:
+            S[S_T_STATE] = P[H_TSWMIN]
+        elif swap != 3:
             S[S_SWAPS] += 1.0
             i = int(S[S_RN_I]) % rn.shape[0]
             S[S_NOISE] = P[H_SD] * rn[i]
@@ -245,11 +255,15 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     # the knee felt through the socket: hip extensor against buckling while the prosthesis is loaded
     # (a closed chain only while the foot carries load: scaled by the load felt, up to 30 % BW)
     load_p = min(1.0, (touch[S_P_HEEL] + touch[S_P_TOE]) / (0.3 * W))
-    knee_fb = load_p * M * P[H_KKNEE] * max(knee_p - 0.5 * P[H_KLOCK], 0.0)
+    load_s = min(1.0, (touch[S_S_HEEL] + touch[S_S_TOE]) / (0.3 * W))
+    # a PD on the knee felt, about the flexion it holds: extends a flexing knee, eases off (down to a
+    # little hip flexion) before the knee slams into its hyperextension stop
+    knee_fb = load_p * M * _clip(P[H_KKNEE] * (knee_p - P[H_KSET]) + P[H_KDKNEE] * qd[Q_P_KNEE], -0.3, 2.0)
     ext = load_p * M * (P[H_AEXT] + S[S_ADAPT_EXT])
     if stance == STANCE_PROSTHETIC:
         tau_s_hip = tau_sw if lifted else 0.3 * tau_sw
-        tau_p_hip = -tau_torso - tau_s_hip - knee_fb
+        # a hip balances the trunk only as far as its foot is on the ground
+        tau_p_hip = load_p * (-tau_torso - tau_s_hip) - knee_fb
         if ts < P[H_TEXT]:
             tau_p_hip -= ext
     elif stance == DOUBLE_PROSTHETIC:
@@ -258,7 +272,7 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
         tau_s_hip = -tau_torso - tau_p_hip
     else:
         tau_p_hip = tau_sw
-        tau_s_hip = -tau_torso - tau_sw
+        tau_s_hip = load_s * (-tau_torso - tau_sw)
         if ts < P[H_TFLEX]:
             tau_p_hip += M * P[H_AFLEX]
 
@@ -320,4 +334,6 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     frc[4] = -ty         # MuJoCo's y torque; the pitch joint turns about -y
     S[S_RAIL_F] = f
     S[S_RAIL_SUM] += f / W
+    S[S_PITCH_SUM] -= pitch
+    S[S_DROP_SUM] -= q[Q_Z]
     return swap

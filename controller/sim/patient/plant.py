@@ -300,36 +300,11 @@ class VirtualPatient:
             if not self._pause:
                 self._stand()
             return
-        tau = command.knee_torque_nm
-        if tau != tau or tau in (math.inf, -math.inf):
-            tau = 0.0
-        mode = int(command.mode)
         q, qd = self._q, self._qd
-        th0, w0 = float(q[B.Q_P_KNEE]), float(qd[B.Q_P_KNEE])
-        sea = self._sea
-        if sea is not None:
-            if mode == _TORQUE:
-                i_a = self._pi.update(tau, self._tau_meas, 0.001)
-            else:
-                self._pi.reset()
-                i_a = -self._b_pd * sea.omega_m_rad_s if mode == _PASSIVE else 0.0
-            h = 0.00025
-            acc = 0.0
-            for j in (1, 2, 3, 4):
-                th_j = th0 + w0 * (j * h)
-                sea.step(h, i_a, th_j)
-                acc += sea.spring_torque_nm(th_j)
-            knee_nm = 0.25 * acc
-        else:
-            knee_nm = tau if mode == _TORQUE else (-self._b_pd_nms_rad * w0 if mode == _PASSIVE else 0.0)
-        self._ctrl[B.A_P_KNEE] = knee_nm
-        S = self._S
-        H.control(q, qd, self._touch, self._P, S, self._rn, self._ctrl, self._frc)
+        self._ctrl[B.A_P_KNEE] = knee_nm = self.knee_torque_nm(command)
+        H.control(q, qd, self._touch, self._P, self._S, self._rn, self._ctrl, self._frc)
         mujoco.mj_step(self.model, self.data)
-        if sea is not None:
-            self._tau_meas = sea.spring_torque_nm(float(q[B.Q_P_KNEE]))
-        else:
-            self._tau_meas = knee_nm
+        self.measure_knee_torque(knee_nm)
         tl = self._touch.tolist()
         self._events(tl)
         z, pitch, vx = float(q[B.Q_Z]), float(q[B.Q_PITCH]), float(qd[B.Q_X])
@@ -343,6 +318,39 @@ class VirtualPatient:
             self.falls += 1
             self.fallen = True
             self._pause = max(1, round(o.fall_pause_s / 0.001))
+
+    def knee_torque_nm(self, command: Command) -> float:
+        """The knee torque over the next 1 ms for ``command``: through the SEA and its PI loop, or ideal.
+
+        The current comes from the last measured spring torque (one tick of delay); motor and
+        spring are integrated in four 250 us sub-steps against the knee extrapolated with its
+        velocity; the result is their mean spring torque, Nm.
+        """
+        tau = command.knee_torque_nm
+        if tau != tau or tau in (math.inf, -math.inf):
+            tau = 0.0
+        mode = int(command.mode)
+        th0, w0 = float(self._q[B.Q_P_KNEE]), float(self._qd[B.Q_P_KNEE])
+        sea = self._sea
+        if sea is None:
+            return tau if mode == _TORQUE else (-self._b_pd_nms_rad * w0 if mode == _PASSIVE else 0.0)
+        if mode == _TORQUE:
+            i_a = self._pi.update(tau, self._tau_meas, 0.001)
+        else:
+            self._pi.reset()
+            i_a = -self._b_pd * sea.omega_m_rad_s if mode == _PASSIVE else 0.0
+        h = 0.00025
+        acc = 0.0
+        for j in (1, 2, 3, 4):
+            th_j = th0 + w0 * (j * h)
+            sea.step(h, i_a, th_j)
+            acc += sea.spring_torque_nm(th_j)
+        return 0.25 * acc
+
+    def measure_knee_torque(self, knee_nm: float) -> None:
+        """After the physics step: the SEA's spring torque at the new knee angle (the frame's torque)."""
+        sea = self._sea
+        self._tau_meas = sea.spring_torque_nm(float(self._q[B.Q_P_KNEE])) if sea is not None else knee_nm
 
     def _events(self, touch: list[float]) -> None:
         """Prosthetic heel strike / toe-off from the foot's own contact (debounced)."""
@@ -408,6 +416,8 @@ class VirtualPatient:
             "hip_time_at_limit_prosthetic_pct": round(100.0 * float(S[H.S_LIM_PH]) / n, 2),
             "hip_time_at_limit_sound_pct": round(100.0 * float(S[H.S_LIM_SH]) / n, 2),
             "handrail_load_pct_bw": round(100.0 * float(S[H.S_RAIL_SUM] / n), 2),
+            "trunk_lean_mean_deg": round(math.degrees(float(S[H.S_PITCH_SUM]) / n), 2),
+            "hip_drop_mean_cm": round(100.0 * float(S[H.S_DROP_SUM]) / n, 2),
             "heel_first_contacts": self._heel_first,
             "prosthetic_contacts": self._contacts_seen,
             "adaptation_swing_offset_rad": round(float(S[H.S_ADAPT_OFF]), 4),

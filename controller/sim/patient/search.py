@@ -6,7 +6,9 @@ fitted to one seed, subject or mode. The cost of one walk (lower is better)::
 
     100 (share of the walk lost to falls) + 30 (1 - full-cycle fraction)
     + max(0, stance RMSE - 5 deg) + 2 (% time at the hip limit) / 5 + (handrail % BW) / 2
-    + 10 (1 - heel-first fraction) + 20 |mean speed - treadmill speed| (m/s)
+    + 10 (1 - heel-first fraction) + 40 |mean speed - treadmill speed| (m/s)
+    + (55 - prosthetic stance % of the stride, if positive) + 20 (1 s - mean stride, if positive)
+    + 2 (mean hip drop - 4 cm, if positive) + 2 (|mean trunk lean| - 5 deg, if positive)
 
 Run (needs the ``train`` extra, ``pip install -e .[train]``)::
 
@@ -23,6 +25,7 @@ import datetime as _dt
 import json
 import math
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
@@ -32,9 +35,9 @@ from .human import HumanParams
 
 #: The searched fields (the others keep their defaults): name -> (low, high) of the search box.
 SEARCHED = ("theta0", "c_d", "c_v", "kp_hip", "kd_hip", "lean", "kp_trunk", "kd_trunk", "knee_swing1", "t_knee_s",
-            "knee_stance", "kp_knee", "ankle_swing", "push", "d_push", "t_swing_min_s", "A_ext", "T_ext_s",
-            "A_flex", "T_flex_s", "retract", "t_retract_s", "p_offset", "hike_m", "T_hike_s", "k_knee", "knee_lock",
-            "T_ds_max_s", "eta_knee", "rail_k", "rail_b", "rail_pitch")
+            "knee_stance", "kp_knee", "ankle_swing", "push", "d_push", "t_swing_min_s", "A_ext", "T_ext_s", "A_flex",
+            "T_flex_s", "retract", "flick", "t_retract_s", "p_offset", "hike_m", "T_hike_s", "k_knee", "kd_knee",
+            "knee_set", "knee_lock", "T_ds_max_s", "eta_knee", "rail_k", "rail_b", "rail_pitch")
 MODES = ("viscimp", "neurimp", "neurimp+humrac", "viscimp+humrac")
 COHORT = ("S1", "S2", "A")
 
@@ -71,7 +74,11 @@ def walk_cost(m: dict, seconds: float, speed_m_s: float) -> float:
     hf = m["heel_first_fraction"]
     return (100.0 * lost + 30.0 * (1.0 - m["full_cycle_fraction"]) + max(0.0, (rmse if rmse is not None else 30) - 5.0)
             + 0.4 * m["hip_time_at_limit_pct"] + 0.5 * m["handrail_load_pct_bw"]
-            + 10.0 * (1.0 - (hf if hf is not None else 0.0)) + 20.0 * abs(m["mean_speed_m_s"] - speed_m_s))
+            + 10.0 * (1.0 - (hf if hf is not None else 0.0)) + 40.0 * abs(m["mean_speed_m_s"] - speed_m_s)
+            + max(0.0, 55.0 - (m["prosthetic_stance_pct"]["mean"] or 0.0))
+            + 20.0 * max(0.0, 1.0 - (m["stride_s"]["mean"] or 0.0))
+            + 2.0 * max(0.0, m["strategies"]["hip_drop_mean_cm"] - 4.0)
+            + 2.0 * max(0.0, abs(m["strategies"]["trunk_lean_mean_deg"]) - 5.0))
 
 
 def evaluate(args) -> float:
@@ -101,12 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sigma", type=float, default=0.15, help="initial step in the unit box")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--modes", default=",".join(MODES), help="control modes each candidate walks, comma-separated")
-    ap.add_argument("--start", type=Path, default=None, help="JSON with params to start from (default: shipped)")
+    ap.add_argument("--start", default=None,
+                    help="JSON with params to start from, or 'defaults' for HumanParams() (default: shipped)")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("human_params.json"))
     a = ap.parse_args(argv)
     modes = tuple(a.modes.split(","))
-    start_file = a.start or Path(__file__).with_name("human_params.json")
-    base = HumanParams(**json.loads(start_file.read_text())["params"])
+    if a.start == "defaults":
+        base, started_from = HumanParams(), "HumanParams() defaults"
+    else:
+        start = json.loads(Path(a.start or Path(__file__).with_name("human_params.json")).read_text())
+        base, started_from = HumanParams(**start["params"]), start.get("provenance", str(a.start))
     es = cma.CMAEvolutionStrategy(encode(base).tolist(), a.sigma,
                                   {"popsize": a.popsize, "seed": a.seed, "bounds": [0.0, 1.0], "verbose": -9})
     t_end = time.monotonic() + 60.0 * a.minutes
@@ -136,8 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         "cost": " ".join(__doc__.split("(lower is better)::")[-1].split("Run")[0].split()),
         "best_cohort_mean_cost": round(best_cost, 3), "generations": gen, "popsize": a.popsize,
         "walk_seconds": a.seconds, "sigma0": a.sigma, "seed": a.seed, "searched": list(SEARCHED),
-        "started_from": str(start_file.name), "date": _dt.date.today().isoformat(),
-        "command": "nice -n 10 python -m controller.sim.patient.search " + " ".join(argv or []),
+        "started_from": started_from, "date": _dt.date.today().isoformat(),
+        "command": "nice -n 10 python -m controller.sim.patient.search "
+                   + " ".join(sys.argv[1:] if argv is None else argv),
     }
     a.out.write_text(json.dumps({"provenance": prov, "params": best.model_dump()}, indent=1) + "\n")
     print(f"wrote {a.out} (cohort mean cost {best_cost:.2f})")

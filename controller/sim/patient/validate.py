@@ -56,8 +56,9 @@ def _fmt(v, nd=1) -> str:
 def table(rows: list[dict]) -> str:
     """Markdown table: one line per subject and mode (means over seeds), then the bad-tuning cases."""
     out = ["| subject | mode | falls | full cycles % | stance RMSE deg | swing peak deg | hip peak Nm/kg "
-           "| hip at limit % | handrail % BW | 4->1 after HS ms | heel first % | speed m/s |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| hip at limit % | handrail % BW | 4->1 after HS ms | heel first % | speed m/s | knee at HS deg "
+           "| prosthetic stance % | stride s | trunk lean deg | hip drop cm |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for case in ["Table I", *BAD_TUNING]:
         for subject in COHORT:
             for mode in MODES:
@@ -73,7 +74,12 @@ def table(rows: list[dict]) -> str:
                     f"| {_fmt(_mean(rs, 'swing_peak_deg', 'mean'))} | {_fmt(_mean(rs, 'hip_torque_peak_nm_kg'), 2)} "
                     f"| {_fmt(_mean(rs, 'hip_time_at_limit_pct'))} | {_fmt(_mean(rs, 'handrail_load_pct_bw'))} "
                     f"| {_fmt(_mean(rs, 'transition_41_after_heel_strike_ms'), 0)} "
-                    f"| {_fmt(None if hf is None else 100 * hf, 0)} | {_fmt(_mean(rs, 'mean_speed_m_s'), 2)} |")
+                    f"| {_fmt(None if hf is None else 100 * hf, 0)} | {_fmt(_mean(rs, 'mean_speed_m_s'), 2)} "
+                    f"| {_fmt(_mean(rs, 'knee_at_heel_strike_deg', 'mean'))} "
+                    f"| {_fmt(_mean(rs, 'prosthetic_stance_pct', 'mean'), 0)} "
+                    f"| {_fmt(_mean(rs, 'stride_s', 'mean'), 2)} "
+                    f"| {_fmt(_mean([r['strategies'] for r in rs], 'trunk_lean_mean_deg'))} "
+                    f"| {_fmt(_mean([r['strategies'] for r in rs], 'hip_drop_mean_cm'))} |")
     return "\n".join(out)
 
 

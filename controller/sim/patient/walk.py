@@ -130,7 +130,7 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
     """
     hs = np.flatnonzero(ev == 1)
     to = np.flatnonzero(ev == 2)
-    rmse, peaks, knee_hs = [], [], []
+    rmse, peaks, knee_hs, stance_share, stride_s = [], [], [], [], []
     strides = 0
     for a, b in itertools.pairwise(hs):
         if fallen[a:b].any():
@@ -140,6 +140,8 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
         if not len(t_off):
             continue
         s = slice(a, int(t_off[0]))
+        stance_share.append((int(t_off[0]) - a) / (b - a))
+        stride_s.append((b - a) / 1000.0)
         r = ref[s]
         if np.isfinite(r).all() and len(r):
             rmse.append(float(np.sqrt(np.mean((knee[s] - r) ** 2))))
@@ -172,6 +174,8 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
         "stance_rmse_deg": _stats(rmse),
         "swing_peak_deg": _stats(peaks),
         "knee_at_heel_strike_deg": _stats(knee_hs),
+        "stride_s": _stats(stride_s),
+        "prosthetic_stance_pct": _stats([100.0 * x for x in stance_share]),
         "hip_torque_peak_nm_kg": ss["hip_torque_peak_nm_kg"],
         "hip_time_at_limit_pct": ss["hip_time_at_limit_pct"],
         "handrail_load_pct_bw": ss["handrail_load_pct_bw"],
