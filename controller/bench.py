@@ -21,7 +21,7 @@ def _percentiles_us(samples_ns: list[int]) -> dict:
 
 def _gait_frames(n: int, seed: int = 1):
     """``n`` varied frames: a knee cycling through stance and swing, with noise and rare faults."""
-    from .frames import SensorFrame
+    from .law.frames import SensorFrame
 
     rng = random.Random(seed)
     frames = []
@@ -52,11 +52,11 @@ def _gait_frames(n: int, seed: int = 1):
 
 def tick_cost(model: str, ticks: int = 200_000, humrac: bool = False) -> dict:
     """Per-tick cost of `controller.law.step` for one impedance model, in microseconds."""
-    from .law import compile_config, new_state, step
-    from .params import ControllerConfig, GainSchedule
+    from .law import TickState, compile_config, step
+    from .law.params import ControllerConfig, GainSchedule
 
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance=model), humrac_enabled=humrac))
-    st = new_state(cfg, 5.0)
+    st = TickState(cfg, 5.0)
     frames = _gait_frames(11_000)
     nf = len(frames)
     for i in range(5000):                       # warm-up
@@ -80,7 +80,7 @@ def tick(args) -> int:
     """``kneetune bench tick``: step() cost per impedance model (and with HuMRAC, once it exists)."""
     out = {m: tick_cost(m, args.ticks) for m in ("viscimp", "neurimp")}
     try:
-        from . import humrac  # noqa: F401
+        from .law import humrac  # noqa: F401
     except ImportError:
         pass
     else:
@@ -95,7 +95,7 @@ def tick(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# kneetune bench loop (controller/loop.py, controller/ipc.py)
+# kneetune bench loop (controller/runtime/loop.py, controller/runtime/ipc.py)
 # ---------------------------------------------------------------------------------------------
 
 def loop_reader() -> None:
@@ -107,7 +107,7 @@ def loop_reader() -> None:
     import signal
     import sys
 
-    from .ipc import RingReader, Segment
+    from .runtime.ipc import RingReader, Segment
 
     seg = Segment.attach(sys.argv[1])
     reader = RingReader(seg, start="oldest")
@@ -136,9 +136,9 @@ def loop(args) -> int:
     import subprocess
     import sys
 
-    from . import loop as rt
-    from .ipc import Segment
-    from .process import make_plant
+    from .runtime import loop as rt
+    from .runtime.ipc import Segment
+    from .runtime.process import make_plant
 
     ticks = max(2, round(args.seconds * 1e9 / rt.PERIOD_NS))
     if args.plant == "emulated":

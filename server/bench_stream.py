@@ -74,8 +74,8 @@ def run(clients: int, seconds: float) -> dict:
     """Run the benchmark; the result as a dict (see the module docstring)."""
     import httpx
 
-    from controller.ipc import RingReader, Segment
-    from controller.loop import PERIOD_NS
+    from controller.runtime.ipc import RingReader, Segment
+    from controller.runtime.loop import PERIOD_NS
     from sessions.store import open_store
 
     from .auth import hash_password

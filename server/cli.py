@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     ceval = csub.add_parser("evaluate", help="held-out error of every estimator by speed band (from the gait data)")
     ceval.add_argument("--json", action="store_true", help="print the results as JSON")
     ceval.add_argument("--data", metavar="DIR", help="directory with the gait CSVs (default: the package copy)")
-    _target(ceval, "controller.clme_train:evaluate_main")
+    _target(ceval, "controller.models.clme_train:evaluate_main")
 
     simu = sub.add_parser("simulate", help="one offline walk of the virtual patient; prints its gait metrics")
     simu.add_argument("--mode", default="neurimp", choices=CONTROL_MODES, help="control mode (default neurimp)")

@@ -22,7 +22,7 @@ from typing import Annotated, Protocol
 
 from fastapi import Depends, HTTPException, Request, status
 
-from controller.ipc import Reply
+from controller.runtime.ipc import Reply
 from sessions.store import LoginSession, Store, User
 
 from . import auth
@@ -39,7 +39,7 @@ class ControllerLink(Protocol):
         """``{"config": ControllerConfig JSON, "estop": bool, ...}``, None before the controller published one."""
 
     def send(self, command: dict, timeout_s: float = 1.0) -> Reply:
-        """Send one mailbox command (`controller.ipc.COMMANDS`) and wait for the reply."""
+        """Send one mailbox command (`controller.runtime.ipc.COMMANDS`) and wait for the reply."""
 
 
 def get_settings(request: Request) -> Settings:

@@ -7,7 +7,7 @@ import sys
 
 import uvicorn
 
-from controller.process import die_with_parent
+from controller.runtime.process import die_with_parent
 
 from .app import create_app
 from .settings import Settings

@@ -45,7 +45,7 @@ USER = "soak-therapist"
 #: Trial id the soak records under (high, so it never meets a clinical trial's id).
 TRIAL_ID = 990_001
 #: Processes whose memory is followed, by the module they run.
-MODULES = {"controller": "controller.process", "server": "server.process", "recorder": "sessions.recorder"}
+MODULES = {"controller": "controller.runtime.process", "server": "server.process", "recorder": "sessions.recorder"}
 
 
 def _free_port() -> int:
@@ -277,7 +277,7 @@ class Soak:
             await asyncio.sleep(min(self.sample_s, max(0.05, end_t - now)))
 
     async def _ring(self, t0: float, end_t: float) -> None:
-        from controller.ipc import RingReader, Segment
+        from controller.runtime.ipc import RingReader, Segment
 
         seg = Segment.attach(self.shm)
         try:
@@ -306,7 +306,7 @@ class Soak:
             seg.close()
 
     def _mailbox(self, command: dict) -> None:
-        from controller.ipc import MailboxClient, Segment
+        from controller.runtime.ipc import MailboxClient, Segment
 
         seg = Segment.attach(self.shm)
         try:

@@ -23,8 +23,8 @@ import numpy as np
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 
-from controller.ipc import H, IpcError
-from controller.loop import PERIOD_NS
+from controller.runtime.ipc import H, IpcError
+from controller.runtime.loop import PERIOD_NS
 
 from . import auth
 
@@ -68,8 +68,8 @@ class TelemetryBatch(BaseModel):
     tau_adaptive_nm: list[float | None]
     gait_state: list[int]
     heel_strike_t_s: list[float] = Field(description="times of the prosthetic side's heel strikes in this batch")
-    safety_events: int = Field(description="controller.safety.Event flags raised in this batch (OR)")
-    flags: int = Field(description="controller.ipc.Flag bits of the newest tick")
+    safety_events: int = Field(description="controller.law.safety.Event flags raised in this batch (OR)")
+    flags: int = Field(description="controller.runtime.ipc.Flag bits of the newest tick")
     schedule_version: int
     pose: Pose | None
     lost: int = Field(description="ring records lost by the hub (reader overrun)")
@@ -89,7 +89,7 @@ def _num(v: float) -> float | None:
 
 def build_batch(records: np.ndarray, newest: np.ndarray | None, seq: int, lost: int,
                 clock: tuple[int, int] = (0, PERIOD_NS)) -> TelemetryBatch | None:
-    """The message for a run of ring records (``controller.ipc.RECORD_DTYPE``); None if there is nothing.
+    """The message for a run of ring records (``controller.runtime.ipc.RECORD_DTYPE``); None if there is nothing.
 
     Parameters
     ----------

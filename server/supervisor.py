@@ -3,7 +3,7 @@
 Processes::
 
     kneetune serve (this supervisor, normal priority)
-      |- controller process  python -m controller.process   1 kHz, real-time when permitted
+      |- controller process  python -m controller.runtime.process   1 kHz, real-time when permitted
       `- server process      python -m server.process       uvicorn + FastAPI (+ viser later)
 
 The supervisor creates the shared-memory segment (telemetry ring, mailbox) and removes it at
@@ -34,7 +34,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from controller.ipc import ControllerState, H, Segment
+from controller.runtime.ipc import H, Lifecycle, Segment
 
 from . import instances
 from .settings import default_data_dir
@@ -132,7 +132,7 @@ class Supervisor:
 
     def controller_argv(self, shm_name: str) -> list[str]:
         """The controller process's arguments (after the interpreter) for segment ``shm_name``."""
-        argv = ["-m", "controller.process", "--shm", shm_name, "--plant", self.plant]
+        argv = ["-m", "controller.runtime.process", "--shm", shm_name, "--plant", self.plant]
         if self.profile:
             argv += ["--profile", self.profile]
         else:
@@ -151,10 +151,10 @@ class Supervisor:
         deadline = time.monotonic() + CONTROLLER_START_S
         while time.monotonic() < deadline and self._stop_signal is None:
             state = self.seg.state()
-            if state == ControllerState.RUNNING:
+            if state == Lifecycle.RUNNING:
                 return True
             code = self.controller.poll()
-            if code is not None or state == ControllerState.FAILED:
+            if code is not None or state == Lifecycle.FAILED:
                 self.controller.wait()
                 why = self.seg.error() or _describe_exit(self.controller.returncode)
                 _say(f"the controller could not start: {why}")
@@ -213,8 +213,8 @@ class Supervisor:
             return
         self.controller_died = True
         reason = self.seg.error()
-        if self.seg.state() != ControllerState.FAILED:
-            self.seg.set_state(ControllerState.DIED, code)
+        if self.seg.state() != Lifecycle.FAILED:
+            self.seg.set_state(Lifecycle.DIED, code)
         _say("=" * 72)
         _say(f"THE CONTROLLER STOPPED ({_describe_exit(code)}){': ' + reason if reason else ''}.")
         _say("The knee is no longer controlled. It is not restarted automatically: make the patient")
@@ -224,7 +224,7 @@ class Supervisor:
     def _check_heartbeat(self) -> None:
         # A live process whose loop does not tick (a plant call that hangs) is reported too.
         beat = int(self.seg.header[H.HEARTBEAT_NS])
-        if not beat or self.seg.state() != ControllerState.RUNNING:
+        if not beat or self.seg.state() != Lifecycle.RUNNING:
             return
         age_s = (time.perf_counter_ns() - beat) / 1e9
         if age_s > STALL_S and not self._stalled:

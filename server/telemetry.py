@@ -11,8 +11,9 @@ import time
 
 import numpy as np
 
-from controller.frames import Contact
-from controller.ipc import (
+from controller.law.frames import Contact
+from controller.law.safety import describe
+from controller.runtime.ipc import (
     Flag,
     IpcError,
     MailboxClient,
@@ -21,14 +22,13 @@ from controller.ipc import (
     RtFlag,
     Segment,
 )
-from controller.loop import PERIOD_NS
-from controller.safety import describe
+from controller.runtime.loop import PERIOD_NS
 
 from .settings import Settings
 
 
 def describe_contacts(bits: int) -> list[str]:
-    """Names of the `controller.frames.Contact` bits set in ``bits``, e.g. ``["prosthetic_heel"]``."""
+    """Names of the `controller.law.frames.Contact` bits set in ``bits``, e.g. ``["prosthetic_heel"]``."""
     return [name.lower() for name in ("PROSTHETIC_HEEL", "PROSTHETIC_TOE", "SOUND_HEEL", "SOUND_TOE")
             if bits & getattr(Contact, name)]
 

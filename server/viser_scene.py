@@ -31,7 +31,7 @@ from pathlib import Path
 
 import viser
 
-from controller.frames import Contact
+from controller.law.frames import Contact
 
 #: Segment lengths, m (a 1.80 m adult, Winter's anthropometric ratios).
 THIGH_M = 0.44
@@ -172,7 +172,7 @@ class LegScene:
              sound_foot_deg: float = math.nan, contacts: int = -1, fallen: bool = False) -> None:
         """Pose the body, colour the knee by torque; the label text changes at most `LABEL_HZ` times/s.
 
-        The whole-body arguments (deg, m; ``contacts``: `controller.frames.Contact` bits) are
+        The whole-body arguments (deg, m; ``contacts``: `controller.law.frames.Contact` bits) are
         optional: NaN / -1 (not measured) hides the trunk and the contacts, keeps a foot level
         and the pelvis at `HIP_HEIGHT_M`.
         """
@@ -201,7 +201,7 @@ class LegScene:
         self.updates += 1
 
     def show_record(self, r) -> None:
-        """`show` one telemetry ring record (`controller.ipc.RECORD_DTYPE`)."""
+        """`show` one telemetry ring record (`controller.runtime.ipc.RECORD_DTYPE`)."""
         self.show(float(r["thigh_angle_deg"]), float(r["knee_angle_deg"]), float(r["sound_thigh_angle_deg"]),
                   float(r["sound_shank_angle_deg"]), int(r["gait_state"]), float(r["knee_torque_nm"]),
                   float(r["hip_height_m"]), float(r["trunk_angle_deg"]), float(r["foot_angle_deg"]),

@@ -34,7 +34,7 @@ from typing import Literal
 
 import numpy as np
 
-from controller.ipc import GaitEvent
+from controller.runtime.ipc import GaitEvent
 
 #: Samples of a stride-normalised curve (0, 1, ..., 100 % of the gait cycle).
 CYCLE_POINTS = 101
@@ -165,7 +165,7 @@ def analyse_trial(records: np.ndarray, options: AnalysisOptions | None = None,
     Parameters
     ----------
     records : numpy.ndarray
-        Recorded records (fields of `controller.ipc.FIELDS`), 1 kHz, oldest first.
+        Recorded records (fields of `controller.runtime.ipc.FIELDS`), 1 kHz, oldest first.
     options : AnalysisOptions
     normative : NormativeBand or None
         Needed for ``reference="normative"``.

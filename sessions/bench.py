@@ -57,8 +57,8 @@ def report_time(trials_s: float = 120.0, lang: str = "en") -> dict:
 
 def _publish(name: str, seconds: float, trial_id: int) -> None:
     """Publish one record per ms, tagged with ``trial_id`` (a stand-in controller)."""
-    from controller.frames import Command, SensorFrame
-    from controller.ipc import RingWriter, Segment
+    from controller.law.frames import Command, SensorFrame
+    from controller.runtime.ipc import RingWriter, Segment
 
     seg = Segment.attach(name)
     w = RingWriter(seg)
@@ -88,7 +88,7 @@ def recorder_cpu(seconds: float = 20.0) -> dict:
     with a running trial; the recorder writes and fsyncs every 50 ms. Its user + system CPU time
     is read from ``/proc`` over ``seconds`` after a 3 s warm-up.
     """
-    from controller.ipc import Segment
+    from controller.runtime.ipc import Segment
 
     from .recording import read_recording, recording_path
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.ipc import FIELDS, GaitEvent
+from controller.runtime.ipc import FIELDS, GaitEvent
 
 from .analysis import AnalysisOptions, analyse_trial, normative_band
 from .instruments import fill, load_instruments

@@ -22,7 +22,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from controller.errors import KneetuneError
-from controller.params import CONTROL_MODES
+from controller.law.params import CONTROL_MODES
 
 from .models import load_data_file
 

@@ -2,7 +2,7 @@
 
 Started by `server.supervisor` as ``python -m sessions.recorder --shm NAME --data-dir DIR``,
 beside (never inside) the controller and the server: a crash of either leaves it running, and
-a crash of the recorder touches neither. It is a plain `controller.ipc.RingReader`: the
+a crash of the recorder touches neither. It is a plain `controller.runtime.ipc.RingReader`: the
 controller tags each tick's record with the running trial's id (``trial_start`` /
 ``trial_stop`` in the mailbox), and every ``period_s`` (50 ms) the recorder appends the new
 records of each trial to ``<data_dir>/recordings/trial-NNNNNN.ktrec`` as one CRC'd block and
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.ipc import RingReader, Segment
+from controller.runtime.ipc import RingReader, Segment
 
 from .recording import RecordingWriter, has_end_marker, recording_path
 
@@ -283,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.period_ms <= 100:
         p.error("--period-ms must be between 1 and 100")
     if args.parent_pid is not None:
-        from controller.process import die_with_parent
+        from controller.runtime.process import die_with_parent
         die_with_parent(args.parent_pid)
     rec = Recorder(Segment.attach(args.shm), args.data_dir)
     signal.signal(signal.SIGTERM, lambda *_: rec.stop())

@@ -6,7 +6,7 @@ Layout (little-endian)::
     block         b"KTB1" | u32 kind | u32 n_records | u32 payload_bytes | i64 lost_total
                   | u32 crc32(the 20 bytes before it and the payload) | payload
 
-The JSON header names the fields and their formats (``FIELDS`` of `controller.ipc`), the trial
+The JSON header names the fields and their formats (``FIELDS`` of `controller.runtime.ipc`), the trial
 id and the creation time, so a file reads without this version of kneetune. The payload is
 ``n_records`` packed records (8 bytes per field, no padding). ``kind`` 0 is data, 1 is the
 end marker written when the trial stopped (a file without it was cut by a crash), 2 a gap
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.ipc import FIELDS, RECORD_DTYPE
+from controller.runtime.ipc import FIELDS, RECORD_DTYPE
 
 MAGIC = b"KTREC001"
 BLOCK_MAGIC = b"KTB1"

@@ -1,6 +1,6 @@
 """What the report says about safety events, the audit log and trial marks, in the therapist's words.
 
-* `recorded_safety`: the safety flags of one recording (`controller.safety.Event`) as named
+* `recorded_safety`: the safety flags of one recording (`controller.law.safety.Event`) as named
   episodes (how often, how long, first when), instead of a hex mask;
 * `trial_marks`: whether a trial saw an e-stop and how many gain changes ran during it, from the
   safety events and the audit log within the trial's time window;
@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from controller.ipc import Flag
-from controller.params import GainSchedule
-from controller.safety import Event
+from controller.law.params import GainSchedule
+from controller.law.safety import Event
+from controller.runtime.ipc import Flag
 
 from .protocol import MODE_LABELS
 from .report_text import Texts
@@ -36,7 +36,7 @@ def recorded_safety(records: np.ndarray) -> list[dict]:
     """Each safety flag raised in a recording: ``{"flag", "episodes", "ticks", "first_s"}``.
 
     An episode is a run of consecutive ticks with the flag set; ``first_s`` is seconds from the
-    trial's first sample. The e-stop latch (`controller.ipc.Flag.ESTOP`) counts as ``ESTOP``.
+    trial's first sample. The e-stop latch (`controller.runtime.ipc.Flag.ESTOP`) counts as ``ESTOP``.
     """
     if not len(records):
         return []

@@ -176,7 +176,7 @@ _EN = {
     "yes": "yes",
     "no": "no",
     "more": "… and {n} more",
-    # safety flags (controller.safety.Event) and the server's safety event kinds
+    # safety flags (controller.law.safety.Event) and the server's safety event kinds
     "ev_SATURATED": "torque at its limit",
     "ev_RATE_LIMITED": "torque rate limited",
     "ev_WALL": "knee at a range wall",

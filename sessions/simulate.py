@@ -1,7 +1,7 @@
 """Simulated trials offline: the virtual patient and the real tick, as fast as they run.
 
 Produces exactly the records the controller publishes and the recorder writes (the fields of
-`controller.ipc.FIELDS`), without the 1 kHz clock: for tests, benchmarks and rehearsing a
+`controller.runtime.ipc.FIELDS`), without the 1 kHz clock: for tests, benchmarks and rehearsing a
 report. The live path (``kneetune serve`` with the simulator) produces the same records in
 real time.
 """
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from controller import law
-from controller.ipc import Flag
-from controller.params import ControllerConfig, mode_config
+from controller.law.params import ControllerConfig, mode_config
+from controller.runtime.ipc import Flag
 
 from .protocol import MODES
 from .recording import FILE_DTYPE, RecordingWriter
@@ -56,7 +56,7 @@ def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, 
                                             speed_m_s=speed_m_s))
     plant.start()
     try:
-        st = law.new_state(tc, plant.read().knee_angle_deg)
+        st = law.TickState(tc, plant.read().knee_angle_deg)
         n = round(seconds * 1000)
         out = np.zeros(n, FILE_DTYPE)
         cols = {name: np.empty(n, out.dtype[name]) for name in FILE_DTYPE.names}

@@ -1,4 +1,4 @@
-"""A dashboard app without a controller process: the real command handling of `controller.loop.Loop`."""
+"""A dashboard app without a controller process: the real command handling of `controller.runtime.loop.Loop`."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from controller import law
-from controller.ipc import Reply
-from controller.loop import Loop
-from controller.params import ControllerConfig
+from controller.law.params import ControllerConfig
+from controller.runtime.ipc import Reply
+from controller.runtime.loop import Loop
 from server.app import create_app
 from server.auth import CSRF_HEADER, LoginLimiter, hash_password
 from server.deps import get_telemetry
@@ -27,7 +27,7 @@ class FakeController:
 
     def __init__(self, config: ControllerConfig | None = None):
         self.loop = Loop(plant=None, config=config or ControllerConfig())
-        self.loop.state = law.new_state(self.loop.tcfg)
+        self.loop.state = law.TickState(self.loop.tcfg)
         self.loop.ring = types.SimpleNamespace(publish_config=lambda doc: None)
         self.sent: list[dict] = []
         self.answering = True

@@ -5,7 +5,7 @@ from __future__ import annotations
 import tracemalloc
 from collections.abc import Callable
 
-from controller.frames import SensorFrame
+from controller.law.frames import SensorFrame
 
 MS = 1_000_000
 

@@ -17,7 +17,7 @@ def host_realtime():
     nice -10), and no garbage-collector pauses; restore everything afterwards.
 
     On a busy shared machine a normal-priority Python loop is paused for tens of ms, past
-    the board's 10 ms watchdog; production runs under SCHED_FIFO (controller.loop).
+    the board's 10 ms watchdog; production runs under SCHED_FIFO (controller.runtime.loop).
     """
     policy = os.sched_getscheduler(0)
     param = os.sched_getparam(0)

@@ -1,7 +1,7 @@
 """Registry of Plant implementations for the parametrised conformance test.
 
 Each entry is ``(name, factory)``; the factory takes no arguments and returns a fresh,
-unstarted plant. Add every new `controller.plant.Plant` here.
+unstarted plant. Add every new `controller.runtime.plant.Plant` here.
 """
 
 from __future__ import annotations

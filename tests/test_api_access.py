@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller.frames import SensorFrame
+from controller.law.frames import SensorFrame
 from sessions.store import Store
 from tests.dashboard_fakes import FakeController, add_users, login, make_app
 

@@ -8,7 +8,7 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from controller.params import ControllerConfig, GainSchedule
+from controller.law.params import ControllerConfig, GainSchedule
 from server.settings import Settings
 from server.telemetry import Telemetry
 from sessions.store import Store

@@ -10,8 +10,8 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from controller.frames import Command, SensorFrame
-from controller.ipc import RingWriter, Segment
+from controller.law.frames import Command, SensorFrame
+from controller.runtime.ipc import RingWriter, Segment
 from server import stream
 from server.settings import Settings
 from server.telemetry import Telemetry
@@ -89,7 +89,7 @@ def test_stream_delivers_decimated_batches_at_50_per_second(ring):
 def test_message_model_round_trips():
     import numpy as np
 
-    from controller.ipc import RECORD_DTYPE
+    from controller.runtime.ipc import RECORD_DTYPE
     rec = np.zeros(8, RECORD_DTYPE)
     rec["tick"] = np.arange(8)
     rec["knee_torque_nm"] = [1, 2, 3, 4, np.nan, 6, 7, 8]
@@ -127,7 +127,7 @@ def test_hub_feeds_a_fast_client_while_a_stalled_one_only_loses_its_own_batches(
 
     import numpy as np
 
-    from controller.ipc import RECORD_DTYPE, Batch
+    from controller.runtime.ipc import RECORD_DTYPE, Batch
 
     class Reader:
         tick = 0

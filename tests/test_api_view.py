@@ -100,7 +100,7 @@ def test_normative_band_is_schwartz_over_the_gait_cycle():
 def test_the_whole_body_shows_trunk_hip_height_and_ground_contacts(scene):
     """A simulated patient's record poses the trunk, lifts the pelvis and marks the loaded heel and toe;
     a hardware record (no trunk, no contacts: NaN and -1) degrades to the two legs."""
-    from controller.frames import Contact
+    from controller.law.frames import Contact
     n = scene.node_count()
     scene.show(100, 10, 80, 75, 1, 5.0, hip_height_m=0.88, trunk_deg=84.0, foot_deg=-5.0, sound_foot_deg=20.0,
                contacts=Contact.PROSTHETIC_HEEL | Contact.SOUND_TOE)

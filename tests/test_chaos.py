@@ -39,7 +39,7 @@ import pytest
 
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import save_profile
-from controller.ipc import MailboxClient, RingReader, Segment
+from controller.runtime.ipc import MailboxClient, RingReader, Segment
 from server.auth import hash_password
 from sessions.recording import read_recording, recording_path
 from sessions.store import open_store
@@ -161,7 +161,7 @@ class System:
             except subprocess.TimeoutExpired:
                 os.killpg(self.pid, signal.SIGKILL)
                 self.proc.wait()
-        for module in ("controller.process", "server.process", "sessions.recorder"):
+        for module in ("controller.runtime.process", "server.process", "sessions.recorder"):
             pid = self.pid_of(module)
             if pid:
                 os.kill(pid, signal.SIGKILL)
@@ -205,7 +205,7 @@ def test_server_killed_the_controller_keeps_its_parameters_and_the_board(system)
     assert now["commands"] > board["commands"] + 500   # the controller goes on commanding the board
     latest = s.reader.latest(s.ticks() - before)
     assert (latest["trial_id"] == TRIAL_ID).all() and (latest["schedule_version"] == s.version).all()
-    from controller.safety import describe
+    from controller.law.safety import describe
     modes = np.bincount(latest["mode"], minlength=3).tolist()
     events = describe(int(np.bitwise_or.reduce(latest["safety_events"])))
     assert modes[2] > 0.5 * len(latest), (modes, events, board, now)
@@ -242,7 +242,7 @@ def test_recorder_killed_nothing_recorded_before_is_lost(system):
 
 def test_controller_killed_the_board_goes_to_passive_damping_and_the_recording_is_whole(system):
     s = system
-    controller = s.pid_of("controller.process")
+    controller = s.pid_of("controller.runtime.process")
     board = _wait(lambda: (b := s.rig.query("board"))["mode"] == 2 and b, 10, "the board in torque mode")
     os.kill(controller, signal.SIGKILL)
     _wait(lambda: not _alive(controller), 10, "the controller to die")
@@ -255,7 +255,7 @@ def test_controller_killed_the_board_goes_to_passive_damping_and_the_recording_i
                    15, "the dashboard to report the dead controller")
     assert status["controller"]["running"] is False
     assert "THE CONTROLLER STOPPED (killed by SIGKILL)" in s.log()
-    assert s.pid_of("controller.process") is None   # not restarted under the patient
+    assert s.pid_of("controller.runtime.process") is None   # not restarted under the patient
     # every record the controller published before it died reaches the recording
     ring = s.reader.latest(s.seg.n_slots)
     ring = ring[ring["trial_id"] == TRIAL_ID]

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import clme, clme_train
 from controller.errors import ParameterError
-from controller.params import parse
+from controller.law import clme
+from controller.law.params import parse
+from controller.models import clme_train
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "controller" / "models"
@@ -158,7 +159,7 @@ def test_shipped_mlp_equals_fresh_training(trained, curves):
 
 
 def test_default_model_is_the_lowest_held_out_error_and_within_the_target():
-    from controller.params import HumracParams
+    from controller.law.params import HumracParams
 
     shipped = {k: clme.load(MODELS / f"clme_{k}.json") for k in KINDS}
     best = min(shipped, key=lambda k: shipped[k].training.held_out_angle_rmse_deg)
@@ -249,7 +250,7 @@ def test_invalid_model_is_refused(tmp_path):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_training_range_holds_the_training_inputs_and_nothing_far_beyond(curves, kind):
-    from controller.safety import clme_inputs_in_range
+    from controller.law.safety import clme_inputs_in_range
 
     model = clme.load(MODELS / f"clme_{kind}.json")
     r = model.range_flat

@@ -1,10 +1,10 @@
-"""Equations of motion of controller.dynamics: energy conservation and Lagrange's equations."""
+"""Equations of motion of controller.law.dynamics: energy conservation and Lagrange's equations."""
 
 import math
 
 import pytest
 
-from controller.dynamics import (
+from controller.law.dynamics import (
     chain_accel,
     chain_energy_j,
     stance_coeffs,

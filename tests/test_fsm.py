@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from controller.fsm import next_state
-from controller.params import GainSchedule
+from controller.law.fsm import next_state
+from controller.law.params import GainSchedule
 
 S = GainSchedule()
 TH = tuple(S.state(i).exit_theta_deg for i in (1, 2, 3, 4))

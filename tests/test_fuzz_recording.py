@@ -22,7 +22,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.ipc import RECORD_DTYPE, Segment
+from controller.runtime.ipc import RECORD_DTYPE, Segment
 from sessions.recording import _BLOCK, RecordingError, RecordingWriter, read_recording, recording_path
 from tests.test_recorder import TickWriter
 

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_lyapunov
 
-from controller import dynamics, humrac
-from controller.law import compile_config, new_state, step
-from controller.params import ControllerConfig, GainSchedule, HumracParams, Limits
-from controller.safety import Event
+from controller.law import TickState, compile_config, dynamics, humrac, step
+from controller.law.params import ControllerConfig, GainSchedule, HumracParams, Limits
+from controller.law.safety import Event
 
 from .helpers import bytes_kept, frame
 
@@ -115,7 +114,7 @@ def _stance_rmse(sign, gamma=3e5):
         limits=simulation_limits(),
         humrac=HumracParams(reference="given", phases="stance_only", Gamma=gamma, gamma_s=0.0,
                             sign_convention=sign or "eq9")))
-    res = simulate_stance(opt, controller=(cfg, new_state(cfg, 1.2), step),
+    res = simulate_stance(opt, controller=(cfg, TickState(cfg, 1.2), step),
                           perturbation=draw_perturbation(7, opt.duration_s, dt_s=opt.dt_s))
     return res.rmse_deg("full")
 
@@ -128,7 +127,7 @@ def test_eq9_sign_convention_tracks_and_the_texts_diverges():
 
 def test_switching_on_starts_without_a_step_and_off_fades_out():
     cfg_on, cfg_off = _cfg(True, fade_s=0.1), _cfg(False, fade_s=0.1)
-    st = new_state(cfg_off, 12.0, gait_state=2)
+    st = TickState(cfg_off, 12.0, gait_state=2)
     for i in range(-20, 0):
         st, cmd = step(st, _stance_frame(i), cfg_off)
         assert cmd.tau_adaptive_nm == 0.0
@@ -154,7 +153,7 @@ def test_switching_on_starts_without_a_step_and_off_fades_out():
 @pytest.mark.parametrize("bad", ["nan_ref", "stale_imu", "nan_thigh"])
 def test_invalid_reference_fades_out_with_an_event_and_impedance_continues(bad):
     cfg = _cfg(fade_s=0.05)
-    st = new_state(cfg, 12.0, gait_state=2)
+    st = TickState(cfg, 12.0, gait_state=2)
     for i in range(100):
         st, cmd = step(st, _stance_frame(i), cfg)
     held = cmd.tau_adaptive_nm
@@ -187,7 +186,7 @@ def test_clme_reference_outside_the_training_range_fades_humrac_out_with_an_even
     cfg = _cfg(reference="clme", fade_s=0.05)
     model = cfg.clme
     assert model.input_lo is not None
-    st = new_state(cfg, 12.0, gait_state=2)
+    st = TickState(cfg, 12.0, gait_state=2)
     for i in range(100):
         st, cmd = step(st, _clme_frame(i, model), cfg)
         assert not cmd.events & Event.REFERENCE_INVALID
@@ -209,7 +208,7 @@ def test_adaptive_moment_is_bounded_by_its_limit():
     cfg = compile_config(ControllerConfig(
         schedule=GainSchedule(impedance="viscimp"), gain_scale=5.0, humrac_enabled=True,
         limits=Limits(adaptive_torque_max_nm=10), humrac=HumracParams(reference="given", Gamma=3e5)))
-    st = new_state(cfg, 12.0, gait_state=2)
+    st = TickState(cfg, 12.0, gait_state=2)
     peak = 0.0
     for i in range(500):
         st, cmd = step(st, _stance_frame(i, knee=30.0, ref=5.0), cfg)
@@ -220,7 +219,7 @@ def test_adaptive_moment_is_bounded_by_its_limit():
 
 def test_stance_swing_fade_is_linear_over_two_degrees_and_resets_the_incoming_estimate():
     cfg = _cfg(fade_band_deg=2.0)
-    st = new_state(cfg, 15.0, gait_state=2)
+    st = TickState(cfg, 15.0, gait_state=2)
     for i in range(100):
         st, _ = step(st, _stance_frame(i, knee=15.0, ref=15.0), cfg)
     st.hum.k_sw[:] = [1.0, 2.0, 3.0, 4.0]
@@ -241,7 +240,7 @@ def test_stance_swing_fade_is_linear_over_two_degrees_and_resets_the_incoming_es
 
 def test_stance_only_option_keeps_the_stance_model():
     cfg = _cfg(phases="stance_only")
-    st = new_state(cfg, 15.0, gait_state=2)
+    st = TickState(cfg, 15.0, gait_state=2)
     for j in range(100):
         f = _stance_frame(j, knee=15.0 + j * 0.2, ref=15.0 + j * 0.2)
         f.knee_velocity_deg_s = 200.0
@@ -251,7 +250,7 @@ def test_stance_only_option_keeps_the_stance_model():
 
 def test_switch_on_starts_in_the_phase_of_the_gait():
     off, on = _cfg(False), _cfg(True)
-    st = new_state(off, 60.0, gait_state=3)              # off, in swing
+    st = TickState(off, 60.0, gait_state=3)              # off, in swing
     assert st.hum.f_st == 0.0
     for i in range(5):
         st, _ = step(st, _stance_frame(i, knee=12.0, ref=12.0), off)
@@ -262,7 +261,7 @@ def test_switch_on_starts_in_the_phase_of_the_gait():
 
 def _neurimp_ramp_impedance(g, delay_ticks, wn_rad_s, dt_s, seconds=0.6):
     """Drive eq. 2-4 with a knee ramp at +-v and read (K, B) off the steady state, per degree."""
-    from controller.impedance import NeurImpState, activation_zoh, neurimp
+    from controller.law.impedance import NeurImpState, activation_zoh, neurimp
 
     act = activation_zoh(wn_rad_s, 0.7, dt_s)
     out = []
@@ -296,7 +295,7 @@ def test_neurimp_with_its_delay_has_negative_low_frequency_damping():
     """What the closing model leaves out: with T_d = 40 ms and the activation lag, a ramp sees
     B = (b_i + b_MS - k_MS T) / (1 - k_GTO) - k_GTO T K / (1 - k_GTO) with T = T_d + 2 zeta / omega_n:
     negative (docs/humrac.md)."""
-    from controller.params import ACTIVATION_WN_RAD_S, REFLEX_DELAY_S
+    from controller.law.params import ACTIVATION_WN_RAD_S, REFLEX_DELAY_S
 
     g2 = (*(x * 5 for x in (2.09, 0.0, 1.4, 0.02, 1.05, 0.02, 0.0)), 7.0)    # state 2, x 5
     K_sim, B_sim = _neurimp_ramp_impedance(g2, round(REFLEX_DELAY_S / 1e-3), ACTIVATION_WN_RAD_S, 1e-3)
@@ -309,7 +308,7 @@ def test_neurimp_with_its_delay_has_negative_low_frequency_damping():
 def test_tick_with_humrac_and_the_default_clme_allocates_no_lasting_memory():
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance="neurimp"), humrac_enabled=True))
     assert cfg.source.humrac.reference == "clme" and cfg.clme.features == cfg.source.humrac.clme_model
-    st = new_state(cfg, 12.0, gait_state=2)
+    st = TickState(cfg, 12.0, gait_state=2)
     frames = [_clme_frame(i, cfg.clme) for i in range(2000)]
     for f in frames[:200]:
         st, cmd = step(st, f, cfg)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from controller import clme
-from controller.params import HumracParams, Limits
+from controller.law import clme
+from controller.law.params import HumracParams, Limits
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -33,7 +33,7 @@ def _mismatches(table: dict[str, object]) -> list[str]:
 def test_humrac_defaults_table_lists_every_field_with_the_codes_default():
     table = _defaults_table()
     assert set(table) == set(HumracParams.model_fields), "docs/humrac.md ## Defaults: add or remove rows"
-    assert _mismatches(table) == [], "docs/humrac.md ## Defaults disagrees with controller.params.HumracParams"
+    assert _mismatches(table) == [], "docs/humrac.md ## Defaults disagrees with controller.law.params.HumracParams"
 
 
 def test_defaults_comparison_tells_a_wrong_row_apart():

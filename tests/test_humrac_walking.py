@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from controller.law import compile_config, new_state, step
-from controller.params import ControllerConfig, GainSchedule, HumracParams
+from controller.law import TickState, compile_config, step
+from controller.law.params import ControllerConfig, GainSchedule, HumracParams
 from controller.sim.walking import WalkingOptions, WalkingSim
 
 
@@ -14,7 +14,7 @@ def _walk(seconds, cfg_for_tick, seed=1):
     sim = WalkingSim(WalkingOptions(seed=seed, stride_cv=0.02, noise_angle_deg=0.2, noise_rate_deg_s=2.0))
     sim.start()
     f = sim.read()
-    st = new_state(cfg_for_tick(0), f.knee_angle_deg)
+    st = TickState(cfg_for_tick(0), f.knee_angle_deg)
     n = int(seconds * 1000)
     out = np.zeros((n, 6))
     for i in range(n):

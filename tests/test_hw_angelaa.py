@@ -11,15 +11,15 @@ import time
 
 import pytest
 
-from controller.frames import Command, DriveMode
 from controller.hw import kneeboard as kb
 from controller.hw.angelaa import AngelaaHardware, TorqueLoopPI, emulated_plant, measure_torque_step
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import default_actuator, default_torque_loop
+from controller.law.frames import Command, DriveMode
 
 from .hw_rt import host_realtime
 
-ESTOP = 64  # controller.safety.Event.ESTOP
+ESTOP = 64  # controller.law.safety.Event.ESTOP
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -7,8 +7,8 @@ import random
 
 import pytest
 
-from controller.estimation import GaitEvents, Inclination, StaticTare
 from controller.hw.emulators import G_M_S2, Gait
+from controller.hw.estimation import GaitEvents, Inclination, StaticTare
 
 
 def _imu(theta_deg, omega_rad_s, ax=0.0, ay=0.0):

@@ -11,10 +11,10 @@ import time
 import pytest
 
 from controller import law
-from controller.frames import DriveMode
 from controller.hw.angelaa import emulated_plant
-from controller.params import ControllerConfig
-from controller.safety import Event, reset_estop
+from controller.law.frames import DriveMode
+from controller.law.params import ControllerConfig
+from controller.law.safety import Event, reset_estop
 
 from .hw_rt import host_realtime
 
@@ -37,7 +37,7 @@ class Loop:
         self.plant = plant
         self.cfg = law.compile_config(ControllerConfig())
         f = plant.read()
-        self.st = law.new_state(self.cfg, knee_angle_deg=f.knee_angle_deg)
+        self.st = law.TickState(self.cfg, knee_angle_deg=f.knee_angle_deg)
 
     def run(self, ticks):
         events = 0

@@ -18,7 +18,7 @@ import pytest
 from controller import law
 from controller.hw.angelaa import emulated_plant
 from controller.hw.emulators import PatientGait, _build_devices, emulated_profile
-from controller.params import ControllerConfig
+from controller.law.params import ControllerConfig
 from controller.sim.patient import body as B
 
 from .hw_rt import host_realtime
@@ -74,8 +74,8 @@ def test_the_imus_measure_the_patients_segments():
     as the hardware plant fuses it stays near them. The fusion errs by more than on the replay
     simulator's smooth leg (docs/hardware.md): the patient's mid-segment accelerations are
     large (contact impacts)."""
-    from controller.estimation import Inclination
     from controller.hw.emulators import YostEmulator
+    from controller.hw.estimation import Inclination
 
     g = PatientGait("right")
     imus = {s: YostEmulator(f"{s}_right", g, serial_number=1) for s in ("thigh", "shank")}
@@ -110,7 +110,7 @@ def test_the_hardware_plant_reads_the_patient_on_real_ptys():
     try:
         with host_realtime():
             f = plant.read()
-            st = law.new_state(cfg, f.knee_angle_deg)
+            st = law.TickState(cfg, f.knee_angle_deg)
             knees, pairs, t_next = [], [], time.monotonic()
             for k in range(3000):
                 f = plant.read()

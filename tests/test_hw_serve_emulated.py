@@ -30,7 +30,7 @@ import pytest
 
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import save_profile
-from controller.ipc import GaitEvent, RingReader, Segment
+from controller.runtime.ipc import GaitEvent, RingReader, Segment
 from controller.sim.walking import WalkingSim
 from server.auth import hash_password
 from sessions.store import open_store

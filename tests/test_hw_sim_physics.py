@@ -23,10 +23,11 @@ from itertools import pairwise
 
 import pytest
 
-from controller import law, safety
+from controller import law
 from controller.hw.angelaa import emulated_plant
 from controller.hw.emulators import _build_devices, emulated_profile
-from controller.params import ControllerConfig
+from controller.law import safety
+from controller.law.params import ControllerConfig
 from controller.sim.walking import WalkingSim
 
 from .hw_rt import host_realtime
@@ -62,7 +63,7 @@ def _sim_peaks(cfg, ticks=4600):
     sim = WalkingSim()
     sim.start()
     f = sim.read()
-    st = law.new_state(cfg, f.knee_angle_deg)
+    st = law.TickState(cfg, f.knee_angle_deg)
     knees, hs = [], []
     for k in range(ticks):
         f = sim.read()
@@ -99,7 +100,7 @@ def runs():
     try:
         with host_realtime():
             f = plant.read()
-            st = law.new_state(cfg, f.knee_angle_deg)
+            st = law.TickState(cfg, f.knee_angle_deg)
             st, k_torque, hs_torque, t_torque = _run(plant, cfg, st, TICKS)
             truth = rig.query("board")
             safety.latch_estop(st.safety)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from controller.impedance import NeurImpState, activation_zoh, neurimp, viscimp
-from controller.law import compile_config, new_state, step
-from controller.params import ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, ControllerConfig, GainSchedule, Limits
+from controller.law import TickState, compile_config, step
+from controller.law.impedance import NeurImpState, activation_zoh, neurimp, viscimp
+from controller.law.params import ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, ControllerConfig, GainSchedule, Limits
 
 from .helpers import frame
 
@@ -30,7 +30,7 @@ def test_viscimp_hand_computed_in_every_state(s):
     dtheta = -2.0 if s != 4 else 40.0
     expected = g.K * (g.theta_set_deg - theta) - g.B * dtheta
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance="viscimp"), limits=WIDE))
-    st = new_state(cfg, theta, gait_state=s)
+    st = TickState(cfg, theta, gait_state=s)
     st, cmd = step(st, frame(0, theta, dtheta), cfg)
     assert cmd.gait_state == s
     assert cmd.tau_impedance_nm == pytest.approx(expected, abs=1e-12)
@@ -51,7 +51,7 @@ def test_neurimp_first_tick_hand_computed_in_every_state(s):
                            T=[0, DT])[1][1])
     expected = g.k_i * (g.theta_set_deg - theta) - g.b_i * dtheta + a1 * u
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance="neurimp"), limits=WIDE))
-    st = new_state(cfg, theta0, gait_state=s)
+    st = TickState(cfg, theta0, gait_state=s)
     st, cmd = step(st, frame(0, theta, dtheta), cfg)
     assert cmd.tau_impedance_nm == pytest.approx(expected, rel=1e-9, abs=1e-12)
 

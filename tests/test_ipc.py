@@ -11,28 +11,28 @@ import time
 import numpy as np
 import pytest
 
-from controller.ipc import (
+from controller.law.params import GainSchedule
+from controller.runtime.ipc import (
     _REP_OFF,
     _REQ_OFF,
     FIELD_NAMES,
-    ControllerState,
     Flag,
     H,
     IpcError,
+    Lifecycle,
     MailboxClient,
     RingReader,
     RingWriter,
     Segment,
 )
-from controller.params import GainSchedule
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # Every field of record n is a function of n, so a torn record (half old, half new) shows.
 WRITER = r"""
 import sys
-from controller.frames import Command, SensorFrame
-from controller.ipc import RingWriter, Segment
+from controller.law.frames import Command, SensorFrame
+from controller.runtime.ipc import RingWriter, Segment
 
 seg = Segment.attach(sys.argv[1])
 w = RingWriter(seg)
@@ -119,7 +119,7 @@ def test_two_processes_hammering_reader_sees_no_torn_record(segment):
 
 def test_late_attach_and_reader_overrun(segment):
     """A reader attached late starts at the newest (or oldest kept) record; falling behind is reported."""
-    from controller.frames import Command, SensorFrame
+    from controller.law.frames import Command, SensorFrame
 
     w = RingWriter(segment)
     f, c = SensorFrame(), Command()
@@ -166,16 +166,16 @@ def test_attach_refuses_foreign_or_missing_segment(tmp_path):
 @pytest.fixture(scope="module")
 def controller():
     seg = Segment.create(4096)
-    proc = subprocess.Popen([sys.executable, "-m", "controller.process", "--shm", seg.name, "--no-rt"],
+    proc = subprocess.Popen([sys.executable, "-m", "controller.runtime.process", "--shm", seg.name, "--no-rt"],
                             env=_env())
     deadline = time.monotonic() + 60
-    while seg.state() != ControllerState.RUNNING:
+    while seg.state() != Lifecycle.RUNNING:
         assert proc.poll() is None and time.monotonic() < deadline, seg.error()
         time.sleep(0.05)
     yield seg, MailboxClient(seg), RingReader(seg)
     proc.terminate()
     assert proc.wait(timeout=10) == 0
-    assert seg.state() == ControllerState.STOPPED
+    assert seg.state() == Lifecycle.STOPPED
     seg.close()
     seg.unlink()
 
@@ -265,7 +265,7 @@ def test_mailbox_refuses_malformed_json(controller):
 
 CLIENT = r"""
 import sys
-from controller.ipc import MailboxClient, Segment
+from controller.runtime.ipc import MailboxClient, Segment
 
 mb = MailboxClient(Segment.attach(sys.argv[1]))
 for i in range(int(sys.argv[3])):

@@ -3,8 +3,8 @@
 
 import pytest
 
-from controller.law import compile_config, new_state, step
-from controller.params import ControllerConfig, GainSchedule, parse
+from controller.law import TickState, compile_config, step
+from controller.law.params import ControllerConfig, GainSchedule, parse
 
 from .helpers import bytes_kept, frame
 
@@ -19,7 +19,7 @@ def _schedule(**state2):
 def test_new_schedule_takes_effect_at_the_next_entry_into_the_state():
     old = compile_config(ControllerConfig(schedule=GainSchedule(impedance="viscimp")))
     new = compile_config(ControllerConfig(schedule=_schedule(K=4.0)))
-    st = new_state(old, 12.0, gait_state=2)
+    st = TickState(old, 12.0, gait_state=2)
     for i in range(50):
         st, cmd = step(st, frame(i, 12.0, 0.0), old)
     before = cmd.tau_impedance_nm
@@ -36,7 +36,7 @@ def test_new_schedule_takes_effect_at_the_next_entry_into_the_state():
 def test_a_gain_change_never_steps_the_torque_beyond_the_rate_limit():
     old = compile_config(ControllerConfig(schedule=GainSchedule(impedance="viscimp")))
     new = compile_config(ControllerConfig(schedule=_schedule(K=10.0, theta_set_deg=60)))
-    st = new_state(old, 15.0, gait_state=1)
+    st = TickState(old, 15.0, gait_state=1)
     prev = None
     cfg = old
     for i in range(400):
@@ -53,7 +53,7 @@ def test_step_is_deterministic_in_its_inputs():
     cfg = compile_config(ControllerConfig(gain_scale=5))
 
     def run():
-        st = new_state(cfg, 1.0)
+        st = TickState(cfg, 1.0)
         out = []
         for i in range(300):
             st, cmd = step(st, frame(i, 1.0 + 0.1 * i, 100.0 - i), cfg)
@@ -65,7 +65,7 @@ def test_step_is_deterministic_in_its_inputs():
 
 def test_step_returns_the_preallocated_records():
     cfg = compile_config(ControllerConfig())
-    st = new_state(cfg, 0.0)
+    st = TickState(cfg, 0.0)
     f = frame(0, 1.0, 0.0)
     st2, c1 = step(st, f, cfg)
     st3, c2 = step(st2, f, cfg)
@@ -75,7 +75,7 @@ def test_step_returns_the_preallocated_records():
 @pytest.mark.parametrize("model", ["viscimp", "neurimp"])
 def test_step_allocates_no_lasting_memory(model):
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance=model)))
-    st = new_state(cfg, 0.0)
+    st = TickState(cfg, 0.0)
     frames = [frame(i, 5.0 + (i % 50), 30.0 - (i % 60)) for i in range(2000)]
     for f in frames[:200]:
         step(st, f, cfg)

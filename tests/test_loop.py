@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from controller import loop as rt
-from controller.ipc import ControllerState, RingReader, Segment
-from controller.params import ControllerConfig, GainSchedule
+from controller.law.params import ControllerConfig, GainSchedule
+from controller.runtime import loop as rt
+from controller.runtime.ipc import Lifecycle, RingReader, Segment
 from controller.sim.walking import WalkingSim
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -84,7 +84,7 @@ def _loop_with_state() -> rt.Loop:
     lp = rt.Loop(WalkingSim(), ControllerConfig())
     from controller import law
 
-    lp.state = law.new_state(lp.tcfg, 5.0)
+    lp.state = law.TickState(lp.tcfg, 5.0)
     return lp
 
 
@@ -140,7 +140,7 @@ def test_refused_realtime_gives_a_clear_warning(monkeypatch):
 
 RT_CHILD = r"""
 import os, subprocess, sys
-from controller.loop import enter_realtime
+from controller.runtime.loop import enter_realtime
 st = enter_realtime(cpu=-1, lock_memory=False)
 if not st.fifo:
     print("skip", st.warnings); sys.exit(0)
@@ -173,9 +173,9 @@ def test_freeze_heap_disables_the_collector():
 
 def test_controller_process_reports_a_plant_that_cannot_start(segment):
     proc = subprocess.run(
-        [sys.executable, "-m", "controller.process", "--shm", segment.name, "--no-rt",
+        [sys.executable, "-m", "controller.runtime.process", "--shm", segment.name, "--no-rt",
          "--plant-factory", "controller.nonexistent:Plant"],
         capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": ROOT})
     assert proc.returncode == 1
-    assert segment.state() == ControllerState.FAILED
+    assert segment.state() == Lifecycle.FAILED
     assert "controller.nonexistent" in segment.error()

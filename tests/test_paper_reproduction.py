@@ -137,7 +137,7 @@ def test_undivided_neurimp_damping_tracks_better_than_the_quasi_static_one():
     for damping in ("undivided", "quasi_static"):
         hp = reproduce.SIM_HUMRAC.model_copy(update={"neurimp_damping": damping})
         cfg = law.compile_config(reproduce.controller_config("neurimp", True).model_copy(update={"humrac": hp}))
-        rmse[damping] = np.mean([simulate_stance(opt, controller=(cfg, law.new_state(cfg, 1.2), law.step),
+        rmse[damping] = np.mean([simulate_stance(opt, controller=(cfg, law.TickState(cfg, 1.2), law.step),
                                                  perturbation=draw_perturbation(s, opt.duration_s)).rmse_deg()
                                  for s in range(3)])
     assert rmse["undivided"] < rmse["quasi_static"] - 0.05, rmse

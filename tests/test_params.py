@@ -5,7 +5,7 @@ import json
 import pytest
 
 from controller.errors import ParameterError
-from controller.params import ControllerConfig, GainSchedule, Limits, parse, to_json
+from controller.law.params import ControllerConfig, GainSchedule, Limits, parse, to_json
 
 
 def test_table_i_defaults():

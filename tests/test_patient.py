@@ -9,8 +9,8 @@ import pytest
 
 from controller import law
 from controller.errors import ParameterError
-from controller.frames import Command, DriveMode
-from controller.plant import Plant
+from controller.law.frames import Command, DriveMode
+from controller.runtime.plant import Plant
 from controller.sim.patient import SUBJECTS, PatientOptions, VirtualPatient, run_walk
 from controller.sim.patient import body as B
 from controller.sim.patient import human as H
@@ -19,7 +19,7 @@ from controller.sim.patient.walk import config_for
 
 def _walk(plant: VirtualPatient, mode: str, ticks: int, gains: dict | None = None):
     tc = law.compile_config(config_for(mode, gains))
-    st = law.new_state(tc, plant.read().knee_angle_deg)
+    st = law.TickState(tc, plant.read().knee_angle_deg)
     out = []
     for _ in range(ticks):
         f = plant.read()

@@ -1,4 +1,4 @@
-"""Every `controller.plant.Plant` passes the same conformance test (registry: tests/plants.py)."""
+"""Every `controller.runtime.plant.Plant` passes the same conformance test (registry: tests/plants.py)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from controller.frames import Command, DriveMode, SensorFrame
-from controller.plant import Plant
+from controller.law.frames import Command, DriveMode, SensorFrame
+from controller.runtime.plant import Plant
 
 from .plants import PLANT_FACTORIES
 

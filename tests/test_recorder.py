@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.frames import Command, SensorFrame
-from controller.ipc import RECORD_DTYPE, RingWriter, Segment
+from controller.law.frames import Command, SensorFrame
+from controller.runtime.ipc import RECORD_DTYPE, RingWriter, Segment
 from sessions.recorder import trial_complete
 from sessions.recording import (
     FILE_DTYPE,

@@ -15,8 +15,8 @@ import os
 import numpy as np
 import pytest
 
-from controller.frames import Command, SensorFrame
-from controller.ipc import RECORD_DTYPE, RingWriter, Segment
+from controller.law.frames import Command, SensorFrame
+from controller.runtime.ipc import RECORD_DTYPE, RingWriter, Segment
 from sessions import recorder as recorder_mod
 from sessions import recording as recording_mod
 from sessions.recording import RecordingWriter, count_missing, read_recording, recording_path

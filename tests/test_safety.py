@@ -7,10 +7,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller.frames import DriveMode
-from controller.law import compile_config, new_state, step
-from controller.params import ControllerConfig, GainSchedule, Limits
-from controller.safety import Event, SafetyState, describe, latch_estop, reset_estop
+from controller.law import TickState, compile_config, step
+from controller.law.frames import DriveMode
+from controller.law.params import ControllerConfig, GainSchedule, Limits
+from controller.law.safety import Event, SafetyState, describe, latch_estop, reset_estop
 
 from .helpers import MS, frame
 
@@ -19,7 +19,7 @@ CFG = compile_config(ControllerConfig(limits=LIM))
 
 
 def _run(frames, cfg=CFG, theta0=0.0, s=1):
-    state = new_state(cfg, theta0, gait_state=s)
+    state = TickState(cfg, theta0, gait_state=s)
     out = []
     for f in frames:
         state, cmd = step(state, f, cfg)
@@ -48,12 +48,12 @@ def test_soft_wall_pushes_back_near_full_extension_and_flexion():
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance="viscimp"),
                                           limits=Limits(torque_rate_max_nm_s=1e5)))
     # state 4 set-point 20 deg: at -3 deg the impedance pushes to flexion; the wall adds more
-    s = new_state(cfg, -3.0, gait_state=4)
+    s = TickState(cfg, -3.0, gait_state=4)
     s, c = step(s, frame(0, -3.0, -10.0), cfg)
     imp = c.tau_impedance_nm
     assert c.events & Event.WALL
     assert c.knee_torque_nm == pytest.approx(imp + 5.0 * 3.0 + 0.1 * 10.0)   # k (min + w - theta) - b dtheta
-    s = new_state(cfg, 107.0, gait_state=4)
+    s = TickState(cfg, 107.0, gait_state=4)
     s, c = step(s, frame(0, 107.0, 30.0), cfg)
     assert c.events & Event.WALL
     assert c.knee_torque_nm == pytest.approx(c.tau_impedance_nm - 5.0 * 2.0 - 0.1 * 30.0)
@@ -94,7 +94,7 @@ def test_stale_imu_is_reported_but_impedance_continues():
 
 def test_estop_latches_until_explicit_reset():
     cfg = CFG
-    s = new_state(cfg, 9.0)
+    s = TickState(cfg, 9.0)
     for i in range(10):
         s, c = step(s, frame(i, 9.0, -500.0), cfg)
     assert c.knee_torque_nm != 0.0
@@ -111,7 +111,7 @@ def test_estop_latches_until_explicit_reset():
 
 
 def test_board_estop_input_latches_too():
-    s = new_state(CFG, 5.0)
+    s = TickState(CFG, 5.0)
     s, c = step(s, frame(0, 5.0, 0.0, board_estop=True), CFG)
     assert c.events & Event.ESTOP and c.events & Event.BOARD_ESTOP
     s, c = step(s, frame(1, 5.0, 0.0), CFG)           # the input cleared, the latch holds
@@ -139,7 +139,7 @@ tick_input = st.tuples(any_float, any_float, any_float, any_float, any_time, any
        s0=st.integers(min_value=1, max_value=4))
 def test_no_frame_makes_step_raise_or_exceed_limits(inputs, model, s0):
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance=model), gain_scale=5.0, limits=LIM))
-    state = new_state(cfg, 10.0, gait_state=s0)
+    state = TickState(cfg, 10.0, gait_state=s0)
     prev = 0.0
     for theta, dtheta, thigh, ref, t, tk, ti, estop in inputs:
         f = frame(0, theta, dtheta, thigh_angle_deg=thigh, reference_knee_angle_deg=ref, board_estop=estop)
@@ -159,7 +159,7 @@ def test_no_frame_makes_step_raise_or_exceed_limits(inputs, model, s0):
 @settings(max_examples=100, deadline=None)
 @given(seq=st.lists(st.tuples(st.floats(-20, 130), st.floats(-600, 600)), min_size=1, max_size=200))
 def test_valid_walking_inputs_stay_within_limits_and_advance_states_in_order(seq):
-    state = new_state(CFG, 0.0)
+    state = TickState(CFG, 0.0)
     prev_s = 1
     for i, (theta, dtheta) in enumerate(seq):
         state, cmd = step(state, frame(i, theta, dtheta), CFG)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from controller import law
-from controller.dynamics import chain_accel, shank_accel_prescribed_thigh, swing_coeffs, winter_leg
-from controller.frames import Command
-from controller.params import ControllerConfig, GainSchedule
-from controller.plant import Plant
+from controller.law.dynamics import chain_accel, shank_accel_prescribed_thigh, swing_coeffs, winter_leg
+from controller.law.frames import Command
+from controller.law.params import ControllerConfig, GainSchedule
+from controller.runtime.plant import Plant
 from controller.sim import kernels as K
 from controller.sim.walking import WalkingOptions, WalkingSim, stride_timing
 
@@ -17,7 +17,7 @@ from controller.sim.walking import WalkingOptions, WalkingSim, stride_timing
 def _run(sim, seconds, cfg=None):
     cfg = cfg or law.compile_config(ControllerConfig())
     sim.start()
-    st = law.new_state(cfg, sim.read().knee_angle_deg)
+    st = law.TickState(cfg, sim.read().knee_angle_deg)
     rows = []
     for _ in range(round(seconds * 1000)):
         f = sim.read()
@@ -155,7 +155,7 @@ def _walk_table_i(imp, seconds, options=None):
     cfg = law.compile_config(ControllerConfig(schedule=GainSchedule(impedance=imp), gain_scale=1.0))
     sim = WalkingSim(options or WalkingOptions())
     sim.start()
-    st = law.new_state(cfg, sim.read().knee_angle_deg)
+    st = law.TickState(cfg, sim.read().knee_angle_deg)
     rows = np.zeros((round(seconds * 1000), 5))
     for i in range(len(rows)):
         f = sim.read()

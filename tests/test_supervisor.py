@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.ipc import RingReader, Segment
+from controller.runtime.ipc import RingReader, Segment
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -115,7 +115,7 @@ class Serve:
               "the dashboard URL")
         assert self.proc.poll() is None, self.err.read_text()
         assert f"http://127.0.0.1:{self.port}/" in self.out.read_text()
-        self.controller = _child(self.pid, "controller.process")
+        self.controller = _child(self.pid, "controller.runtime.process")
         self.server = _child(self.pid, "server.process")
         assert self.controller and self.server
         names = glob.glob(f"/dev/shm/kneetune-{self.pid}-*")
@@ -193,7 +193,7 @@ def test_dead_controller_is_reported_not_restarted_and_ctrl_c_cleans_up(serve):
     assert st["controller"]["running"] is False
     assert "THE CONTROLLER STOPPED (killed by SIGKILL)" in serve.err.read_text()
     time.sleep(1.0)
-    assert _child(serve.pid, "controller.process") is None   # not silently restarted
+    assert _child(serve.pid, "controller.runtime.process") is None   # not silently restarted
     assert _alive(serve.server)
 
     os.killpg(serve.pid, signal.SIGINT)   # what Ctrl-C in the terminal does

@@ -19,11 +19,11 @@ from fastapi.testclient import TestClient
 
 from controller import law
 from controller.errors import PlantError
-from controller.frames import SensorFrame
 from controller.hw.angelaa import emulated_plant
-from controller.ipc import MailboxClient, RingReader, Segment
-from controller.loop import Loop
-from controller.params import ControllerConfig
+from controller.law.frames import SensorFrame
+from controller.law.params import ControllerConfig
+from controller.runtime.ipc import MailboxClient, RingReader, Segment
+from controller.runtime.loop import Loop
 from controller.sim.walking import WalkingSim
 from sessions.store import Store
 from tests.dashboard_fakes import FakeController, add_users, login, make_app
@@ -51,7 +51,7 @@ class TarePlant:
 
 def _loop(plant, **frame) -> Loop:
     lp = Loop(plant, ControllerConfig())
-    lp.state = law.new_state(lp.tcfg)
+    lp.state = law.TickState(lp.tcfg)
     lp._frame = f = SensorFrame()
     for k, v in frame.items():
         setattr(f, k, v)

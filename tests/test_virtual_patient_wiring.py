@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 
 from controller import law
-from controller.frames import Contact
-from controller.ipc import RingReader, RingWriter, Segment
-from controller.params import ControllerConfig
-from controller.process import make_plant
+from controller.law.frames import Contact
+from controller.law.params import ControllerConfig
+from controller.runtime.ipc import RingReader, RingWriter, Segment
+from controller.runtime.process import make_plant
 from tests.dashboard_server import ROOT, free_port, login, serving, wait_controller
 
 #: Table I made hopeless: stance and late swing pull the knee to 100 deg of flexion.
@@ -165,7 +165,7 @@ def test_table_i_cycles_once_per_stride(imp):
 
 
 def test_serve_passes_the_simulator_and_subject_to_the_controller(monkeypatch):
-    from controller.process import build_parser as controller_parser
+    from controller.runtime.process import build_parser as controller_parser
     from server.cli import build_parser
     from server.supervisor import Supervisor
 
@@ -200,7 +200,7 @@ def test_the_whole_body_reaches_the_3d_view_through_the_ring():
     scene = LegScene("127.0.0.1", free_port())
     try:
         ring = RingWriter(seg)
-        st = law.new_state(tc, plant.read().knee_angle_deg)
+        st = law.TickState(tc, plant.read().knee_angle_deg)
         n0 = scene.node_count()
         scene.follow(_Telemetry(seg))
         hips, trunks, contacts = [], [], set()

@@ -6,7 +6,7 @@ runs the low-level torque loop of Fig. 1 (a PI controller on the spring torque o
 series-elastic actuator, with feed-forward, a damping term, anti-windup and output limits)
 and sends one COMMAND frame. Neither blocks or raises on bad data: corrupt frames are dropped
 and counted (`stats`), and a silent or stale device shows up as an old ``knee_t_ns`` or
-``imu_t_ns`` in the frame, on which `controller.safety` acts.
+``imu_t_ns`` in the frame, on which `controller.law.safety` acts.
 
 **One tick late by design.** A SAMPLE read in tick i left the board up to 1 ms earlier, and
 the COMMAND written in tick i acts from the board's next cycle. The torque loop therefore
@@ -30,13 +30,13 @@ import time
 import serial
 
 from ..errors import PlantError
-from ..estimation import GaitEvents, Inclination, StaticTare
-from ..frames import Command, DriveMode, SensorFrame
+from ..law.frames import Command, DriveMode, SensorFrame
 from . import kneeboard as kb
+from .estimation import GaitEvents, Inclination, StaticTare
 from .profile import Actuator, HardwareProfile, TorqueLoop
 from .yost import YostSensor, make_nonblocking
 
-_ESTOP_EVENT = 64  # controller.safety.Event.ESTOP
+_ESTOP_EVENT = 64  # controller.law.safety.Event.ESTOP
 #: A segment turning faster than this during a static tare moved: the tare is refused, deg/s.
 TARE_MAX_RATE_DEG_S = 20.0
 _RAD2DEG = 180.0 / math.pi
@@ -151,7 +151,7 @@ class _Board:
 
 
 class AngelaaHardware:
-    """The ANGELAA knee (board + six IMUs) as a `controller.plant.Plant`.
+    """The ANGELAA knee (board + six IMUs) as a `controller.runtime.plant.Plant`.
 
     Parameters
     ----------

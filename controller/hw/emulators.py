@@ -219,7 +219,7 @@ class SimGait(_CoupledPhysics):
     def __init__(self, side: str = "right", options=None):
         from scipy.interpolate import CubicSpline
 
-        from ..frames import Command
+        from ..law.frames import Command
         from ..sim import kernels as K
         from ..sim.gait import HCR2_FRAME, HCR_FRAME, winter_tables
         from ..sim.walking import WalkingOptions, WalkingSim
@@ -401,7 +401,7 @@ class PatientGait(_CoupledPhysics):
     """
 
     def __init__(self, side: str = "right", options=None):
-        from ..frames import Command, DriveMode
+        from ..law.frames import Command, DriveMode
         from ..sim.patient import PatientOptions, VirtualPatient
         from ..sim.patient import body as B
 
@@ -1044,7 +1044,7 @@ def _raise_priority(realtime: bool) -> None:
         os.nice(-10)
 
 
-#: SCHED_FIFO priority of a real-time rig: below the controller loop's (controller.loop).
+#: SCHED_FIFO priority of a real-time rig: below the controller loop's (controller.runtime.loop).
 REALTIME_PRIORITY = 10
 
 

@@ -16,7 +16,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..errors import ParameterError
-from ..params import parse
+from ..law.params import parse
 
 Segment = Literal["thigh", "shank", "foot"]
 Side = Literal["left", "right"]

@@ -44,19 +44,19 @@ def realtime_factor(seconds: float = 20.0, impedance: str = "neurimp", gain_scal
         (measured separately on the same trajectory), plus the configuration.
     """
     from .. import law
-    from ..params import ControllerConfig, GainSchedule
+    from ..law.params import ControllerConfig, GainSchedule
     cfg = law.compile_config(ControllerConfig(schedule=GainSchedule(impedance=impedance), gain_scale=gain_scale))
     name, plant = plant, _plant(plant)
     t0 = time.perf_counter()
     plant.start()
     warm_s = time.perf_counter() - t0
-    st = law.new_state(cfg, plant.read().knee_angle_deg)
+    st = law.TickState(cfg, plant.read().knee_angle_deg)
     step = law.step
     for _ in range(1000):
         st, cmd = step(st, plant.read(), cfg)
         plant.write(cmd)
     plant.reset()
-    st = law.new_state(cfg, plant.read().knee_angle_deg)
+    st = law.TickState(cfg, plant.read().knee_angle_deg)
     n = round(seconds * 1000)
     read, write = plant.read, plant.write
     gc_was = gc.isenabled()

@@ -70,7 +70,7 @@ def load_gains(path: str | Path, mode: str) -> dict:
 def patient_options(args):
     """`PatientOptions` from the command line (subject, or height and mass; seed; speed)."""
     from ..errors import ParameterError
-    from ..params import parse
+    from ..law.params import parse
     from .patient import PatientOptions
 
     if (args.height is None) != (args.mass is None):

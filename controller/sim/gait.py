@@ -21,7 +21,7 @@ from importlib import resources
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ..dynamics import WINTER_SUBJECT_MASS_KG
+from ..law.dynamics import WINTER_SUBJECT_MASS_KG
 
 #: Frames (1-based) of Winter's right heel contact and toe-off around the analysed stride.
 HCR_FRAME = 28
@@ -102,7 +102,7 @@ class StanceReference:
 
 
 #: Distance from the ankle to the shank COM of Winter's subject, m (0.568 x 0.422 m; see
-#: `controller.dynamics.winter_subject_leg`).
+#: `controller.law.dynamics.winter_subject_leg`).
 _WINTER_ANKLE_TO_SHANK_COM_M = 0.422 * (1 - 0.432)
 #: Distance from the hip to the thigh COM of Winter's subject, m (0.432 x 0.312 m).
 _WINTER_HIP_TO_THIGH_COM_M = 0.432 * 0.312

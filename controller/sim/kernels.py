@@ -1,6 +1,6 @@
 """Compiled (numba) kernel of the walking simulator: one 1 kHz RK4 step of the leg.
 
-The equations are `controller.dynamics`' scalar functions, compiled here unchanged. The kernel
+The equations are `controller.law.dynamics`' scalar functions, compiled here unchanged. The kernel
 works on three preallocated float64 arrays and allocates nothing per step:
 
 ``x`` (state and outputs, see the ``X_*`` indices), ``p`` (parameters, ``P_*``) and ``tab``
@@ -23,7 +23,7 @@ import math
 
 from numba import njit
 
-from .. import dynamics
+from ..law import dynamics
 
 # state / outputs
 X_TH_T, X_TH_S, X_W_T, X_W_S, X_T, X_MODE, X_OFF, X_OFFW, X_T_SW = range(9)

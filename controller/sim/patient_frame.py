@@ -2,7 +2,7 @@
 
 `PatientPlant` is `controller.sim.patient.VirtualPatient` whose ``read`` fills the frame's
 whole-body fields, which reach the telemetry ring, the recordings and the 3D view: falls so far,
-being down after a fall, ground contact of each heel and toe (`controller.frames.Contact`),
+being down after a fall, ground contact of each heel and toe (`controller.law.frames.Contact`),
 hip height, trunk and foot angles. The hardware leaves them at their "not measured" defaults.
 Real-time: a few float reads of the MuJoCo state per tick (two small lists, as the patient's
 own ``read`` takes them; about 1 us on top of it).
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from ..frames import Contact, SensorFrame
+from ..law.frames import Contact, SensorFrame
 from .patient import VirtualPatient
 from .patient import body as B
 
@@ -27,7 +27,7 @@ CONTACT_BW = 0.005
 
 
 class PatientPlant(VirtualPatient):
-    """`VirtualPatient` with the whole body in its frame (a `controller.plant.Plant`)."""
+    """`VirtualPatient` with the whole body in its frame (a `controller.runtime.plant.Plant`)."""
 
     def __init__(self, options=None):
         super().__init__(options)

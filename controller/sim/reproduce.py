@@ -6,7 +6,7 @@ Runs the same `controller.law.step` as the 1 kHz loop against the stance plant o
 * unperturbed ViscImp and NeurImp (Table II, row 1; Fig. 3);
 * perturbed NeurImp and ViscImp without and with HuMRAC (rows 2, 3; Fig. 4), HuMRAC tracking
   theta_ref = theta_phys with the stance reference model throughout (the paper simulates stance
-  only; `controller.humrac`, docs/humrac.md); unperturbed with HuMRAC too, reported under
+  only; `controller.law.humrac`, docs/humrac.md); unperturbed with HuMRAC too, reported under
   ``config.humrac`` (it must not track worse than without).
 
 RMSE is eq. 19 with its typo fixed, sqrt(mean((theta_phys - theta_K)^2)), over full stance
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..params import ControllerConfig, GainSchedule, HumracParams, Limits
+from ..law.params import ControllerConfig, GainSchedule, HumracParams, Limits
 from .perturbation import Perturbation, PerturbationSpec, draw_perturbation
 from .stance import StanceOptions, StanceResult, simulate_stance
 
@@ -77,7 +77,7 @@ def run_case(opt: StanceOptions, impedance: str, perturbation: Perturbation | No
     from .gait import stance_reference
     ref = stance_reference(opt.duration_s, opt.mass_kg)
     knee0 = math.degrees(ref.th_t_fn(0.0) - ref.th_s_fn(0.0))
-    return simulate_stance(opt, controller=(cfg, law.new_state(cfg, knee0), law.step), perturbation=perturbation)
+    return simulate_stance(opt, controller=(cfg, law.TickState(cfg, knee0), law.step), perturbation=perturbation)
 
 
 def _r(x: float) -> float | None:

@@ -1,6 +1,6 @@
 """The paper's stance simulation (Sec. III-A, Fig. 2c): one prosthetic stance phase.
 
-Plant: double inverted pendulum on an ankle pivot (`controller.dynamics`, model c), driven at
+Plant: double inverted pendulum on an ankle pivot (`controller.law.dynamics`, model c), driven at
 the hip by Winter's physiological hip force and moment (feed-forward, time-normalised to the
 stance duration, scaled by body mass), with the knee moment M_k = -(tau + tau_pert) from the
 controller's flexion-positive torque tau and the perturbation.
@@ -26,8 +26,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..dynamics import ChainCoeffs, LegModel, chain_accel, stance_coeffs, stance_hip, winter_leg
-from ..frames import SensorFrame
+from ..law.dynamics import ChainCoeffs, LegModel, chain_accel, stance_coeffs, stance_hip, winter_leg
+from ..law.frames import SensorFrame
 from .gait import StanceReference, stance_reference
 from .perturbation import Perturbation
 
@@ -109,7 +109,7 @@ class StanceResult:
 def stance_leg(opt: StanceOptions) -> LegModel:
     """Leg model of the simulation: scaled Winter segments, or Winter's subject."""
     if opt.geometry == "winter_subject":
-        from ..dynamics import winter_subject_leg
+        from ..law.dynamics import winter_subject_leg
         return winter_subject_leg()
     return winter_leg(opt.height_m, opt.mass_kg, phase="stance")
 

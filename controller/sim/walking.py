@@ -35,8 +35,8 @@ from importlib import resources
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..dynamics import ProsthesisParams, stance_coeffs, swing_coeffs, winter_leg
-from ..frames import Command, SensorFrame
+from ..law.dynamics import ProsthesisParams, stance_coeffs, swing_coeffs, winter_leg
+from ..law.frames import Command, SensorFrame
 from . import kernels as K
 from .gait import stride_table
 from .stance import HipHold
@@ -106,7 +106,7 @@ def stride_timing(opt: WalkingOptions) -> tuple[float, float]:
 
 
 class WalkingSim:
-    """Continuous walking on the leg models of Fig. 2 (a `controller.plant.Plant`).
+    """Continuous walking on the leg models of Fig. 2 (a `controller.runtime.plant.Plant`).
 
     The hip is held in both axes in stance by default: unlike the single paper stance (where
     only x is held, gains x 5), the dashboard runs the patient's unscaled gains, under which a

@@ -18,8 +18,8 @@ import sys
 from fastapi import HTTPException, status
 
 from controller.errors import ParameterError
-from controller.ipc import Reply
-from controller.params import ControllerConfig, parse
+from controller.law.params import ControllerConfig, parse
+from controller.runtime.ipc import Reply
 from sessions.store import Store, User
 
 from ..deps import ControllerLink

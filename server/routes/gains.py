@@ -16,7 +16,7 @@ from fastapi import APIRouter, Header, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
-from controller.params import ControllerConfig, GainSchedule, StateGains, merge_schedule, parse
+from controller.law.params import ControllerConfig, GainSchedule, StateGains, merge_schedule, parse
 
 from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
 from .clinical import RecordsDep

@@ -10,7 +10,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from controller.params import ImpedanceModel
+from controller.law.params import ImpedanceModel
 
 from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
 from .clinical import RecordsDep

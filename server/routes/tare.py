@@ -2,7 +2,7 @@
 
 The subject stands still and upright; the controller collects about a second of raw IMU
 samples and then sets each thigh and shank filter's gyro bias and mounting offset
-(`controller.loop.Loop`, op ``tare``; `controller.hw.angelaa.AngelaaHardware.finish_tare`). The
+(`controller.runtime.loop.Loop`, op ``tare``; `controller.hw.angelaa.AngelaaHardware.finish_tare`). The
 controller refuses a tare, with its reason, when the leg moves, a trial runs, or the plant has
 no IMUs (the simulator). ``POST`` waits for the outcome and audits it: 200 with the offsets
 set, 409 with the reason if it was refused (at the start or because the leg moved), 202 if
@@ -18,7 +18,7 @@ import time
 from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel
 
-from controller.ipc import Reply
+from controller.runtime.ipc import Reply
 
 from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
 from .commands import AUDIT_FAILED, REPLY_TIMEOUT_S, warn

@@ -26,7 +26,7 @@ from fastapi import APIRouter, HTTPException, status
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from controller.ipc import Flag, Reply
+from controller.runtime.ipc import Flag, Reply
 from sessions.export import trial_c3d, trial_csv
 from sessions.models import Trial
 from sessions.protocol import MODES, plan_from_json, progress

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ...dynamics import winter_table
+from ...law.dynamics import winter_table
 
 # qpos / qvel indices
 Q_X, Q_Z, Q_PITCH, Q_HIKE, Q_P_HIP, Q_P_KNEE, Q_P_ANKLE, Q_S_HIP, Q_S_KNEE, Q_S_ANKLE = range(10)

@@ -1,4 +1,4 @@
-"""`VirtualPatient`: a closed-loop transfemoral amputee on MuJoCo, as a `controller.plant.Plant`.
+"""`VirtualPatient`: a closed-loop transfemoral amputee on MuJoCo, as a `controller.runtime.plant.Plant`.
 
 Each ``write`` advances the body by 1 ms: the commanded knee torque reaches the prosthetic
 knee through the ANGELAA series-elastic actuator under its PI torque loop
@@ -25,10 +25,10 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ...frames import Command, DriveMode, SensorFrame
 from ...hw.angelaa import TorqueLoopPI
 from ...hw.emulators import SeriesElasticActuator
 from ...hw.profile import default_actuator, default_torque_loop
+from ...law.frames import Command, DriveMode, SensorFrame
 from ..gait import stride_table
 from . import body as B
 from . import human as H
@@ -114,7 +114,7 @@ def _knee_reference() -> tuple[list[float], list[float], float]:
 
 
 class VirtualPatient:
-    """A transfemoral amputee who walks on the prosthesis (a `controller.plant.Plant`).
+    """A transfemoral amputee who walks on the prosthesis (a `controller.runtime.plant.Plant`).
 
     Parameters
     ----------

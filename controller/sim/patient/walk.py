@@ -1,7 +1,7 @@
 """One offline walk of the virtual patient under the real tick, and its metrics.
 
 `run_walk` runs `controller.law.step` in closed loop with `VirtualPatient` as fast as it goes
-(the configuration comes from `controller.params.mode_config`, as for the simulated trials) and
+(the configuration comes from `controller.law.params.mode_config`, as for the simulated trials) and
 returns the metrics of `kneetune simulate` as a JSON-ready dict (see `metrics`).
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 
 from ... import law
 from ...errors import ParameterError
-from ...params import CONTROL_MODES, ControllerConfig, GainSchedule, merge_schedule, mode_config, parse
+from ...law.params import CONTROL_MODES, ControllerConfig, GainSchedule, merge_schedule, mode_config, parse
 from .plant import PatientOptions, VirtualPatient
 
 #: Thresholds of the diagnosis (what a clinician would call clearly worse than the pilot's gait).
@@ -84,7 +84,7 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
     fallen = np.empty(n, np.bool_)
     try:
         f = plant.read()
-        st = law.new_state(tc, f.knee_angle_deg)
+        st = law.TickState(tc, f.knee_angle_deg)
         read, write, step = plant.read, plant.write, law.step
         chunk = 1000
         t0 = time.perf_counter()

@@ -141,7 +141,7 @@ class Command(_Record):
     gait_state : int
         FSM state 1-4 after this tick.
     events : int
-        `controller.safety.Event` flags raised this tick (0: none).
+        `controller.law.safety.Event` flags raised this tick (0: none).
     reference_knee_angle_deg : float
         Reference knee angle used this tick (NaN if none).
     """

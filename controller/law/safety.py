@@ -64,7 +64,7 @@ def describe(events: int) -> list[str]:
 
 
 class CompiledLimits:
-    """`controller.params.Limits` as plain floats in tick units (per tick, ns)."""
+    """`controller.law.params.Limits` as plain floats in tick units (per tick, ns)."""
 
     __slots__ = ("torque_max_nm", "dtau_max_nm", "tau_a_max_nm", "knee_min_deg", "knee_max_deg",
                  "wall_w_deg", "wall_k", "wall_b", "b_safe", "knee_stale_ns", "imu_stale_ns")
@@ -126,7 +126,7 @@ def check_inputs(frame, lim: CompiledLimits) -> int:
 def clme_inputs_in_range(r: tuple, x0: float, x1: float, x2: float, x3: float, x4: float, x5: float) -> bool:
     """True if the six CLME inputs lie within the model's valid range (real-time, no allocation).
 
-    ``r`` is `controller.clme.ClmeModel.range_flat`: (lo_0..lo_5, hi_0..hi_5), the training
+    ``r`` is `controller.law.clme.ClmeModel.range_flat`: (lo_0..lo_5, hi_0..hi_5), the training
     range widened by a margin. Outside it (or for a NaN) the estimate is an extrapolation, and
     the tick treats the reference as invalid: HuMRAC fades out with ``REFERENCE_INVALID``.
     """

@@ -1,7 +1,7 @@
 """The controller process: attach the segment, warm up, go real-time, run the loop.
 
-Started by `server.supervisor` as ``python -m controller.process --shm NAME ...``; it owns the
-plant. Its life cycle is published in the segment header (`controller.ipc.ControllerState`):
+Started by `server.supervisor` as ``python -m controller.runtime.process --shm NAME ...``; it owns the
+plant. Its life cycle is published in the segment header (`controller.runtime.ipc.Lifecycle`):
 STARTING while the plant starts and the kernels warm, RUNNING once the first deadline is set,
 STOPPED after a clean stop (SIGTERM/SIGINT), FAILED with a reason if it could not run.
 """
@@ -17,9 +17,9 @@ import signal
 import sys
 import traceback
 
-from .errors import PlantError
-from .ipc import PLANT_CODES, ControllerState, H, Segment
-from .params import ControllerConfig
+from ..errors import PlantError
+from ..law.params import ControllerConfig
+from .ipc import PLANT_CODES, H, Lifecycle, Segment
 
 
 def die_with_parent(parent_pid: int | None) -> None:
@@ -63,26 +63,26 @@ def make_plant(kind: str, profile: str | None = None, factory: str | None = None
         mod, _, name = factory.partition(":")
         plant = getattr(importlib.import_module(mod), name)()
     elif kind == "sim" and sim_plant == "replay":
-        from .sim.walking import WalkingSim
+        from ..sim.walking import WalkingSim
 
         plant = WalkingSim()
     elif kind == "sim":
         if sim_plant != "patient":
             raise ValueError(f"unknown simulator {sim_plant!r}: use patient or replay")
-        from .sim.patient import PatientOptions
-        from .sim.patient_frame import PatientPlant
+        from ..sim.patient import PatientOptions
+        from ..sim.patient_frame import PatientPlant
 
         plant = PatientPlant(PatientOptions(subject=subject))
     elif kind == "hardware":
-        from .hw.angelaa import AngelaaHardware
-        from .hw.profile import load_profile
+        from ..hw.angelaa import AngelaaHardware
+        from ..hw.profile import load_profile
 
         if not profile:
             raise PlantError("the hardware needs a profile: kneetune serve --hardware PROFILE.json")
         plant = AngelaaHardware(load_profile(profile))
     elif kind == "hardware-emulated":
-        from .hw.angelaa import AngelaaHardware
-        from .hw.emulators import EmulatorRig
+        from ..hw.angelaa import AngelaaHardware
+        from ..hw.emulators import EmulatorRig
 
         # the virtual patient behind the emulated devices, its knee driven by the actuator's torque;
         # started before any real-time set-up: its process must not inherit it
@@ -100,7 +100,7 @@ def _nothing() -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m controller.process",
+    p = argparse.ArgumentParser(prog="python -m controller.runtime.process",
                                 description="kneetune controller process (started by kneetune serve)")
     p.add_argument("--shm", required=True, help="name of the shared-memory segment")
     p.add_argument("--plant", default="sim", choices=["sim", "hardware"])
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     seg = Segment.attach(args.shm)
     seg.header[H.WRITER_PID] = os.getpid()
     seg.header[H.PLANT] = PLANT_CODES[args.plant]
-    seg.set_state(ControllerState.STARTING)
+    seg.set_state(Lifecycle.STARTING)
     stop_requested = []
     lp = None
 
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             lp.warm()
             if stop_requested:
                 lp.stop_plant()
-                seg.set_state(ControllerState.STOPPED, 0)
+                seg.set_state(Lifecycle.STOPPED, 0)
                 return 0
             if args.no_rt:
                 status = rt.RtStatus(warnings=["real-time scheduling not requested (--no-rt)"])
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             for w in status.warnings:
                 print(f"kneetune controller: warning: {w}", file=sys.stderr, flush=True)
             rt.freeze_heap()
-            lp.run(on_start=lambda: seg.set_state(ControllerState.RUNNING))
+            lp.run(on_start=lambda: seg.set_state(Lifecycle.RUNNING))
         finally:
             if lp is not None:
                 lp.stop_plant()
@@ -162,9 +162,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         traceback.print_exc()
         seg.set_error(f"{type(exc).__name__}: {exc}")
-        seg.set_state(ControllerState.FAILED, 1)
+        seg.set_state(Lifecycle.FAILED, 1)
         return 1
-    seg.set_state(ControllerState.STOPPED, 0)
+    seg.set_state(Lifecycle.STOPPED, 0)
     return 0
 
 

@@ -4,9 +4,9 @@ After Vallery et al. (Biomed. Tech. 56(1), 2011): human gait couples the segment
 legs, so the prosthetic knee *now* is estimated from the motion the user still has *now*:
 the sound leg (half a stride ahead) and the residual thigh of the prosthetic side (the
 "residual body motion" x_res of Fig. 1), by a map fitted offline to real gait data
-(`controller.clme_train`).
+(`controller.models.clme_train`).
 
-Inputs are absolute segment angles in the Winter (2009) convention of `controller.frames`
+Inputs are absolute segment angles in the Winter (2009) convention of `controller.law.frames`
 (counter-clockwise from the +x walking direction, vertical = 90 deg) and their angular
 velocities; the sound knee angle (thigh - shank) is a linear combination of them, so a linear
 map contains it. Features are the deviations from vertical::
@@ -26,7 +26,7 @@ in deg and deg/s.
   (``hidden``), read out linearly for angle and velocity as above.
 
 A trained model also records the range of its training inputs (``input_lo``, ``input_hi``,
-widened by a margin); `controller.safety.clme_inputs_in_range` checks a tick's inputs against
+widened by a margin); `controller.law.safety.clme_inputs_in_range` checks a tick's inputs against
 it, and HuMRAC does not use an estimate from outside it.
 
 :func:`estimate` runs inside the 1 kHz tick: plain floats, no numpy, no allocation beyond
@@ -273,7 +273,7 @@ def estimate(model: ClmeModel, sound_thigh_deg: float, sound_thigh_vel_deg_s: fl
     knee_ref_deg, knee_ref_vel_deg_s : float
         Estimated prosthetic knee angle (flexion positive), deg, and velocity, deg/s; both NaN
         if any input is non-finite (or the model is unusable). The training range is not
-        checked here (`controller.safety.clme_inputs_in_range`).
+        checked here (`controller.law.safety.clme_inputs_in_range`).
     """
     try:
         c = model.coef_flat

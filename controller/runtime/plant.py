@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from .frames import Command, SensorFrame
+from ..law.frames import Command, SensorFrame
 
 
 @runtime_checkable

@@ -4,7 +4,7 @@ Used by the simulator (`controller.sim`) and, later, by HuMRAC's reference model
 equations are plain scalar functions of floats (no numpy, no allocation): the same source runs
 as Python and, wrapped in ``numba.njit``, as a compiled kernel.
 
-Conventions (Winter 2009, Appendix A; `controller.frames`)
+Conventions (Winter 2009, Appendix A; `controller.law.frames`)
 ----------------------------------------------------------
 Angles are absolute, counter-clockwise from the +x (walking) direction, of the line from a
 segment's distal to its proximal end, so a vertical segment is pi/2 rad (90 deg). The state is

@@ -36,7 +36,7 @@ hip), in radians throughout:
    adapts at full gain from its first tick. Switching off, or a stale or non-finite
    reference or thigh angle (the tick also makes a CLME reference NaN when its inputs leave
    the estimator's training range), freezes the estimate and fades the last moment out over
-   ``fade_s``. The bound on tau_a is applied by `controller.safety`.
+   ``fade_s``. The bound on tau_a is applied by `controller.law.safety`.
 
 Steps 1-3 run in one compiled kernel every ``relinearise_ticks`` ticks; the rest is plain floats.
 """

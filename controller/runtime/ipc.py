@@ -48,7 +48,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from .errors import CommandRefused, KneetuneError
+from ..errors import CommandRefused, KneetuneError
 
 # (name, struct code, unit/meaning). Defined once: the writer's struct format, the readers'
 # numpy dtype and the dashboard's field list all come from here.
@@ -57,7 +57,7 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("t_ns", "q", "monotonic time of the sensor frame, ns"),
     ("gait_state", "q", "FSM state 1-4 after this tick"),
     ("mode", "q", "DriveMode requested from the actuator"),
-    ("safety_events", "q", "controller.safety.Event flags raised this tick"),
+    ("safety_events", "q", "controller.law.safety.Event flags raised this tick"),
     ("gait_events", "q", "bit 0 heel strike, bit 1 toe off (prosthetic side)"),
     ("flags", "q", "Flag bits: e-stop latched, HuMRAC on, trial running, NeurImp"),
     ("schedule_version", "q", "version of the gain schedule in force"),
@@ -81,7 +81,7 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("overruns", "q", "missed deadlines since start (cumulative)"),
     ("falls", "q", "falls of the simulated patient since the plant started (cumulative; 0 on hardware)"),
     ("fallen", "q", "1 while the simulated patient is down after a fall, else 0"),
-    ("contacts", "q", "ground contacts, controller.frames.Contact bits; -1 not sensed"),
+    ("contacts", "q", "ground contacts, controller.law.frames.Contact bits; -1 not sensed"),
     ("hip_height_m", "d", "hip joint above the ground, m (NaN: not measured)"),
     ("trunk_angle_deg", "d", "trunk (HAT), absolute, upright 90, forward lean < 90, deg (NaN: not measured)"),
     ("foot_angle_deg", "d", "prosthetic foot heel to toe, absolute, flat 0, deg (NaN: not measured)"),
@@ -122,7 +122,7 @@ class GaitEvent:
     TOE_OFF = 2
 
 
-class ControllerState(IntEnum):
+class Lifecycle(IntEnum):
     """Life cycle of the controller process as published in the header."""
 
     CREATED = 0      # segment exists, no controller attached yet
@@ -273,15 +273,15 @@ class Segment:
         return np.ndarray((self.n_slots,), RECORD_DTYPE, buffer=self.buf, offset=_RING_OFF)
 
     # Segment-level status, used by the supervisor and the server (not the tick).
-    def set_state(self, state: ControllerState, exit_code: int | None = None) -> None:
+    def set_state(self, state: Lifecycle, exit_code: int | None = None) -> None:
         """Publish the controller's life-cycle state (and exit code)."""
         if exit_code is not None:
             self.header[H.EXIT_CODE] = exit_code
         self.header[H.STATE] = int(state)
 
-    def state(self) -> ControllerState:
+    def state(self) -> Lifecycle:
         """The controller's life-cycle state."""
-        return ControllerState(int(self.header[H.STATE]))
+        return Lifecycle(int(self.header[H.STATE]))
 
     def set_error(self, text: str) -> None:
         """Leave a one-line reason for a failed start or stop (read by the supervisor)."""
@@ -469,7 +469,7 @@ class RingReader:
         """The controller's cumulative counters and life-cycle words from the header."""
         h = self._seg.header.copy()
         return {
-            "state": ControllerState(int(h[H.STATE])).name.lower(),
+            "state": Lifecycle(int(h[H.STATE])).name.lower(),
             "pid": int(h[H.WRITER_PID]),
             "exit_code": int(h[H.EXIT_CODE]),
             "plant": PLANT_NAMES.get(int(h[H.PLANT]), "unknown"),

@@ -1,6 +1,6 @@
 """The whole tick as one pure function: ``step(state, frame, cfg) -> (state, command)``.
 
-FSM (Table I) -> impedance (eq. 1 or eq. 2-4) -> + adaptive moment tau_a (eq. 9, `controller.humrac`)
+FSM (Table I) -> impedance (eq. 1 or eq. 2-4) -> + adaptive moment tau_a (eq. 9, `controller.law.humrac`)
 -> safety. The simulator, the paper reproduction and the real-time loop all call this.
 
 Pure means: the outputs depend only on the arguments; no clock, no I/O, no logging, no
@@ -90,13 +90,22 @@ def _clme_model(name: str) -> clme.ClmeModel:
     return clme.load(resources.files("controller") / "models" / f"clme_{name}.json")
 
 
-class ControllerState:
-    """Everything the tick remembers; preallocated and updated in place by `step`."""
+class TickState:
+    """Everything the tick remembers; preallocated and updated in place by `step`.
+
+    Parameters
+    ----------
+    cfg : TickConfig
+    knee_angle_deg : float
+        The resting knee the state starts from (seeds NeurImp's delayed angle).
+    gait_state : int
+        The FSM state to enter, 1-4 (Table I).
+    """
 
     __slots__ = ("gait_state", "gains", "neurimp", "nim", "hum", "reference_deg", "reference_prev_deg",
                  "dreference_deg_s", "safety", "command", "ticks")
 
-    def __init__(self, cfg: TickConfig, gait_state: int = 1, knee_angle_deg: float = 0.0):
+    def __init__(self, cfg: TickConfig, knee_angle_deg: float = 0.0, gait_state: int = 1):
         self.gait_state = gait_state
         self.gains = cfg.gains[gait_state - 1]
         self.neurimp = cfg.neurimp
@@ -110,10 +119,6 @@ class ControllerState:
         self.command.gait_state = gait_state
         self.ticks = 0
 
-
-def new_state(cfg: TickConfig, knee_angle_deg: float = 0.0, gait_state: int = 1) -> ControllerState:
-    """A fresh controller state entering ``gait_state`` with a resting knee at ``knee_angle_deg``."""
-    return ControllerState(cfg, gait_state, knee_angle_deg)
 
 
 _KNEE_INVALID = int(safety.KNEE_INVALID)
@@ -130,12 +135,12 @@ _NAN = math.nan
 _IMU_INVALID = int(safety.IMU_INVALID)
 
 
-def step(st: ControllerState, frame: SensorFrame, cfg: TickConfig) -> tuple[ControllerState, Command]:
+def step(st: TickState, frame: SensorFrame, cfg: TickConfig) -> tuple[TickState, Command]:
     """Run one tick of the mid-level controller.
 
     Parameters
     ----------
-    st : ControllerState
+    st : TickState
         Updated in place.
     frame : SensorFrame
         This tick's sensors (knee angle in deg, velocity in deg/s, sample times in ns).
@@ -143,7 +148,7 @@ def step(st: ControllerState, frame: SensorFrame, cfg: TickConfig) -> tuple[Cont
 
     Returns
     -------
-    (ControllerState, Command)
+    (TickState, Command)
         ``st`` and its preallocated command: torque (Nm, flexion positive), drive mode, the
         impedance and adaptive components, the gait state and the safety event flags.
     """
@@ -208,4 +213,4 @@ def step(st: ControllerState, frame: SensorFrame, cfg: TickConfig) -> tuple[Cont
     return st, cmd
 
 
-__all__ = ["ControllerState", "TickConfig", "compile_config", "new_state", "step"]
+__all__ = ["TickConfig", "TickState", "compile_config", "step"]

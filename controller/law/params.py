@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 ImpedanceModel = Literal["viscimp", "neurimp"]
 
@@ -133,7 +133,7 @@ def merge_schedule(current: GainSchedule, change: dict[str, Any], version: int) 
 
 
 class Limits(_Frozen):
-    """Safety limits, enforced in one place (`controller.safety`)."""
+    """Safety limits, enforced in one place (`controller.law.safety`)."""
 
     torque_max_nm: float = Field(default=100.0, gt=0, le=400, description="knee torque saturation, Nm, (0, 400]")
     torque_rate_max_nm_s: float = Field(default=5000.0, gt=0, le=100000, description="rate limit, Nm/s, (0, 1e5]")
@@ -192,7 +192,7 @@ def to_json(model: _Frozen) -> str:
 
 
 class HumracParams(_Frozen):
-    """Parameters of HuMRAC (Sec. II-B, eq. 5-16); Gamma etc. are for radians (see `controller.humrac`).
+    """Parameters of HuMRAC (Sec. II-B, eq. 5-16); Gamma etc. are for radians (see `controller.law.humrac`).
 
     Defaults are for walking: tuned in the walking simulator with sensor noise (docs/humrac.md);
     the paper's stance simulation uses Gamma 3e5 (`controller.sim.reproduce.SIM_HUMRAC`), and the

@@ -31,11 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import law, safety
-from .errors import ParameterError, PlantError
-from .frames import SensorFrame
+from .. import law
+from ..errors import ParameterError, PlantError
+from ..law import safety
+from ..law.frames import SensorFrame
+from ..law.params import ControllerConfig, GainSchedule, parse
 from .ipc import Flag, H, MailboxServer, RingWriter, RtFlag, Segment
-from .params import ControllerConfig, GainSchedule, parse
 
 PERIOD_NS = 1_000_000
 #: Sleep until this long before the deadline, then spin (docs/realtime.md, "Why the loop is built so").
@@ -70,7 +71,7 @@ class RtStatus:
 
     @property
     def flags(self) -> int:
-        """`controller.ipc.RtFlag` bits."""
+        """`controller.runtime.ipc.RtFlag` bits."""
         return ((RtFlag.FIFO if self.fifo else 0) | (RtFlag.PINNED if self.cpu is not None else 0)
                 | (RtFlag.MLOCKED if self.mlocked else 0))
 
@@ -242,7 +243,7 @@ class Loop:
 
     Parameters
     ----------
-    plant : controller.plant.Plant
+    plant : controller.runtime.plant.Plant
         Started by `run` and stopped when it returns.
     config : ControllerConfig
         The configuration to start with (validated; compiled here).
@@ -296,7 +297,7 @@ class Loop:
                     "schedule": self.config.schedule.model_copy(update={"impedance": neur}),
                     "humrac_enabled": humrac})
                 tc = law.compile_config(parse(ControllerConfig, cfg.model_dump()))
-                st = law.new_state(tc, 0.0)
+                st = law.TickState(tc, 0.0)
                 for i in range(ticks // 4):
                     t = 1_000_000 * (i + 1)
                     law.step(st, _warm_frame(frame, t, 30.0 + 30.0 * math.sin(t * 2e-9 * math.pi)), tc)
@@ -511,7 +512,7 @@ class Loop:
         try:
             frame = self.plant.read()
             self._frame = frame
-            self.state = law.new_state(self.tcfg, frame.knee_angle_deg)
+            self.state = law.TickState(self.tcfg, frame.knee_angle_deg)
             if self.ring is not None:
                 self.publish_config()
             if on_start is not None:

@@ -1,6 +1,6 @@
-"""Offline training of the CLME estimator (`controller.clme`) on real gait data.
+"""Offline training of the CLME estimator (`controller.law.clme`) on real gait data.
 
-Reproducible: ``python -m controller.clme_train --out controller/models/clme_linear.json``
+Reproducible: ``python -m controller.models.clme_train --out controller/models/clme_linear.json``
 regenerates the shipped model byte for byte (coefficients are rounded to 10 significant
 digits, so the last bits of the linear-algebra library do not show).
 
@@ -37,7 +37,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .clme import N_FEATURES, N_INPUTS, ClmeModel, DataSource, ErrorRow, Features, HiddenUnit, Training, dumps, save
+from ..law.clme import (
+    N_FEATURES,
+    N_INPUTS,
+    ClmeModel,
+    DataSource,
+    ErrorRow,
+    Features,
+    HiddenUnit,
+    Training,
+    dumps,
+    save,
+)
 
 #: Leg length that turns Schwartz's dimensionless cadence into a stride time (adult), m.
 SCHWARTZ_LEG_LENGTH_M = 0.9
@@ -98,7 +109,7 @@ class Curve:
 
     @property
     def inputs(self) -> np.ndarray:
-        """The six inputs of `controller.clme.estimate`, shape (n, 6)."""
+        """The six inputs of `controller.law.clme.estimate`, shape (n, 6)."""
         return np.column_stack([self.sound, self.residual])
 
 
@@ -193,9 +204,9 @@ def load_curves(data_dir: Path | None = None) -> list[Curve]:
 
 
 def features(inputs: np.ndarray, kind: Features) -> np.ndarray:
-    """Feature matrix of `controller.clme` (no constant column), shape (n, N_FEATURES[kind]).
+    """Feature matrix of `controller.law.clme` (no constant column), shape (n, N_FEATURES[kind]).
 
-    ``inputs``: shape (n, 6), the raw inputs of `controller.clme.estimate`.
+    ``inputs``: shape (n, 6), the raw inputs of `controller.law.clme.estimate`.
     """
     u = np.array(inputs, dtype=float)
     u[:, 0::2] -= 90
@@ -220,7 +231,7 @@ def _hidden(model: ClmeModel, u: np.ndarray) -> np.ndarray:
 
 
 def predict(model: ClmeModel, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised :func:`controller.clme.estimate` (offline) on inputs of shape (n, 6), deg and deg/s."""
+    """Vectorised :func:`controller.law.clme.estimate` (offline) on inputs of shape (n, 6), deg and deg/s."""
     mlp = model.features == "mlp"
     f = _hidden(model, features(inputs, "linear")) if mlp else features(inputs, model.features)
     return (f @ np.array(model.angle_coef) + model.angle_offset_deg,
@@ -362,7 +373,7 @@ def _sources(data_dir: Path) -> tuple[DataSource, ...]:
 def command(kind: Features) -> str:
     """The command line that regenerates the shipped model of feature set ``kind``."""
     extra = "" if kind == "linear" else f" --features {kind}"
-    return f"python -m controller.clme_train{extra} --out controller/models/clme_{kind}.json"
+    return f"python -m controller.models.clme_train{extra} --out controller/models/clme_{kind}.json"
 
 
 def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
@@ -448,7 +459,7 @@ PROTOCOL = ("held out by whole strides and whole speed bands: each of the six cu
 def _estimate_cost_us(model: ClmeModel, x: np.ndarray, calls: int = 20_000) -> float:
     import time
 
-    from .clme import estimate
+    from ..law.clme import estimate
     args = [tuple(float(v) for v in row) for row in x]
     n = len(args)
     t0 = time.perf_counter_ns()
@@ -463,13 +474,13 @@ def evaluate(data_dir: Path | None = None) -> dict:
     Returns
     -------
     dict
-        ``default`` (the estimator `controller.params.HumracParams` uses), ``lowest_held_out``
+        ``default`` (the estimator `controller.law.params.HumracParams` uses), ``lowest_held_out``
         (the shipped estimator with the lowest mean held-out angle RMSE), ``estimators``
         (per name: ``angle_rmse_deg``, ``velocity_rmse_deg_s``, ``per_speed`` by band,
-        ``shipped``, ``inputs``, ``estimate_us``: one call of `controller.clme.estimate`, a
+        ``shipped``, ``inputs``, ``estimate_us``: one call of `controller.law.clme.estimate`, a
         noisy CPython timing), ``protocol``.
     """
-    from .params import HumracParams
+    from ..law.params import HumracParams
 
     curves = load_curves(data_dir)
     x = np.vstack([c.inputs for c in curves])
@@ -497,7 +508,7 @@ def evaluate(data_dir: Path | None = None) -> dict:
 
 
 def _summary(rows: list[ErrorRow], shipped: bool, inputs: tuple[int, ...], cost_us: float | None) -> dict:
-    from .clme import INPUT_NAMES
+    from ..law.clme import INPUT_NAMES
 
     per = {}
     for r in rows:
@@ -536,7 +547,7 @@ def evaluate_main(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: train, write the model, print the error table."""
-    ap = argparse.ArgumentParser(prog="python -m controller.clme_train", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m controller.models.clme_train", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, help="model file to write (default: print the JSON)")
     ap.add_argument("--data", type=Path, default=None, help="directory with the gait CSVs (default: package copy)")
     ap.add_argument("--features", choices=[*N_FEATURES, "mlp"], default="linear", help="feature set")
