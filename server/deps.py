@@ -39,7 +39,7 @@ class ControllerLink(Protocol):
         """``{"config": ControllerConfig JSON, "estop": bool, ...}``, None before the controller published one."""
 
     def send(self, command: dict, timeout_s: float = 1.0) -> Reply:
-        """Send one mailbox command (`controller.runtime.ipc.COMMANDS`) and wait for the reply."""
+        """Send one mailbox command (`controller.runtime.commands.COMMANDS`) and wait for the reply."""
 
 
 def get_settings(request: Request) -> Settings:

@@ -21,7 +21,7 @@ def _virtual_patient():
 
 def _angelaa_emulated():
     # the emulated board and IMUs on ptys; plant.stop() also ends them
-    from controller.hw.angelaa import emulated_plant
+    from controller.hw.testing import emulated_plant
     return emulated_plant(walk=True, stop_rig_with_plant=True)[0]
 
 

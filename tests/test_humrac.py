@@ -9,6 +9,7 @@ from scipy.linalg import solve_continuous_lyapunov
 from controller.law import TickState, compile_config, dynamics, humrac, step
 from controller.law.params import ControllerConfig, GainSchedule, HumracParams, Limits
 from controller.law.safety import Event
+from controller.units import RAD_PER_DEG
 
 from .helpers import bytes_kept, frame
 
@@ -285,10 +286,10 @@ def test_neurimp_closing_gains_are_its_quasi_static_impedance():
     g1 = (*(x * 5 for x in (3.84, 0.02, 2.09, 0.02, 1.92, 0.01, 0.1)), 8.0)   # state 1, x 5
     K_sim, B_sim = _neurimp_ramp_impedance(g1, 1, 1e5, 1e-5, seconds=0.05)
     K_rad, B_rad = humrac.closing_gains(g1, True, divide_b=True)
-    assert K_rad * humrac.DEG == pytest.approx(K_sim, rel=0.01)
-    assert B_rad * humrac.DEG == pytest.approx(B_sim, rel=0.05)
+    assert K_rad * RAD_PER_DEG == pytest.approx(K_sim, rel=0.01)
+    assert B_rad * RAD_PER_DEG == pytest.approx(B_sim, rel=0.05)
     assert B_sim == pytest.approx((g1[3] + g1[5]) / (1 - g1[6]), rel=0.05)     # 0.3, not 0.15 Nms/deg
-    assert humrac.closing_gains(g1, True)[1] * humrac.DEG == pytest.approx(g1[3] + g1[5])
+    assert humrac.closing_gains(g1, True)[1] * RAD_PER_DEG == pytest.approx(g1[3] + g1[5])
 
 
 def test_neurimp_with_its_delay_has_negative_low_frequency_damping():

@@ -7,8 +7,9 @@ import random
 
 import pytest
 
-from controller.hw.emulators import G_M_S2, Gait
+from controller.hw.emulators.replay import Gait
 from controller.hw.estimation import GaitEvents, Inclination, StaticTare
+from controller.units import G_M_S2
 
 
 def _imu(theta_deg, omega_rad_s, ax=0.0, ay=0.0):

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from controller import law
-from controller.hw.angelaa import emulated_plant
+from controller.hw.testing import emulated_plant
 from controller.law.frames import DriveMode
 from controller.law.params import ControllerConfig
 from controller.law.safety import Event, reset_estop

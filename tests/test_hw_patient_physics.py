@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 from controller import law
-from controller.hw.angelaa import emulated_plant
-from controller.hw.emulators import PatientGait, _build_devices, emulated_profile
+from controller.hw.emulators import emulated_profile
+from controller.hw.emulators.coupled import PatientGait
+from controller.hw.emulators.rig import build_devices
+from controller.hw.testing import emulated_plant
 from controller.law.params import ControllerConfig
 from controller.sim.patient import body as B
 
@@ -53,7 +55,7 @@ def test_the_boards_actuator_drives_the_patients_knee():
     receives is the board's spring torque: a replay would move the same whatever the drive."""
     knees = {}
     for damping in (True, False):
-        board = _build_devices(emulated_profile("/nonexistent"), True, None, "patient")["board"]
+        board = build_devices(emulated_profile("/nonexistent"), True, None, "patient")["board"]
         assert isinstance(board.gait, PatientGait)
         board.b_pd = board.b_pd if damping else 0.0
         board.boot(0.0)
@@ -74,7 +76,7 @@ def test_the_imus_measure_the_patients_segments():
     as the hardware plant fuses it stays near them. The fusion errs by more than on the replay
     simulator's smooth leg (docs/hardware.md): the patient's mid-segment accelerations are
     large (contact impacts)."""
-    from controller.hw.emulators import YostEmulator
+    from controller.hw.emulators.imu import YostEmulator
     from controller.hw.estimation import Inclination
 
     g = PatientGait("right")

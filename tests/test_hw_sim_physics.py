@@ -1,6 +1,6 @@
 """The emulated ANGELAA devices on the older walking simulator's physics (``physics="walking"``).
 
-The emulators' default physics is the virtual patient (`controller.hw.emulators.PatientGait`,
+The emulators' default physics is the virtual patient (`controller.hw.emulators.coupled.PatientGait`,
 tested in tests/test_hw_patient_physics.py); this file keeps the `SimGait` option honest.
 `AngelaaHardware` on the emulators (real ptys, the rig in its own process) under
 `controller.law.step`: the knee the controller sees is the walking simulator's knee driven by
@@ -24,8 +24,9 @@ from itertools import pairwise
 import pytest
 
 from controller import law
-from controller.hw.angelaa import emulated_plant
-from controller.hw.emulators import _build_devices, emulated_profile
+from controller.hw.emulators import emulated_profile
+from controller.hw.emulators.rig import build_devices
+from controller.hw.testing import emulated_plant
 from controller.law import safety
 from controller.law.params import ControllerConfig
 from controller.sim.walking import WalkingSim
@@ -78,7 +79,7 @@ def _sim_peaks(cfg, ticks=4600):
 def _passive_peaks(ticks=4600):
     """The emulator's own board (passive damping: it starts with its watchdog tripped) on the
     simulated leg, stepped here without ptys or host."""
-    devs = _build_devices(emulated_profile("/nonexistent"), True, None, "walking")
+    devs = build_devices(emulated_profile("/nonexistent"), True, None, "walking")
     board = devs["board"]
     board.boot(0.0)
     knees, hs, last = [], [0], None

@@ -19,7 +19,7 @@ from fastapi.testclient import TestClient
 
 from controller import law
 from controller.errors import PlantError
-from controller.hw.angelaa import emulated_plant
+from controller.hw.testing import emulated_plant
 from controller.law.frames import SensorFrame
 from controller.law.params import ControllerConfig
 from controller.runtime.ipc import MailboxClient, RingReader, Segment

@@ -753,7 +753,8 @@ export function parseNumber(raw) {
   return { value: Number(s.replace(",", ".")) };
 }
 
-// Bit values of controller.law.safety.Event (the stream's safety_events) and controller.runtime.ipc.Flag.
+// Bit values of controller.law.safety.Event (the stream's safety_events) and controller.runtime.ipc.Flag;
+// tests/controller/test_web_constants.py keeps them equal to the Python ones.
 export const EVENT_BITS = {
   SATURATED: 1, RATE_LIMITED: 2, WALL: 4, KNEE_NONFINITE: 8, KNEE_STALE: 16, IMU_STALE: 32,
   ESTOP: 64, OUTPUT_NONFINITE: 128, ADAPTIVE_LIMITED: 256, REFERENCE_INVALID: 512,

@@ -4,8 +4,11 @@
 - `controller.hw.kneeboard`: the knee-board protocol (COBS, CRC-16/CCITT-FALSE), docs/protocol.md.
 - `controller.hw.angelaa`: `AngelaaHardware`, the `Plant` over those ports, with the PI
   torque loop on the series-elastic actuator (`AngelaaHardware.torque_tracking` reports its
-  error, `measure_torque_step` drives a step); `emulated_plant` for tests and benchmarks.
+  error).
+- `controller.hw.estimation`: segment inclination, gait events and the static tare from the IMUs.
 - `controller.hw.profile`: the validated hardware profile.
 - `controller.hw.emulators`: the devices, emulated on real pseudo-terminals, with faults.
+- `controller.hw.testing`: `emulated_plant` (the plant on the emulators) and
+  `measure_torque_step`, for tests and benchmarks.
 - `controller.hw.cli`: ``kneetune emulate`` and ``kneetune ports``.
 """

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-_RAD2DEG = 180.0 / math.pi
+from ..units import DEG_PER_RAD
 
 
 class Inclination:
@@ -54,8 +54,8 @@ class Inclination:
         """Fuse one sample; returns the angle, deg (NaN until the first valid sample)."""
         if not (math.isfinite(gyro_z_rad_s) and math.isfinite(accel_x_g) and math.isfinite(accel_y_g)):
             return self.angle_deg
-        omega_deg_s = (gyro_z_rad_s - self.gyro_bias_rad_s) * _RAD2DEG
-        acc_deg = math.atan2(accel_x_g, accel_y_g) * _RAD2DEG + self.angle_offset_deg
+        omega_deg_s = (gyro_z_rad_s - self.gyro_bias_rad_s) * DEG_PER_RAD
+        acc_deg = math.atan2(accel_x_g, accel_y_g) * DEG_PER_RAD + self.angle_offset_deg
         if not self.initialised:
             self.angle_deg = acc_deg
             self.initialised = True
@@ -110,7 +110,7 @@ class StaticTare:
         if s is None or not s[3]:
             return 0.0
         mean = s[0] / s[3]
-        return max(s[4] - mean, mean - s[5]) * _RAD2DEG
+        return max(s[4] - mean, mean - s[5]) * DEG_PER_RAD
 
     def apply(self, filters: dict[str, Inclination], known_angle_deg: dict[str, float],
               min_samples: int = 100) -> dict[str, dict]:
@@ -130,7 +130,7 @@ class StaticTare:
             if s is None or s[3] < min_samples or name not in known_angle_deg:
                 continue
             n = s[3]
-            acc_deg = math.atan2(s[1] / n, s[2] / n) * _RAD2DEG
+            acc_deg = math.atan2(s[1] / n, s[2] / n) * DEG_PER_RAD
             f.gyro_bias_rad_s = s[0] / n
             f.angle_offset_deg = known_angle_deg[name] - acc_deg
             f.initialised = False

@@ -71,12 +71,6 @@ class Nack(IntEnum):
     BAD_VALUE = 4
 
 
-class CommandFlags(IntFlag):
-    """COMMAND flags byte."""
-
-    NONE = 0
-
-
 #: Payload layout per message type (little-endian, fixed length).
 PAYLOAD: dict[int, struct.Struct] = {
     MsgType.SAMPLE: struct.Struct("<IihH"),  # knee_counts, motor_counts, motor_current_mA, status

@@ -10,7 +10,7 @@ angle is flexion-positive, knee angle = thigh angle - shank angle.
 from __future__ import annotations
 
 import math
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 NAN = math.nan
 
@@ -30,17 +30,12 @@ class _Record:
         """Field values as a plain dict (not for the tick: it allocates)."""
         return {k: getattr(self, k) for k in self.__slots__}
 
-    def copy_from(self, other) -> None:
-        """Copy every field from ``other`` (same type) in place."""
-        for k in self.__slots__:
-            setattr(self, k, getattr(other, k))
-
     def __repr__(self) -> str:
         body = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
         return f"{type(self).__name__}({body})"
 
 
-class Contact:
+class Contact(IntFlag):
     """Bits of `SensorFrame.contacts`: which part of which foot touches the ground."""
 
     PROSTHETIC_HEEL = 1

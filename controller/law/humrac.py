@@ -48,9 +48,11 @@ import math
 import numpy as np
 from numba import njit
 
+from ..units import RAD_PER_DEG
 from . import dynamics
+from .safety import Event
 
-DEG = math.pi / 180.0
+_REFERENCE_INVALID = int(Event.REFERENCE_INVALID)
 
 
 @njit(cache=True)
@@ -287,8 +289,8 @@ def closing_gains(g: tuple, neurimp: bool, divide_b: bool = False) -> tuple[floa
     """
     if neurimp:
         f = 1.0 / (1.0 - g[6])
-        return (g[2] + g[4]) * f / DEG, (g[3] + g[5]) * (f if divide_b else 1.0) / DEG
-    return g[0] / DEG, g[1] / DEG
+        return (g[2] + g[4]) * f / RAD_PER_DEG, (g[3] + g[5]) * (f if divide_b else 1.0) / RAD_PER_DEG
+    return g[0] / RAD_PER_DEG, g[1] / RAD_PER_DEG
 
 
 def _adapt(k: list, vpb, x0: float, x1: float, x2: float, x3: float, eK: float, deK: float,
@@ -361,7 +363,7 @@ def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, 
     """
     ok = (valid_inputs and math.isfinite(ref_deg) and math.isfinite(dref_deg_s)
           and math.isfinite(theta_t_deg) and math.isfinite(dtheta_t_deg_s))
-    ev = 512 if (enabled and not ok) else 0             # REFERENCE_INVALID
+    ev = _REFERENCE_INVALID if (enabled and not ok) else 0
     target = 1.0 if (enabled and ok) else 0.0
     on = hs.on
     if on == 0.0:           # inactive: follow the gait so a switch-on starts in the right phase
@@ -406,12 +408,12 @@ def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, 
     if target == 0.0:                                   # fading out: hold the last moment, adapt no more
         return on * hs.tau_lp, ev
 
-    th_t = theta_t_deg * DEG
-    th_s = th_t - theta_K_deg * DEG
-    w_t = dtheta_t_deg_s * DEG
-    w_s = w_t - dtheta_K_deg_s * DEG
-    eK = (theta_K_deg - ref_deg) * DEG
-    deK = (dtheta_K_deg_s - dref_deg_s) * DEG
+    th_t = theta_t_deg * RAD_PER_DEG
+    th_s = th_t - theta_K_deg * RAD_PER_DEG
+    w_t = dtheta_t_deg_s * RAD_PER_DEG
+    w_s = w_t - dtheta_K_deg_s * RAD_PER_DEG
+    eK = (theta_K_deg - ref_deg) * RAD_PER_DEG
+    deK = (dtheta_K_deg_s - dref_deg_s) * RAD_PER_DEG
     relin = hs.ticks % ch.relin == 0
     if relin:
         K, B = closing_gains(g, neurimp, ch.b_div)

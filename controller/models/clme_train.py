@@ -49,15 +49,15 @@ from ..law.clme import (
     dumps,
     save,
 )
+from ..sim.gait import WINTER_A3_FILE, winter_a3
+from ..units import DEG_PER_RAD, G_M_S2
 
 #: Leg length that turns Schwartz's dimensionless cadence into a stride time (adult), m.
 SCHWARTZ_LEG_LENGTH_M = 0.9
-#: Gravity for the same conversion, m/s^2.
-G_M_S2 = 9.81
 #: Schwartz speed bands, slowest first.
 SCHWARTZ_BANDS = ("VerySlow", "Slow", "Free", "Fast", "VeryFast")
 
-WINTER_FILE = "winter2009_A3_segment_kinematics.csv"
+WINTER_FILE = WINTER_A3_FILE
 SCHWARTZ_FILE = "schwartz2008_normative_gait_by_speed.csv"
 SCHWARTZ_EVENTS_FILE = "schwartz2008_speed_groups_and_events.csv"
 #: Winter stride: right heel contact at frame 28 and 97, toe-off at frame 70.
@@ -137,10 +137,9 @@ def _half_frame(a: np.ndarray, j: int) -> np.ndarray:
 
 def load_winter(data_dir: Path) -> Curve:
     """The Winter (2009) A.3 stride as a :class:`Curve` (69 samples, 69.9 Hz)."""
-    rows = _rows(data_dir / WINTER_FILE)
-    deg_s = 180 / np.pi
-    seg = np.array([[float(r["thigh_theta_deg"]), float(r["thigh_omega_rad_s"]) * deg_s,
-                     float(r["leg_theta_deg"]), float(r["leg_omega_rad_s"]) * deg_s] for r in rows])
+    a3 = winter_a3(data_dir)
+    seg = np.column_stack([a3["thigh_theta_deg"], a3["thigh_omega_rad_s"] * DEG_PER_RAD,
+                           a3["leg_theta_deg"], a3["leg_omega_rad_s"] * DEG_PER_RAD])
     n_frames = len(seg)
     hc0, hc1 = WINTER_HC_FRAMES
     half = (hc1 - hc0) / 2  # 34.5 frames

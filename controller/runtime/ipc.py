@@ -43,7 +43,7 @@ import threading
 import time
 import zlib
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -106,7 +106,7 @@ MAGIC = 0x4B4E4545_54554E45  # "KNEETUNE"
 DEFAULT_SLOTS = 1 << 15
 
 
-class Flag:
+class Flag(IntFlag):
     """Bits of the ``flags`` field."""
 
     ESTOP = 1
@@ -115,7 +115,7 @@ class Flag:
     NEURIMP = 8
 
 
-class GaitEvent:
+class GaitEvent(IntFlag):
     """Bits of the ``gait_events`` field."""
 
     HEEL_STRIKE = 1
@@ -167,13 +167,16 @@ class H:
     N_WORDS = 64
 
 
-class RtFlag:
+class RtFlag(IntFlag):
     """Bits of the ``RT_FLAGS`` header word."""
 
     FIFO = 1
     PINNED = 2
     MLOCKED = 4
 
+
+_HEEL_STRIKE = int(GaitEvent.HEEL_STRIKE)
+_TOE_OFF = int(GaitEvent.TOE_OFF)
 
 PLANT_CODES = {"sim": 0, "hardware": 1}
 PLANT_NAMES = {v: k for k, v in PLANT_CODES.items()}
@@ -342,7 +345,7 @@ class RingWriter:
         n = self._n
         slot = n & self._mask
         self._seq[slot] = n + n + 1
-        gev = (1 if frame.heel_strike else 0) | (2 if frame.toe_off else 0)
+        gev = (_HEEL_STRIKE if frame.heel_strike else 0) | (_TOE_OFF if frame.toe_off else 0)
         self._pack(
             self._buf, _RING_OFF + slot * SLOT_BYTES + 8,
             tick, frame.t_ns, cmd.gait_state, cmd.mode, cmd.events, gev, flags, version,
@@ -506,21 +509,6 @@ class RingReader:
 # ---------------------------------------------------------------------------------------------
 # Command mailbox
 # ---------------------------------------------------------------------------------------------
-
-#: Operations the controller accepts, with the fields each one takes.
-COMMANDS = {
-    "set_schedule": "schedule: a GainSchedule whose version is the current version + 1",
-    "set_impedance": "model: 'viscimp' or 'neurimp'; expected_version: the current schedule version",
-    "set_humrac": "enabled: bool",
-    "estop": "latch the e-stop (torque off, passive damping)",
-    "reset_estop": "clear the e-stop latch",
-    "trial_start": "trial_id: int > 0; label: str (optional)",
-    "trial_stop": "trial_id: int (optional, must match the running trial)",
-    "tare": ("static calibration of the IMUs: duration_s (optional, 0.5-5, default 1); refused unless "
-             "the plant has IMUs and the leg stands still and upright; the outcome is published in "
-             "the configuration's 'tare'"),
-}
-
 
 @dataclass(frozen=True)
 class Reply:

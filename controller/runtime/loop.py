@@ -33,15 +33,17 @@ import numpy as np
 
 from .. import law
 from ..errors import ParameterError, PlantError
-from ..law import safety
 from ..law.frames import SensorFrame
-from ..law.params import ControllerConfig, GainSchedule, parse
+from ..law.params import ControllerConfig, parse
+from ..units import DEG_PER_RAD
+from .commands import COMMANDS
 from .ipc import Flag, H, MailboxServer, RingWriter, RtFlag, Segment
 
 PERIOD_NS = 1_000_000
 #: Sleep until this long before the deadline, then spin (docs/realtime.md, "Why the loop is built so").
 SPIN_NS = 200_000
 RT_PRIORITY = 50
+_ESTOP = int(Flag.ESTOP)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -72,8 +74,8 @@ class RtStatus:
     @property
     def flags(self) -> int:
         """`controller.runtime.ipc.RtFlag` bits."""
-        return ((RtFlag.FIFO if self.fifo else 0) | (RtFlag.PINNED if self.cpu is not None else 0)
-                | (RtFlag.MLOCKED if self.mlocked else 0))
+        return int((RtFlag.FIFO if self.fifo else 0) | (RtFlag.PINNED if self.cpu is not None else 0)
+                   | (RtFlag.MLOCKED if self.mlocked else 0))
 
 
 _HOW_TO_RT = ("run as root, or give the interpreter CAP_SYS_NICE and CAP_IPC_LOCK "
@@ -301,15 +303,16 @@ class Loop:
                 for i in range(ticks // 4):
                     t = 1_000_000 * (i + 1)
                     law.step(st, _warm_frame(frame, t, 30.0 + 30.0 * math.sin(t * 2e-9 * math.pi)), tc)
-        self._apply_config(self.config, publish=False)
+        self.apply_config(self.config, publish=False)
         self.state = None
 
     # -- commands (idle phase of a tick) --------------------------------------------------------
     def _flags(self) -> int:
         f = (Flag.HUMRAC if self.tcfg.humrac_enabled else 0) | (Flag.TRIAL if self.trial_id else 0)
-        return f | (Flag.NEURIMP if self.tcfg.neurimp else 0)
+        return int(f | (Flag.NEURIMP if self.tcfg.neurimp else 0))  # a plain int for the tick
 
-    def _apply_config(self, config: ControllerConfig, publish: bool = True) -> None:
+    def apply_config(self, config: ControllerConfig, publish: bool = True) -> None:
+        """Compile ``config`` and run the next ticks on it (bumpless: `controller.law.tick`)."""
         tcfg = law.compile_config(config)
         self.config = config
         self.tcfg = tcfg
@@ -328,7 +331,8 @@ class Loop:
             "tare": self._tare_status,
         })
 
-    def _new_config(self, **update) -> ControllerConfig:
+    def new_config(self, **update) -> ControllerConfig:
+        """The applied configuration with ``update``'s fields replaced, validated again."""
         doc = self.config.model_dump()
         doc.update(update)
         return parse(ControllerConfig, doc)   # validated again, here, in the controller
@@ -347,105 +351,47 @@ class Loop:
 
     def _handle(self, cmd: dict) -> tuple[bool, str, dict]:
         op = cmd.get("op")
-        version = self.config.schedule.version
-        if op == "set_schedule":
-            sched = parse(GainSchedule, cmd.get("schedule"))
-            if sched.version != version + 1:
-                return False, (f"schedule version {sched.version} is not the next one: the controller "
-                               f"has version {version}; reload the gains, edit and send version "
-                               f"{version + 1}"), {"version": version}
-            self._apply_config(self._new_config(schedule=sched.model_dump()))
-        elif op == "set_impedance":
-            model = cmd.get("model")
-            expected = cmd.get("expected_version", version)
-            if expected != version:
-                return False, (f"the controller has schedule version {version}, not {expected}; "
-                               "reload and try again"), {"version": version}
-            sched = self.config.schedule.model_dump()
-            sched.update(impedance=model, version=version + 1)
-            self._apply_config(self._new_config(schedule=sched))
-        elif op == "set_humrac":
-            enabled = cmd.get("enabled")
-            if not isinstance(enabled, bool):
-                return False, '"enabled" must be true or false', {}
-            self._apply_config(self._new_config(humrac_enabled=enabled))
-        elif op == "estop":
-            safety.latch_estop(self.state.safety)
-            self.publish_config()
-        elif op == "reset_estop":
-            if self._frame is not None and self._frame.board_estop:
-                return False, "the hardware e-stop is still pressed: release it first", {}
-            safety.reset_estop(self.state.safety)
-            self.publish_config()
-        elif op == "trial_start":
-            tid = cmd.get("trial_id")
-            if not isinstance(tid, int) or isinstance(tid, bool) or tid <= 0:
-                return False, '"trial_id" must be a positive integer', {}
-            if self.trial_id:
-                return False, f"trial {self.trial_id} is running: stop it first", {"trial_id": self.trial_id}
-            self.trial_id = tid
-            self.trial_label = str(cmd.get("label", ""))[:200]
-            self._base_flags = self._flags()
-            self.publish_config()
-        elif op == "trial_stop":
-            tid = cmd.get("trial_id", self.trial_id)
-            if not self.trial_id:
-                return False, "no trial is running", {}
-            if tid != self.trial_id:
-                return False, f"trial {tid} is not the running trial ({self.trial_id})", {"trial_id": self.trial_id}
-            self.trial_id = 0
-            self.trial_label = ""
-            self._base_flags = self._flags()
-            self.publish_config()
-        elif op == "tare":
-            refusal = self._tare_refusal(cmd)
-            if refusal:
-                return False, refusal, {"tare": self._tare_status}
-            duration_s = float(cmd.get("duration_s", TARE_DURATION_S))
-            self.plant.begin_tare()
-            self._tare_end_ns = time.perf_counter_ns() + int(duration_s * 1e9)
-            self._tare_status = {"state": "running", "seq": self._tare_status["seq"] + 1,
-                                 "duration_s": duration_s}
-            self.publish_config()
-        else:
-            return False, f"unknown command {op!r}; known: {', '.join(sorted(_OPS))}", {}
+        operation = COMMANDS.get(op) if isinstance(op, str) else None
+        if operation is None:
+            return False, f"unknown command {op!r}; known: {', '.join(sorted(COMMANDS))}", {}
+        refused = operation.apply(self, cmd)
+        if refused is not None:
+            return False, refused[0], refused[1]
         return True, "", {"version": self.config.schedule.version,
                           "humrac_enabled": self.config.humrac_enabled,
                           "estop": bool(self.state.safety.estop), "trial_id": self.trial_id,
                           "tare": self._tare_status}
 
-    # -- static tare (a bounded procedure: begun by a command, finished in a tick's idle phase) ----
-    def _tare_refusal(self, cmd: dict) -> str:
-        """Why a tare cannot start now ('' if it can)."""
-        plant = self.plant
-        if not callable(getattr(plant, "begin_tare", None)):
-            if getattr(plant, "kind", "") == "sim":
-                return ("a static tare is not needed for the simulator: its segment angles are exact "
-                        "(it calibrates the IMUs of the hardware)")
-            return "this plant has no IMUs to tare"
-        duration = cmd.get("duration_s", TARE_DURATION_S)
-        if (not isinstance(duration, int | float) or isinstance(duration, bool)
-                or not TARE_MIN_S <= duration <= TARE_MAX_S):
-            return f'"duration_s" must be a number of seconds from {TARE_MIN_S:g} to {TARE_MAX_S:g}'
-        if self._tare_end_ns:
-            return "a tare is already running: wait for it to finish"
-        if self.trial_id:
-            return f"trial {self.trial_id} is running: stop it first (the tare needs the subject standing still)"
-        f = self._frame
-        if f is None:
-            return "no sensor frame yet: wait for the controller to run"
-        knee, dknee, dthigh = f.knee_angle_deg, f.knee_velocity_deg_s, f.thigh_velocity_deg_s
-        if not (math.isfinite(knee) and math.isfinite(dknee) and math.isfinite(dthigh)):
-            return "the knee or the thigh IMU is not measured: check the sensors, then tare"
-        if abs(dknee) > TARE_STILL_KNEE_DEG_S or abs(dthigh) > TARE_STILL_THIGH_DEG_S:
-            return (f"the leg is moving (knee {dknee:.0f} deg/s, thigh {dthigh:.0f} deg/s; limits "
-                    f"{TARE_STILL_KNEE_DEG_S:g} and {TARE_STILL_THIGH_DEG_S:g}): the subject must stand "
-                    "still and upright")
-        if abs(knee) > TARE_UPRIGHT_KNEE_DEG:
-            return (f"the knee is flexed {knee:.0f} deg: the tare posture is standing upright, the knee "
-                    f"straight (within {TARE_UPRIGHT_KNEE_DEG:g} deg)")
-        return ""
+    # -- what the mailbox's operations (`controller.runtime.commands`) read and change ----------
+    @property
+    def frame(self):
+        """The latest sensor frame (None before the first tick)."""
+        return self._frame
 
+    def set_trial(self, trial_id: int, label: str) -> None:
+        """Start (``trial_id > 0``) or end (0) the trial the records are tagged with."""
+        self.trial_id = trial_id
+        self.trial_label = label
+        self._base_flags = self._flags()
+        self.publish_config()
+
+    @property
+    def tare_status(self) -> dict:
+        """The static tare's state as published: idle, running, done or refused."""
+        return self._tare_status
+
+    @property
+    def tare_running(self) -> bool:
+        """A tare is being collected."""
+        return bool(self._tare_end_ns)
+
+    def begin_tare(self, end_ns: int, duration_s: float) -> None:
+        """Collect the tare until ``end_ns`` (perf_counter_ns); a tick's idle phase finishes it."""
+        self._tare_end_ns = end_ns
+        self._tare_status = {"state": "running", "seq": self._tare_status["seq"] + 1, "duration_s": duration_s}
+        self.publish_config()
+
+    # -- static tare (a bounded procedure: begun by a command, finished in a tick's idle phase) ----
     def _finish_tare(self) -> None:
         """Apply the tare collected so far (idle phase of a tick); publish the outcome."""
         self._tare_end_ns = 0
@@ -458,7 +404,7 @@ class Loop:
         else:
             self._tare_status = {"state": "done", "seq": seq, "segments": {
                 name: {"angle_offset_deg": round(v["angle_offset_deg"], 3),
-                       "gyro_bias_deg_s": round(math.degrees(v["gyro_bias_rad_s"]), 4),
+                       "gyro_bias_deg_s": round(v["gyro_bias_rad_s"] * DEG_PER_RAD, 4),
                        "samples": v["samples"]} for name, v in segments.items()}}
         self.publish_config()
 
@@ -592,7 +538,7 @@ class Loop:
             if compute > max_comp:
                 max_comp = compute
             if publish is not None:
-                publish(i, frame, cmd, self._base_flags | (1 if ss.estop else 0), version,
+                publish(i, frame, cmd, self._base_flags | (_ESTOP if ss.estop else 0), version,
                         self.trial_id, late, wake - prev_wake, compute, overruns)
                 if not k & 15:
                     counters(k + 1, overruns, n250, n1ms, max_late, max_comp, wake)
@@ -618,12 +564,3 @@ class Loop:
             counters(k, overruns, n250, n1ms, max_late, max_comp, prev_wake)
 
 
-_OPS = ("set_schedule", "set_impedance", "set_humrac", "estop", "reset_estop", "trial_start",
-        "trial_stop", "tare")
-
-#: Static tare: how long the subject stands still (default and bounds), s.
-TARE_DURATION_S, TARE_MIN_S, TARE_MAX_S = 1.0, 0.5, 5.0
-#: A tare starts only with the leg still (knee and thigh rates, deg/s) and upright (|knee|, deg).
-TARE_STILL_KNEE_DEG_S = 5.0
-TARE_STILL_THIGH_DEG_S = 10.0
-TARE_UPRIGHT_KNEE_DEG = 10.0

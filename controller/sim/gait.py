@@ -13,15 +13,16 @@ ones, divided by the time-stretch factor; tabulated accelerations by its square.
 from __future__ import annotations
 
 import csv
-import math
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
 from ..law.dynamics import WINTER_SUBJECT_MASS_KG
+from ..units import RAD_PER_DEG
 
 #: Frames (1-based) of Winter's right heel contact and toe-off around the analysed stride.
 HCR_FRAME = 28
@@ -29,8 +30,23 @@ TOR_FRAME = 70
 HCR2_FRAME = 97
 
 
-def _read(name: str) -> dict[str, np.ndarray]:
-    text = resources.files("controller.sim").joinpath(f"data/{name}").read_text()
+#: Winter (2009) Table A.3, segment kinematics (each table is one CSV in ``data/``)
+WINTER_A3_FILE = "winter2009_A3_segment_kinematics.csv"
+
+
+def read_table(name: str, data_dir: Path | None = None) -> dict[str, np.ndarray]:
+    """One gait table (a CSV of ``data/``) as columns: floats, and ``event`` as strings.
+
+    ``data_dir``: read ``name`` from that directory instead of the package's copy.
+    """
+    if data_dir is None:
+        text = resources.files("controller.sim").joinpath(f"data/{name}").read_text()
+    else:
+        path = Path(data_dir) / name
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} not found: pass --data DIR with the gait CSVs "
+                                    "(the package ships them in controller/sim/data)")
+        text = path.read_text(encoding="utf-8")
     rows = list(csv.DictReader(text.splitlines()))
     out = {}
     for k in rows[0]:
@@ -41,11 +57,16 @@ def _read(name: str) -> dict[str, np.ndarray]:
     return out
 
 
+def winter_a3(data_dir: Path | None = None) -> dict[str, np.ndarray]:
+    """Winter (2009) Table A.3 (segment kinematics, 106 frames) as columns (`read_table`)."""
+    return read_table(WINTER_A3_FILE, data_dir)
+
+
 @cache
 def winter_tables() -> dict[str, np.ndarray]:
     """Winter A.3, A.4 and A.5 merged into one dict of 106-frame columns (A.4 prefixed ``a4_``)."""
-    a3, a4, a5 = (_read(f"winter2009_{n}.csv") for n in
-                  ("A3_segment_kinematics", "A4_joint_kinematics", "A5_reaction_forces_moments"))
+    a3 = winter_a3()
+    a4, a5 = (read_table(f"winter2009_{n}.csv") for n in ("A4_joint_kinematics", "A5_reaction_forces_moments"))
     out = dict(a3)
     out.update({f"a4_{k}": v for k, v in a4.items() if k not in ("frame", "time_s", "event")})
     out.update({k: v for k, v in a5.items() if k not in ("frame", "time_s", "event")})
@@ -131,8 +152,8 @@ def stance_reference(duration_s: float = 1.11, mass_kg: float = 85.0) -> StanceR
         f = CubicSpline(t, np.asarray(y[sl], float) * scale)
         return lambda tt, f=f: float(f(tt))
 
-    th_t = np.radians(w["thigh_theta_deg"])
-    th_s = np.radians(w["leg_theta_deg"])
+    th_t = w["thigh_theta_deg"] * RAD_PER_DEG
+    th_s = w["leg_theta_deg"] * RAD_PER_DEG
     a_s, w_s = w["leg_alpha_rad_s2"], w["leg_omega_rad_s"]
     d = _WINTER_ANKLE_TO_SHANK_COM_M
     # ankle = shank COM - d e(theta_s): a_A = a_com - d (alpha e'(theta_s) - omega^2 e(theta_s))
@@ -181,12 +202,12 @@ def stride_table(n: int = 1000) -> StrideTable:
         y[-1] = y[0]                           # close the stride (Winter's two HCR differ a little)
         return CubicSpline(ph, y, bc_type="periodic")(grid, nu)
 
-    th_t = np.unwrap(np.radians(w["thigh_theta_deg"]))
+    th_t = np.unwrap(w["thigh_theta_deg"] * RAD_PER_DEG)
     # hip = thigh COM + c e(theta_t), c = COM-to-hip distance of Winter's subject
     c, a_t, w_t = _WINTER_HIP_TO_THIGH_COM_M, w["thigh_alpha_rad_s2"], w["thigh_omega_rad_s"]
     hip_ax = w["thigh_com_ax_m_s2"] + c * (-a_t * np.sin(th_t) - w_t**2 * np.cos(th_t))
     hip_ay = w["thigh_com_ay_m_s2"] + c * (a_t * np.cos(th_t) - w_t**2 * np.sin(th_t))
-    th_s = np.unwrap(np.radians(w["leg_theta_deg"]))
+    th_s = np.unwrap(w["leg_theta_deg"] * RAD_PER_DEG)
     cols = {
         "th_t": per(th_t), "th_s": per(th_s),
         # derivatives of the angle splines: the reference velocity consistent with the reference angle
@@ -202,13 +223,3 @@ def stride_table(n: int = 1000) -> StrideTable:
     stance = (w["time_s"][TOR_FRAME - 1] - t[0]) / T
     return StrideTable(phase=grid, stance_fraction=float(stance), columns=cols)
 
-
-def winter_stride_s() -> float:
-    """Duration of Winter's stride, s (0.987)."""
-    w = winter_tables()
-    return float(w["time_s"][HCR2_FRAME - 1] - w["time_s"][HCR_FRAME - 1])
-
-
-def deg(x_rad: float) -> float:
-    """Radians to degrees."""
-    return x_rad * (180.0 / math.pi)

@@ -24,6 +24,7 @@ import math
 from numba import njit
 
 from ..law import dynamics
+from ..units import DEG_PER_RAD
 
 # state / outputs
 X_TH_T, X_TH_S, X_W_T, X_W_S, X_T, X_MODE, X_OFF, X_OFFW, X_T_SW = range(9)
@@ -42,7 +43,6 @@ N_COLS = 13
 COLUMNS = ("th_t", "th_s", "w_t", "w_s", "alpha_t", "F_x", "F_y", "M_h", "hip_ax", "hip_ay", "M_a", "dth_t", "dth_s")
 EVENT_NONE, EVENT_HEEL_STRIKE, EVENT_TOE_OFF = 0.0, 1.0, 2.0
 
-_R2D = 180.0 / math.pi
 
 chain_accel = njit(cache=True)(dynamics.chain_accel)
 stance_hip = njit(cache=True)(dynamics.stance_hip)
@@ -138,22 +138,22 @@ def outputs(x, p, tab):
     """Fill the output slots of ``x`` (deg, deg/s) from the state at stride time x[X_T]."""
     t = x[X_T]
     ph, r = _phase(p, t)
-    x[X_KNEE] = (x[X_TH_T] - x[X_TH_S]) * _R2D
-    x[X_DKNEE] = (x[X_W_T] - x[X_W_S]) * _R2D
-    x[X_THIGH] = x[X_TH_T] * _R2D
-    x[X_DTHIGH] = x[X_W_T] * _R2D
+    x[X_KNEE] = (x[X_TH_T] - x[X_TH_S]) * DEG_PER_RAD
+    x[X_DKNEE] = (x[X_W_T] - x[X_W_S]) * DEG_PER_RAD
+    x[X_THIGH] = x[X_TH_T] * DEG_PER_RAD
+    x[X_DTHIGH] = x[X_W_T] * DEG_PER_RAD
     # sound leg: the data half a stride later (in time)
     t2 = t + 0.5 * p[P_T_STRIDE]
     if t2 >= p[P_T_STRIDE]:
         t2 -= p[P_T_STRIDE]
     ph2, r2 = _phase(p, t2)
-    x[X_S_THIGH] = _lookup(tab, ph2, C_TH_T) * _R2D
-    x[X_S_DTHIGH] = _lookup(tab, ph2, C_W_T) * r2 * _R2D
-    x[X_S_SHANK] = _lookup(tab, ph2, C_TH_S) * _R2D
-    x[X_S_DSHANK] = _lookup(tab, ph2, C_W_S) * r2 * _R2D
-    x[X_REF] = (_lookup(tab, ph, C_TH_T) - _lookup(tab, ph, C_TH_S)) * _R2D
+    x[X_S_THIGH] = _lookup(tab, ph2, C_TH_T) * DEG_PER_RAD
+    x[X_S_DTHIGH] = _lookup(tab, ph2, C_W_T) * r2 * DEG_PER_RAD
+    x[X_S_SHANK] = _lookup(tab, ph2, C_TH_S) * DEG_PER_RAD
+    x[X_S_DSHANK] = _lookup(tab, ph2, C_W_S) * r2 * DEG_PER_RAD
+    x[X_REF] = (_lookup(tab, ph, C_TH_T) - _lookup(tab, ph, C_TH_S)) * DEG_PER_RAD
     # d/dt of the reference angle itself (HuMRAC drives angle and rate errors to zero together)
-    x[X_DREF] = (_lookup(tab, ph, C_DTH_T) - _lookup(tab, ph, C_DTH_S)) * r * _R2D
+    x[X_DREF] = (_lookup(tab, ph, C_DTH_T) - _lookup(tab, ph, C_DTH_S)) * r * DEG_PER_RAD
 
 
 @njit(cache=True)

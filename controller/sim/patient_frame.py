@@ -14,16 +14,16 @@ ankles counter-clockwise about -y, knees flexion-positive about +y): the trunk s
 
 from __future__ import annotations
 
-import math
-
 from ..law.frames import Contact, SensorFrame
+from ..units import DEG_PER_RAD
 from .patient import VirtualPatient
 from .patient import body as B
 
-_R2D = 180.0 / math.pi
 #: Load under a heel or toe sphere that counts as contact, share of body weight (as
 #: `VirtualPatient.contacts`).
 CONTACT_BW = 0.005
+_P_HEEL, _P_TOE = int(Contact.PROSTHETIC_HEEL), int(Contact.PROSTHETIC_TOE)
+_S_HEEL, _S_TOE = int(Contact.SOUND_HEEL), int(Contact.SOUND_TOE)
 
 
 class PatientPlant(VirtualPatient):
@@ -44,13 +44,11 @@ class PatientPlant(VirtualPatient):
         n = self._contact_n
         f.falls = self.falls
         f.fallen = self.fallen
-        f.contacts = ((Contact.PROSTHETIC_HEEL if t[B.S_P_HEEL] > n else 0)
-                      | (Contact.PROSTHETIC_TOE if t[B.S_P_TOE] > n else 0)
-                      | (Contact.SOUND_HEEL if t[B.S_S_HEEL] > n else 0)
-                      | (Contact.SOUND_TOE if t[B.S_S_TOE] > n else 0))
+        f.contacts = ((_P_HEEL if t[B.S_P_HEEL] > n else 0) | (_P_TOE if t[B.S_P_TOE] > n else 0)
+                      | (_S_HEEL if t[B.S_S_HEEL] > n else 0) | (_S_TOE if t[B.S_S_TOE] > n else 0))
         pitch = q[B.Q_PITCH]
         f.hip_height_m = self._hip0_m + q[B.Q_Z]
-        f.trunk_angle_deg = 90.0 + pitch * _R2D
-        f.foot_angle_deg = (pitch + q[B.Q_P_HIP] - q[B.Q_P_KNEE] + q[B.Q_P_ANKLE]) * _R2D
-        f.sound_foot_angle_deg = (pitch + q[B.Q_S_HIP] - q[B.Q_S_KNEE] + q[B.Q_S_ANKLE]) * _R2D
+        f.trunk_angle_deg = 90.0 + pitch * DEG_PER_RAD
+        f.foot_angle_deg = (pitch + q[B.Q_P_HIP] - q[B.Q_P_KNEE] + q[B.Q_P_ANKLE]) * DEG_PER_RAD
+        f.sound_foot_angle_deg = (pitch + q[B.Q_S_HIP] - q[B.Q_S_KNEE] + q[B.Q_S_ANKLE]) * DEG_PER_RAD
         return f

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..law.params import ControllerConfig, GainSchedule, HumracParams, Limits
+from ..units import DEG_PER_RAD
 from .perturbation import Perturbation, PerturbationSpec, draw_perturbation
 from .stance import StanceOptions, StanceResult, simulate_stance
 
@@ -76,7 +77,7 @@ def run_case(opt: StanceOptions, impedance: str, perturbation: Perturbation | No
     knee0 = None
     from .gait import stance_reference
     ref = stance_reference(opt.duration_s, opt.mass_kg)
-    knee0 = math.degrees(ref.th_t_fn(0.0) - ref.th_s_fn(0.0))
+    knee0 = (ref.th_t_fn(0.0) - ref.th_s_fn(0.0)) * DEG_PER_RAD
     return simulate_stance(opt, controller=(cfg, law.TickState(cfg, knee0), law.step), perturbation=perturbation)
 
 

@@ -28,11 +28,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..law.dynamics import ChainCoeffs, LegModel, chain_accel, stance_coeffs, stance_hip, winter_leg
 from ..law.frames import SensorFrame
+from ..units import DEG_PER_RAD
 from .gait import StanceReference, stance_reference
 from .perturbation import Perturbation
-
-_R2D = 180.0 / math.pi
-_D2R = math.pi / 180.0
 
 
 class _Frozen(BaseModel):
@@ -183,14 +181,14 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
     cols = {name: np.zeros(n + 1) for name in names}
     for i in range(n + 1):
         t = i * dt
-        knee = (th_t - th_s) * _R2D
-        dknee = (w_t - w_s) * _R2D
+        knee = (th_t - th_s) * DEG_PER_RAD
+        dknee = (w_t - w_s) * DEG_PER_RAD
         r = ref_fn(t)
         if controller is not None:
             t_ns = i * round(dt * 1e9)
             frame.t_ns = frame.knee_t_ns = frame.imu_t_ns = t_ns
             frame.knee_angle_deg, frame.knee_velocity_deg_s = knee, dknee
-            frame.thigh_angle_deg, frame.thigh_velocity_deg_s = th_t * _R2D, w_t * _R2D
+            frame.thigh_angle_deg, frame.thigh_velocity_deg_s = th_t * DEG_PER_RAD, w_t * DEG_PER_RAD
             frame.reference_knee_angle_deg = r
             # the derivative of the reference angle itself: HuMRAC drives theta and dtheta errors
             # to zero together, so the two must agree (tabulated omega differs by a few deg/s)
@@ -203,7 +201,7 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
         else:
             M_k_ctrl = 0.0                      # the measured moment itself enters at the RK4 stages
             if knee_pd is not None:
-                dref = (ref.w_t_fn(t) - ref.w_s_fn(t)) * _R2D
+                dref = (ref.w_t_fn(t) - ref.w_s_fn(t)) * DEG_PER_RAD
                 M_k_ctrl = -(knee_pd[0] * (r - knee) + knee_pd[1] * (dref - dknee))
             tau = -(M_k_ctrl + L.M_k[min(2 * i, 2 * n)])
             state = 0
@@ -211,7 +209,7 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
         c = cols
         c["knee"][i], c["ref"][i], c["a3"][i], c["a4"][i] = knee, r, ref.knee_a3_deg_fn(t), ref.knee_a4_deg_fn(t)
         c["tau"][i], c["pert"][i], c["state"][i] = tau, pert(t), state
-        c["tht"][i], c["ths"][i], c["hold"][i] = th_t * _R2D, th_s * _R2D, hold_f
+        c["tht"][i], c["ths"][i], c["hold"][i] = th_t * DEG_PER_RAD, th_s * DEG_PER_RAD, hold_f
         c["phys"][i] = -L.M_k[min(2 * i, 2 * n)]
         if i == n:
             break

@@ -37,11 +37,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..law.dynamics import ProsthesisParams, stance_coeffs, swing_coeffs, winter_leg
 from ..law.frames import Command, SensorFrame
+from ..units import RAD_PER_DEG
 from . import kernels as K
 from .gait import stride_table
 from .stance import HipHold
-
-_D2R = math.pi / 180.0
 
 
 class WalkingOptions(BaseModel):
@@ -140,8 +139,8 @@ class WalkingSim:
         p[K.P_KY], p[K.P_BY] = (hold.k_n_m, hold.b_ns_m) if hold.axes == "xy" else (0.0, 0.0)
         p[K.P_TAU_OFF], p[K.P_DT] = opt.thigh_blend_s, opt.dt_s
         p[K.P_ANKLE] = 1.0 if opt.ankle_moment else 0.0
-        p[K.P_STOP_MIN], p[K.P_STOP_MAX] = opt.knee_stop_min_deg * _D2R, opt.knee_stop_max_deg * _D2R
-        p[K.P_STOP_K], p[K.P_STOP_B] = opt.knee_stop_nm_deg / _D2R, opt.knee_stop_nms_deg / _D2R
+        p[K.P_STOP_MIN], p[K.P_STOP_MAX] = opt.knee_stop_min_deg * RAD_PER_DEG, opt.knee_stop_max_deg * RAD_PER_DEG
+        p[K.P_STOP_K], p[K.P_STOP_B] = opt.knee_stop_nm_deg / RAD_PER_DEG, opt.knee_stop_nms_deg / RAD_PER_DEG
         self._p = p
         self._x = np.zeros(K.X_SIZE)
         self._frame = SensorFrame()
