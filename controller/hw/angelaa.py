@@ -309,72 +309,80 @@ class AngelaaHardware:
         self._read_imus(now)
         return f
 
-    def _read_board(self, now: int) -> None:
-        b = self._board
-        fd = b.fd
-        if fd < 0:
-            return
+    def _feed_board(self, b: _Board) -> bool:
+        """Move the board's waiting bytes into its decoder; False when the port is gone."""
         try:
-            data = os.read(fd, 4096)
+            data = os.read(b.fd, 4096)
         except BlockingIOError:
-            data = None
+            return True
         except OSError:
             data = b""
-        if data is not None:
-            if not data:
-                self._board_lost()
-                return
-            b.decoder.feed(data)
+        if not data:
+            self._board_lost()
+            return False
+        b.decoder.feed(data)
+        return True
+
+    def _read_board(self, now: int) -> None:
+        b = self._board
+        if b.fd < 0 or not self._feed_board(b):
+            return
         dec = b.decoder
         f = self._frame
         c = self._counts
         while (fr := dec.next()) is not None:
             msg_type, seq, t_us, payload = fr
             if msg_type == _SAMPLE:
-                last = self._sample_t_us
-                if last >= 0 and not 0 < ((t_us - last) & 0xFFFFFFFF) < 0x80000000:
-                    c["stale_samples"] += 1  # board clock did not advance
-                    continue
-                if payload == self._last_payload:
-                    self._identical += 1
-                    if self._identical >= 50:  # 50 ms bit-identical, ADC noise and all: frozen
-                        c["frozen_samples"] += 1
-                        continue
-                else:
-                    self._identical = 0
-                    self._last_payload = payload
-                dt_s = 1e-3 if last < 0 else ((t_us - last) & 0xFFFFFFFF) * 1e-6
-                self._sample_t_us = t_us
-                self._sample_seq = seq
-                knee_counts, motor_counts, current_ma, status = payload
-                if status & _WATCHDOG_TRIPPED and not self._status & _WATCHDOG_TRIPPED:
-                    c["watchdog_trips_seen"] += 1
-                self._status = status
-                d = knee_counts - self._knee_offset
-                d = (d + self._half_rev) % self._counts_rev - self._half_rev
-                knee_deg = self._knee_dir * d * self._deg_per_count
-                if self._knee_deg_prev == self._knee_deg_prev and dt_s < 0.05:
-                    raw = (knee_deg - self._knee_deg_prev) / dt_s
-                    self._vel_f += (dt_s / (self._vel_tau_s + dt_s)) * (raw - self._vel_f)
-                else:
-                    self._vel_f = 0.0
-                self._knee_deg_prev = knee_deg
-                theta_m = motor_counts * self._motor_rad_per_count
-                defl = theta_m / self._gear - knee_deg / DEG_PER_RAD - self._spring_offset_rad
-                f.knee_angle_deg = knee_deg
-                f.knee_velocity_deg_s = self._vel_f
-                f.knee_torque_nm = self._k_spring * defl
-                f.knee_t_ns = now
-                f.board_estop = bool(status & _HW_ESTOP) or self._needs_reset
-                self._motor_current_a = current_ma * 1e-3
-                self._sample_new = True
-                c["samples"] += 1
+                self._on_sample(seq, t_us, payload, now)
             elif msg_type == _NACK:
                 c["board_nacks"] += 1
             elif msg_type == kb.MsgType.HELLO:
                 b.hello = payload
         if self._needs_reset:
             f.board_estop = True
+
+    def _on_sample(self, seq: int, t_us: int, payload: tuple, now: int) -> None:
+        """One SAMPLE into the frame: knee angle, velocity and spring torque; stale or frozen ones dropped."""
+        f = self._frame
+        c = self._counts
+        last = self._sample_t_us
+        if last >= 0 and not 0 < ((t_us - last) & 0xFFFFFFFF) < 0x80000000:
+            c["stale_samples"] += 1  # board clock did not advance
+            return
+        if payload == self._last_payload:
+            self._identical += 1
+            if self._identical >= 50:  # 50 ms bit-identical, ADC noise and all: frozen
+                c["frozen_samples"] += 1
+                return
+        else:
+            self._identical = 0
+            self._last_payload = payload
+        dt_s = 1e-3 if last < 0 else ((t_us - last) & 0xFFFFFFFF) * 1e-6
+        self._sample_t_us = t_us
+        self._sample_seq = seq
+        knee_counts, motor_counts, current_ma, status = payload
+        if status & _WATCHDOG_TRIPPED and not self._status & _WATCHDOG_TRIPPED:
+            c["watchdog_trips_seen"] += 1
+        self._status = status
+        d = knee_counts - self._knee_offset
+        d = (d + self._half_rev) % self._counts_rev - self._half_rev
+        knee_deg = self._knee_dir * d * self._deg_per_count
+        if self._knee_deg_prev == self._knee_deg_prev and dt_s < 0.05:
+            raw = (knee_deg - self._knee_deg_prev) / dt_s
+            self._vel_f += (dt_s / (self._vel_tau_s + dt_s)) * (raw - self._vel_f)
+        else:
+            self._vel_f = 0.0
+        self._knee_deg_prev = knee_deg
+        theta_m = motor_counts * self._motor_rad_per_count
+        defl = theta_m / self._gear - knee_deg / DEG_PER_RAD - self._spring_offset_rad
+        f.knee_angle_deg = knee_deg
+        f.knee_velocity_deg_s = self._vel_f
+        f.knee_torque_nm = self._k_spring * defl
+        f.knee_t_ns = now
+        f.board_estop = bool(status & _HW_ESTOP) or self._needs_reset
+        self._motor_current_a = current_ma * 1e-3
+        self._sample_new = True
+        c["samples"] += 1
 
     def _board_lost(self) -> None:
         self._counts["board_io_errors"] += 1

@@ -234,14 +234,7 @@ class FrameDecoder:
                 continue
             res = parse_frame(decoded)
             if isinstance(res, int):
-                if res == Nack.BAD_CRC:
-                    self.bad_crc += 1
-                elif res == Nack.BAD_LENGTH:
-                    self.bad_length += 1
-                else:
-                    self.bad_type += 1
-                seq = decoded[1] | decoded[2] << 8 if len(decoded) >= 3 else -1
-                self.last_error = (int(res), seq)
+                self._rejected(res, decoded)
                 continue
             if self._accept is not None and res[0] not in self._accept:
                 self.bad_type += 1
@@ -253,6 +246,16 @@ class FrameDecoder:
                 self.seq_gaps += 1
             self._last_seq = seq
             return res
+
+    def _rejected(self, code: int, decoded: bytes) -> None:
+        if code == Nack.BAD_CRC:
+            self.bad_crc += 1
+        elif code == Nack.BAD_LENGTH:
+            self.bad_length += 1
+        else:
+            self.bad_type += 1
+        seq = decoded[1] | decoded[2] << 8 if len(decoded) >= 3 else -1
+        self.last_error = (int(code), seq)
 
     @property
     def corrupt(self) -> int:

@@ -309,26 +309,42 @@ class YostSensor:
 
     # --- the tick ----------------------------------------------------------------------------
 
+    def _read(self) -> bytes:
+        """The bytes waiting on the port (b"" if none); an I/O error or EOF marks the link down."""
+        fd = self.fd
+        if fd < 0:
+            return b""
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            self.io_errors += 1
+            self.fd = -1
+        return data
+
+    def _unwrap_timestamp(self, raw_ts: int) -> None:
+        """Advance `timestamp_us` by this packet's 32-bit sensor timestamp."""
+        if self._last_raw_ts >= 0:
+            d_us = (raw_ts - self._last_raw_ts) & 0xFFFFFFFF
+            if d_us > 100 * self.interval_us:
+                # the 2.0 checksum does not cover the header: a corrupt timestamp (or a
+                # sensor reset) is taken as one interval
+                self.timestamp_jumps += 1
+                d_us = self.interval_us
+            self.timestamp_us += d_us
+        self._last_raw_ts = raw_ts
+
     def poll(self, now_ns: int) -> int:
         """Read waiting bytes without blocking and decode them; return the new valid samples.
 
         Real-time: no blocking, no exceptions; an I/O error marks the link down (``fd = -1``).
         """
-        fd = self.fd
         self.new_samples = 0
-        if fd < 0:
-            return 0
-        try:
-            data = os.read(fd, 4096)
-        except BlockingIOError:
-            return 0
-        except OSError:
-            self.io_errors += 1
-            self.fd = -1
-            return 0
+        data = self._read()
         if not data:
-            self.io_errors += 1
-            self.fd = -1
             return 0
         stream = self.stream
         stream.feed(data)
@@ -344,15 +360,7 @@ class YostSensor:
             if raw_ts == self._last_raw_ts:
                 self.stalled += 1
                 continue
-            if self._last_raw_ts >= 0:
-                d_us = (raw_ts - self._last_raw_ts) & 0xFFFFFFFF
-                if d_us > 100 * self.interval_us:
-                    # the 2.0 checksum does not cover the header: a corrupt timestamp (or a
-                    # sensor reset) is taken as one interval
-                    self.timestamp_jumps += 1
-                    d_us = self.interval_us
-                self.timestamp_us += d_us
-            self._last_raw_ts = raw_ts
+            self._unwrap_timestamp(raw_ts)
             if values == self._last_values:
                 self.stuck += 1
                 if self.stuck == self.stuck_packets:

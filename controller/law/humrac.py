@@ -333,6 +333,48 @@ def _stance_weight(theta_tr_deg: float, band_deg: float, theta_K_deg: float) -> 
     return 0.0 if f < 0.0 else (1.0 if f > 1.0 else f)
 
 
+def _switch_fade(hs: HumracState, ch: CompiledHumrac, target: float, gait_state: int) -> float:
+    """Move the on/off weight one tick toward ``target`` (over fade_s); returns it."""
+    on = hs.on
+    if on == 0.0:           # inactive: follow the gait so a switch-on starts in the right phase
+        hs.stance = ch.stance_only or gait_state <= 2
+        hs.f_st = 1.0 if hs.stance else 0.0
+    if target > on:
+        on = min(1.0, on + ch.fade_per_tick)
+    elif target < on:
+        on = max(0.0, on - ch.fade_per_tick)
+    hs.on = on
+    return on
+
+
+def _stance_fade(hs: HumracState, ch: CompiledHumrac, gait_state: int, theta_K_deg: float,
+                 theta_st_sw_deg: float, theta_sw_st_deg: float) -> None:
+    """Eq. 16: the stance weight f_1, linear over +-band around the transition angle; the
+    estimate of the phase faded in is reset at the start of each fade."""
+    band = ch.fade_band_deg
+    if hs.stance:
+        if (gait_state == 2 or gait_state == 3) and theta_K_deg > theta_st_sw_deg - band:
+            f = _stance_weight(theta_st_sw_deg, band, theta_K_deg)
+            if hs.f_st == 1.0 and f < 1.0:
+                for i in range(4):
+                    hs.k_sw[i] = ch.k_u0[i]
+            hs.f_st = f
+            if f == 0.0:
+                hs.stance = False
+        else:
+            hs.f_st = 1.0
+    elif (gait_state == 4 or gait_state == 1) and theta_K_deg < theta_sw_st_deg + band:
+        f = _stance_weight(theta_sw_st_deg, band, theta_K_deg)
+        if hs.f_st == 0.0 and f > 0.0:
+            for i in range(4):
+                hs.k[i] = ch.k_u0[i]
+        hs.f_st = f
+        if f == 1.0:
+            hs.stance = True
+    else:
+        hs.f_st = 0.0
+
+
 def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, g: tuple, neurimp: bool,
            theta_t_deg: float, dtheta_t_deg_s: float, theta_K_deg: float, dtheta_K_deg_s: float,
            ref_deg: float, dref_deg_s: float, tau_knee_nm: float, theta_st_sw_deg: float,
@@ -365,41 +407,9 @@ def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, 
           and math.isfinite(theta_t_deg) and math.isfinite(dtheta_t_deg_s))
     ev = _REFERENCE_INVALID if (enabled and not ok) else 0
     target = 1.0 if (enabled and ok) else 0.0
-    on = hs.on
-    if on == 0.0:           # inactive: follow the gait so a switch-on starts in the right phase
-        hs.stance = ch.stance_only or gait_state <= 2
-        hs.f_st = 1.0 if hs.stance else 0.0
-    if target > on:
-        on = min(1.0, on + ch.fade_per_tick)
-    elif target < on:
-        on = max(0.0, on - ch.fade_per_tick)
-    hs.on = on
-
-    # eq. 16: stance weight f_1, linear over +-band around the transition angle; reset at each fade
-    band = ch.fade_band_deg
-    if ch.stance_only:
-        pass
-    elif hs.stance:
-        if (gait_state == 2 or gait_state == 3) and theta_K_deg > theta_st_sw_deg - band:
-            f = _stance_weight(theta_st_sw_deg, band, theta_K_deg)
-            if hs.f_st == 1.0 and f < 1.0:
-                for i in range(4):
-                    hs.k_sw[i] = ch.k_u0[i]
-            hs.f_st = f
-            if f == 0.0:
-                hs.stance = False
-        else:
-            hs.f_st = 1.0
-    elif (gait_state == 4 or gait_state == 1) and theta_K_deg < theta_sw_st_deg + band:
-        f = _stance_weight(theta_sw_st_deg, band, theta_K_deg)
-        if hs.f_st == 0.0 and f > 0.0:
-            for i in range(4):
-                hs.k[i] = ch.k_u0[i]
-        hs.f_st = f
-        if f == 1.0:
-            hs.stance = True
-    else:
-        hs.f_st = 0.0
+    on = _switch_fade(hs, ch, target, gait_state)
+    if not ch.stance_only:
+        _stance_fade(hs, ch, gait_state, theta_K_deg, theta_st_sw_deg, theta_sw_st_deg)
 
     if on == 0.0:
         if hs.ticks:

@@ -54,6 +54,15 @@ IMU_INVALID = Event.IMU_STALE | Event.IMU_NONFINITE
 _KNEE_INVALID = int(KNEE_INVALID)
 _ESTOP = int(Event.ESTOP)
 _BOARD_ESTOP = int(Event.BOARD_ESTOP)
+_SATURATED = int(Event.SATURATED)
+_RATE_LIMITED = int(Event.RATE_LIMITED)
+_WALL = int(Event.WALL)
+_KNEE_NONFINITE = int(Event.KNEE_NONFINITE)
+_KNEE_STALE = int(Event.KNEE_STALE)
+_IMU_STALE = int(Event.IMU_STALE)
+_OUTPUT_NONFINITE = int(Event.OUTPUT_NONFINITE)
+_ADAPTIVE_LIMITED = int(Event.ADAPTIVE_LIMITED)
+_IMU_NONFINITE = int(Event.IMU_NONFINITE)
 _TORQUE = DriveMode.TORQUE
 _DAMPING = DriveMode.PASSIVE_DAMPING
 
@@ -110,16 +119,16 @@ def check_inputs(frame, lim: CompiledLimits) -> int:
     t = frame.t_ns
     age = t - frame.knee_t_ns
     if age < 0 or age > lim.knee_stale_ns:
-        ev |= 16  # KNEE_STALE
+        ev |= _KNEE_STALE
     if not (math.isfinite(frame.knee_angle_deg) and math.isfinite(frame.knee_velocity_deg_s)):
-        ev |= 8  # KNEE_NONFINITE
+        ev |= _KNEE_NONFINITE
     age = t - frame.imu_t_ns
     if age < 0 or age > lim.imu_stale_ns:
-        ev |= 32  # IMU_STALE
+        ev |= _IMU_STALE
     if not (math.isfinite(frame.thigh_angle_deg) and math.isfinite(frame.thigh_velocity_deg_s)):
-        ev |= 2048  # IMU_NONFINITE
+        ev |= _IMU_NONFINITE
     if frame.board_estop:
-        ev |= 1024  # BOARD_ESTOP
+        ev |= _BOARD_ESTOP
     return ev
 
 
@@ -138,12 +147,24 @@ def clamp_adaptive(tau_a_nm: float, lim: CompiledLimits) -> tuple[float, int]:
     """Bound the HuMRAC moment tau_a to ``adaptive_torque_max_nm``; returns (tau_a, events)."""
     m = lim.tau_a_max_nm
     if tau_a_nm > m:
-        return m, 256
+        return m, _ADAPTIVE_LIMITED
     if tau_a_nm < -m:
-        return -m, 256
+        return -m, _ADAPTIVE_LIMITED
     if tau_a_nm != tau_a_nm:  # NaN
-        return 0.0, 256
+        return 0.0, _ADAPTIVE_LIMITED
     return tau_a_nm, 0
+
+
+def _wall_nm(theta_deg: float, dtheta_deg_s: float, lim: CompiledLimits) -> float | None:
+    """Torque of the virtual wall the knee is in (spring, damping toward the wall only), Nm; None outside."""
+    w = lim.wall_w_deg
+    pen = lim.knee_min_deg + w - theta_deg
+    if pen > 0.0:
+        return lim.wall_k * pen - (lim.wall_b * dtheta_deg_s if dtheta_deg_s < 0.0 else 0.0)
+    pen = theta_deg - (lim.knee_max_deg - w)
+    if pen > 0.0:
+        return -(lim.wall_k * pen + (lim.wall_b * dtheta_deg_s if dtheta_deg_s > 0.0 else 0.0))
+    return None
 
 
 def enforce(ss: SafetyState, tau_req_nm: float, theta_deg: float, dtheta_deg_s: float,
@@ -181,37 +202,31 @@ def enforce(ss: SafetyState, tau_req_nm: float, theta_deg: float, dtheta_deg_s: 
         mode = _DAMPING
         tau_req_nm = -lim.b_safe * dtheta_deg_s if math.isfinite(dtheta_deg_s) else 0.0
     else:
-        w = lim.wall_w_deg
-        pen = lim.knee_min_deg + w - theta_deg
-        if pen > 0.0:
-            tau_req_nm += lim.wall_k * pen - (lim.wall_b * dtheta_deg_s if dtheta_deg_s < 0.0 else 0.0)
-            ev |= 4  # WALL
-        else:
-            pen = theta_deg - (lim.knee_max_deg - w)
-            if pen > 0.0:
-                tau_req_nm -= lim.wall_k * pen + (lim.wall_b * dtheta_deg_s if dtheta_deg_s > 0.0 else 0.0)
-                ev |= 4
+        tau_wall = _wall_nm(theta_deg, dtheta_deg_s, lim)
+        if tau_wall is not None:
+            tau_req_nm += tau_wall
+            ev |= _WALL
 
     if not math.isfinite(tau_req_nm):
         tau_req_nm = 0.0
-        ev |= 128  # OUTPUT_NONFINITE
+        ev |= _OUTPUT_NONFINITE
 
     m = lim.torque_max_nm
     if tau_req_nm > m:
         tau_req_nm = m
-        ev |= 1  # SATURATED
+        ev |= _SATURATED
     elif tau_req_nm < -m:
         tau_req_nm = -m
-        ev |= 1
+        ev |= _SATURATED
 
     prev = ss.tau_prev_nm
     d = lim.dtau_max_nm
     if tau_req_nm > prev + d:
         tau_req_nm = prev + d
-        ev |= 2  # RATE_LIMITED
+        ev |= _RATE_LIMITED
     elif tau_req_nm < prev - d:
         tau_req_nm = prev - d
-        ev |= 2
+        ev |= _RATE_LIMITED
     # a lowered torque limit wins over the rate limit
     if tau_req_nm > m:
         tau_req_nm = m

@@ -91,19 +91,9 @@ class KneeBoardEmulator(Device):
             fr = dec.next()
             if fr is None:
                 break
-            msg_type, _seq, _t, payload = fr
+            msg_type, seq, _t, payload = fr
             if msg_type == kb.MsgType.COMMAND:
-                ma, mode, _flags, ack = payload
-                if mode > 2:
-                    self.pending += self._frame(kb.MsgType.NACK, _seq, kb.Nack.BAD_VALUE)
-                    continue
-                self.commands += 1
-                self.last_cmd_us = t_us
-                self.setpoint_ma = ma
-                self.mode = mode
-                self.ack_seq = ack
-                if mode != 2:
-                    self.tripped = False  # the host has seen the trip: TORQUE allowed again
+                self._command(seq, payload, t_us)
             elif msg_type == kb.MsgType.ESTOP:
                 self.estop_latched = True
             elif msg_type == kb.MsgType.ARM:
@@ -116,6 +106,19 @@ class KneeBoardEmulator(Device):
         if dec.corrupt != before:
             code, seq = dec.last_error
             self.pending += self._frame(kb.MsgType.NACK, max(seq, 0), code)
+
+    def _command(self, seq: int, payload: tuple, t_us: int) -> None:
+        ma, mode, _flags, ack = payload
+        if mode > 2:
+            self.pending += self._frame(kb.MsgType.NACK, seq, kb.Nack.BAD_VALUE)
+            return
+        self.commands += 1
+        self.last_cmd_us = t_us
+        self.setpoint_ma = ma
+        self.mode = mode
+        self.ack_seq = ack
+        if mode != 2:
+            self.tripped = False  # the host has seen the trip: TORQUE allowed again
 
     def _drive_current_a(self, mode: int) -> float:
         if mode == 2:

@@ -104,15 +104,30 @@ class YostEmulator(Device):
         return bytes(out)
 
     def _execute(self, start: int, cmd: int, args: bytes, now: float) -> bytes:
-        data = b""
+        data = self._answer(cmd, now)
+        if data is None:
+            data = b""
+            self._configure(cmd, args, now)
+        return self._reply(start, cmd, data, now)
+
+    def _answer(self, cmd: int, now: float) -> bytes | None:
+        """The data a read command returns (None: not a read command)."""
         if cmd == yost.GET_SERIAL_NUMBER:
-            data = struct.pack(">I", self.serial_number)
-        elif cmd == yost.GET_HARDWARE_VERSION_STRING:
-            data = b"TSS-EM-R2.0 emulated kneetune".ljust(32)
-        elif cmd == yost.SET_WIRED_RESPONSE_HEADER_BITFIELD:
+            return struct.pack(">I", self.serial_number)
+        if cmd == yost.GET_HARDWARE_VERSION_STRING:
+            return b"TSS-EM-R2.0 emulated kneetune".ljust(32)
+        if cmd == yost.GET_WIRED_RESPONSE_HEADER_BITFIELD:
+            return struct.pack(">I", self.header_bits)
+        if cmd == yost.GET_CORRECTED_GYRO_RATE:
+            return struct.pack(">3f", *self._sample(now)[:3])
+        if cmd == yost.GET_CORRECTED_ACCELEROMETER_VECTOR:
+            return struct.pack(">3f", *self._sample(now)[3:])
+        return None
+
+    def _configure(self, cmd: int, args: bytes, now: float) -> None:
+        """Apply a setting or streaming command (unknown ones are ignored, as by the firmware)."""
+        if cmd == yost.SET_WIRED_RESPONSE_HEADER_BITFIELD:
             self.header_bits = struct.unpack(">I", args)[0]
-        elif cmd == yost.GET_WIRED_RESPONSE_HEADER_BITFIELD:
-            data = struct.pack(">I", self.header_bits)
         elif cmd == yost.SET_STREAMING_SLOTS:
             self.slots = tuple(args)
         elif cmd == yost.SET_STREAMING_TIMING:
@@ -126,11 +141,6 @@ class YostEmulator(Device):
             self.streaming = False
         elif cmd == yost.UPDATE_CURRENT_TIMESTAMP:
             self.ts_offset_us = int((now - self.t0) * 1e6) - struct.unpack(">I", args)[0]
-        elif cmd == yost.GET_CORRECTED_GYRO_RATE:
-            data = struct.pack(">3f", *self._sample(now)[:3])
-        elif cmd == yost.GET_CORRECTED_ACCELEROMETER_VECTOR:
-            data = struct.pack(">3f", *self._sample(now)[3:])
-        return self._reply(start, cmd, data, now)
 
     def tick(self, now: float) -> bytes:
         """Streamed packets due by ``now``."""
