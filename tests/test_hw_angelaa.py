@@ -12,7 +12,8 @@ import time
 import pytest
 
 from controller.hw import kneeboard as kb
-from controller.hw.angelaa import AngelaaHardware, TorqueLoopPI
+from controller.hw.actuator import TorqueLoopPI
+from controller.hw.angelaa import AngelaaHardware
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import default_actuator, default_torque_loop
 from controller.hw.testing import emulated_plant, measure_torque_step

@@ -5,6 +5,7 @@
 - `controller.hw.angelaa`: `AngelaaHardware`, the `Plant` over those ports, with the PI
   torque loop on the series-elastic actuator (`AngelaaHardware.torque_tracking` reports its
   error).
+- `controller.hw.actuator`: the series-elastic actuator's physics and the PI torque loop.
 - `controller.hw.estimation`: segment inclination, gait events and the static tare from the IMUs.
 - `controller.hw.profile`: the validated hardware profile.
 - `controller.hw.emulators`: the devices, emulated on real pseudo-terminals, with faults.

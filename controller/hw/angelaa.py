@@ -34,8 +34,9 @@ from ..law.frames import Command, DriveMode, SensorFrame
 from ..law.safety import Event
 from ..units import DEG_PER_RAD, RAD_PER_DEG
 from . import kneeboard as kb
+from .actuator import TorqueLoopPI
 from .estimation import GaitEvents, Inclination, StaticTare
-from .profile import Actuator, HardwareProfile, TorqueLoop
+from .profile import HardwareProfile
 from .yost import YostSensor, make_nonblocking
 
 _ESTOP_EVENT = int(Event.ESTOP)
@@ -51,54 +52,6 @@ _NACK = int(kb.MsgType.NACK)
 _COMMAND = int(kb.MsgType.COMMAND)
 _TORQUE = int(DriveMode.TORQUE)
 _PASSIVE = int(DriveMode.PASSIVE_DAMPING)
-
-
-class TorqueLoopPI:
-    """PI torque controller on the measured SEA torque, output a motor current (A).
-
-    ``i = ff tau_d / (k_t N) + kp e + integral - kd dtau/dt``, ``e = tau_d - tau``, clamped
-    to the current limit. Anti-windup by conditional integration: the integral only grows
-    while the output is unsaturated or the error drives it back out of saturation, and is
-    itself bounded by the current limit. ``kd`` damps the lightly damped motor-spring mode
-    (derivative on the measurement, so a torque step does not kick); 0 gives a pure PI.
-    """
-
-    __slots__ = ("kp", "ki", "kd", "ff", "gain_nm_a", "limit_a", "integral_a", "_tau_prev",
-                 "output_a", "saturated")
-
-    def __init__(self, gains: TorqueLoop, actuator: Actuator):
-        self.kp = gains.kp_a_nm
-        self.ki = gains.ki_a_nm_s
-        self.kd = gains.kd_a_s_nm
-        self.ff = gains.feedforward
-        self.gain_nm_a = actuator.torque_constant_nm_a * actuator.gear_ratio
-        self.limit_a = actuator.current_limit_a
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the integral and the derivative history (on leaving torque mode)."""
-        self.integral_a = 0.0
-        self._tau_prev = math.nan
-        self.output_a = 0.0
-        self.saturated = False
-
-    def update(self, tau_d_nm: float, tau_nm: float, dt_s: float) -> float:
-        """One controller step on a fresh torque sample; returns the current setpoint, A."""
-        if not (math.isfinite(tau_d_nm) and math.isfinite(tau_nm)) or dt_s <= 0:
-            self.reset()
-            return 0.0
-        e = tau_d_nm - tau_nm
-        dtau = 0.0 if self._tau_prev != self._tau_prev else (tau_nm - self._tau_prev) / dt_s
-        self._tau_prev = tau_nm
-        lim = self.limit_a
-        u = self.ff * tau_d_nm / self.gain_nm_a + self.kp * e + self.integral_a - self.kd * dtau
-        out = lim if u > lim else -lim if u < -lim else u
-        if out == u or (u > out and e < 0) or (u < out and e > 0):
-            integral = self.integral_a + self.ki * e * dt_s
-            self.integral_a = lim if integral > lim else -lim if integral < -lim else integral
-        self.saturated = out != u
-        self.output_a = out
-        return out
 
 
 class _Board:

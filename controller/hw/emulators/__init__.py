@@ -27,8 +27,8 @@ Faults (`Fault`), per device: ``drop`` N frames, ``bad_checksum`` on N frames,
 (hold the output back by a random 0..N ms, for ``duration_s``: bytes late, none lost).
 
 Modules: `faults` (`Fault`, `parse_faults`, the fault state of a `Device`), `replay` (`Gait`,
-Winter's stride played back), `coupled` (`PatientGait`, `SimGait`: closed-loop physics), `sea`
-(`SeriesElasticActuator`), `board` (`KneeBoardEmulator`), `imu` (`YostEmulator`), `pty`
+Winter's stride played back), `coupled` (`PatientGait`, `SimGait`: closed-loop physics), `board`
+(`KneeBoardEmulator`, on `controller.hw.actuator.SeriesElasticActuator`), `imu` (`YostEmulator`), `pty`
 (`Pty`), `rig` (`EmulatorRig`, `emulated_profile`, the 1 kHz rig loop).
 """
 

@@ -6,10 +6,10 @@ import struct
 
 from ...units import RAD_PER_DEG
 from .. import kneeboard as kb
+from ..actuator import SeriesElasticActuator
 from ..profile import HardwareProfile
 from .faults import Device
 from .replay import Gait
-from .sea import SeriesElasticActuator
 
 
 class KneeBoardEmulator(Device):
