@@ -129,17 +129,13 @@ def spectral_abscissa(A):
 
 
 @njit(cache=True)
-def lyapunov(A, Q, V, M):
-    """Solve A^T V + V A = -Q (4x4 row-major A, Q diagonal as 4 entries) into V (16) in place.
-
-    Kronecker form with the 16x17 work matrix M, Gaussian elimination with partial pivoting.
-    Returns False when the system is singular.
-    """
+def _kronecker_system(A, Q, M):
+    """Fill M (16x17) with A^T V + V A = -Q in the unknowns V[k, l] at index 4 k + l."""
     n = 4
     for i in range(16):
         for j in range(17):
             M[i, j] = 0.0
-    # unknown V[k, l] at index 4 k + l; equation (i, j): sum_k A[k,i] V[k,j] + V[i,k] A[k,j] = -Q[i,j]
+    # equation (i, j): sum_k A[k,i] V[k,j] + V[i,k] A[k,j] = -Q[i,j]
     for i in range(n):
         for j in range(n):
             row = n * i + j
@@ -147,6 +143,11 @@ def lyapunov(A, Q, V, M):
                 M[row, n * k + j] += A[n * k + i]
                 M[row, n * i + k] += A[n * k + j]
             M[row, 16] = -Q[i] if i == j else 0.0
+
+
+@njit(cache=True)
+def _eliminate(M):
+    """Gaussian elimination of M (16x17) to upper triangular, partial pivoting; False if singular."""
     for col in range(16):
         piv = col
         big = abs(M[col, col])
@@ -167,16 +168,36 @@ def lyapunov(A, Q, V, M):
             if f != 0.0:
                 for j in range(col, 17):
                     M[r, j] -= f * M[col, j]
+    return True
+
+
+@njit(cache=True)
+def _back_substitute_symmetric(M, V):
+    """V (16) from the triangular M, then symmetrised."""
+    n = 4
     for row in range(15, -1, -1):
         acc = M[row, 16]
         for j in range(row + 1, 16):
             acc -= M[row, j] * V[j]
         V[row] = acc / M[row, row]
-    for i in range(n):                              # symmetrise
+    for i in range(n):
         for j in range(i + 1, n):
             m = 0.5 * (V[n * i + j] + V[n * j + i])
             V[n * i + j] = m
             V[n * j + i] = m
+
+
+@njit(cache=True)
+def lyapunov(A, Q, V, M):
+    """Solve A^T V + V A = -Q (4x4 row-major A, Q diagonal as 4 entries) into V (16) in place.
+
+    Kronecker form with the 16x17 work matrix M, Gaussian elimination with partial pivoting.
+    Returns False when the system is singular.
+    """
+    _kronecker_system(A, Q, M)
+    if not _eliminate(M):
+        return False
+    _back_substitute_symmetric(M, V)
     return True
 
 
