@@ -155,18 +155,6 @@ def clamp_adaptive(tau_a_nm: float, lim: CompiledLimits) -> tuple[float, int]:
     return tau_a_nm, 0
 
 
-def _wall_nm(theta_deg: float, dtheta_deg_s: float, lim: CompiledLimits) -> float | None:
-    """Torque of the virtual wall the knee is in (spring, damping toward the wall only), Nm; None outside."""
-    w = lim.wall_w_deg
-    pen = lim.knee_min_deg + w - theta_deg
-    if pen > 0.0:
-        return lim.wall_k * pen - (lim.wall_b * dtheta_deg_s if dtheta_deg_s < 0.0 else 0.0)
-    pen = theta_deg - (lim.knee_max_deg - w)
-    if pen > 0.0:
-        return -(lim.wall_k * pen + (lim.wall_b * dtheta_deg_s if dtheta_deg_s > 0.0 else 0.0))
-    return None
-
-
 def enforce(ss: SafetyState, tau_req_nm: float, theta_deg: float, dtheta_deg_s: float,
             ev: int, lim: CompiledLimits) -> tuple[float, DriveMode, int]:
     """Apply every limit to the requested torque.
@@ -202,10 +190,16 @@ def enforce(ss: SafetyState, tau_req_nm: float, theta_deg: float, dtheta_deg_s: 
         mode = _DAMPING
         tau_req_nm = -lim.b_safe * dtheta_deg_s if math.isfinite(dtheta_deg_s) else 0.0
     else:
-        tau_wall = _wall_nm(theta_deg, dtheta_deg_s, lim)
-        if tau_wall is not None:
-            tau_req_nm += tau_wall
+        w = lim.wall_w_deg
+        pen = lim.knee_min_deg + w - theta_deg
+        if pen > 0.0:
+            tau_req_nm += lim.wall_k * pen - (lim.wall_b * dtheta_deg_s if dtheta_deg_s < 0.0 else 0.0)
             ev |= _WALL
+        else:
+            pen = theta_deg - (lim.knee_max_deg - w)
+            if pen > 0.0:
+                tau_req_nm -= lim.wall_k * pen + (lim.wall_b * dtheta_deg_s if dtheta_deg_s > 0.0 else 0.0)
+                ev |= _WALL
 
     if not math.isfinite(tau_req_nm):
         tau_req_nm = 0.0

@@ -15,10 +15,10 @@ class Gait:
     SEGMENTS = ("foot", "leg", "thigh")
 
     def __init__(self, walk: bool = True, knee_locked_deg: float | None = None):
-        self.walk = walk
-        self.knee_locked_deg = knee_locked_deg
         from ...sim.gait import winter_a3  # numpy and scipy: only when a replay is built
 
+        self.walk = walk
+        self.knee_locked_deg = knee_locked_deg
         a3 = winter_a3()
         events = [i for i, e in enumerate(a3["event"]) if e == "TOR"]
         rows = slice(events[0], events[1] + 1)
