@@ -65,8 +65,7 @@ from typing import NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
-#: Standard gravity, m/s^2.
-G_M_S2 = 9.81
+from ..units import G_M_S2
 
 
 class _Frozen(BaseModel):

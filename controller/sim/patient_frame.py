@@ -15,7 +15,7 @@ ankles counter-clockwise about -y, knees flexion-positive about +y): the trunk s
 from __future__ import annotations
 
 from ..law.frames import Contact, SensorFrame
-from ..units import DEG_PER_RAD
+from ..units import DEG_PER_RAD, G_M_S2
 from .patient import VirtualPatient
 from .patient import body as B
 
@@ -31,7 +31,7 @@ class PatientPlant(VirtualPatient):
 
     def __init__(self, options=None):
         super().__init__(options)
-        self._contact_n = CONTACT_BW * 9.81 * self.mass_kg
+        self._contact_n = CONTACT_BW * G_M_S2 * self.mass_kg
         self._hip0_m = self.geometry.hip_height_m
         self._qpos, self._touch_n = self.data.qpos, self.data.sensordata   # views, made once
 

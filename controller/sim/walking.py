@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..law.dynamics import ProsthesisParams, stance_coeffs, swing_coeffs, winter_leg
 from ..law.frames import Command, SensorFrame
-from ..units import RAD_PER_DEG
+from ..units import G_M_S2, RAD_PER_DEG
 from . import kernels as K
 from .gait import stride_table
 from .stance import HipHold
@@ -91,12 +91,12 @@ def _schwartz_bands() -> list[tuple[float, float, float]]:
 def stride_timing(opt: WalkingOptions) -> tuple[float, float]:
     """Stride duration (s) and stance fraction for the options (see the module docstring)."""
     L = 0.530 * opt.height_m
-    v_star = opt.speed_m_s / math.sqrt(9.81 * L)
+    v_star = opt.speed_m_s / math.sqrt(G_M_S2 * L)
     bands = _schwartz_bands()
     vs = [b[0] for b in bands]
     cad_star = float(np.interp(v_star, vs, [b[1] for b in bands]))
     sigma = float(np.interp(v_star, vs, [b[2] for b in bands]))
-    steps_s = cad_star * math.sqrt(9.81 / L)
+    steps_s = cad_star * math.sqrt(G_M_S2 / L)
     if opt.cadence_steps_min is not None:
         steps_s = opt.cadence_steps_min / 60.0
     if opt.stance_fraction is not None:
