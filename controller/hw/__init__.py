@@ -1,7 +1,7 @@
 """ANGELAA hardware: the Yost 3-Space driver, the knee-board protocol, the plant, emulators.
 
 - `controller.hw.yost`: Yost binary protocol 2.0 codec and sensor driver.
-- `controller.hw.kneeboard`: the knee-board protocol (COBS, CRC-16/CCITT-FALSE), docs/protocol.md.
+- `controller.hw.kneeboard`: the knee-board protocol (COBS, CRC-16/CCITT-FALSE), docs/board-protocol.md.
 - `controller.hw.angelaa`: `AngelaaHardware`, the `Plant` over those ports, with the PI
   torque loop on the series-elastic actuator (`AngelaaHardware.torque_tracking` reports its
   error).

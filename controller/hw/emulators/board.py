@@ -1,4 +1,4 @@
-"""The emulated knee board (docs/protocol.md): encoders, drive, watchdog, on the SEA."""
+"""The emulated knee board (docs/board-protocol.md): encoders, drive, watchdog, on the SEA."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from .replay import Gait
 
 
 class KneeBoardEmulator(Device):
-    """The bridge board: knee encoder, motor encoder, drive, watchdog (docs/protocol.md).
+    """The bridge board: knee encoder, motor encoder, drive, watchdog (docs/board-protocol.md).
 
     Parameters
     ----------
