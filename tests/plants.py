@@ -1,7 +1,7 @@
 """Registry of Plant implementations for the parametrised conformance test.
 
 Each entry is ``(name, factory)``; the factory takes no arguments and returns a fresh,
-unstarted plant. Add every new `controller.plant.Plant` here.
+unstarted plant. Add every new `controller.runtime.plant.Plant` here.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def _virtual_patient():
 
 def _angelaa_emulated():
     # the emulated board and IMUs on ptys; plant.stop() also ends them
-    from controller.hw.angelaa import emulated_plant
+    from controller.hw.testing import emulated_plant
     return emulated_plant(walk=True, stop_rig_with_plant=True)[0]
 
 

@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 from controller import law
-from controller.hw.angelaa import emulated_plant
-from controller.hw.emulators import PatientGait, _build_devices, emulated_profile
-from controller.params import ControllerConfig
+from controller.hw.emulators import emulated_profile
+from controller.hw.emulators.coupled import PatientGait
+from controller.hw.emulators.rig import build_devices
+from controller.hw.testing import emulated_plant
+from controller.law.params import ControllerConfig
 from controller.sim.patient import body as B
 
 from .hw_rt import host_realtime
@@ -53,7 +55,7 @@ def test_the_boards_actuator_drives_the_patients_knee():
     receives is the board's spring torque: a replay would move the same whatever the drive."""
     knees = {}
     for damping in (True, False):
-        board = _build_devices(emulated_profile("/nonexistent"), True, None, "patient")["board"]
+        board = build_devices(emulated_profile("/nonexistent"), True, None, "patient")["board"]
         assert isinstance(board.gait, PatientGait)
         board.b_pd = board.b_pd if damping else 0.0
         board.boot(0.0)
@@ -74,8 +76,8 @@ def test_the_imus_measure_the_patients_segments():
     as the hardware plant fuses it stays near them. The fusion errs by more than on the replay
     simulator's smooth leg (docs/hardware.md): the patient's mid-segment accelerations are
     large (contact impacts)."""
-    from controller.estimation import Inclination
-    from controller.hw.emulators import YostEmulator
+    from controller.hw.emulators.imu import YostEmulator
+    from controller.hw.estimation import Inclination
 
     g = PatientGait("right")
     imus = {s: YostEmulator(f"{s}_right", g, serial_number=1) for s in ("thigh", "shank")}
@@ -110,7 +112,7 @@ def test_the_hardware_plant_reads_the_patient_on_real_ptys():
     try:
         with host_realtime():
             f = plant.read()
-            st = law.new_state(cfg, f.knee_angle_deg)
+            st = law.TickState(cfg, f.knee_angle_deg)
             knees, pairs, t_next = [], [], time.monotonic()
             for k in range(3000):
                 f = plant.read()

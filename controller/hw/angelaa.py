@@ -6,7 +6,7 @@ runs the low-level torque loop of Fig. 1 (a PI controller on the spring torque o
 series-elastic actuator, with feed-forward, a damping term, anti-windup and output limits)
 and sends one COMMAND frame. Neither blocks or raises on bad data: corrupt frames are dropped
 and counted (`stats`), and a silent or stale device shows up as an old ``knee_t_ns`` or
-``imu_t_ns`` in the frame, on which `controller.safety` acts.
+``imu_t_ns`` in the frame, on which `controller.law.safety` acts.
 
 **One tick late by design.** A SAMPLE read in tick i left the board up to 1 ms earlier, and
 the COMMAND written in tick i acts from the board's next cycle. The torque loop therefore
@@ -30,16 +30,18 @@ import time
 import serial
 
 from ..errors import PlantError
-from ..estimation import GaitEvents, Inclination, StaticTare
-from ..frames import Command, DriveMode, SensorFrame
+from ..law.frames import Command, DriveMode, SensorFrame
+from ..law.safety import Event
+from ..units import DEG_PER_RAD, RAD_PER_DEG
 from . import kneeboard as kb
-from .profile import Actuator, HardwareProfile, TorqueLoop
+from .actuator import TorqueLoopPI
+from .estimation import GaitEvents, Inclination, StaticTare
+from .profile import HardwareProfile
 from .yost import YostSensor, make_nonblocking
 
-_ESTOP_EVENT = 64  # controller.safety.Event.ESTOP
+_ESTOP_EVENT = int(Event.ESTOP)
 #: A segment turning faster than this during a static tare moved: the tare is refused, deg/s.
 TARE_MAX_RATE_DEG_S = 20.0
-_RAD2DEG = 180.0 / math.pi
 _ESTOP_RESEND_NS = 50_000_000
 # plain ints: IntFlag arithmetic runs Python code, too slow for the tick
 _WATCHDOG_TRIPPED = int(kb.Status.WATCHDOG_TRIPPED)
@@ -50,54 +52,6 @@ _NACK = int(kb.MsgType.NACK)
 _COMMAND = int(kb.MsgType.COMMAND)
 _TORQUE = int(DriveMode.TORQUE)
 _PASSIVE = int(DriveMode.PASSIVE_DAMPING)
-
-
-class TorqueLoopPI:
-    """PI torque controller on the measured SEA torque, output a motor current (A).
-
-    ``i = ff tau_d / (k_t N) + kp e + integral - kd dtau/dt``, ``e = tau_d - tau``, clamped
-    to the current limit. Anti-windup by conditional integration: the integral only grows
-    while the output is unsaturated or the error drives it back out of saturation, and is
-    itself bounded by the current limit. ``kd`` damps the lightly damped motor-spring mode
-    (derivative on the measurement, so a torque step does not kick); 0 gives a pure PI.
-    """
-
-    __slots__ = ("kp", "ki", "kd", "ff", "gain_nm_a", "limit_a", "integral_a", "_tau_prev",
-                 "output_a", "saturated")
-
-    def __init__(self, gains: TorqueLoop, actuator: Actuator):
-        self.kp = gains.kp_a_nm
-        self.ki = gains.ki_a_nm_s
-        self.kd = gains.kd_a_s_nm
-        self.ff = gains.feedforward
-        self.gain_nm_a = actuator.torque_constant_nm_a * actuator.gear_ratio
-        self.limit_a = actuator.current_limit_a
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the integral and the derivative history (on leaving torque mode)."""
-        self.integral_a = 0.0
-        self._tau_prev = math.nan
-        self.output_a = 0.0
-        self.saturated = False
-
-    def update(self, tau_d_nm: float, tau_nm: float, dt_s: float) -> float:
-        """One controller step on a fresh torque sample; returns the current setpoint, A."""
-        if not (math.isfinite(tau_d_nm) and math.isfinite(tau_nm)) or dt_s <= 0:
-            self.reset()
-            return 0.0
-        e = tau_d_nm - tau_nm
-        dtau = 0.0 if self._tau_prev != self._tau_prev else (tau_nm - self._tau_prev) / dt_s
-        self._tau_prev = tau_nm
-        lim = self.limit_a
-        u = self.ff * tau_d_nm / self.gain_nm_a + self.kp * e + self.integral_a - self.kd * dtau
-        out = lim if u > lim else -lim if u < -lim else u
-        if out == u or (u > out and e < 0) or (u < out and e > 0):
-            integral = self.integral_a + self.ki * e * dt_s
-            self.integral_a = lim if integral > lim else -lim if integral < -lim else integral
-        self.saturated = out != u
-        self.output_a = out
-        return out
 
 
 class _Board:
@@ -151,7 +105,7 @@ class _Board:
 
 
 class AngelaaHardware:
-    """The ANGELAA knee (board + six IMUs) as a `controller.plant.Plant`.
+    """The ANGELAA knee (board + six IMUs) as a `controller.runtime.plant.Plant`.
 
     Parameters
     ----------
@@ -205,7 +159,7 @@ class AngelaaHardware:
         self._motor_rad_per_count = p.motor_rad_per_count
         self._gear = p.actuator.gear_ratio
         self._k_spring = p.actuator.spring_stiffness_nm_rad
-        self._spring_offset_rad = math.radians(cal.spring_offset_deg)
+        self._spring_offset_rad = cal.spring_offset_deg * RAD_PER_DEG
         self._torque_limit_nm = p.actuator.torque_limit_nm
         self._vel_tau_s = p.knee_velocity_tau_s
         self._hold_ns = int(p.torque_hold_s * 1e9)
@@ -308,72 +262,80 @@ class AngelaaHardware:
         self._read_imus(now)
         return f
 
-    def _read_board(self, now: int) -> None:
-        b = self._board
-        fd = b.fd
-        if fd < 0:
-            return
+    def _feed_board(self, b: _Board) -> bool:
+        """Move the board's waiting bytes into its decoder; False when the port is gone."""
         try:
-            data = os.read(fd, 4096)
+            data = os.read(b.fd, 4096)
         except BlockingIOError:
-            data = None
+            return True
         except OSError:
             data = b""
-        if data is not None:
-            if not data:
-                self._board_lost()
-                return
-            b.decoder.feed(data)
+        if not data:
+            self._board_lost()
+            return False
+        b.decoder.feed(data)
+        return True
+
+    def _read_board(self, now: int) -> None:
+        b = self._board
+        if b.fd < 0 or not self._feed_board(b):
+            return
         dec = b.decoder
         f = self._frame
         c = self._counts
         while (fr := dec.next()) is not None:
             msg_type, seq, t_us, payload = fr
             if msg_type == _SAMPLE:
-                last = self._sample_t_us
-                if last >= 0 and not 0 < ((t_us - last) & 0xFFFFFFFF) < 0x80000000:
-                    c["stale_samples"] += 1  # board clock did not advance
-                    continue
-                if payload == self._last_payload:
-                    self._identical += 1
-                    if self._identical >= 50:  # 50 ms bit-identical, ADC noise and all: frozen
-                        c["frozen_samples"] += 1
-                        continue
-                else:
-                    self._identical = 0
-                    self._last_payload = payload
-                dt_s = 1e-3 if last < 0 else ((t_us - last) & 0xFFFFFFFF) * 1e-6
-                self._sample_t_us = t_us
-                self._sample_seq = seq
-                knee_counts, motor_counts, current_ma, status = payload
-                if status & _WATCHDOG_TRIPPED and not self._status & _WATCHDOG_TRIPPED:
-                    c["watchdog_trips_seen"] += 1
-                self._status = status
-                d = knee_counts - self._knee_offset
-                d = (d + self._half_rev) % self._counts_rev - self._half_rev
-                knee_deg = self._knee_dir * d * self._deg_per_count
-                if self._knee_deg_prev == self._knee_deg_prev and dt_s < 0.05:
-                    raw = (knee_deg - self._knee_deg_prev) / dt_s
-                    self._vel_f += (dt_s / (self._vel_tau_s + dt_s)) * (raw - self._vel_f)
-                else:
-                    self._vel_f = 0.0
-                self._knee_deg_prev = knee_deg
-                theta_m = motor_counts * self._motor_rad_per_count
-                defl = theta_m / self._gear - knee_deg / _RAD2DEG - self._spring_offset_rad
-                f.knee_angle_deg = knee_deg
-                f.knee_velocity_deg_s = self._vel_f
-                f.knee_torque_nm = self._k_spring * defl
-                f.knee_t_ns = now
-                f.board_estop = bool(status & _HW_ESTOP) or self._needs_reset
-                self._motor_current_a = current_ma * 1e-3
-                self._sample_new = True
-                c["samples"] += 1
+                self._on_sample(seq, t_us, payload, now)
             elif msg_type == _NACK:
                 c["board_nacks"] += 1
             elif msg_type == kb.MsgType.HELLO:
                 b.hello = payload
         if self._needs_reset:
             f.board_estop = True
+
+    def _on_sample(self, seq: int, t_us: int, payload: tuple, now: int) -> None:
+        """One SAMPLE into the frame: knee angle, velocity and spring torque; stale or frozen ones dropped."""
+        f = self._frame
+        c = self._counts
+        last = self._sample_t_us
+        if last >= 0 and not 0 < ((t_us - last) & 0xFFFFFFFF) < 0x80000000:
+            c["stale_samples"] += 1  # board clock did not advance
+            return
+        if payload == self._last_payload:
+            self._identical += 1
+            if self._identical >= 50:  # 50 ms bit-identical, ADC noise and all: frozen
+                c["frozen_samples"] += 1
+                return
+        else:
+            self._identical = 0
+            self._last_payload = payload
+        dt_s = 1e-3 if last < 0 else ((t_us - last) & 0xFFFFFFFF) * 1e-6
+        self._sample_t_us = t_us
+        self._sample_seq = seq
+        knee_counts, motor_counts, current_ma, status = payload
+        if status & _WATCHDOG_TRIPPED and not self._status & _WATCHDOG_TRIPPED:
+            c["watchdog_trips_seen"] += 1
+        self._status = status
+        d = knee_counts - self._knee_offset
+        d = (d + self._half_rev) % self._counts_rev - self._half_rev
+        knee_deg = self._knee_dir * d * self._deg_per_count
+        if self._knee_deg_prev == self._knee_deg_prev and dt_s < 0.05:
+            raw = (knee_deg - self._knee_deg_prev) / dt_s
+            self._vel_f += (dt_s / (self._vel_tau_s + dt_s)) * (raw - self._vel_f)
+        else:
+            self._vel_f = 0.0
+        self._knee_deg_prev = knee_deg
+        theta_m = motor_counts * self._motor_rad_per_count
+        defl = theta_m / self._gear - knee_deg / DEG_PER_RAD - self._spring_offset_rad
+        f.knee_angle_deg = knee_deg
+        f.knee_velocity_deg_s = self._vel_f
+        f.knee_torque_nm = self._k_spring * defl
+        f.knee_t_ns = now
+        f.board_estop = bool(status & _HW_ESTOP) or self._needs_reset
+        self._motor_current_a = current_ma * 1e-3
+        self._sample_new = True
+        c["samples"] += 1
 
     def _board_lost(self) -> None:
         self._counts["board_io_errors"] += 1
@@ -632,93 +594,3 @@ class AngelaaHardware:
         out["imus"] = {n: s.stats() | {"health": s.health(time.monotonic_ns())}
                        for n, s in zip(self._imu_names, self._imus, strict=True)}
         return out
-
-
-def emulated_plant(*, walk: bool = True, knee_locked_deg: float | None = None, process: bool = True,
-                   start: bool = False, supervise: bool = True, stop_rig_with_plant: bool = False,
-                   realtime: bool = False, physics: str = "patient"):
-    """Start the emulated board and IMUs on ptys and build an `AngelaaHardware` on them.
-
-    Parameters
-    ----------
-    walk : bool
-        Emulate level walking (else quiet standing).
-    physics : {"patient", "walking", "replay"}
-        Walking: the virtual patient on the actuator's torque (default), the older walking
-        simulator's leg driven by it, or Winter's (2009) stride played back whatever the torque
-        (`EmulatorRig`).
-    knee_locked_deg : float or None
-        Lock the knee joint at this angle instead (for torque-loop tests).
-    process : bool
-        Run the emulators in a child process (default; keeps the GIL and core free).
-    start : bool
-        Also call ``plant.start()`` (opens and configures every port).
-    supervise : bool
-        Run the plant's reconnect thread.
-    stop_rig_with_plant : bool
-        Let ``plant.stop()`` also end the emulators (for callers that only hold the plant).
-    realtime : bool
-        Run the emulators under SCHED_FIFO where permitted (`EmulatorRig`).
-
-    Returns
-    -------
-    plant : AngelaaHardware
-        Ready to `start` (or started).
-    rig : controller.hw.emulators.EmulatorRig
-        The emulators: ``rig.inject(device, kind, ...)`` for faults, ``rig.query(device)`` for
-        ground truth, ``rig.stop()`` to end them (after ``plant.stop()``).
-    """
-    from .emulators import EmulatorRig
-
-    rig = EmulatorRig(walk=walk, knee_locked_deg=knee_locked_deg, process=process,
-                      realtime=realtime, physics=physics).start()
-    plant = AngelaaHardware(rig.profile, supervise=supervise,
-                            on_stop=rig.stop if stop_rig_with_plant else None)
-    if start:
-        try:
-            plant.start()
-        except BaseException:
-            rig.stop()
-            raise
-    return plant, rig
-
-
-def measure_torque_step(plant: AngelaaHardware, step_nm: float = 20.0, hold_s: float = 0.5) -> dict:
-    """Drive a started plant through a torque step at 1 kHz and measure how the SEA loop tracks it.
-
-    Zero torque for 0.2 s, then ``step_nm`` for ``hold_s``. Timing is the caller's clock
-    (sleep-paced, not real-time grade); the numbers are counts and torques, not jitter.
-
-    Returns
-    -------
-    dict with ``overshoot``, ``steady_error_nm`` (median over the last half of the hold),
-    ``watchdog_trips`` (board watchdog trips seen: the host paused > 10 ms, the step is void),
-    ``rise_ticks`` (ticks to 90 % of the step), ``rms_nm`` and ``max_abs_nm`` (tracking error
-    against the previous demand, from the step on), ``ticks``.
-    """
-    cmd = Command()
-    cmd.mode = DriveMode.TORQUE
-    trips0 = plant.stats()["watchdog_trips_seen"]
-    taus = []
-    t_next = time.monotonic()
-    n0, n1 = 200, 200 + int(hold_s * 1000)
-    for k in range(n1):
-        if k == n0:
-            plant.torque_tracking(reset=True)
-        f = plant.read()
-        taus.append(f.knee_torque_nm)
-        cmd.knee_torque_nm = 0.0 if k < n0 else step_nm
-        cmd.t_ns = f.t_ns
-        plant.write(cmd)
-        t_next += 0.001
-        delay = t_next - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-    after = [t for t in taus[n0:] if t == t]
-    tail = sorted(after[len(after) // 2:])
-    rise = next((i for i, t in enumerate(after) if abs(t) >= 0.9 * abs(step_nm)), -1)
-    tr = plant.torque_tracking()
-    return {"step_nm": step_nm, "overshoot": (max(after, key=abs) / step_nm - 1.0) if after else math.nan,
-            "steady_error_nm": (tail[len(tail) // 2] - step_nm) if tail else math.nan,
-            "watchdog_trips": plant.stats()["watchdog_trips_seen"] - trips0,
-            "rise_ticks": rise, "rms_nm": tr["rms_nm"], "max_abs_nm": tr["max_abs_nm"], "ticks": n1}

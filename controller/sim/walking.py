@@ -35,13 +35,12 @@ from importlib import resources
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..dynamics import ProsthesisParams, stance_coeffs, swing_coeffs, winter_leg
-from ..frames import Command, SensorFrame
+from ..law.dynamics import ProsthesisParams, stance_coeffs, swing_coeffs, winter_leg
+from ..law.frames import Command, SensorFrame
+from ..units import G_M_S2, RAD_PER_DEG
 from . import kernels as K
 from .gait import stride_table
 from .stance import HipHold
-
-_D2R = math.pi / 180.0
 
 
 class WalkingOptions(BaseModel):
@@ -92,12 +91,12 @@ def _schwartz_bands() -> list[tuple[float, float, float]]:
 def stride_timing(opt: WalkingOptions) -> tuple[float, float]:
     """Stride duration (s) and stance fraction for the options (see the module docstring)."""
     L = 0.530 * opt.height_m
-    v_star = opt.speed_m_s / math.sqrt(9.81 * L)
+    v_star = opt.speed_m_s / math.sqrt(G_M_S2 * L)
     bands = _schwartz_bands()
     vs = [b[0] for b in bands]
     cad_star = float(np.interp(v_star, vs, [b[1] for b in bands]))
     sigma = float(np.interp(v_star, vs, [b[2] for b in bands]))
-    steps_s = cad_star * math.sqrt(9.81 / L)
+    steps_s = cad_star * math.sqrt(G_M_S2 / L)
     if opt.cadence_steps_min is not None:
         steps_s = opt.cadence_steps_min / 60.0
     if opt.stance_fraction is not None:
@@ -106,7 +105,7 @@ def stride_timing(opt: WalkingOptions) -> tuple[float, float]:
 
 
 class WalkingSim:
-    """Continuous walking on the leg models of Fig. 2 (a `controller.plant.Plant`).
+    """Continuous walking on the leg models of Fig. 2 (a `controller.runtime.plant.Plant`).
 
     The hip is held in both axes in stance by default: unlike the single paper stance (where
     only x is held, gains x 5), the dashboard runs the patient's unscaled gains, under which a
@@ -140,8 +139,8 @@ class WalkingSim:
         p[K.P_KY], p[K.P_BY] = (hold.k_n_m, hold.b_ns_m) if hold.axes == "xy" else (0.0, 0.0)
         p[K.P_TAU_OFF], p[K.P_DT] = opt.thigh_blend_s, opt.dt_s
         p[K.P_ANKLE] = 1.0 if opt.ankle_moment else 0.0
-        p[K.P_STOP_MIN], p[K.P_STOP_MAX] = opt.knee_stop_min_deg * _D2R, opt.knee_stop_max_deg * _D2R
-        p[K.P_STOP_K], p[K.P_STOP_B] = opt.knee_stop_nm_deg / _D2R, opt.knee_stop_nms_deg / _D2R
+        p[K.P_STOP_MIN], p[K.P_STOP_MAX] = opt.knee_stop_min_deg * RAD_PER_DEG, opt.knee_stop_max_deg * RAD_PER_DEG
+        p[K.P_STOP_K], p[K.P_STOP_B] = opt.knee_stop_nm_deg / RAD_PER_DEG, opt.knee_stop_nms_deg / RAD_PER_DEG
         self._p = p
         self._x = np.zeros(K.X_SIZE)
         self._frame = SensorFrame()

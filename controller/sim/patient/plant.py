@@ -1,8 +1,8 @@
-"""`VirtualPatient`: a closed-loop transfemoral amputee on MuJoCo, as a `controller.plant.Plant`.
+"""`VirtualPatient`: a closed-loop transfemoral amputee on MuJoCo, as a `controller.runtime.plant.Plant`.
 
 Each ``write`` advances the body by 1 ms: the commanded knee torque reaches the prosthetic
 knee through the ANGELAA series-elastic actuator under its PI torque loop
-(`controller.hw.emulators.SeriesElasticActuator`, `controller.hw.angelaa.TorqueLoopPI`,
+(`controller.hw.actuator.SeriesElasticActuator`, `controller.hw.actuator.TorqueLoopPI`,
 sub-stepped at 250 us with the one-tick current delay, as the emulated board does) or as an
 ideal torque source; the human controller (`controller.sim.patient.human`) drives hips, sound
 knee and ankle, the hip hike and the handrails; MuJoCo integrates (1 ms, implicitfast).
@@ -25,10 +25,9 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ...frames import Command, DriveMode, SensorFrame
-from ...hw.angelaa import TorqueLoopPI
-from ...hw.emulators import SeriesElasticActuator
+from ...hw.actuator import SeriesElasticActuator, TorqueLoopPI
 from ...hw.profile import default_actuator, default_torque_loop
+from ...law.frames import Command, DriveMode, SensorFrame
 from ..gait import stride_table
 from . import body as B
 from . import human as H
@@ -114,7 +113,7 @@ def _knee_reference() -> tuple[list[float], list[float], float]:
 
 
 class VirtualPatient:
-    """A transfemoral amputee who walks on the prosthesis (a `controller.plant.Plant`).
+    """A transfemoral amputee who walks on the prosthesis (a `controller.runtime.plant.Plant`).
 
     Parameters
     ----------

@@ -36,7 +36,7 @@ hip), in radians throughout:
    adapts at full gain from its first tick. Switching off, or a stale or non-finite
    reference or thigh angle (the tick also makes a CLME reference NaN when its inputs leave
    the estimator's training range), freezes the estimate and fades the last moment out over
-   ``fade_s``. The bound on tau_a is applied by `controller.safety`.
+   ``fade_s``. The bound on tau_a is applied by `controller.law.safety`.
 
 Steps 1-3 run in one compiled kernel every ``relinearise_ticks`` ticks; the rest is plain floats.
 """
@@ -48,9 +48,11 @@ import math
 import numpy as np
 from numba import njit
 
+from ..units import RAD_PER_DEG
 from . import dynamics
+from .safety import Event
 
-DEG = math.pi / 180.0
+_REFERENCE_INVALID = int(Event.REFERENCE_INVALID)
 
 
 @njit(cache=True)
@@ -127,17 +129,13 @@ def spectral_abscissa(A):
 
 
 @njit(cache=True)
-def lyapunov(A, Q, V, M):
-    """Solve A^T V + V A = -Q (4x4 row-major A, Q diagonal as 4 entries) into V (16) in place.
-
-    Kronecker form with the 16x17 work matrix M, Gaussian elimination with partial pivoting.
-    Returns False when the system is singular.
-    """
+def _kronecker_system(A, Q, M):
+    """Fill M (16x17) with A^T V + V A = -Q in the unknowns V[k, l] at index 4 k + l."""
     n = 4
     for i in range(16):
         for j in range(17):
             M[i, j] = 0.0
-    # unknown V[k, l] at index 4 k + l; equation (i, j): sum_k A[k,i] V[k,j] + V[i,k] A[k,j] = -Q[i,j]
+    # equation (i, j): sum_k A[k,i] V[k,j] + V[i,k] A[k,j] = -Q[i,j]
     for i in range(n):
         for j in range(n):
             row = n * i + j
@@ -145,6 +143,11 @@ def lyapunov(A, Q, V, M):
                 M[row, n * k + j] += A[n * k + i]
                 M[row, n * i + k] += A[n * k + j]
             M[row, 16] = -Q[i] if i == j else 0.0
+
+
+@njit(cache=True)
+def _eliminate(M):
+    """Gaussian elimination of M (16x17) to upper triangular, partial pivoting; False if singular."""
     for col in range(16):
         piv = col
         big = abs(M[col, col])
@@ -165,16 +168,36 @@ def lyapunov(A, Q, V, M):
             if f != 0.0:
                 for j in range(col, 17):
                     M[r, j] -= f * M[col, j]
+    return True
+
+
+@njit(cache=True)
+def _back_substitute_symmetric(M, V):
+    """V (16) from the triangular M, then symmetrised."""
+    n = 4
     for row in range(15, -1, -1):
         acc = M[row, 16]
         for j in range(row + 1, 16):
             acc -= M[row, j] * V[j]
         V[row] = acc / M[row, row]
-    for i in range(n):                              # symmetrise
+    for i in range(n):
         for j in range(i + 1, n):
             m = 0.5 * (V[n * i + j] + V[n * j + i])
             V[n * i + j] = m
             V[n * j + i] = m
+
+
+@njit(cache=True)
+def lyapunov(A, Q, V, M):
+    """Solve A^T V + V A = -Q (4x4 row-major A, Q diagonal as 4 entries) into V (16) in place.
+
+    Kronecker form with the 16x17 work matrix M, Gaussian elimination with partial pivoting.
+    Returns False when the system is singular.
+    """
+    _kronecker_system(A, Q, M)
+    if not _eliminate(M):
+        return False
+    _back_substitute_symmetric(M, V)
     return True
 
 
@@ -287,8 +310,8 @@ def closing_gains(g: tuple, neurimp: bool, divide_b: bool = False) -> tuple[floa
     """
     if neurimp:
         f = 1.0 / (1.0 - g[6])
-        return (g[2] + g[4]) * f / DEG, (g[3] + g[5]) * (f if divide_b else 1.0) / DEG
-    return g[0] / DEG, g[1] / DEG
+        return (g[2] + g[4]) * f / RAD_PER_DEG, (g[3] + g[5]) * (f if divide_b else 1.0) / RAD_PER_DEG
+    return g[0] / RAD_PER_DEG, g[1] / RAD_PER_DEG
 
 
 def _adapt(k: list, vpb, x0: float, x1: float, x2: float, x3: float, eK: float, deK: float,
@@ -331,6 +354,48 @@ def _stance_weight(theta_tr_deg: float, band_deg: float, theta_K_deg: float) -> 
     return 0.0 if f < 0.0 else (1.0 if f > 1.0 else f)
 
 
+def _switch_fade(hs: HumracState, ch: CompiledHumrac, target: float, gait_state: int) -> float:
+    """Move the on/off weight one tick toward ``target`` (over fade_s); returns it."""
+    on = hs.on
+    if on == 0.0:           # inactive: follow the gait so a switch-on starts in the right phase
+        hs.stance = ch.stance_only or gait_state <= 2
+        hs.f_st = 1.0 if hs.stance else 0.0
+    if target > on:
+        on = min(1.0, on + ch.fade_per_tick)
+    elif target < on:
+        on = max(0.0, on - ch.fade_per_tick)
+    hs.on = on
+    return on
+
+
+def _stance_fade(hs: HumracState, ch: CompiledHumrac, gait_state: int, theta_K_deg: float,
+                 theta_st_sw_deg: float, theta_sw_st_deg: float) -> None:
+    """Eq. 16: the stance weight f_1, linear over +-band around the transition angle; the
+    estimate of the phase faded in is reset at the start of each fade."""
+    band = ch.fade_band_deg
+    if hs.stance:
+        if (gait_state == 2 or gait_state == 3) and theta_K_deg > theta_st_sw_deg - band:
+            f = _stance_weight(theta_st_sw_deg, band, theta_K_deg)
+            if hs.f_st == 1.0 and f < 1.0:
+                for i in range(4):
+                    hs.k_sw[i] = ch.k_u0[i]
+            hs.f_st = f
+            if f == 0.0:
+                hs.stance = False
+        else:
+            hs.f_st = 1.0
+    elif (gait_state == 4 or gait_state == 1) and theta_K_deg < theta_sw_st_deg + band:
+        f = _stance_weight(theta_sw_st_deg, band, theta_K_deg)
+        if hs.f_st == 0.0 and f > 0.0:
+            for i in range(4):
+                hs.k[i] = ch.k_u0[i]
+        hs.f_st = f
+        if f == 1.0:
+            hs.stance = True
+    else:
+        hs.f_st = 0.0
+
+
 def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, g: tuple, neurimp: bool,
            theta_t_deg: float, dtheta_t_deg_s: float, theta_K_deg: float, dtheta_K_deg_s: float,
            ref_deg: float, dref_deg_s: float, tau_knee_nm: float, theta_st_sw_deg: float,
@@ -361,43 +426,11 @@ def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, 
     """
     ok = (valid_inputs and math.isfinite(ref_deg) and math.isfinite(dref_deg_s)
           and math.isfinite(theta_t_deg) and math.isfinite(dtheta_t_deg_s))
-    ev = 512 if (enabled and not ok) else 0             # REFERENCE_INVALID
+    ev = _REFERENCE_INVALID if (enabled and not ok) else 0
     target = 1.0 if (enabled and ok) else 0.0
-    on = hs.on
-    if on == 0.0:           # inactive: follow the gait so a switch-on starts in the right phase
-        hs.stance = ch.stance_only or gait_state <= 2
-        hs.f_st = 1.0 if hs.stance else 0.0
-    if target > on:
-        on = min(1.0, on + ch.fade_per_tick)
-    elif target < on:
-        on = max(0.0, on - ch.fade_per_tick)
-    hs.on = on
-
-    # eq. 16: stance weight f_1, linear over +-band around the transition angle; reset at each fade
-    band = ch.fade_band_deg
-    if ch.stance_only:
-        pass
-    elif hs.stance:
-        if (gait_state == 2 or gait_state == 3) and theta_K_deg > theta_st_sw_deg - band:
-            f = _stance_weight(theta_st_sw_deg, band, theta_K_deg)
-            if hs.f_st == 1.0 and f < 1.0:
-                for i in range(4):
-                    hs.k_sw[i] = ch.k_u0[i]
-            hs.f_st = f
-            if f == 0.0:
-                hs.stance = False
-        else:
-            hs.f_st = 1.0
-    elif (gait_state == 4 or gait_state == 1) and theta_K_deg < theta_sw_st_deg + band:
-        f = _stance_weight(theta_sw_st_deg, band, theta_K_deg)
-        if hs.f_st == 0.0 and f > 0.0:
-            for i in range(4):
-                hs.k[i] = ch.k_u0[i]
-        hs.f_st = f
-        if f == 1.0:
-            hs.stance = True
-    else:
-        hs.f_st = 0.0
+    on = _switch_fade(hs, ch, target, gait_state)
+    if not ch.stance_only:
+        _stance_fade(hs, ch, gait_state, theta_K_deg, theta_st_sw_deg, theta_sw_st_deg)
 
     if on == 0.0:
         if hs.ticks:
@@ -406,12 +439,12 @@ def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, 
     if target == 0.0:                                   # fading out: hold the last moment, adapt no more
         return on * hs.tau_lp, ev
 
-    th_t = theta_t_deg * DEG
-    th_s = th_t - theta_K_deg * DEG
-    w_t = dtheta_t_deg_s * DEG
-    w_s = w_t - dtheta_K_deg_s * DEG
-    eK = (theta_K_deg - ref_deg) * DEG
-    deK = (dtheta_K_deg_s - dref_deg_s) * DEG
+    th_t = theta_t_deg * RAD_PER_DEG
+    th_s = th_t - theta_K_deg * RAD_PER_DEG
+    w_t = dtheta_t_deg_s * RAD_PER_DEG
+    w_s = w_t - dtheta_K_deg_s * RAD_PER_DEG
+    eK = (theta_K_deg - ref_deg) * RAD_PER_DEG
+    deK = (dtheta_K_deg_s - dref_deg_s) * RAD_PER_DEG
     relin = hs.ticks % ch.relin == 0
     if relin:
         K, B = closing_gains(g, neurimp, ch.b_div)
