@@ -28,7 +28,7 @@ def test_table_i_state_4_damper_keeps_the_knee_flexed_where_neurimp_lets_it_exte
 def test_the_bench_holds_the_trunk_still_and_drives_only_the_prosthetic_hip():
     bench = SwingBench(PatientOptions(subject="S1", noise=False, human=HumanParams()))
     bench.hip_torque_nm = 40.0
-    from controller.frames import Command
+    from controller.law.frames import Command
 
     q0 = bench.data.qpos.copy()
     for _ in range(100):

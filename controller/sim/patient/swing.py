@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from ... import law
-from ...frames import Command
+from ...law.frames import Command
 from ..gait import stride_table
 from . import body as B
 from .human import HumanParams
@@ -98,7 +98,7 @@ def swing(mode: str, knots_nm_kg, swing_s: float, subject: str = "S1") -> dict[s
     out = {name: np.empty(n) for name in ("t_s", "thigh_deg", "knee_deg", "gait_state", "ankle_z_m", "ankle_x_m",
                                           "hip_nm_kg")}
     f = bench.read()
-    st = law.new_state(tc, f.knee_angle_deg, 3)
+    st = law.TickState(tc, f.knee_angle_deg, 3)
     prev = 0.0
     for i in range(n):
         t = i * 0.001
