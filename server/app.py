@@ -5,19 +5,26 @@ from __future__ import annotations
 import contextlib
 import sys
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
 
+import web as web_pkg
 from sessions.store import open_store
 
-from . import routes, viser_scene
+from . import errors, viser_scene
 from .auth import announce_setup
 from .deps import attach_state
+from .headers import security_headers
 from .limits import RequestLimits
-from .routes import clinical
-from .routes.status import router as status_router
+from .routes import ROUTERS
+from .routes.reports import ReportJobs
 from .settings import Settings
 from .telemetry import Telemetry
+
+#: The browser UI (package data of `web`).
+WEB_DIR = Path(web_pkg.__file__).parent
 
 
 def _last_audit_flush(store) -> None:
@@ -26,6 +33,22 @@ def _last_audit_flush(store) -> None:
         for entry in store.deferred_entries():
             with contextlib.suppress(OSError, ValueError):
                 print(f"kneetune: audit entry not written (disk full): {entry!r}", file=sys.stderr, flush=True)
+
+
+def install_api(app: FastAPI, web: bool = True) -> None:
+    """Add every router (`server.routes.ROUTERS`), the error handlers (`server.errors`), the security
+    headers (`server.headers`) and, last, the web UI at ``/``.
+
+    Middleware added before this call runs inside the security headers, so its answers carry them too.
+    """
+    for router in ROUTERS:
+        app.include_router(router)
+    errors.install(app)
+    if not hasattr(app.state, "report_jobs"):
+        app.state.report_jobs = ReportJobs()
+    app.middleware("http")(security_headers)
+    if web:
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -54,11 +77,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   docs_url=None, redoc_url=None)  # /docs: served offline by routes.docs
     app.state.settings = settings
     app.state.telemetry = Telemetry(settings)
-    app.include_router(status_router)
     attach_state(app, open_store(settings.data_dir))
-    clinical.install(app)  # subjects, sessions, trials, questionnaires, reports (before the UI mount)
     app.add_middleware(RequestLimits, bind_host=settings.host, allowed_hosts=settings.allowed_hosts,
                        max_body_bytes=settings.max_body_bytes, json_max_depth=settings.json_max_depth)
-    routes.install(app)  # the dashboard's routers, then the web UI at / (last)
+    install_api(app)
     return app
 

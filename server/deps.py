@@ -5,8 +5,8 @@ Route signatures read as a list of what a handler needs::
     def put_gains(user: TherapistDep, ctl: ControllerDep, store: StoreDep): ...
 
 Everything long-lived hangs off ``app.state``: ``settings``, ``telemetry`` (the controller
-segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`),
-``limiter`` (`server.auth.LoginLimiter`), ``devices`` (`server.auth.DeviceKeys`),
+segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`; its
+clinical tables through `RecordsDep`), ``limiter`` (`server.auth.LoginLimiter`), ``devices`` (`server.auth.DeviceKeys`),
 ``setup_token`` (`server.auth.SetupToken`) and ``command_lock`` (set by `attach_state`).
 
 Access rules, applied here once: no valid session cookie -> 401; a mutating method without
@@ -23,6 +23,7 @@ from typing import Annotated, Protocol
 from fastapi import Depends, HTTPException, Request, status
 
 from controller.ipc import Reply
+from sessions.records import Records
 from sessions.store import LoginSession, Store, User
 
 from . import auth
@@ -86,6 +87,20 @@ SetupTokenDep = Annotated[auth.SetupToken, Depends(get_setup_token)]
 CommandLockDep = Annotated[threading.Lock, Depends(get_command_lock)]
 
 
+def get_records(store: StoreDep) -> Records:
+    """The clinical records of the app's store."""
+    return Records(store)
+
+
+def get_data_dir(settings: SettingsDep) -> Path:
+    """The data directory (recordings, custom protocols and instruments)."""
+    return Path(settings.data_dir)
+
+
+RecordsDep = Annotated[Records, Depends(get_records)]
+DataDirDep = Annotated[Path, Depends(get_data_dir)]
+
+
 def get_login_session(request: Request, store: StoreDep) -> LoginSession:
     """The caller's session: 401 without one; 403 for a mutating request failing the CSRF checks."""
     session = auth.session_of(store, request.cookies.get(auth.COOKIE_NAME))
@@ -100,14 +115,15 @@ def get_login_session(request: Request, store: StoreDep) -> LoginSession:
     return session
 
 
-SessionDep = Annotated[LoginSession, Depends(get_login_session)]
+#: The caller's login (an account's browser session; not a clinical `sessions.models.Session`).
+LoginDep = Annotated[LoginSession, Depends(get_login_session)]
 
 
 def _needs(role: str):
-    def dependency(session: SessionDep) -> User:
-        if not auth.role_allows(session.user.role, role):
+    def dependency(login: LoginDep) -> User:
+        if not auth.role_allows(login.user.role, role):
             raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {role} role")
-        return session.user
+        return login.user
     dependency.__name__ = f"needs_{role}"
     return dependency
 

@@ -1,4 +1,4 @@
-"""An app with the clinical routers over a real SQLite file and the dashboard's `FakeController`."""
+"""An app with every router over a real SQLite file and the dashboard's `FakeController`."""
 
 from __future__ import annotations
 
@@ -8,10 +8,9 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from server import routes
+from server.app import install_api
 from server.auth import LoginLimiter
 from server.deps import attach_state, get_telemetry
-from server.routes import clinical
 from server.settings import Settings
 from sessions.store import open_store
 from tests.dashboard_fakes import FakeController, add_users, login
@@ -33,15 +32,14 @@ def write_protocol(data_dir: Path, doc: dict) -> None:
 
 
 def make_client(data_dir: Path, role: str | None = "therapist") -> tuple[TestClient, FakeController]:
-    """A logged-in client of an app with the clinical and dashboard routers (no web mount)."""
+    """A logged-in client of an app with every router (no web mount, no request limits)."""
     store = open_store(data_dir)
     add_users(store)
     ctl = FakeController()
     app = FastAPI()
     app.state.settings = Settings(data_dir=data_dir, shm_name=None)
     attach_state(app, store, LoginLimiter(max_failures=50, window_s=60))
-    clinical.install(app)
-    routes.install(app, web=False)
+    install_api(app, web=False)
     app.dependency_overrides[get_telemetry] = lambda: ctl
     c = TestClient(app)
     if role:

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sessions.store import User, UserExists
 
 from .. import auth
-from ..deps import DevicesDep, LimiterDep, SessionDep, SetupTokenDep, StoreDep
+from ..deps import DevicesDep, LimiterDep, LoginDep, SetupTokenDep, StoreDep
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
@@ -112,21 +112,21 @@ def login(body: Credentials, request: Request, response: Response, store: StoreD
 
 
 @router.post("/logout", summary="end this session")
-def logout(session: SessionDep, request: Request, response: Response, store: StoreDep) -> dict:
+def logout(login: LoginDep, request: Request, response: Response, store: StoreDep) -> dict:
     store.delete_login_session(request.cookies.get(auth.COOKIE_NAME, ""))
     response.delete_cookie(auth.COOKIE_NAME, path="/", httponly=True, samesite="strict")
-    return {"logged_out": session.user.name}
+    return {"logged_out": login.user.name}
 
 
 @router.get("/me", summary="the logged-in user and the CSRF token")
-def me(session: SessionDep) -> Me:
-    return Me(user=UserPublic.of(session.user), csrf_token=session.csrf_token)
+def me(login: LoginDep) -> Me:
+    return Me(user=UserPublic.of(login.user), csrf_token=login.csrf_token)
 
 
 @router.put("/me/language", summary="set the logged-in account's UI language")
-def set_language(body: LanguageChoice, session: SessionDep, store: StoreDep) -> Me:
-    store.set_language(session.user.id, body.language)
-    return Me(user=UserPublic.of(store.user_by_id(session.user.id)), csrf_token=session.csrf_token)
+def set_language(body: LanguageChoice, login: LoginDep, store: StoreDep) -> Me:
+    store.set_language(login.user.id, body.language)
+    return Me(user=UserPublic.of(store.user_by_id(login.user.id)), csrf_token=login.csrf_token)
 
 
 @router.get("/setup", summary="whether the first admin still has to be created")

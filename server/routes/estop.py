@@ -11,8 +11,7 @@ import sqlite3
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .clinical import RecordsDep
+from ..deps import ControllerDep, RecordsDep, StoreDep, TherapistDep, ViewerDep
 from .commands import send_and_audit, warn
 
 router = APIRouter(prefix="/api/estop", tags=["estop"])

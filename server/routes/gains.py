@@ -18,8 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller.errors import ParameterError
 from controller.params import ControllerConfig, GainSchedule, StateGains, merge_schedule, parse
 
-from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
-from .clinical import RecordsDep
+from ..deps import CommandLockDep, ControllerDep, RecordsDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
 from .commands import applied_config, jsonable, plain_message, refused_422, require_reason, send_and_audit
 
 router = APIRouter(prefix="/api/gains", tags=["gains"])

@@ -12,8 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.params import ImpedanceModel
 
-from ..deps import CommandLockDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
-from .clinical import RecordsDep
+from ..deps import CommandLockDep, ControllerDep, RecordsDep, StoreDep, TherapistDep, ViewerDep
 from .commands import applied_config, require_reason, send_and_audit
 
 router = APIRouter(prefix="/api/mode", tags=["mode"])

@@ -18,8 +18,7 @@ from sessions.instruments import Instrument, fill, latest, load_instruments, val
 from sessions.models import Response
 from sessions.protocol import MODE_LABELS, plan_from_json, step_done
 
-from ..deps import TherapistDep, ViewerDep
-from .clinical import DataDirDep, RecordsDep
+from ..deps import DataDirDep, RecordsDep, TherapistDep, ViewerDep
 from .commands import jsonable
 
 router = APIRouter(tags=["questionnaires"])

@@ -23,8 +23,7 @@ from sessions.export import deidentified_archive
 from sessions.records import Records
 from sessions.report import build_report, render_html, render_pdf
 
-from ..deps import StoreDep, TherapistDep
-from .clinical import DataDirDep, RecordsDep
+from ..deps import DataDirDep, RecordsDep, StoreDep, TherapistDep
 
 router = APIRouter(tags=["reports"])
 

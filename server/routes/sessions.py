@@ -12,8 +12,7 @@ from sessions.models import NotesIn, Session, SessionIn
 from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, plan_from_json, progress
 from sessions.recorder import read_status
 
-from ..deps import SettingsDep, TherapistDep, ViewerDep
-from .clinical import DataDirDep, RecordsDep
+from ..deps import DataDirDep, RecordsDep, SettingsDep, TherapistDep, ViewerDep
 
 router = APIRouter(tags=["sessions"])
 

@@ -9,9 +9,8 @@ from fastapi import APIRouter
 
 from sessions.recorder import read_status
 
-from ..deps import SettingsDep, StoreDep, TelemetryDep, ViewerDep
+from ..deps import DataDirDep, SettingsDep, StoreDep, TelemetryDep, ViewerDep
 from ..disk import disk_status
-from .clinical import DataDirDep
 
 router = APIRouter(prefix="/api/status", tags=["status"])
 

@@ -7,8 +7,7 @@ from pydantic import BaseModel, Field
 
 from sessions.models import NotesIn, Subject, SubjectIn
 
-from ..deps import TherapistDep, ViewerDep
-from .clinical import RecordsDep
+from ..deps import RecordsDep, TherapistDep, ViewerDep
 
 router = APIRouter(prefix="/api/subjects", tags=["subjects"])
 

@@ -33,9 +33,8 @@ from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
 from sessions.recording import RecordingError, read_recording
 
-from ..deps import CommandLockDep, ControllerDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import CommandLockDep, ControllerDep, DataDirDep, RecordsDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
 from ..disk import too_full_for_a_trial
-from .clinical import DataDirDep, RecordsDep
 from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit, warn
 
 router = APIRouter(tags=["trials"])
