@@ -1,4 +1,4 @@
-"""Knee-board protocol: fixed byte vectors (docs/protocol.md) and fuzzing of the decoder."""
+"""Knee-board protocol: fixed byte vectors (docs/board-protocol.md) and fuzzing of the decoder."""
 
 from __future__ import annotations
 

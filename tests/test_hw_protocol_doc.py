@@ -1,4 +1,4 @@
-"""docs/protocol.md stays true: its byte vectors and its CRC reference match the code."""
+"""docs/board-protocol.md stays true: its byte vectors and its CRC reference match the code."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from controller.hw import kneeboard as kb
 
-DOC = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+DOC = (Path(__file__).resolve().parents[1] / "docs" / "board-protocol.md").read_text()
 M = kb.MsgType
 
 VECTORS = [
@@ -39,7 +39,7 @@ def test_documented_lengths():
 
 
 def _crc_bitwise(data: bytes) -> int:
-    # the C reference of docs/protocol.md, transcribed
+    # the C reference of docs/board-protocol.md, transcribed
     c = 0xFFFF
     for b in data:
         c ^= b << 8

@@ -261,7 +261,7 @@ class AngelaaHardware:
             raise
         self._started = True
         self._stop_evt.clear()
-        # a non-TORQUE command arms the board's watchdog state (docs/protocol.md)
+        # a non-TORQUE command arms the board's watchdog state (docs/board-protocol.md)
         self._send_command(0, DriveMode.PASSIVE_DAMPING)
         if self._supervise:
             self._supervisor = threading.Thread(target=self._supervise_loop, daemon=True,

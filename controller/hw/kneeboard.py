@@ -1,6 +1,6 @@
 """The knee-board protocol: COBS framing, CRC-16/CCITT-FALSE, fixed-length messages.
 
-The specification a firmware engineer implements is ``docs/protocol.md``; this module is its
+The specification a firmware engineer implements is ``docs/board-protocol.md``; this module is its
 host-side reference implementation and the emulator's codec. Frames, before COBS, are::
 
     msg_type u8 | seq u16 | t_us u32 | payload (fixed length per type) | crc u16

@@ -91,7 +91,7 @@ class TorqueLoop(_Frozen):
 class HardwareProfile(_Frozen):
     """Everything `AngelaaHardware` needs to run the real knee.
 
-    The knee board streams SAMPLEs at 1 kHz and is commanded every tick (docs/protocol.md);
+    The knee board streams SAMPLEs at 1 kHz and is commanded every tick (docs/board-protocol.md);
     the six IMUs stream corrected gyro and accelerometer (Yost binary protocol 2.0).
     """
 
