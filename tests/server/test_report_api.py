@@ -1,0 +1,95 @@
+"""Report and archive jobs over the API: a German report by ``lang``, the archive built in the background with
+progress to done, and clear 4xx for a wrong language or job."""
+
+from __future__ import annotations
+
+import io
+import time
+import zipfile
+
+import pytest
+
+from sessions.records import Records
+from sessions.simulate import simulated_session
+from tests.support.clinical import make_client
+from tests.support.fakes import login
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    d = tmp_path_factory.mktemp("reportapi")
+    c, _ctl = make_client(d)
+    c.session_id = simulated_session(Records(c.app.state.store), d, seconds=4.0)
+    return c
+
+
+def _until_done(client, url: str) -> tuple[dict, list[float]]:
+    seen, deadline = [], time.monotonic() + 60
+    job = client.get(url).json()
+    while job["state"] == "running" and time.monotonic() < deadline:
+        seen.append(job["progress"])
+        time.sleep(0.01)
+        job = client.get(url).json()
+    return job, seen
+
+
+def test_a_german_report_is_built_by_lang_and_checked_on_download(client):
+    r = client.post(f"/api/sessions/{client.session_id}/report?lang=de", json={})
+    assert r.status_code == 202 and r.json()["lang"] == "de"
+    job, _ = _until_done(client, f"/api/reports/{r.json()['id']}")
+    assert job["state"] == "done", job
+    html = client.get(f"/api/reports/{job['id']}/report.html").text
+    assert "<html lang=de>" in html and "Klinische Zusammenfassung" in html and "SIMULIERT" in html
+    assert client.get(f"/api/reports/{job['id']}/report.pdf?lang=de").content.startswith(b"%PDF")
+    r = client.get(f"/api/reports/{job['id']}/report.html?lang=en")
+    assert r.status_code == 409 and "built in German" in r.json()["detail"] and "lang=en" in r.json()["detail"]
+    r = client.post(f"/api/sessions/{client.session_id}/report?lang=fr", json={})
+    assert r.status_code == 422 and "lang" in r.text
+    default = client.post(f"/api/sessions/{client.session_id}/report", json={}).json()
+    assert default["lang"] == "en"
+
+
+def test_the_archive_is_a_background_job_with_progress_to_done(client):
+    r = client.post(f"/api/sessions/{client.session_id}/archive")
+    assert r.status_code == 202
+    job = r.json()
+    assert job["kind"] == "archive" and job["state"] in ("running", "done")
+    job, seen = _until_done(client, f"/api/archives/{job['id']}")
+    assert job["state"] == "done" and job["progress"] == 1.0 and job["what"] == "done", job
+    assert seen == sorted(seen)
+    z = client.get(f"/api/archives/{job['id']}/archive.zip")
+    assert z.status_code == 200 and z.headers["content-type"] == "application/zip"
+    names = zipfile.ZipFile(io.BytesIO(z.content)).namelist()
+    assert "session.json" in names and sum(n.endswith(".csv") for n in names) == 6
+    # an archive job is not a report job, and the other way round
+    assert client.get(f"/api/reports/{job['id']}").status_code == 404
+    assert client.get("/api/archives/nope/archive.zip").status_code == 404
+    assert client.post("/api/sessions/999/archive").status_code == 404
+    audit = client.get("/api/audit", params={"limit": 50}).json()
+    assert any(e["action"] == "export.deidentified" for e in audit)
+
+
+def test_archive_progress_reaches_every_trial():
+    import tempfile
+
+    from sessions.export import deidentified_archive
+    from sessions.store import open_store
+
+    with tempfile.TemporaryDirectory() as d:
+        records = Records(open_store(d))
+        sid = simulated_session(records, d, seconds=2.0)
+        seen = []
+        deidentified_archive(records, sid, d, progress=lambda f, what: seen.append((f, what)))
+        assert [w for _, w in seen][1:7] == [f"trial {t.id}" for t in records.trials(sid)]
+        assert seen[-1] == (1.0, "done") and [f for f, _ in seen] == sorted(f for f, _ in seen)
+
+
+def test_viewers_cannot_build_or_fetch_archives(client):
+    job = client.post(f"/api/sessions/{client.session_id}/archive").json()
+    login(client, "viewer")
+    try:
+        assert client.post(f"/api/sessions/{client.session_id}/archive").status_code == 403
+        assert client.get(f"/api/archives/{job['id']}").status_code == 403
+        assert client.get(f"/api/archives/{job['id']}/archive.zip").status_code == 403
+    finally:
+        login(client, "therapist")

@@ -1,0 +1,71 @@
+"""The Sessions page's notes box and de-identified archive job, in a real headless Chromium against a real
+`kneetune serve` (skipped with the reason without Chromium or playwright, as the other browser tests)."""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import zipfile
+
+import pytest
+
+from sessions.records import Records
+from sessions.simulate import simulated_session
+from sessions.store import open_store
+from tests.support.serve import PASSWORD, Served
+
+CHROMIUM = os.environ.get("KNEETUNE_CHROMIUM", "/usr/bin/chromium")
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
+if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
+    pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
+
+pytestmark = pytest.mark.slow
+
+
+def test_notes_are_saved_refused_when_unsafe_and_the_archive_builds_with_progress(tmp_path):
+    served = Served(tmp_path)
+    records = Records(open_store(tmp_path))
+    sid = simulated_session(records, tmp_path, seconds=3.0, user="therapist")
+    subject_id = records.session(sid).subject_id
+    try:
+        served.wait_ready()
+        with playwright_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
+            errors = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(served.url + "/")
+            page.fill("#login-form [name=username]", "therapist")
+            page.fill("#login-form [name=password]", PASSWORD)
+            page.click("#login-form button[type=submit]")
+            page.wait_for_selector("#dash:not([hidden])")
+            page.goto(f"{served.url}/sessions.html#session={sid}")
+            page.wait_for_selector(f"#notes-form[data-session='{sid}']")
+            page.fill("#notes-session", "Socket refitted.\nWants more swing flexion.")
+            page.fill("#notes-subject", "Uses a cane outdoors.")
+            page.click("#notes-form button[type=submit]")
+            page.wait_for_selector("#notes-state:has-text('last edited by therapist')")
+            assert records.session(sid).notes == "Socket refitted.\nWants more swing flexion."
+            assert records.subject(subject_id).notes == "Uses a cane outdoors."
+            page.reload()
+            page.wait_for_selector(f"#notes-form[data-session='{sid}']")
+            assert page.input_value("#notes-session") == "Socket refitted.\nWants more swing flexion."
+            page.fill("#notes-session", "dose \u202e01\u202c mg")
+            page.click("#notes-form button[type=submit]")
+            page.wait_for_selector("#notes-form .form-error:not([hidden])")
+            assert "U+202E" in page.inner_text("#notes-form .form-error")
+            assert records.session(sid).notes == "Socket refitted.\nWants more swing flexion."   # unchanged
+            page.click("#archive-build")
+            page.wait_for_selector("#archive-links a:has-text('De-identified archive')", timeout=60000)
+            assert page.inner_text("#archive-what").startswith("done in")
+            href = page.get_attribute("#archive-links a", "href")
+            z = zipfile.ZipFile(io.BytesIO(page.request.get(served.url + href).body()))
+            assert "session.json" in z.namelist() and b"Socket" not in b"".join(z.read(n) for n in z.namelist())
+            browser.close()
+        assert errors == []
+    finally:
+        served.stop()
