@@ -70,6 +70,26 @@ async def _client(url: str, cookie: str, seconds: float) -> dict:
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 2), "dropped": dropped}
 
 
+def _log_in_when_running(http, proc: subprocess.Popen, password: str) -> None:
+    """Log ``http`` in as the bench user once the controller runs (at most 120 s)."""
+    import httpx
+
+    deadline = time.monotonic() + 120
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError("kneetune serve exited: " + proc.stderr.read().decode(errors="replace"))
+        try:
+            if http.post("/api/auth/login", json={"username": "bench", "password": password}).is_success:
+                status = http.get("/api/status").json()
+                if status["controller"]["running"]:
+                    return
+        except httpx.TransportError:
+            pass
+        if time.monotonic() > deadline:
+            raise TimeoutError("kneetune serve did not start within 120 s")
+        time.sleep(0.3)
+
+
 def run(clients: int, seconds: float) -> dict:
     """Run the benchmark; the result as a dict (see the module docstring)."""
     import httpx
@@ -92,20 +112,7 @@ def run(clients: int, seconds: float) -> dict:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
     try:
         with httpx.Client(base_url=base, timeout=5) as http:
-            deadline = time.monotonic() + 120
-            while True:
-                if proc.poll() is not None:
-                    raise RuntimeError("kneetune serve exited: " + proc.stderr.read().decode(errors="replace"))
-                try:
-                    if http.post("/api/auth/login", json={"username": "bench", "password": password}).is_success:
-                        status = http.get("/api/status").json()
-                        if status["controller"]["running"]:
-                            break
-                except httpx.TransportError:
-                    pass
-                if time.monotonic() > deadline:
-                    raise TimeoutError("kneetune serve did not start within 120 s")
-                time.sleep(0.3)
+            _log_in_when_running(http, proc, password)
             cookie = "; ".join(f"{k}={v}" for k, v in http.cookies.items())
             server_pid = _server_pid(proc.pid)
             cpu0, t0 = (_cpu_s(server_pid) if server_pid else 0.0), time.monotonic()

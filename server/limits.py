@@ -100,19 +100,34 @@ class RequestLimits:
         headers = {k.lower(): v for k, v in scope.get("headers", ())}
         host = headers.get(b"host", b"").decode("latin-1")
         if not host_allowed(host, self.bind_host, self.allowed_hosts):
-            if scope["type"] == "websocket":
-                await receive()
-                return await send({"type": "websocket.close", "code": 1008, "reason": "unknown Host"})
-            return await _answer(send, 421, f"this server does not serve the host {host[:60]!r}: open the dashboard "
-                                 "by the address `kneetune serve` printed (or name it with --allowed-host)")
+            return await _refuse_host(scope, receive, send, host)
         if scope["type"] == "websocket" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
             return await self.app(scope, receive, send)
-        length = headers.get(b"content-length")
-        if length is not None:
-            if not length.isdigit():
-                return await _answer(send, 400, "Content-Length must be a number of bytes")
-            if int(length) > self.max_body_bytes:
-                return await _answer(send, 413, self._too_large(int(length)))
+        refusal = self._length_refusal(headers.get(b"content-length"))
+        if refusal is not None:
+            return await _answer(send, *refusal)
+        body = await self._read_body(receive, send)
+        if body is None:
+            return None
+        problem = self._json_problem(body) if b"json" in headers.get(b"content-type", b"") else None
+        if problem is not None:
+            field, why = problem
+            return await _answer(send, 422, {"message": "malformed request, nothing applied", "problems": [
+                {"field": field, "value": None, "bound": None, "message": why}]})
+        return await self.app(scope, _replay(body, receive), send)
+
+    def _length_refusal(self, length: bytes | None) -> tuple[int, str] | None:
+        """(status, detail) for a ``Content-Length`` that is no number or above the limit, else None."""
+        if length is None:
+            return None
+        if not length.isdigit():
+            return 400, "Content-Length must be a number of bytes"
+        if int(length) > self.max_body_bytes:
+            return 413, self._too_large(int(length))
+        return None
+
+    async def _read_body(self, receive, send) -> bytes | None:
+        """The whole body; None once the client left or the body passed the limit (413 sent)."""
         chunks, size = [], 0
         while True:
             msg = await receive()
@@ -121,26 +136,11 @@ class RequestLimits:
             chunk = msg.get("body", b"")
             size += len(chunk)
             if size > self.max_body_bytes:
-                return await _answer(send, 413, self._too_large(size, at_least=True))
+                await _answer(send, 413, self._too_large(size, at_least=True))
+                return None
             chunks.append(chunk)
             if not msg.get("more_body", False):
-                break
-        body = b"".join(chunks)
-        problem = self._json_problem(body) if b"json" in headers.get(b"content-type", b"") else None
-        if problem is not None:
-            field, why = problem
-            return await _answer(send, 422, {"message": "malformed request, nothing applied", "problems": [
-                {"field": field, "value": None, "bound": None, "message": why}]})
-        sent = False
-
-        async def replay():
-            nonlocal sent
-            if not sent:
-                sent = True
-                return {"type": "http.request", "body": body, "more_body": False}
-            return await receive()
-
-        return await self.app(scope, replay, send)
+                return b"".join(chunks)
 
     def _too_large(self, n: int, at_least: bool = False) -> str:
         return (f"the request body is {'more than ' if at_least else ''}{n} bytes; at most "
@@ -157,6 +157,28 @@ class RequestLimits:
         except (ValueError, RecursionError):
             return None   # not JSON: the route's parser says what is wrong
         return bad_text(value)
+
+
+async def _refuse_host(scope, receive, send, host: str) -> None:
+    if scope["type"] == "websocket":
+        await receive()
+        return await send({"type": "websocket.close", "code": 1008, "reason": "unknown Host"})
+    return await _answer(send, 421, f"this server does not serve the host {host[:60]!r}: open the dashboard "
+                         "by the address `kneetune serve` printed (or name it with --allowed-host)")
+
+
+def _replay(body: bytes, receive):
+    """A ``receive`` that hands the body already read to the app once, then the client's next messages."""
+    sent = False
+
+    async def replay():
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()
+
+    return replay
 
 
 async def _answer(send, code: int, detail) -> None:

@@ -250,19 +250,22 @@ class Soak:
             except Exception as exc:
                 self.rep.error(f"therapist: {type(exc).__name__}: {exc}")
 
+    def _check_children(self, current: dict[str, int]) -> None:
+        """Report a process of ``kneetune serve`` that is gone or was replaced; note one that started late."""
+        for role, pid in self.rep.pids.items():
+            if role == "supervisor":
+                continue
+            if current.get(role) != pid:
+                self.rep.error(f"the {role} process {pid} is gone (now: {current.get(role)})")
+                self.rep.pids[role] = current.get(role, -1)
+        for role, pid in current.items():
+            if role not in self.rep.pids:
+                self.rep.pids[role] = pid   # e.g. a recorder that started late
+
     async def _sampler(self, t0: float, end_t: float) -> None:
         while not self._stop:
             now = time.monotonic()
-            current = children(self.proc.pid)
-            for role, pid in self.rep.pids.items():
-                if role == "supervisor":
-                    continue
-                if current.get(role) != pid:
-                    self.rep.error(f"the {role} process {pid} is gone (now: {current.get(role)})")
-                    self.rep.pids[role] = current.get(role, -1)
-            for role, pid in current.items():
-                if role not in self.rep.pids:
-                    self.rep.pids[role] = pid   # e.g. a recorder that started late
+            self._check_children(children(self.proc.pid))
             if self.proc.poll() is not None:
                 self.rep.error(f"kneetune serve exited with {self.proc.returncode}")
                 self._stop = True

@@ -208,18 +208,24 @@ def _hub(ws: WebSocket) -> StreamHub:
     return hub
 
 
+async def _admitted(ws: WebSocket, store, token: str | None) -> bool:
+    """Whether the socket comes from our origin with a valid login; closed with the reason if not."""
+    if not auth.origin_ok(ws.headers.get("origin"), ws.headers.get("host"), ws.url.scheme):
+        await ws.close(CLOSE_FORBIDDEN, "foreign origin")
+        return False
+    if await asyncio.to_thread(auth.session_of, store, token) is None:
+        await ws.close(CLOSE_UNAUTHENTICATED, "log in first")
+        return False
+    return True
+
+
 @router.websocket("/api/stream")
 async def stream(ws: WebSocket) -> None:
     """Telemetry batches (`TelemetryBatch`), 55 a second, while the socket is open."""
     await ws.accept()
     store = ws.app.state.store
-    if not auth.origin_ok(ws.headers.get("origin"), ws.headers.get("host"), ws.url.scheme):
-        await ws.close(CLOSE_FORBIDDEN, "foreign origin")
-        return
     token = ws.cookies.get(auth.COOKIE_NAME)
-    session = await asyncio.to_thread(auth.session_of, store, token)
-    if session is None:
-        await ws.close(CLOSE_UNAUTHENTICATED, "log in first")
+    if not await _admitted(ws, store, token):
         return
     hub = _hub(ws)
     client = hub.subscribe()

@@ -13,4 +13,8 @@ report       HTML and PDF session reports
 export       CSV, C3D and the de-identified archive
 simulate     simulated trials and sessions (the real tick, offline)
 bench        kneetune bench report / recorder
+
+Three names share a stem and hold three different things: `recording` is a file (one trial's
+1 kHz samples, its format and reader), `recorder` the process that writes those files, and
+`records` the clinical rows in SQLite (subjects, sessions, trials, answers) that point to them.
 """

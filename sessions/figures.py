@@ -79,13 +79,7 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
 
     out = [Prim("text", (((_L + WIDTH - _R) / 2, 16.0),), text=lb["condition"].format(condition=condition), size=12,
                 anchor="middle")]
-    for k in range(round((y1 - y0) / ystep) + 1):   # grid and y ticks
-        y = y0 + k * ystep
-        out.append(Prim("line", (xy(0, y), xy(100, y)), colour=(230, 230, 230), width=0.6))
-        out.append(Prim("text", ((xy(0, y)[0] - 5, xy(0, y)[1] + 3.5),), text=f"{y:g}", size=9, anchor="end"))
-    for x in range(0, 101, 20):
-        out.append(Prim("line", (xy(x, y0), xy(x, y1)), colour=(230, 230, 230), width=0.6))
-        out.append(Prim("text", ((xy(x, y0)[0], xy(x, y0)[1] + 14),), text=str(x), size=9, anchor="middle"))
+    out += _grid(xy, y0, y1, ystep)
     out.append(Prim("poly", band(normative.minus_sd_deg, normative.plus_sd_deg), colour=GREY, opacity=0.8))
     legend = [("band", GREY, lb["band"].format(band=normative.band))]
     ref_done = False
@@ -104,7 +98,29 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
             legend.append(("dash", (0, 0, 0), lb["reference"]))
             ref_done = True
     out.append(Prim("line", (xy(0, y1), xy(0, y0), xy(100, y0)), width=1.0))
-    for i, (kind, col, label) in enumerate(legend):   # legend, two columns below the axes
+    out += _legend(legend, pw)
+    out.append(Prim("text", ((_L + pw / 2, _T + ph + 30),), text=lb["x"], size=10, anchor="middle"))
+    out.append(Prim("text", ((13, _T + ph / 2),), text=lb["y"], size=10, anchor="vertical"))
+    return out
+
+
+def _grid(xy, y0: float, y1: float, ystep: float) -> list[Prim]:
+    """Grid lines with the y ticks (deg) and the x ticks (every 20 % of the cycle)."""
+    out = []
+    for k in range(round((y1 - y0) / ystep) + 1):
+        y = y0 + k * ystep
+        out.append(Prim("line", (xy(0, y), xy(100, y)), colour=(230, 230, 230), width=0.6))
+        out.append(Prim("text", ((xy(0, y)[0] - 5, xy(0, y)[1] + 3.5),), text=f"{y:g}", size=9, anchor="end"))
+    for x in range(0, 101, 20):
+        out.append(Prim("line", (xy(x, y0), xy(x, y1)), colour=(230, 230, 230), width=0.6))
+        out.append(Prim("text", ((xy(x, y0)[0], xy(x, y0)[1] + 14),), text=str(x), size=9, anchor="middle"))
+    return out
+
+
+def _legend(legend: list[tuple], pw: float) -> list[Prim]:
+    """The legend entries ``(kind, colour, label)`` in two columns below the axes (plot width ``pw``)."""
+    out = []
+    for i, (kind, col, label) in enumerate(legend):
         lx, ly = _L + (i % 2) * (pw / 2), HEIGHT - 36 + 13 * (i // 2)
         if kind == "band":
             out.append(Prim("poly", ((lx, ly - 4), (lx + 18, ly - 4), (lx + 18, ly + 3), (lx, ly + 3)), colour=col))
@@ -112,8 +128,6 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
             out.append(Prim("line", ((lx, ly), (lx + 18, ly)), colour=col, width=1.8 if kind == "line" else 1.1,
                             dash=kind == "dash"))
         out.append(Prim("text", ((lx + 23, ly + 3.5),), text=label, size=8.5))
-    out.append(Prim("text", ((_L + pw / 2, _T + ph + 30),), text=lb["x"], size=10, anchor="middle"))
-    out.append(Prim("text", ((13, _T + ph / 2),), text=lb["y"], size=10, anchor="vertical"))
     return out
 
 

@@ -145,49 +145,73 @@ def validate_answers(inst: Instrument, answers: dict[str, Any], humrac_in_pair: 
         ``{"field": "answers.<item>", "value", "bound", "message"}`` per problem, the same
         shape as the dashboard's other 422 bodies.
     """
-    problems = []
-
-    def bad(item_id, value, bound, message):
-        problems.append({"field": f"answers.{item_id}", "value": value, "bound": bound, "message": message})
-
     known = {i.id for i in inst.items}
-    for k in answers:
-        if k not in known:
-            bad(k, answers[k], None, f"item {k} is not in {inst.id} version {inst.version}")
+    problems = [_problem(k, answers[k], None, f"item {k} is not in {inst.id} version {inst.version}")
+                for k in answers if k not in known]
     for item in inst.items:
         applies = item.applies_if == "always" or humrac_in_pair
-        if item.id not in answers:
-            if item.required and applies:
-                hint = ", or n/a if it does not apply" if item.allow_na else ""
-                bad(item.id, None, None, f"question {item.id} needs an answer{hint}")
-            continue
-        v = answers[item.id]
+        v = answers.get(item.id)
         if v is None:
-            if not item.allow_na and applies and item.required:
-                bad(item.id, None, None, f"question {item.id} needs an answer: n/a is not possible here")
-            continue
-        if not applies:
-            bad(item.id, v, None, f"item {item.id} applies only to a pair with HuMRAC: leave it out")
-        elif item.type == "likert":
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v != int(v):
-                bad(item.id, v, None, f"item {item.id} takes a whole number {int(item.min)}-{int(item.max)}")
-            elif not item.min <= v <= item.max:
-                bad(item.id, v, f"{int(item.min)}..{int(item.max)}",
-                    f"item {item.id} must be between {int(item.min)} and {int(item.max)}")
-        elif item.type == "vas":
-            lo = item.min if item.min is not None else 0.0
-            hi = item.max if item.max is not None else 100.0
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                bad(item.id, v, None, f"item {item.id} takes a number {lo:g}-{hi:g}")
-            elif not lo <= v <= hi:
-                bad(item.id, v, f"{lo:g}..{hi:g}", f"item {item.id} must be between {lo:g} and {hi:g}")
-        elif item.type == "choice":
-            values = [c.value for c in item.choices]
-            if v not in values:
-                bad(item.id, v, " | ".join(values), f"item {item.id} must be one of {', '.join(values)}")
-        elif item.type == "text":
-            if not isinstance(v, str):
-                bad(item.id, v, None, f"item {item.id} takes text")
-            elif len(v) > item.max_length:
-                bad(item.id, v[:40] + "...", f"length <= {item.max_length}", f"item {item.id} is too long")
+            message = _unanswered(item, item.id in answers, applies)
+            if message is not None:
+                problems.append(_problem(item.id, None, None, message))
+        elif not applies:
+            problems.append(_problem(item.id, v, None,
+                                     f"item {item.id} applies only to a pair with HuMRAC: leave it out"))
+        elif (problem := _CHECKS[item.type](item, v)) is not None:
+            problems.append(_problem(item.id, *problem))
     return problems
+
+
+def _problem(item_id: str, value, bound: str | None, message: str) -> dict:
+    return {"field": f"answers.{item_id}", "value": value, "bound": bound, "message": message}
+
+
+def _unanswered(item, na: bool, applies: bool) -> str | None:
+    """What is wrong with an item left out (``na`` False) or answered n/a (``na`` True); None if nothing."""
+    if not (item.required and applies):
+        return None
+    if not na:
+        hint = ", or n/a if it does not apply" if item.allow_na else ""
+        return f"question {item.id} needs an answer{hint}"
+    if not item.allow_na:
+        return f"question {item.id} needs an answer: n/a is not possible here"
+    return None
+
+
+def _likert(item, v) -> tuple | None:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v != int(v):
+        return v, None, f"item {item.id} takes a whole number {int(item.min)}-{int(item.max)}"
+    if not item.min <= v <= item.max:
+        return (v, f"{int(item.min)}..{int(item.max)}",
+                f"item {item.id} must be between {int(item.min)} and {int(item.max)}")
+    return None
+
+
+def _vas(item, v) -> tuple | None:
+    lo = item.min if item.min is not None else 0.0
+    hi = item.max if item.max is not None else 100.0
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        return v, None, f"item {item.id} takes a number {lo:g}-{hi:g}"
+    if not lo <= v <= hi:
+        return v, f"{lo:g}..{hi:g}", f"item {item.id} must be between {lo:g} and {hi:g}"
+    return None
+
+
+def _choice(item, v) -> tuple | None:
+    values = [c.value for c in item.choices]
+    if v not in values:
+        return v, " | ".join(values), f"item {item.id} must be one of {', '.join(values)}"
+    return None
+
+
+def _text(item, v) -> tuple | None:
+    if not isinstance(v, str):
+        return v, None, f"item {item.id} takes text"
+    if len(v) > item.max_length:
+        return v[:40] + "...", f"length <= {item.max_length}", f"item {item.id} is too long"
+    return None
+
+
+#: The check of an answer (not n/a) per item type: None, or (value echoed, bound, message).
+_CHECKS = {"likert": _likert, "vas": _vas, "choice": _choice, "text": _text}

@@ -167,50 +167,64 @@ class Recorder:
 
     def poll(self) -> int:
         """Read the ring, append and fsync; returns the records written."""
-        batch = self.reader.read_new()
-        recs = batch.records
-        last = int(recs["trial_id"][-1]) if len(recs) else None
-        if len(recs):
-            tids = recs["trial_id"]
-            if batch.lost and last > 0 and last in self.trials:   # (not the catch-up of a restarted recorder)
-                first = recs[tids == last]
-                self._queue(last, ("gap", int(first["tick"][0]) - batch.lost - 1, batch.lost, "ring"))
-            for tid in np.unique(tids[tids > 0]).tolist():
-                self._queue(tid, recs[tids == tid])
-            for tid, tr in self.trials.items():
-                if tid != last:
-                    tr.ending = True
+        self._take(self.reader.read_new())
         n = sum(self._drain(tid, tr) for tid, tr in list(self.trials.items()))
         for tid, tr in list(self.trials.items()):
             if tr.writer is None:
                 continue
-            try:
-                tr.writer.sync()
-            except OSError as exc:   # the unsynced pages may be gone: write them again
-                self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", f"sync {tid}")
-                back = tr.writer.unsynced_records()
-                try:
-                    tr.writer.rollback()
-                except OSError:   # reopened at the next write: what the file still has is skipped then
-                    with contextlib.suppress(OSError):
-                        tr.writer.close()
-                    tr.writer = None
-                if len(back):
-                    tr.pending.appendleft(back)
-                    tr.pending_records += len(back)
-                    n -= len(back)
-                continue
-            if tr.ending and not tr.pending:
-                try:
-                    tr.writer.end()
-                except OSError as exc:
-                    self._warn(f"trial {tid}: cannot write the end marker yet ({exc}); retrying", f"end {tid}")
-                    continue
-                del self.trials[tid]
-                self.finished.add(tid)
+            back = self._sync(tid, tr)
+            if back is not None:
+                n -= back
+            elif tr.ending and not tr.pending:
+                self._end(tid, tr)
         self.polls += 1
         self.records += n
         return n
+
+    def _take(self, batch) -> None:
+        """Queue a ring batch's records (and a gap note for what the ring lost) per trial; mark ended trials."""
+        recs = batch.records
+        if not len(recs):
+            return
+        tids = recs["trial_id"]
+        last = int(tids[-1])
+        if batch.lost and last > 0 and last in self.trials:   # (not the catch-up of a restarted recorder)
+            first = recs[tids == last]
+            self._queue(last, ("gap", int(first["tick"][0]) - batch.lost - 1, batch.lost, "ring"))
+        for tid in np.unique(tids[tids > 0]).tolist():
+            self._queue(tid, recs[tids == tid])
+        for tid, tr in self.trials.items():
+            if tid != last:
+                tr.ending = True
+
+    def _sync(self, tid: int, tr: _Trial) -> int | None:
+        """fsync a trial's file: None if done, else the records put back in its queue to write again."""
+        try:
+            tr.writer.sync()
+        except OSError as exc:   # the unsynced pages may be gone: write them again
+            self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", f"sync {tid}")
+            back = tr.writer.unsynced_records()
+            try:
+                tr.writer.rollback()
+            except OSError:   # reopened at the next write: what the file still has is skipped then
+                with contextlib.suppress(OSError):
+                    tr.writer.close()
+                tr.writer = None
+            if len(back):
+                tr.pending.appendleft(back)
+                tr.pending_records += len(back)
+            return len(back)
+        return None
+
+    def _end(self, tid: int, tr: _Trial) -> None:
+        """Write the end marker of a trial that stopped and has nothing left to write."""
+        try:
+            tr.writer.end()
+        except OSError as exc:
+            self._warn(f"trial {tid}: cannot write the end marker yet ({exc}); retrying", f"end {tid}")
+            return
+        del self.trials[tid]
+        self.finished.add(tid)
 
     def write_status(self) -> None:
         """Publish what is open to ``recordings/recorder.json`` (atomic replace; a full disk only skips it)."""

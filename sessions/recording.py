@@ -271,15 +271,8 @@ class Recording:
     recorder_lost: int = 0
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Read a recording, recovering from a torn tail (see the module docstring).
-
-    Raises
-    ------
-    RecordingError
-        The file header is missing or fails its CRC.
-    """
-    data = Path(path).read_bytes()
+def _read_header(data: bytes, path) -> tuple[dict, int]:
+    """The file header's JSON and the offset of the first block; `RecordingError` if it is missing or damaged."""
     if len(data) < 12 or data[:8] != MAGIC:
         raise RecordingError(f"{path} is not a kneetune recording (no KTREC001 header)")
     (n,) = struct.unpack_from("<I", data, 8)
@@ -289,9 +282,20 @@ def read_recording(path: str | Path) -> Recording:
     (crc,) = struct.unpack_from("<I", data, 12 + n)
     if zlib.crc32(hjson) != crc:
         raise RecordingError(f"{path}: the file header fails its CRC")
-    meta = json.loads(hjson)
+    return json.loads(hjson), 16 + n
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording, recovering from a torn tail (see the module docstring).
+
+    Raises
+    ------
+    RecordingError
+        The file header is missing or fails its CRC.
+    """
+    data = Path(path).read_bytes()
+    meta, pos = _read_header(data, path)
     dtype = np.dtype([(f["name"], f["format"]) for f in meta["fields"]])
-    pos = 16 + n
     view = memoryview(data)
     chunks, complete, recorder_lost, blocks, reason = [], False, 0, 0, ""
     noted = dict.fromkeys(GAP_REASONS, 0)

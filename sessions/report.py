@@ -134,17 +134,7 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     results: list[TrialResult] = []
     for i, t in enumerate(trials):
         progress(0.05 + 0.75 * i / max(1, len(trials)), f"analysing trial {t.id}")
-        rec, err, an, flags, falls = None, "", None, [], None
-        try:
-            rec = read_recording(Path(data_dir) / t.recording)
-            an = analyse_trial(rec.records, opt, band)
-            flags = recorded_safety(rec.records)
-            falls = patient_falls(rec.records)
-        except FileNotFoundError:
-            err = "missing"
-        except RecordingError as exc:
-            err = str(exc)
-        results.append(TrialResult(t, rec, err, an, flags, {}, falls))
+        results.append(_trial_result(t, Path(data_dir), opt, band))
     progress(0.8, "tables")
     # The latest done trial of each walk step counts.
     by_step: dict[int, TrialResult] = {}
@@ -153,27 +143,10 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
             by_step[r.trial.step_index] = r
     table_iv, figures = [], []
     for c in plan.protocol.conditions:
-        pair = {}
-        for s in plan.steps:
-            if s.kind == "walk" and s.condition == c.label and s.index in by_step:
-                pair[s.slot] = by_step[s.index]
-        sums = {k: (v.analysis.summary() if v.analysis else None) for k, v in pair.items()}
-        m1 = sums.get(1) or {}
-        m2 = sums.get(2) or {}
-        table_iv.append({"condition": c.label, "mode_1": c.modes[0], "mode_2": c.modes[1],
-                         "rmse_1": m1.get("rmse_mean_deg"), "sd_1": m1.get("rmse_sd_deg"), "n_1": m1.get("n_strides"),
-                         "rmse_2": m2.get("rmse_mean_deg"), "sd_2": m2.get("rmse_sd_deg"), "n_2": m2.get("n_strides"),
-                         "delta_pct": delta_pct(m1.get("rmse_mean_deg"), m2.get("rmse_mean_deg")),
-                         "trial_1": pair[1].trial.id if 1 in pair else None,
-                         "trial_2": pair[2].trial.id if 2 in pair else None})
-        curves = {}
-        for slot, r in pair.items():
-            if r.analysis is not None and r.analysis.n_strides:
-                mean, sd = curve_stats(r.analysis.knee_cycles_deg)
-                rmean, _ = curve_stats(r.analysis.reference_cycles_deg)
-                curves[slot] = {"mode": c.modes[slot - 1], "mean": mean, "sd": sd, "ref": rmean,
-                                "toe_off_pct": float(r.analysis.stance_pct.mean())}
-        figures.append({"condition": c.label, "curves": curves})
+        pair = {s.slot: by_step[s.index] for s in plan.steps
+                if s.kind == "walk" and s.condition == c.label and s.index in by_step}
+        table_iv.append(_table_iv_row(c, pair))
+        figures.append({"condition": c.label, "curves": _fig6_curves(c, pair)})
     instruments = load_instruments(Path(data_dir))
     table_v = []
     for resp in records.responses(session_id):
@@ -190,6 +163,46 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     return Report(time.time(), _version(), subj.model_dump(), sess.model_dump(exclude={"plan"}), plan, opt, band,
                   results, table_iv, table_v, figures, audit, safety,
                   {f"{k[0]} v{k[1]}": v.title for k, v in instruments.items()}, end_settings(trials, audit))
+
+
+def _trial_result(t, data_dir: Path, opt: AnalysisOptions, band) -> TrialResult:
+    """One trial read and analysed; a missing or unreadable recording is named in ``error``."""
+    rec, err, an, flags, falls = None, "", None, [], None
+    try:
+        rec = read_recording(data_dir / t.recording)
+        an = analyse_trial(rec.records, opt, band)
+        flags = recorded_safety(rec.records)
+        falls = patient_falls(rec.records)
+    except FileNotFoundError:
+        err = "missing"
+    except RecordingError as exc:
+        err = str(exc)
+    return TrialResult(t, rec, err, an, flags, {}, falls)
+
+
+def _table_iv_row(c, pair: dict[int, TrialResult]) -> dict:
+    """A condition's Table IV row from its done trials by slot (1, 2)."""
+    sums = {k: (v.analysis.summary() if v.analysis else None) for k, v in pair.items()}
+    m1 = sums.get(1) or {}
+    m2 = sums.get(2) or {}
+    return {"condition": c.label, "mode_1": c.modes[0], "mode_2": c.modes[1],
+            "rmse_1": m1.get("rmse_mean_deg"), "sd_1": m1.get("rmse_sd_deg"), "n_1": m1.get("n_strides"),
+            "rmse_2": m2.get("rmse_mean_deg"), "sd_2": m2.get("rmse_sd_deg"), "n_2": m2.get("n_strides"),
+            "delta_pct": delta_pct(m1.get("rmse_mean_deg"), m2.get("rmse_mean_deg")),
+            "trial_1": pair[1].trial.id if 1 in pair else None,
+            "trial_2": pair[2].trial.id if 2 in pair else None}
+
+
+def _fig6_curves(c, pair: dict[int, TrialResult]) -> dict:
+    """A condition's Fig. 6 curves by slot: mean and SD of the knee angle, the reference, the toe-off, %."""
+    curves = {}
+    for slot, r in pair.items():
+        if r.analysis is not None and r.analysis.n_strides:
+            mean, sd = curve_stats(r.analysis.knee_cycles_deg)
+            rmean, _ = curve_stats(r.analysis.reference_cycles_deg)
+            curves[slot] = {"mode": c.modes[slot - 1], "mean": mean, "sd": sd, "ref": rmean,
+                            "toe_off_pct": float(r.analysis.stance_pct.mean())}
+    return curves
 
 
 def _table_v_row(resp, inst) -> dict:

@@ -134,6 +134,13 @@ def _short(s: str, n: int = 120) -> str:
 
 def describe_change(e, tx: Texts, max_items: int = 6) -> str:
     """One audit entry's change in words (changed fields only; never raw JSON)."""
+    items = _change_items(e, tx)
+    if len(items) > max_items:
+        items = [*items[:max_items], tx("more", n=len(items) - max_items)]
+    return "; ".join(items)
+
+
+def _change_items(e, tx: Texts) -> list[str]:
     a, old, new = e.action, e.old, e.new
     if a == "gains" and isinstance(old, dict) and isinstance(new, dict):
         items = schedule_diff(old, new, tx)
@@ -157,9 +164,7 @@ def describe_change(e, tx: Texts, max_items: int = 6) -> str:
         items = [_short(", ".join(f"{k}" for k in new))]
     else:
         items = _leaf_diff(old, new, tx)
-    if len(items) > max_items:
-        items = [*items[:max_items], tx("more", n=len(items) - max_items)]
-    return "; ".join(items)
+    return items
 
 
 def action_label(action: str, tx: Texts) -> str:

@@ -62,6 +62,19 @@ def get_tare(user: ViewerDep, ctl: ControllerDep) -> TarePublic:
     return TarePublic(**(_published(ctl) or {"state": "idle"}))
 
 
+def _wait_outcome(ctl: ControllerDep, seq: int, timeout_s: float) -> dict | None:
+    """The published outcome (done or refused) of tare ``seq``; None if none came within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        pub = _published(ctl)
+        if pub is None:   # a controller that does not publish outcomes
+            return None
+        if pub.get("seq") == seq and pub.get("state") in ("done", "refused"):
+            return pub
+        time.sleep(0.05)
+    return None
+
+
 @router.post("", summary="tare the IMUs (the subject stands still and upright)",
              responses={202: {"description": "started; the outcome was not published in time"},
                         409: {"description": "refused by the controller, with the reason"}})
@@ -90,16 +103,7 @@ def tare(user: TherapistDep, ctl: ControllerDep, store: StoreDep, response: Resp
     started = (reply.detail or {}).get("tare") or {}
     seq = started.get("seq", 0)
     duration = float(started.get("duration_s") or 1.0)
-    result = None
-    deadline = time.monotonic() + duration + OUTCOME_MARGIN_S
-    while time.monotonic() < deadline:
-        pub = _published(ctl)
-        if pub is None:   # a controller that does not publish outcomes
-            break
-        if pub.get("seq") == seq and pub.get("state") in ("done", "refused"):
-            result = pub
-            break
-        time.sleep(0.05)
+    result = _wait_outcome(ctl, seq, duration + OUTCOME_MARGIN_S)
     if result is None:
         outcome("unconfirmed", "tare started; its outcome was not published in time", {"seq": seq})
         response.status_code = status.HTTP_202_ACCEPTED

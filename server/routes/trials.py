@@ -84,26 +84,32 @@ class TrialPublic(BaseModel):
     missed_deadlines: int | None = None
 
 
+def _due_walk(records, session_id: int, step_index: int):
+    """(plan, step) of an open session whose walking step ``step_index`` may start now; 409 or 422 otherwise."""
+    sess = records.session(session_id)
+    if sess.closed_at is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is closed")
+    plan = plan_from_json(sess.plan)
+    if step_index >= len(plan.steps) or plan.steps[step_index].kind != "walk":
+        walks = [s.index for s in plan.steps if s.kind == "walk"]
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
+            "message": "not a walking step, nothing started",
+            "problems": [{"field": "step_index", "value": step_index, "bound": f"one of {walks}",
+                          "message": "step_index must name a walking step of the plan"}]})
+    step = plan.steps[step_index]
+    prog = progress(plan, records.trials(session_id), records.responses(session_id))
+    if prog["current"] is not None and step.index > prog["current"]:
+        raise HTTPException(status.HTTP_409_CONFLICT,
+                            f"step {step.index + 1} is not due: step {prog['current'] + 1} comes first")
+    return plan, step
+
+
 @router.post("/api/sessions/{session_id}/trials", status_code=status.HTTP_201_CREATED,
              summary="start the walk of a plan step",
              responses={409: {"description": "not now"}, 507: {"description": "the data disk is too full"}})
 def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
                 store: StoreDep, lock: CommandLockDep, settings: SettingsDep) -> Trial:
-    sess = records.session(session_id)
-    if sess.closed_at is not None:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is closed")
-    plan = plan_from_json(sess.plan)
-    if body.step_index >= len(plan.steps) or plan.steps[body.step_index].kind != "walk":
-        walks = [s.index for s in plan.steps if s.kind == "walk"]
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
-            "message": "not a walking step, nothing started",
-            "problems": [{"field": "step_index", "value": body.step_index, "bound": f"one of {walks}",
-                          "message": "step_index must name a walking step of the plan"}]})
-    step = plan.steps[body.step_index]
-    prog = progress(plan, records.trials(session_id), records.responses(session_id))
-    if prog["current"] is not None and step.index > prog["current"]:
-        raise HTTPException(status.HTTP_409_CONFLICT,
-                            f"step {step.index + 1} is not due: step {prog['current'] + 1} comes first")
+    plan, step = _due_walk(records, session_id, body.step_index)
     running = records.running_trial()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {running.id} is running: stop it first")

@@ -12,9 +12,9 @@ are fuzzed anonymously in their own test (no session needed, and the login rate 
 answers 429, which is a correct answer).
 
 The serial parsers are fuzzed with hypothesis where they are defined: random and mutated byte
-streams into the knee-board decoder in ``tests/test_hw_kneeboard.py`` (never raises, never
+streams into the knee-board decoder in ``tests/controller/hw/test_kneeboard.py`` (never raises, never
 yields a frame with a bad CRC) and into the Yost 3-Space stream parser in
-``tests/test_hw_yost.py``.
+``tests/controller/hw/test_yost.py``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 EXAMPLES = int(os.environ.get("KNEETUNE_FUZZ_EXAMPLES", "12"))
 CHECKS = [not_a_server_error, response_schema_conformance, content_type_conformance]
-ANONYMOUS = ("/api/auth/login", "/api/auth/setup")
 
 
 @pytest.fixture(scope="module")
