@@ -189,7 +189,7 @@ def default_actuator() -> Actuator:
 
 
 def default_torque_loop() -> TorqueLoop:
-    """Gains tuned on the emulated SEA of `default_actuator` (tests/test_hw_angelaa.py).
+    """Gains tuned on the emulated SEA of `default_actuator` (tests/controller/hw/test_angelaa.py).
 
     With exact feed-forward the integral only corrects model error, so it is kept slow: a
     faster one winds up during the rise and overshoots. The motor-spring mode of this

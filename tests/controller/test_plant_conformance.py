@@ -1,4 +1,4 @@
-"""Every `controller.plant.Plant` passes the same conformance test (registry: tests/plants.py)."""
+"""Every `controller.plant.Plant` passes the same conformance test (registry: tests/support/plants.py)."""
 
 from __future__ import annotations
 

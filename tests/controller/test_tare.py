@@ -4,7 +4,7 @@
   trial, a bad duration or a tare already running; it accepts a still, upright leg, and
   publishes the outcome (done with the offsets, or refused when the leg moved).
 - ``POST /api/tare`` (therapist) waits for that outcome and audits it; the auth matrix is in
-  ``tests/test_api_access.py``.
+  ``tests/server/test_api_access.py``.
 - On the emulated ANGELAA (standing, real ptys, the real loop and mailbox): IMUs mounted tilted
   and with a gyro bias read the thigh off vertical until the tare, which measures both.
 """

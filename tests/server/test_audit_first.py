@@ -2,7 +2,7 @@
 
 A change is written as ``pending`` before it is sent and then marked with its outcome; when
 SQLite refuses the write (here ``PRAGMA query_only``, the same ``OperationalError`` path as a
-full disk, which `tests/test_disk_full.py` fills for real) nothing is sent and the answer is
+full disk, which `tests/system/test_disk_full.py` fills for real) nothing is sent and the answer is
 503. The e-stop latch alone is sent whatever the store, and its entry is written once it can be.
 Trial start and stop stay consistent between the controller and the store in every order.
 """

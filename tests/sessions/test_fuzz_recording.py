@@ -1,6 +1,6 @@
 """A corrupted recording (docs/safety.md, hazard H8): fuzzed files, and a recorder that meets one.
 
-`tests/test_recorder.py` covers torn tails and a flipped byte at fixed places; here hypothesis
+`tests/sessions/test_recorder.py` covers torn tails and a flipped byte at fixed places; here hypothesis
 flips, inserts, deletes and truncates bytes anywhere in a real recording file and checks that
 reading it never raises anything but `RecordingError` (for a damaged file header), never
 returns a record that was not written, in order, and never loses a block that lies wholly

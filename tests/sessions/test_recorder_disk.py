@@ -3,7 +3,7 @@ and what a file misses is counted exactly (missed deadlines are not lost samples
 
 The disk errors here are raised by replacing the writer's system calls (a short ``write``, a
 failing ``fsync``, ENOSPC on the end marker, on the status file, on the file header); the whole
-system against a really full filesystem is `tests/test_disk_full.py`.
+system against a really full filesystem is `tests/system/test_disk_full.py`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 One real ``kneetune serve --hardware PROFILE`` drives the emulated board and six IMUs (a rig in
 this test's process tree, on real ptys, with the walking simulator as their physics, named:
 ``physics="walking"``, for its known stride; the emulators' default, the virtual patient, is
-tested in tests/test_hw_patient_physics.py). The
+tested in tests/controller/hw/test_patient_physics.py). The
 dashboard's ``GET /api/status`` and the telemetry ring it streams show the gait: the
 controller running on the hardware plant in torque mode through the gait states, the knee
 flexing in swing as the walking simulator's knee does under the same law (Table I: 47 deg),

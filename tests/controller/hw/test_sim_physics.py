@@ -1,7 +1,7 @@
 """The emulated ANGELAA devices on the older walking simulator's physics (``physics="walking"``).
 
 The emulators' default physics is the virtual patient (`controller.hw.emulators.PatientGait`,
-tested in tests/test_hw_patient_physics.py); this file keeps the `SimGait` option honest.
+tested in tests/controller/hw/test_patient_physics.py); this file keeps the `SimGait` option honest.
 `AngelaaHardware` on the emulators (real ptys, the rig in its own process) under
 `controller.law.step`: the knee the controller sees is the walking simulator's knee driven by
 the series-elastic actuator's torque. Three things a replay of recorded gait cannot produce:

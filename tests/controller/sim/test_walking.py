@@ -182,7 +182,7 @@ def test_table_i_does_not_cycle_on_the_replay_simulator():
     """Table I unscaled on a residual limb that follows Winter's able-bodied stride: the loading
     response snaps through 1->2->3, state 3 caps the swing below 50 deg and state 4 leaves > 15 deg
     at heel strike (see the tests below), so hardly a stride runs 1->2->3->4->1. This is why the
-    default simulator is the closed-loop virtual patient (tests/test_virtual_patient_wiring.py
+    default simulator is the closed-loop virtual patient (tests/system/test_virtual_patient_wiring.py
     holds the same target on it)."""
     for imp in ("viscimp", "neurimp"):
         rows = _walk_table_i(imp, 60.0)
