@@ -21,7 +21,7 @@ theta_s. With e(theta) = (cos theta, sin theta) and e'(theta) = (-sin theta, cos
   equations are written in the pivot's frame, so it enters as the d'Alembert field
   f = (-a_x, -g - a_y) on every mass.
 
-Derivation (Lagrange, once, by hand; checked by `tests/controller/test_dynamics.py` against energy
+Derivation (Lagrange, once, by hand; checked by `tests/controller/law/test_dynamics.py` against energy
 conservation and a finite-difference Lagrangian)
 ---------------------------------------------------------------------------------------
 Both models are two rigid segments in a chain, so both have the form

@@ -283,7 +283,7 @@ def closing_gains(g: tuple, neurimp: bool, divide_b: bool = False) -> tuple[floa
     (b_i + b_MS) / (1 - k_GTO), which is exact only with delay and activation left out; with
     them NeurImp's low-frequency damping is lower than both, even negative
     (option ``neurimp_damping``, docs/humrac.md; both checked by simulating eq. 2-4 in
-    tests/controller/test_humrac.py).
+    tests/controller/law/test_humrac.py).
     """
     if neurimp:
         f = 1.0 / (1.0 - g[6])

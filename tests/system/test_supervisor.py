@@ -18,7 +18,7 @@ import pytest
 
 from controller.ipc import RingReader, Segment
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
 
 def _free_port() -> int:

@@ -16,7 +16,8 @@ from controller.hw import kneeboard as kb
 from controller.hw.angelaa import AngelaaHardware, TorqueLoopPI, emulated_plant, measure_torque_step
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import default_actuator, default_torque_loop
-from tests.support.realtime import host_realtime
+
+from ...support.realtime import host_realtime
 
 ESTOP = 64  # controller.safety.Event.ESTOP
 

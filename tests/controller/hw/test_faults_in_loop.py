@@ -15,7 +15,8 @@ from controller.frames import DriveMode
 from controller.hw.angelaa import emulated_plant
 from controller.params import ControllerConfig
 from controller.safety import Event, reset_estop
-from tests.support.realtime import host_realtime
+
+from ...support.realtime import host_realtime
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -20,7 +20,8 @@ from controller.hw.angelaa import emulated_plant
 from controller.hw.emulators import PatientGait, _build_devices, emulated_profile
 from controller.params import ControllerConfig
 from controller.sim.patient import body as B
-from tests.support.realtime import host_realtime
+
+from ...support.realtime import host_realtime
 
 
 def test_segments_are_the_patients():

@@ -28,7 +28,8 @@ from controller.hw.angelaa import emulated_plant
 from controller.hw.emulators import _build_devices, emulated_profile
 from controller.params import ControllerConfig
 from controller.sim.walking import WalkingSim
-from tests.support.realtime import host_realtime
+
+from ...support.realtime import host_realtime
 
 TICKS = 5000  # per phase: three heel strikes at a 1.52 s stride
 

@@ -20,7 +20,7 @@ from controller.ipc import ControllerState, RingReader, Segment
 from controller.params import ControllerConfig, GainSchedule
 from controller.sim.walking import WalkingSim
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".."))
 
 
 class StallingSim(WalkingSim):

@@ -9,7 +9,8 @@ from scipy import signal
 from controller.impedance import NeurImpState, activation_zoh, neurimp, viscimp
 from controller.law import compile_config, new_state, step
 from controller.params import ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, ControllerConfig, GainSchedule, Limits
-from tests.support.helpers import frame
+
+from ...support.helpers import frame
 
 DT = 0.001
 ACT = activation_zoh(ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, DT)

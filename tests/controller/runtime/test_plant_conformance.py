@@ -10,7 +10,8 @@ import pytest
 
 from controller.frames import Command, DriveMode, SensorFrame
 from controller.plant import Plant
-from tests.support.plants import PLANT_FACTORIES
+
+from ...support.plants import PLANT_FACTORIES
 
 #: Fields that may be NaN by contract (not measured / to be estimated by CLME; the whole-body
 #: pose only a simulated patient has).

@@ -14,7 +14,7 @@ from controller import clme, clme_train
 from controller.errors import ParameterError
 from controller.params import parse
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 MODELS = ROOT / "controller" / "models"
 FILES = (clme_train.WINTER_FILE, clme_train.SCHWARTZ_FILE, clme_train.SCHWARTZ_EVENTS_FILE)
 

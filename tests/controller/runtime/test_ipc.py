@@ -26,7 +26,7 @@ from controller.ipc import (
 )
 from controller.params import GainSchedule
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".."))
 
 # Every field of record n is a function of n, so a torn record (half old, half new) shows.
 WRITER = r"""

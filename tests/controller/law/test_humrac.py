@@ -10,7 +10,8 @@ from controller import dynamics, humrac
 from controller.law import compile_config, new_state, step
 from controller.params import ControllerConfig, GainSchedule, HumracParams, Limits
 from controller.safety import Event
-from tests.support.helpers import bytes_kept, frame
+
+from ...support.helpers import bytes_kept, frame
 
 LEG = dynamics.winter_leg(1.80, 85.0, phase="stance", with_hat=True)
 CO = humrac.chain_array(dynamics.stance_coeffs(LEG))

@@ -27,7 +27,8 @@ from controller.params import ControllerConfig
 from controller.sim.walking import WalkingSim
 from sessions.store import Store
 from tests.support.fakes import FakeController, add_users, login, make_app
-from tests.support.realtime import host_realtime
+
+from ...support.realtime import host_realtime
 
 
 class TarePlant:

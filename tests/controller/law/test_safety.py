@@ -11,7 +11,8 @@ from controller.frames import DriveMode
 from controller.law import compile_config, new_state, step
 from controller.params import ControllerConfig, GainSchedule, Limits
 from controller.safety import Event, SafetyState, describe, latch_estop, reset_estop
-from tests.support.helpers import MS, frame
+
+from ...support.helpers import MS, frame
 
 LIM = Limits()                                   # 100 Nm, 5000 Nm/s -> 5 Nm per tick
 CFG = compile_config(ControllerConfig(limits=LIM))

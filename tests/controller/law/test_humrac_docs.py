@@ -11,7 +11,7 @@ import pytest
 from controller import clme
 from controller.params import HumracParams, Limits
 
-DOCS = Path(__file__).resolve().parents[2] / "docs"
+DOCS = Path(__file__).resolve().parents[3] / "docs"
 
 
 def _section(text: str, title: str) -> str:

@@ -5,7 +5,8 @@ import pytest
 
 from controller.law import compile_config, new_state, step
 from controller.params import ControllerConfig, GainSchedule, parse
-from tests.support.helpers import bytes_kept, frame
+
+from ...support.helpers import bytes_kept, frame
 
 
 def _schedule(**state2):
