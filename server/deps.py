@@ -6,8 +6,9 @@ Route signatures read as a list of what a handler needs::
 
 Everything long-lived hangs off ``app.state``: ``settings``, ``telemetry`` (the controller
 segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`; its
-clinical tables through `RecordsDep`), ``limiter`` (`server.auth.LoginLimiter`), ``devices`` (`server.auth.DeviceKeys`),
-``setup_token`` (`server.auth.SetupToken`) and ``command_lock`` (set by `attach_state`).
+clinical tables through `RecordsDep`), ``limiter`` (`server.auth.LoginLimiter`), ``devices``
+(`server.auth.DeviceKeys`), ``setup_token`` (`server.auth.SetupToken`) and ``command_lock``
+(set by `attach_state`).
 
 Access rules, applied here once: no valid session cookie -> 401; a mutating method without
 the session's CSRF token or from a foreign Origin -> 403; a role below the route's -> 403.

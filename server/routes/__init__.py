@@ -1,7 +1,7 @@
 """HTTP routers, one per resource, and `ROUTERS`, the one list of them that `server.app` mounts.
 
-The routes share their dependencies through `server.deps` (never through a sibling router), so
-any router imports without the others.
+The routers take what they share (the store, the records, the data directory, the controller) from
+`server.deps`, never from a sibling router, so none needs another to be mounted first.
 """
 
 from __future__ import annotations
