@@ -91,7 +91,7 @@ class TorqueLoop(_Frozen):
 class HardwareProfile(_Frozen):
     """Everything `AngelaaHardware` needs to run the real knee.
 
-    The knee board streams SAMPLEs at 1 kHz and is commanded every tick (docs/protocol.md);
+    The knee board streams SAMPLEs at 1 kHz and is commanded every tick (docs/board-protocol.md);
     the six IMUs stream corrected gyro and accelerometer (Yost binary protocol 2.0).
     """
 
@@ -189,7 +189,7 @@ def default_actuator() -> Actuator:
 
 
 def default_torque_loop() -> TorqueLoop:
-    """Gains tuned on the emulated SEA of `default_actuator` (tests/test_hw_angelaa.py).
+    """Gains tuned on the emulated SEA of `default_actuator` (tests/controller/hw/test_angelaa.py).
 
     With exact feed-forward the integral only corrects model error, so it is kept slow: a
     faster one winds up during the rise and overshoots. The motor-spring mode of this
