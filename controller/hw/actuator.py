@@ -41,6 +41,28 @@ class SeriesElasticActuator:
         self.omega_m_rad_s += dt_s * (tau_m - self.b_m * self.omega_m_rad_s) / a.motor_inertia_kg_m2
         self.theta_m_rad += dt_s * self.omega_m_rad_s
 
+    def advance(self, dt_s: float, n: int, current_a: float, theta_j_rad: float, omega_j_rad_s: float) -> float:
+        """``n`` `step` s of ``dt_s`` against the joint extrapolated with its velocity; their mean spring torque, Nm.
+
+        The same arithmetic as ``n`` calls of `step` and `spring_torque_nm` (bit for bit), with the
+        constants bound once: the virtual patient's 1 ms knee update.
+        """
+        a = self.act
+        lim, kt, N, k, J, b = (a.current_limit_a, a.torque_constant_nm_a, a.gear_ratio, a.spring_stiffness_nm_rad,
+                               a.motor_inertia_kg_m2, self.b_m)
+        i = max(-lim, min(lim, current_a))
+        self.current_a = i
+        th_m, w_m = self.theta_m_rad, self.omega_m_rad_s
+        acc = 0.0
+        for j in range(1, n + 1):
+            th_j = theta_j_rad + omega_j_rad_s * (j * dt_s)
+            tau_m = kt * i - k * (th_m / N - th_j) / N
+            w_m += dt_s * (tau_m - b * w_m) / J
+            th_m += dt_s * w_m
+            acc += k * (th_m / N - th_j)
+        self.theta_m_rad, self.omega_m_rad_s = th_m, w_m
+        return acc / n
+
 
 class TorqueLoopPI:
     """PI torque controller on the measured SEA torque, output a motor current (A).

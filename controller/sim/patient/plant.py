@@ -338,13 +338,7 @@ class VirtualPatient:
         else:
             self._pi.reset()
             i_a = -self._b_pd * sea.omega_m_rad_s if mode == _PASSIVE else 0.0
-        h = 0.00025
-        acc = 0.0
-        for j in (1, 2, 3, 4):
-            th_j = th0 + w0 * (j * h)
-            sea.step(h, i_a, th_j)
-            acc += sea.spring_torque_nm(th_j)
-        return 0.25 * acc
+        return sea.advance(0.00025, 4, i_a, th0, w0)
 
     def measure_knee_torque(self, knee_nm: float) -> None:
         """After the physics step: the SEA's spring torque at the new knee angle (the frame's torque)."""
