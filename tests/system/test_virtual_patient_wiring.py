@@ -149,8 +149,8 @@ def test_the_simulator_is_the_virtual_patient_and_replay_is_named():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "the virtual patient does not yet walk on Table I: it falls, and far fewer than 90 % of its "
-    "strides complete the FSM cycle (docs/simulator.md, Validation)"))
+    "the virtual patient cycles Table I but not with the pilot's stance kinematics: its stance RMSE "
+    "is 8-19 deg over the cohort, not below 8 (docs/simulator.md, Validation)"))
 @pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
 def test_table_i_cycles_once_per_stride(imp):
     """The dashboard's target, on the default simulator: Table I unscaled cycles 1->2->3->4->1 once

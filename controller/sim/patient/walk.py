@@ -25,6 +25,11 @@ DIAGNOSIS_RMSE_DEG = 10.0
 DIAGNOSIS_SWING_MAX_DEG = 80.0
 DIAGNOSIS_STALL_S = 2.0
 DIAGNOSIS_CYCLES_MIN = 0.8
+DIAGNOSIS_IMPACT_MAX = 0.3
+#: terminal impact: the knee reaches its extension stop (within this margin, deg) in the last
+#: IMPACT_WINDOW_MS of swing, the jolt a patient feels when swing extension is under-damped
+IMPACT_MARGIN_DEG = 1.0
+IMPACT_WINDOW_MS = 150
 
 
 def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
@@ -130,7 +135,8 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
     """
     hs = np.flatnonzero(ev == 1)
     to = np.flatnonzero(ev == 2)
-    rmse, peaks, knee_hs, stance_share, stride_s = [], [], [], [], []
+    rmse, peaks, knee_hs, stance_share, stride_s, impacts = [], [], [], [], [], []
+    stop = plant.options.knee_stop_min_deg + IMPACT_MARGIN_DEG
     strides = 0
     for a, b in itertools.pairwise(hs):
         if fallen[a:b].any():
@@ -147,6 +153,7 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
             rmse.append(float(np.sqrt(np.mean((knee[s] - r) ** 2))))
         peaks.append(float(knee[int(t_off[0]):b].max()))
         knee_hs.append(float(knee[b]))
+        impacts.append(bool(knee[max(int(t_off[0]), b - IMPACT_WINDOW_MS):b + 1].min() <= stop))
     trans = np.flatnonzero(np.diff(state.astype(np.int16)) != 0) + 1
     t41 = trans[(state[trans] == 1) & (state[trans - 1] == 4)]
     full = len(t41)
@@ -175,6 +182,7 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
         "swing_peak_deg": _stats(peaks),
         "knee_at_heel_strike_deg": _stats(knee_hs),
         "stride_s": _stats(stride_s),
+        "terminal_impact_fraction": round(float(np.mean(impacts)), 3) if impacts else None,
         "prosthetic_stance_pct": _stats([100.0 * x for x in stance_share]),
         "hip_torque_peak_nm_kg": ss["hip_torque_peak_nm_kg"],
         "hip_time_at_limit_pct": ss["hip_time_at_limit_pct"],
@@ -201,6 +209,10 @@ def diagnose(m: dict, longest_state: int) -> list[str]:
     r = m["stance_rmse_deg"]["mean"]
     if r is not None and r > DIAGNOSIS_RMSE_DEG:
         d.append(f"worse gait: stance RMSE {r} deg (> {DIAGNOSIS_RMSE_DEG})")
+    ti = m["terminal_impact_fraction"]
+    if ti is not None and ti > DIAGNOSIS_IMPACT_MAX:
+        d.append(f"worse gait: terminal impact in {100 * ti:.0f} % of strides (the knee hits its extension stop "
+                 "before heel strike)")
     p = m["swing_peak_deg"]["mean"]
     if p is not None and p > DIAGNOSIS_SWING_MAX_DEG:
         d.append(f"worse gait: swing flexion peaks at {p} deg (> {DIAGNOSIS_SWING_MAX_DEG})")

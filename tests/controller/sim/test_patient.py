@@ -191,3 +191,12 @@ def test_search_box_round_trips_and_costs_falls():
     assert search.walk_cost({**base, "strategies": {"hip_drop_mean_cm": 9.0, "trunk_lean_mean_deg": -12.0}},
                             10.0, 0.75) == pytest.approx(24.0)
     assert search.walk_cost({**base, "first_fall_s": 2.0}, 10.0, 0.75) == pytest.approx(80.0)
+
+
+def test_underdamped_swing_extension_shows_as_terminal_impact():
+    o = PatientOptions(subject="S2", seed=0)
+    base = run_walk("viscimp", 20.0, o)
+    soft = run_walk("viscimp", 20.0, o, gains={"state4": {"B": 0.02}})
+    assert soft["terminal_impact_fraction"] >= 0.9
+    assert soft["terminal_impact_fraction"] > base["terminal_impact_fraction"] + 0.3
+    assert any("terminal impact" in d for d in soft["diagnosis"])
