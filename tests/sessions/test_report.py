@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sessions.analysis import AnalysisOptions
 from sessions.records import Records
 from sessions.report import build_report, render_html, render_pdf
 from sessions.simulate import simulated_session
@@ -75,7 +76,11 @@ def report(tmp_path_factory):
         records._db.execute("UPDATE sessions SET notes = ? WHERE id = ?", ("Treadmill at 2.7 km/h; "
                                                                            "new socket.", sid))
     progress = []
-    rep = build_report(records, sid, d, progress=lambda f, what: progress.append(f))
+    # Against the normative band, not the recorded reference: in the HuMRAC trials the recorded
+    # reference is the CLME estimate, which the virtual patient's swing (the thigh flexed far
+    # beyond the training data) leaves invalid for most of each stride (docs/simulator.md)
+    rep = build_report(records, sid, d, AnalysisOptions(reference="normative"),
+                       progress=lambda f, what: progress.append(f))
     return rep, progress, d
 
 
