@@ -16,8 +16,10 @@ Amputee strategies, each bounded and reported:
 
 * stance hip extensor moment after prosthetic contact (``A_ext`` for ``T_ext_s``): a closed
   chain, so it extends the knee and may finish a late 4 -> 1 just after heel strike;
-* double support after prosthetic contact, with the prosthetic hip extending against the knee
-  felt (``k_knee``), until the knee is below ``knee_lock`` (or ``T_ds_max_s``);
+* double support after prosthetic contact, until the knee is below ``knee_lock`` (or
+  ``T_ds_max_s``), and through the stance the knee felt through the socket: a PD of the hip on
+  the knee about ``knee_set`` (``k_knee``, ``kd_knee``) that extends a flexing knee and eases off
+  before it reaches its stop;
 * pre-swing hip flexion when the prosthetic leg becomes the swing leg (``A_flex`` for
   ``T_flex_s``) to throw the shank, and swing-leg retraction before contact (``retract``,
   optionally more while the knee is still flexed: ``flick``);
