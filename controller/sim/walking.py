@@ -40,6 +40,7 @@ from ..law.frames import Command, SensorFrame
 from ..units import G_M_S2, RAD_PER_DEG
 from . import kernels as K
 from .gait import stride_table
+from .noise import SensorNoise
 from .stance import HipHold
 
 
@@ -160,8 +161,7 @@ class WalkingSim:
         self._rng = np.random.default_rng(self.options.seed)
         self._p[K.P_T_STRIDE] = self._next_stride_s()
         self._t_ns = 0
-        self._noise_buf: list[float] = []
-        self._noise_i = 0
+        self._sensor_noise = SensorNoise(self._rng, self.options.noise_angle_deg, self.options.noise_rate_deg_s)
         self._tau_nm = 0.0
         K.outputs(x, self._p, tab)
 
@@ -188,9 +188,7 @@ class WalkingSim:
         f.t_ns = f.knee_t_ns = f.imu_t_ns = t_ns
         knee, dknee, thigh, dthigh = v[K.X_KNEE], v[K.X_DKNEE], v[K.X_THIGH], v[K.X_DTHIGH]
         if self._noise:
-            n = self._noise_draw()
-            a, r = self.options.noise_angle_deg, self.options.noise_rate_deg_s
-            knee, dknee, thigh, dthigh = knee + a * n[0], dknee + r * n[1], thigh + a * n[2], dthigh + r * n[3]
+            knee, dknee, thigh, dthigh = self._sensor_noise.apply(knee, dknee, thigh, dthigh)
         f.knee_angle_deg, f.knee_velocity_deg_s = knee, dknee
         f.thigh_angle_deg, f.thigh_velocity_deg_s = thigh, dthigh
         f.knee_torque_nm = self._tau_nm
@@ -213,14 +211,6 @@ class WalkingSim:
         self._t_ns += self._dt_ns
         if ev == K.EVENT_HEEL_STRIKE and self.options.stride_cv > 0:
             self._p[K.P_T_STRIDE] = self._next_stride_s()
-
-    def _noise_draw(self) -> list[float]:
-        i = self._noise_i
-        if i + 4 > len(self._noise_buf):
-            self._noise_buf = self._rng.standard_normal(4 * 4096).tolist()   # refilled every 4096 ticks
-            i = 0
-        self._noise_i = i + 4
-        return self._noise_buf[i:i + 4]
 
     # -- inspection -----------------------------------------------------------------------
     @property

@@ -29,6 +29,7 @@ from ...hw.actuator import SeriesElasticActuator, TorqueLoopPI
 from ...hw.profile import default_actuator, default_torque_loop
 from ...law.frames import Command, DriveMode, SensorFrame
 from ..gait import stride_table
+from ..noise import SensorNoise
 from . import body as B
 from . import human as H
 
@@ -194,10 +195,8 @@ class VirtualPatient:
         o = self.options
         rng = np.random.default_rng(o.seed)
         self._rn = rng.standard_normal(4096)
-        self._rng = rng
         self._noise_on = o.noise and (o.noise_angle_deg > 0 or o.noise_rate_deg_s > 0)
-        self._noise_buf: list[float] = []
-        self._noise_i = 0
+        self._sensor_noise = SensorNoise(rng, o.noise_angle_deg, o.noise_rate_deg_s)
         S = self._S
         S[:] = 0.0
         S[H.S_STANCE] = H.DOUBLE_PROSTHETIC
@@ -253,9 +252,7 @@ class VirtualPatient:
         s_thigh = 0.5 * math.pi + pitch + q[B.Q_S_HIP]
         s_dthigh = dpitch + qd[B.Q_S_HIP]
         if self._noise_on:
-            n = self._noise_draw()
-            a, r = self.options.noise_angle_deg, self.options.noise_rate_deg_s
-            knee, dknee, thigh, dthigh = knee + a * n[0], dknee + r * n[1], thigh + a * n[2], dthigh + r * n[3]
+            knee, dknee, thigh, dthigh = self._sensor_noise.apply(knee, dknee, thigh, dthigh)
         f.knee_angle_deg, f.knee_velocity_deg_s = knee, dknee
         f.thigh_angle_deg, f.thigh_velocity_deg_s = thigh, dthigh
         f.knee_torque_nm = self._tau_meas
@@ -365,14 +362,6 @@ class VirtualPatient:
             self._ev = 2
             self._t_to_s = t
             self._contact_p = False
-
-    def _noise_draw(self) -> list[float]:
-        i = self._noise_i
-        if i + 4 > len(self._noise_buf):
-            self._noise_buf = self._rng.standard_normal(4 * 4096).tolist()   # refilled every 4096 ticks
-            i = 0
-        self._noise_i = i + 4
-        return self._noise_buf[i:i + 4]
 
     # -- inspection -----------------------------------------------------------------------
     def body_pose(self) -> dict[str, tuple[float, float, float]]:
