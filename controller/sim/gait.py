@@ -179,12 +179,13 @@ class StrideTable:
     ``phase`` runs over [0, 1] in ``n`` + 1 points (0 = heel strike); angles in rad, angular
     velocities and accelerations per unit of phase (multiply by 1/T_stride and 1/T_stride^2),
     forces and moments per kg of body mass. ``stance_fraction`` is Winter's toe-off phase
-    (0.61).
+    (0.61), ``stride_s`` the stride's duration (0.987 s).
     """
 
     phase: np.ndarray
     stance_fraction: float
     columns: dict[str, np.ndarray]
+    stride_s: float
 
 
 @cache
@@ -221,5 +222,5 @@ def stride_table(n: int = 1000) -> StrideTable:
         "hip_ax": per(hip_ax * T * T), "hip_ay": per(hip_ay * T * T),
     }
     stance = (w["time_s"][TOR_FRAME - 1] - t[0]) / T
-    return StrideTable(phase=grid, stance_fraction=float(stance), columns=cols)
+    return StrideTable(phase=grid, stance_fraction=float(stance), columns=cols, stride_s=float(T))
 

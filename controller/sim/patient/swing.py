@@ -70,7 +70,7 @@ def _toe_off_state() -> tuple[float, float, float, float]:
     st = stride_table()
     c = st.columns
     i = round(st.stance_fraction * (len(c["th_t"]) - 1))
-    stride_s = 1.1                                   # Winter's subject: ~1.1 s per stride
+    stride_s = st.stride_s
     th, kn = c["th_t"][i] - 0.5 * math.pi, c["th_t"][i] - c["th_s"][i]
     return th, kn, c["dth_t"][i] / stride_s, (c["dth_t"][i] - c["dth_s"][i]) / stride_s
 
