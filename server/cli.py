@@ -94,6 +94,35 @@ def build_parser() -> argparse.ArgumentParser:
     simu.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _target(simu, "controller.sim.cli:simulate")
 
+    tune = sub.add_parser("tune", help="suggested gains: search the per-state gains on the virtual patient")
+    tune.add_argument("--mode", default="neurimp", choices=CONTROL_MODES, help="control mode (default neurimp)")
+    tbody = tune.add_mutually_exclusive_group()
+    tbody.add_argument("--subject", choices=SUBJECTS, help="one of the paper's subjects (default S1)")
+    tbody.add_argument("--height", type=float, metavar="M", help="body height, m (with --mass)")
+    tune.add_argument("--mass", type=float, metavar="KG", help="body mass, kg (with --height)")
+    tune.add_argument("--evaluations", type=int, default=200, metavar="N", help="candidates to score (default 200)")
+    tune.add_argument("--seeds", type=int, default=2, metavar="K",
+                      help="walks per candidate, across the +-5 %% band of height and mass (default 2)")
+    tune.add_argument("--heldout-seeds", type=int, default=3, metavar="K",
+                      help="held-out walks re-scoring the start and the proposal (default 3)")
+    tune.add_argument("--seconds", type=float, default=30.0, help="walking time of a tuning walk, s (default 30)")
+    tune.add_argument("--heldout-seconds", type=float, default=60.0, help="of a held-out walk, s (default 60)")
+    tune.add_argument("--start", metavar="FILE", help="start schedule as JSON (a change over Table I, or the body "
+                                                      "PUT /api/gains takes); default Table I")
+    tune.add_argument("--thresholds", action="store_true", help="also vary the set-points and exit thresholds")
+    tune.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: all cores)")
+    tune.add_argument("--ray", metavar="ADDRESS",
+                      help="run the walks as Ray tasks on the cluster at ADDRESS (host:port, or 'local'); "
+                           "needs pip install 'kneetune[cluster]'")
+    tune.add_argument("--sampler-seed", type=int, default=0, help="seed of the CMA-ES sampler (default 0)")
+    tune.add_argument("--study", metavar="NAME", help="study name; an existing study of this name resumes")
+    tune.add_argument("--storage", metavar="URL", help="optuna storage (default sqlite:///DATA_DIR/tuning.db)")
+    tune.add_argument("--no-storage", action="store_true", help="keep the study in memory only")
+    tune.add_argument("--data-dir", help="data directory (default $KNEETUNE_DATA_DIR, else the user data dir)")
+    tune.add_argument("--out", metavar="FILE", help="write the proposal as the body PUT /api/gains takes")
+    tune.add_argument("--json", action="store_true", help="print the whole result as JSON")
+    _target(tune, "controller.tune.cli:tune")
+
     bench = sub.add_parser("bench", help="measure speed: tick, sim, loop, soak")
     bsub = bench.add_subparsers(metavar="WHAT", required=True)
     btick = bsub.add_parser("tick", help="per-tick cost of step() for each impedance model")

@@ -136,7 +136,7 @@ _I = {n: P_H0 + i for i, n in enumerate(NAMES)}
 # state and statistics in S
 (S_STANCE, S_T_STATE, S_T, S_ADAPT_OFF, S_ADAPT_EXT, S_NOISE, S_RN_I, S_TAU_PH, S_TAU_SH,
  S_PEAK_PH, S_PEAK_SH, S_LIM_PH, S_LIM_SH, S_RAIL_SUM, S_TICKS, S_SWAPS, S_CONTACT_P, S_CONTACT_S,
- S_RAIL_F, S_LIFTED, S_PITCH_SUM, S_DROP_SUM) = range(22)
+ S_RAIL_F, S_LIFTED, S_PITCH_SUM, S_DROP_SUM, S_EFF_PH, S_EFF_SH) = range(24)
 S_SIZE = 24
 #: human gait phases: prosthetic stance (sound swing), sound stance (prosthetic swing), and double
 #: support after prosthetic contact while the knee is not yet extended (sound leg still loaded)
@@ -283,6 +283,8 @@ def control(q, qd, touch, P, S, rn, ctrl, frc):
     tau_s_hip = _limit(tau_s_hip, S[S_TAU_SH], lim, step)
     S[S_TAU_PH], S[S_TAU_SH] = tau_p_hip, tau_s_hip
     a_p, a_s = abs(tau_p_hip) / M, abs(tau_s_hip) / M
+    S[S_EFF_PH] += a_p * a_p
+    S[S_EFF_SH] += a_s * a_s
     if a_p > S[S_PEAK_PH]:
         S[S_PEAK_PH] = a_p
     if a_s > S[S_PEAK_SH]:

@@ -394,6 +394,8 @@ class VirtualPatient:
             "hip_torque_peak_nm_kg": round(float(max(S[H.S_PEAK_PH], S[H.S_PEAK_SH])), 3),
             "hip_torque_peak_prosthetic_nm_kg": round(float(S[H.S_PEAK_PH]), 3),
             "hip_torque_peak_sound_nm_kg": round(float(S[H.S_PEAK_SH]), 3),
+            "hip_effort_nm_kg": round(math.sqrt(float(S[H.S_EFF_PH] + S[H.S_EFF_SH]) / (2.0 * n)), 3),
+            "hip_effort_prosthetic_nm_kg": round(math.sqrt(float(S[H.S_EFF_PH]) / n), 3),
             "hip_time_at_limit_pct": round(100.0 * float(max(S[H.S_LIM_PH], S[H.S_LIM_SH]) / n), 2),
             "hip_time_at_limit_prosthetic_pct": round(100.0 * float(S[H.S_LIM_PH]) / n, 2),
             "hip_time_at_limit_sound_pct": round(100.0 * float(S[H.S_LIM_SH]) / n, 2),

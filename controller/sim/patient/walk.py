@@ -18,6 +18,7 @@ import numpy as np
 from ... import law
 from ...errors import ParameterError
 from ...law.params import CONTROL_MODES, ControllerConfig, GainSchedule, merge_schedule, mode_config, parse
+from ...law.safety import Event
 from .plant import PatientOptions, VirtualPatient
 
 #: Thresholds of the diagnosis (what a clinician would call clearly worse than the pilot's gait).
@@ -30,6 +31,8 @@ DIAGNOSIS_IMPACT_MAX = 0.3
 #: IMPACT_WINDOW_MS of swing, the jolt a patient feels when swing extension is under-damped
 IMPACT_MARGIN_DEG = 1.0
 IMPACT_WINDOW_MS = 150
+#: the safety layer clipped the commanded torque or its rate
+_CLIPPED = int(Event.SATURATED | Event.RATE_LIMITED)
 
 
 def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
@@ -87,6 +90,8 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
     state = np.empty(n, np.int8)
     ev = np.empty(n, np.int8)
     fallen = np.empty(n, np.bool_)
+    torque = np.empty(n)
+    events = np.empty(n, np.int32)
     try:
         f = plant.read()
         st = law.TickState(tc, f.knee_angle_deg)
@@ -98,6 +103,8 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
             st, c = step(st, f, tc)
             write(c)
             knee[i] = f.knee_angle_deg
+            torque[i] = c.knee_torque_nm
+            events[i] = c.events
             ref[i] = f.reference_knee_angle_deg
             state[i] = c.gait_state
             ev[i] = 1 if f.heel_strike else (2 if f.toe_off else 0)
@@ -110,7 +117,7 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
     out = {"mode": mode, "seconds": seconds, "subject": options.subject, "height_m": plant.height_m,
            "mass_kg": plant.mass_kg, "seed": options.seed, "speed_m_s": options.speed_m_s,
            "actuator": options.actuator}
-    out.update(metrics(knee, ref, state, ev, fallen, plant))
+    out.update(metrics(knee, ref, state, ev, fallen, plant, torque, events))
     out["realtime_factor"] = round(seconds / wall, 1) if wall > 0 else None
     if progress is not None:
         progress(1.0)
@@ -124,8 +131,9 @@ def _stats(x: list[float]) -> dict[str, float | None]:
     return {"mean": round(float(a.mean()), 2), "sd": round(float(a.std(ddof=1)) if len(a) > 1 else 0.0, 2)}
 
 
-def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, Any]:
-    """Gait metrics of one walk from its 1 kHz channels.
+def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient, torque, events) -> dict[str, Any]:
+    """Gait metrics of one walk from its 1 kHz channels (``torque``: the commanded knee torque, Nm;
+    ``events``: the safety layer's `controller.law.safety.Event` flags).
 
     A stride runs from one prosthetic heel strike to the next, both while standing (not in a
     fall's pause); stance is heel strike to the first toe-off. ``full_cycles`` counts the
@@ -171,6 +179,9 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
     down = np.flatnonzero(fallen)
     standing_s = (len(fallen) - len(down)) / 1000.0
     contacts = ss["prosthetic_contacts"]
+    up = ~fallen
+    tq = torque[up]
+    rate = np.abs(np.diff(torque))[up[1:] & up[:-1]] * 1000.0
     out = {
         "strides": strides,
         "full_cycles": full,
@@ -185,6 +196,10 @@ def metrics(knee, ref, state, ev, fallen, plant: VirtualPatient) -> dict[str, An
         "terminal_impact_fraction": round(float(np.mean(impacts)), 3) if impacts else None,
         "prosthetic_stance_pct": _stats([100.0 * x for x in stance_share]),
         "hip_torque_peak_nm_kg": ss["hip_torque_peak_nm_kg"],
+        "hip_effort_nm_kg": ss["hip_effort_nm_kg"],
+        "knee_torque_peak_nm": round(float(np.abs(tq).max()), 2) if len(tq) else 0.0,
+        "knee_torque_rate_p99_nm_s": round(float(np.percentile(rate, 99)), 1) if len(rate) else 0.0,
+        "torque_limited_pct": round(100.0 * float(np.mean(events[up] & _CLIPPED != 0)), 2) if up.any() else 0.0,
         "hip_time_at_limit_pct": ss["hip_time_at_limit_pct"],
         "handrail_load_pct_bw": ss["handrail_load_pct_bw"],
         "transition_41_after_heel_strike_ms": float(np.median(rel)) if rel else None,

@@ -1,0 +1,136 @@
+"""What a tuning study varies: per-state gains of one impedance model, in a unit cube.
+
+Each tuned field ``state<s>.<name>`` maps to a coordinate u in [0, 1] by
+``value = lo + (hi - lo) * u**2`` (the square puts resolution near zero, where Table I's
+dampings and reflex gains lie). The window [lo, hi] lies inside the field's safe bounds
+(`controller.law.params.StateGains`) and always contains the start value; set-points and exit
+thresholds are varied, when asked, within +-`THRESHOLD_SPAN_DEG` of the start. A candidate is
+validated whole by `GainSchedule` before it is scored (`SearchSpace.schedule`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from annotated_types import Ge, Le
+from pydantic import BaseModel
+
+from ..errors import ParameterError
+from ..law.params import GTO_LOOP_GAIN_MAX, GainSchedule, StateGains, activation_peak_gain, merge_schedule, parse
+
+STATES = ("state1", "state2", "state3", "state4")
+#: fields of each impedance model (eq. 1; eq. 2-4)
+MODEL_FIELDS = {"viscimp": ("K", "B"), "neurimp": ("k_i", "b_i", "k_MS", "b_MS", "k_GTO")}
+THRESHOLD_FIELDS = ("theta_set_deg", "exit_theta_deg", "exit_dtheta_deg_s")
+#: the search window's upper end per field (inside the safe bound): stiffness Nm/deg, damping
+#: Nms/deg; a window wider than a clinician would try wastes the evaluations
+WINDOW_HI = {"K": 8.0, "k_i": 8.0, "k_MS": 8.0, "B": 0.3, "b_i": 0.3, "b_MS": 0.3}
+THRESHOLD_SPAN_DEG = {"theta_set_deg": 10.0, "exit_theta_deg": 10.0, "exit_dtheta_deg_s": 20.0}
+
+
+def field_bounds(model: type[BaseModel], name: str) -> tuple[float | None, float | None]:
+    """The ``ge``/``le`` bounds of ``model.name``."""
+    lo = hi = None
+    for m in model.model_fields[name].metadata:
+        if isinstance(m, Ge):
+            lo = float(m.ge)
+        if isinstance(m, Le):
+            hi = float(m.le)
+    return lo, hi
+
+
+def safe_bounds(name: str) -> tuple[float, float]:
+    """The field's bounds in `StateGains` (k_GTO also within the GTO loop-gain limit)."""
+    lo, hi = field_bounds(StateGains, name)
+    if name == "k_GTO":
+        hi = min(hi, 0.999 * GTO_LOOP_GAIN_MAX / activation_peak_gain())
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Coordinate:
+    """One tuned field: its window, the map's kind, and the start value."""
+
+    state: str
+    name: str
+    lo: float
+    hi: float
+    start: float
+    squared: bool
+
+    @property
+    def key(self) -> str:
+        return f"{self.state}.{self.name}"
+
+    def value(self, u: float) -> float:
+        u = min(1.0, max(0.0, u))
+        return self.lo + (self.hi - self.lo) * (u * u if self.squared else u)
+
+    def unit(self, value: float) -> float:
+        x = (value - self.lo) / (self.hi - self.lo)
+        return math.sqrt(max(0.0, x)) if self.squared else x
+
+
+class SearchSpace:
+    """The coordinates of one study: ``model``'s gains in every state, and optionally the thresholds."""
+
+    def __init__(self, start: GainSchedule, model: str, thresholds: bool = False):
+        self.start = start
+        self.model = model
+        coords = []
+        for s in STATES:
+            g = getattr(start, s)
+            for name in MODEL_FIELDS[model]:
+                lo, hi = safe_bounds(name)
+                v = getattr(g, name)
+                hi = min(hi, max(WINDOW_HI.get(name, hi), v))
+                coords.append(Coordinate(s, name, lo, hi, v, squared=True))
+            if thresholds:
+                for name in THRESHOLD_FIELDS:
+                    v = getattr(g, name)
+                    if v is None:
+                        continue
+                    lo, hi = safe_bounds(name)
+                    span = THRESHOLD_SPAN_DEG[name]
+                    coords.append(Coordinate(s, name, max(lo, v - span), min(hi, v + span), v, squared=False))
+        self.coords: tuple[Coordinate, ...] = tuple(coords)
+
+    def x0(self) -> dict[str, float]:
+        """The start schedule in unit coordinates."""
+        return {c.key: c.unit(c.start) for c in self.coords}
+
+    def change(self, u: dict[str, float], digits: int = 4) -> dict[str, dict[str, float]]:
+        """The schedule change (the ``schedule`` of ``PUT /api/gains``) at unit coordinates ``u``."""
+        out: dict[str, dict[str, float]] = {}
+        for c in self.coords:
+            out.setdefault(c.state, {})[c.name] = round(c.value(u[c.key]), digits)
+        return out
+
+    def schedule(self, change: dict[str, Any]) -> GainSchedule:
+        """``start`` with ``change`` laid over, validated whole.
+
+        Raises
+        ------
+        controller.errors.ParameterError
+            If any field is out of its bounds or the thresholds' order breaks.
+        """
+        return parse(GainSchedule, merge_schedule(self.start, change, self.start.version))
+
+    def describe(self) -> list[dict[str, Any]]:
+        """Each coordinate's field, window and start value (for the study's record)."""
+        return [{"field": c.key, "lo": c.lo, "hi": c.hi, "start": c.start} for c in self.coords]
+
+
+def check_within_bounds(change: dict[str, Any]) -> None:
+    """Raise `ParameterError` unless every field of ``change`` lies within its safe bounds."""
+    problems = []
+    for s, fields in change.items():
+        for name, v in fields.items():
+            lo, hi = safe_bounds(name)
+            if v is not None and not (lo <= v <= hi):
+                problems.append({"field": f"{s}.{name}", "value": v, "bound": f"{lo}..{hi}",
+                                 "message": "outside the safe bounds"})
+    if problems:
+        raise ParameterError(problems)
