@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
@@ -35,7 +37,15 @@ class InProcess:
         return [evaluate(t) for t in tasks]
 
 
-def _init_worker(nice: int) -> None:
+def _exit_with(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(1.0)
+    os._exit(1)
+
+
+def _init_worker(nice: int, parent_pid: int) -> None:
+    # a pool worker outlives a killed parent (it waits on its queue): this ends it within seconds
+    threading.Thread(target=_exit_with, args=(parent_pid,), daemon=True).start()
     if nice:
         os.nice(nice)
 
@@ -48,7 +58,7 @@ class LocalPool:
     def __init__(self, workers: int, nice: int = 0):
         self.workers = workers
         self._pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                         initargs=(nice,))
+                                         initargs=(nice, os.getpid()))
 
     def map(self, tasks):
         return list(self._pool.map(evaluate, tasks))
