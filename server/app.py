@@ -12,6 +12,7 @@ from fastapi.staticfiles import StaticFiles
 
 import web as web_pkg
 from sessions.store import open_store
+from sessions.tuning import TuningJobs
 
 from . import errors, viser_scene
 from .auth import announce_setup
@@ -69,6 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         yield
         if scene is not None:
             scene.stop()
+        app.state.tuning_runner.stop_all()
         app.state.telemetry.close()
         _last_audit_flush(app.state.store)
         app.state.store.close()
@@ -78,6 +80,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.telemetry = Telemetry(settings)
     attach_state(app, open_store(settings.data_dir))
+    for job_id in TuningJobs(app.state.store).interrupt_running():   # their process died with the last server
+        print(f"kneetune: tuning job {job_id} was running when the server stopped: marked interrupted",
+              file=sys.stderr, flush=True)
     app.add_middleware(RequestLimits, bind_host=settings.host, allowed_hosts=settings.allowed_hosts,
                        max_body_bytes=settings.max_body_bytes, json_max_depth=settings.json_max_depth)
     install_api(app)

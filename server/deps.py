@@ -7,8 +7,9 @@ Route signatures read as a list of what a handler needs::
 Everything long-lived hangs off ``app.state``: ``settings``, ``telemetry`` (the controller
 segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`; its
 clinical tables through `RecordsDep`), ``limiter`` (`server.auth.LoginLimiter`), ``devices``
-(`server.auth.DeviceKeys`), ``setup_token`` (`server.auth.SetupToken`) and ``command_lock``
-(set by `attach_state`).
+(`server.auth.DeviceKeys`), ``setup_token`` (`server.auth.SetupToken`), ``command_lock`` and
+``tuning_runner`` (`server.tuning_runner.TuningRunner`; its jobs through `TuningJobsDep`) (set by
+`attach_state`).
 
 Access rules, applied here once: no valid session cookie -> 401; a mutating method without
 the session's CSRF token or from a foreign Origin -> 403; a role below the route's -> 403.
@@ -26,10 +27,12 @@ from fastapi import Depends, HTTPException, Request, status
 from controller.runtime.ipc import Reply
 from sessions.records import Records
 from sessions.store import LoginSession, Store, User
+from sessions.tuning import TuningJobs
 
 from . import auth
 from .settings import Settings
 from .telemetry import Telemetry
+from .tuning_runner import TuningRunner
 
 _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
@@ -98,8 +101,20 @@ def get_data_dir(settings: SettingsDep) -> Path:
     return Path(settings.data_dir)
 
 
+def get_tuning_jobs(store: StoreDep) -> TuningJobs:
+    """The suggested-gains jobs of the app's store."""
+    return TuningJobs(store)
+
+
+def get_tuning_runner(request: Request) -> TuningRunner:
+    """The child processes of the suggested-gains jobs."""
+    return request.app.state.tuning_runner
+
+
 RecordsDep = Annotated[Records, Depends(get_records)]
 DataDirDep = Annotated[Path, Depends(get_data_dir)]
+TuningJobsDep = Annotated[TuningJobs, Depends(get_tuning_jobs)]
+TuningRunnerDep = Annotated[TuningRunner, Depends(get_tuning_runner)]
 
 
 def get_login_session(request: Request, store: StoreDep) -> LoginSession:
@@ -140,5 +155,6 @@ def attach_state(app, store: Store, limiter: auth.LoginLimiter | None = None) ->
     app.state.limiter = limiter or auth.LoginLimiter()
     app.state.setup_token = auth.SetupToken()
     app.state.command_lock = threading.Lock()
+    app.state.tuning_runner = TuningRunner()
     app.state.devices = (auth.DeviceKeys(secrets.token_bytes(32)) if store.path == ":memory:"
                          else auth.DeviceKeys.in_dir(Path(store.path).parent))

@@ -2,16 +2,16 @@
 
 `build_report` gathers everything from the store and the recordings (subject code and
 anthropometrics, session, protocol and order, Table IV and Table V analogues, one Fig. 6
-analogue per condition, each trial's gain snapshot, the audit log and the safety events);
-`render_html` writes one self-contained file (inline CSS and SVG, no external reference) and
+analogue per condition, each trial's gain snapshot, the suggested gains applied, the audit log
+and the safety events); `render_html` writes one self-contained file (inline CSS and SVG, no external reference) and
 `render_pdf` a PDF (fpdf2; the figures of `sessions.figures`, drawn as vectors; text in DejaVu
 Sans, the TrueType font matplotlib ships, so θ, Δ, ° and umlauts print). ``progress(fraction,
 what)`` is called as the build goes, for the dashboard's progress bar.
 
 The first page is a clinical summary for a doctor (who, when, what was tested, the result per
 condition in words and numbers, the settings the session ended with against Table I, marked
-trials, safety, notes, and a SIMULATED mark when the knee was the simulator); the data pages
-follow. Both renderers take ``lang`` (`sessions.report_text`: ``"en"`` or ``"de"``).
+trials, suggested gains used, safety, notes, and a SIMULATED mark when the knee was the simulator);
+the data pages follow. Both renderers take ``lang`` (`sessions.report_text`: ``"en"`` or ``"de"``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import datetime
 import html
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
@@ -47,7 +47,9 @@ from .report_events import (
     trial_marks,
     trial_of,
 )
+from .report_suggestions import suggestion_headers, suggestion_rows, suggestions_summary
 from .report_text import Texts
+from .tuning import TuningJobs
 
 Progress = Callable[[float, str], None]
 FIG_ASPECT = _FIG_H / _FIG_W
@@ -89,6 +91,7 @@ class Report:
     safety: list
     instrument_titles: dict
     end: tuple
+    suggestions: list = field(default_factory=list)   # (TuningJob, TuningUse) applied, oldest first
 
 
 def _version() -> str:
@@ -162,7 +165,8 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     progress(1.0, "done")
     return Report(time.time(), _version(), subj.model_dump(), sess.model_dump(exclude={"plan"}), plan, opt, band,
                   results, table_iv, table_v, figures, audit, safety,
-                  {f"{k[0]} v{k[1]}": v.title for k, v in instruments.items()}, end_settings(trials, audit))
+                  {f"{k[0]} v{k[1]}": v.title for k, v in instruments.items()}, end_settings(trials, audit),
+                  TuningJobs(records.store).uses(session_id))
 
 
 def _trial_result(t, data_dir: Path, opt: AnalysisOptions, band) -> TrialResult:
@@ -327,7 +331,7 @@ def _summary(rep: Report, tx: Texts) -> dict:
     marks = "; ".join(([tx("marks_estop", trials=_trial_list(estops))] if estops else [])
                       + ([tx("marks_gains", trials=_trial_list(changed))] if changed else [])) or tx("marks_none")
     return {"kv": kv, "results": results, "settings": settings, "diffs": diffs, "marks": marks,
-            "safety": _safety_counts(rep, tx),
+            "safety": _safety_counts(rep, tx), "suggestions": suggestions_summary(rep.suggestions, tx),
             "notes": [(_notes_title(tx("notes_session"), ss, tx), ss.get("notes") or ""),
                       (_notes_title(tx("notes_subject"), s, tx), s.get("notes") or "")]}
 
@@ -451,6 +455,8 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                              if isinstance(g.get(f), int | float) else "-" for f in GAIN_FIELDS])
     out.append((tx("sec_gains"), [tx("h_trial"), tx("h_schedule"), tx("h_state"), *[tx(f"g_{f}") for f in GAIN_FIELDS]],
                 g_rows))
+    out.append((tx("sec_suggestions"), suggestion_headers(tx),
+                suggestion_rows(rep.suggestions, rep.audit, tx) or [["-", tx("suggest_none"), *[""] * 7]]))
     out.append((tx("sec_safety"), [tx("h_at"), tx("h_trial"), tx("h_event"), tx("h_count"), tx("h_detail")],
                 _safety_rows(rep, tx) or [["-", "-", tx("safety_none"), "", ""]]))
     out.append((tx("sec_audit"), ["#", tx("h_at"), tx("h_who"), tx("h_what"), tx("h_trial"), tx("h_change"),
@@ -520,6 +526,7 @@ def _html_summary(rep: Report, tx: Texts) -> list[str]:
         "</p><ul>" + "".join(f"<li>{_esc(d)}</li>" for d in sm["diffs"]) + "</ul>" if sm["diffs"]
         else f"{_esc(tx('as_table_i'))}</p>"))
     parts.append(f"<p><b>{_esc(tx('marks'))}:</b> {_esc(sm['marks'])}</p>")
+    parts.append(f"<p><b>{_esc(tx('suggestions'))}:</b> {_esc(sm['suggestions'])}</p>")
     parts.append(f"<p><b>{_esc(tx('safety_summary'))}:</b> {_esc(sm['safety'])}</p>")
     for title, text in sm["notes"]:
         parts.append(f"<h3>{_esc(title)}</h3><div class=notes>{_esc(text or tx('notes_empty'))}</div>")
@@ -704,6 +711,7 @@ def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
         _pdf_para(pdf, "• " + d)
     pdf.ln(1)
     _pdf_para(pdf, sm["marks"], bold_lead=tx("marks"))
+    _pdf_para(pdf, sm["suggestions"], bold_lead=tx("suggestions"))
     _pdf_para(pdf, sm["safety"], bold_lead=tx("safety_summary"))
     for title, text in sm["notes"]:
         _pdf_para(pdf, text or tx("notes_empty"), bold_lead=title)

@@ -9,7 +9,9 @@ run, so opening an older file brings it up to date and a newer file is refused. 
 * ``audit``: the append-only log of every change (triggers refuse DELETE, and UPDATE except
   the one step of a ``pending`` entry to its outcome: a change to the controller is written
   before it is sent, then marked ``applied``, ``refused`` or ``unconfirmed``);
-* clinical tables (`sessions.records`); each account's UI language; marks on trials.
+* clinical tables (`sessions.records`); each account's UI language; marks on trials;
+* ``tuning_jobs`` and ``tuning_uses``: suggested-gains jobs and the gain changes made from them
+  (`sessions.tuning`).
 
 One `Store` is shared by the server's threads; a lock serialises its single connection.
 """
@@ -173,6 +175,44 @@ MIGRATIONS: tuple[str, ...] = (
                   AND NEW.action = OLD.action AND NEW.old IS OLD.old AND (NEW.new IS OLD.new OR OLD.new = 'null')
                   AND NEW.reason = OLD.reason AND NEW.applied = (NEW.status = 'applied'))
         BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+    """,
+    # 6: suggested gains (`sessions.tuning`): in-silico tuning jobs on a session's subject, at most one
+    # running (the partial unique index), and each use of a proposal: the gain change (audit entry) it
+    # became, never deleted or changed.
+    """
+    CREATE TABLE tuning_jobs (
+        id           INTEGER PRIMARY KEY,
+        session_id   INTEGER NOT NULL REFERENCES sessions(id) ON DELETE RESTRICT,
+        subject_id   INTEGER NOT NULL REFERENCES subjects(id) ON DELETE RESTRICT,
+        mode         TEXT NOT NULL,
+        options      TEXT NOT NULL,
+        state        TEXT NOT NULL CHECK (state IN ('running', 'done', 'cancelled', 'failed', 'interrupted')),
+        created_at   REAL NOT NULL,
+        created_by   TEXT NOT NULL,
+        ended_at     REAL,
+        phase        TEXT NOT NULL DEFAULT 'starting',
+        done         INTEGER NOT NULL DEFAULT 0,
+        total        INTEGER NOT NULL DEFAULT 0,
+        best_cost    REAL,
+        updated_at   REAL,
+        cancel_by    TEXT,
+        result       TEXT,
+        error        TEXT NOT NULL DEFAULT ''
+    );
+    CREATE UNIQUE INDEX tuning_jobs_one_running ON tuning_jobs(state) WHERE state = 'running';
+    CREATE TABLE tuning_uses (
+        id               INTEGER PRIMARY KEY,
+        job_id           INTEGER NOT NULL REFERENCES tuning_jobs(id) ON DELETE RESTRICT,
+        audit_id         INTEGER NOT NULL REFERENCES audit(id),
+        at               REAL NOT NULL,
+        user_name        TEXT NOT NULL,
+        schedule_version INTEGER NOT NULL
+    );
+    CREATE INDEX tuning_uses_job ON tuning_uses(job_id);
+    CREATE TRIGGER tuning_uses_no_update BEFORE UPDATE ON tuning_uses
+        BEGIN SELECT RAISE(ABORT, 'uses of a suggestion are a clinical record'); END;
+    CREATE TRIGGER tuning_uses_no_delete BEFORE DELETE ON tuning_uses
+        BEGIN SELECT RAISE(ABORT, 'uses of a suggestion are a clinical record'); END;
     """,
 )
 

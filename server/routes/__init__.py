@@ -22,6 +22,7 @@ from . import (
     subjects,
     tare,
     trials,
+    tuning,
     users,
     view,
 )
@@ -33,5 +34,5 @@ from . import (
 #: mount at ``/`` matches every path, so anything after it would never be reached.
 ROUTERS = (status.router,
            subjects.router, sessions.router, trials.router, questionnaires.router, reports.router,
-           auth.router, users.router, gains.router, mode.router, estop.router, tare.router, audit.router,
+           auth.router, users.router, gains.router, tuning.router, mode.router, estop.router, tare.router, audit.router,
            stream.router, view.router, normative.router, docs.router)

@@ -14,6 +14,7 @@ import contextlib
 import math
 import sqlite3
 import sys
+from collections.abc import Callable
 
 from fastapi import HTTPException, status
 
@@ -130,8 +131,11 @@ def warn(msg: str) -> None:
 
 
 def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict, *,
-                   action: str, old, new, reason: str = "", safety: bool = False) -> Reply:
+                   action: str, old, new, reason: str = "", safety: bool = False,
+                   on_applied: Callable[[int], None] | None = None) -> Reply:
     """Audit ``command`` as pending, send it, mark the entry with the outcome.
+
+    ``on_applied(entry_id)`` is called once the controller applied it (to link the audit entry).
 
     409 if the controller refused or did not answer (the entry says ``refused`` or
     ``unconfirmed``); 503, nothing sent, when no controller runs or the audit entry cannot be
@@ -168,4 +172,9 @@ def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict,
         raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused: {reply.reason}"
                             if outcome == "refused" else f"the controller did not confirm: {reply.reason}; "
                             "reload to see what runs")
+    if on_applied is not None and entry is not None:
+        try:
+            on_applied(entry.id)
+        except sqlite3.Error as exc:   # the change went out and is audited; only the link is missing
+            warn(f"{action}: audit entry {entry.id} applied, its link could not be written: {exc}")
     return reply

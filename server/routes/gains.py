@@ -4,7 +4,9 @@
 ``If-Match: <version>``: a stale version is 409, a missing one 428; an invalid schedule is
 422 naming each field, value and bound, and then nothing is sent. Fields left out of the
 body keep their running values, so ``{"schedule": {"state1": {"K": 4}}}`` changes one gain.
-New gains take effect at the next entry into their state (`controller.law`).
+New gains take effect at the next entry into their state (`controller.law`). A change made from a
+suggested-gains proposal names its job (``tuning_job``, a finished job): the use is recorded with
+the audit entry and the version it produced (`sessions.tuning`).
 """
 
 from __future__ import annotations
@@ -17,8 +19,18 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
 from controller.law.params import ControllerConfig, GainSchedule, StateGains, merge_schedule, parse
+from sessions.records import NotFound
 
-from ..deps import CommandLockDep, ControllerDep, RecordsDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import (
+    CommandLockDep,
+    ControllerDep,
+    RecordsDep,
+    SettingsDep,
+    StoreDep,
+    TherapistDep,
+    TuningJobsDep,
+    ViewerDep,
+)
 from .commands import applied_config, jsonable, plain_message, refused_422, require_reason, send_and_audit
 
 router = APIRouter(prefix="/api/gains", tags=["gains"])
@@ -39,6 +51,9 @@ class GainsUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     schedule: dict[str, Any] = Field(description="GainSchedule fields to change; others keep their values")
     reason: str = Field(default="", max_length=500, description="why (kept in the audit log); required")
+    tuning_job: int | None = Field(default=None, ge=1, le=2**62,
+                                   description="the finished suggested-gains job (`/api/tuning/jobs`) this change "
+                                               "comes from; the session report lists it")
 
 
 class FieldMeta(BaseModel):
@@ -106,6 +121,23 @@ def _version_of(if_match: str) -> int | None:
     return int(tag) if tag.isascii() and tag.isdigit() and len(tag) < 19 else None  # "²".isdigit() is True
 
 
+def _check_tuning_job(tuning, job_id: int | None) -> None:
+    """422 unless ``job_id`` is None or a finished job with a proposal."""
+    if job_id is None:
+        return
+    try:
+        job = tuning.job(job_id)
+        why = None if job.state == "done" and job.proposal else f"tuning job {job_id} is {job.state}" + (
+            "" if job.state != "done" else " without a proposal")
+    except NotFound:
+        why = f"there is no tuning job {job_id}"
+    if why:
+        message = f"{why}: a change can name only a finished job's proposal; nothing was applied"
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
+            "message": message, "problems": [{"field": "tuning_job", "value": job_id, "bound": "a finished job",
+                                              "message": message}]})
+
+
 @router.get("", summary="the running gain schedule and its version")
 def get_gains(_: ViewerDep, ctl: ControllerDep, response: Response) -> GainsPublic:
     return _public(applied_config(ctl).schedule, response)
@@ -121,7 +153,7 @@ def get_gains_meta(_: ViewerDep, settings: SettingsDep) -> GainsMeta:
                        422: {"description": "invalid: each field, value and bound; nothing applied"},
                        428: {"description": "If-Match missing"}})
 def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: StoreDep,
-              lock: CommandLockDep, records: RecordsDep, response: Response,
+              lock: CommandLockDep, records: RecordsDep, tuning: TuningJobsDep, response: Response,
               if_match: Annotated[str | None, Header()] = None) -> GainsPublic:
     if if_match is None:
         raise HTTPException(status.HTTP_428_PRECONDITION_REQUIRED,
@@ -133,6 +165,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
                              "problems": [{"field": "If-Match", "value": jsonable(if_match[:40]),
                                            "bound": "integer >= 0", "message": "not a version"}]})
     reason = require_reason(body.reason, "gain change")
+    _check_tuning_job(tuning, body.tuning_job)
     with lock:
         config = applied_config(ctl)
         current = config.schedule
@@ -148,6 +181,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
             raise refused_422(exc, _words) from None
         send_and_audit(ctl, store, user, {"op": "set_schedule", "schedule": new.model_dump(mode="json")},
                        action="gains", old=current.model_dump(mode="json"), new=new.model_dump(mode="json"),
-                       reason=reason)
+                       reason=reason, on_applied=None if body.tuning_job is None else
+                       lambda entry_id: tuning.add_use(body.tuning_job, entry_id, user.name, new.version))
         records.mark_running_trial(gain_change=True)
     return _public(new, response)

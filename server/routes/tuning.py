@@ -1,0 +1,182 @@
+"""``/api/tuning/jobs``: suggested gains, an in-silico tuning study on a session's subject.
+
+``POST`` starts a job (therapist): the virtual patient scaled to the subject's height and mass walks
+the candidates of `controller.tune.run_study` in a child process (`server.tuning_runner`), starting
+from the running schedule, in the running mode unless another is asked. One job at a time (409
+naming the one that runs). While a trial records on the hardware the start is refused (409) unless
+the body confirms it: the search takes CPU the 1 kHz loop needs. ``GET`` reads jobs (viewers too):
+state, progress and, once done, the result (proposal, predicted metrics of the start and the
+proposal on held-out seeds, history). ``POST .../cancel`` stops a running job (therapist). Start and
+cancel are audited. A job never changes the gains: the therapist reviews the proposal and applies it
+through ``PUT /api/gains`` with ``tuning_job`` (see `server.routes.gains`).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from controller.errors import ParameterError
+from sessions.models import Trial
+from sessions.tuning import TuningJob
+
+from ..deps import (
+    ControllerDep,
+    DataDirDep,
+    RecordsDep,
+    SettingsDep,
+    StoreDep,
+    TherapistDep,
+    TuningJobsDep,
+    TuningRunnerDep,
+    ViewerDep,
+)
+from ..tuning_runner import default_workers, study_storage
+from .commands import applied_config, refused_422
+
+router = APIRouter(prefix="/api/tuning", tags=["tuning"])
+
+Mode = Literal["neurimp", "viscimp", "neurimp+humrac", "viscimp+humrac"]
+#: The virtual patient's anthropometric range (the scaling is validated within it).
+HEIGHT_RANGE_M = (1.4, 2.1)
+MASS_RANGE_KG = (40.0, 150.0)
+
+
+class TuningStart(BaseModel):
+    """A suggested-gains job on a session's subject; the defaults are the dashboard's."""
+
+    model_config = ConfigDict(extra="forbid")
+    session_id: int = Field(ge=1, le=2**62, description="the session whose subject is tuned for")
+    mode: Mode | None = Field(default=None, description="control mode to tune; default: the running one")
+    evaluations: int = Field(default=200, ge=2, le=5000, description="candidates scored")
+    seeds: int = Field(default=2, ge=1, le=20, description="tuning seeds per candidate")
+    heldout_seeds: int = Field(default=3, ge=1, le=20, description="seeds start and proposal are re-scored on")
+    seconds: float = Field(default=30.0, ge=2, le=300, description="walking time per scored walk, s")
+    confirm_during_trial: bool = Field(default=False, description="start although a trial records on the "
+                                                                  "hardware (the search competes for the CPU)")
+
+
+class TuningJobPublic(BaseModel):
+    """A job: state (running, done, cancelled, failed, interrupted), progress, and the result once ended."""
+
+    id: int
+    session_id: int
+    subject_id: int
+    mode: str
+    state: str
+    phase: str = Field(description="starting, searching, held-out (re-scoring), cancelling, or the end state")
+    done: int = Field(description="candidates scored so far")
+    total: int
+    best_cost: float | None
+    created_at: float
+    created_by: str
+    ended_at: float | None
+    updated_at: float | None
+    cancel_by: str | None
+    error: str
+    options: dict[str, Any]
+    result: dict[str, Any] | None = Field(description="`controller.tune.run_study`'s result (only in a single "
+                                                      "job's read, not in the list)")
+
+
+def _public(job: TuningJob, with_result: bool = True) -> TuningJobPublic:
+    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k != "result"}
+    return TuningJobPublic(**d, result=job.result if with_result else None)
+
+
+def trial_refusal(plant: str, running: Trial | None, confirmed: bool) -> str | None:
+    """Why a job may not start now, or None: a trial recording on the hardware, unless confirmed."""
+    if plant != "hardware" or running is None or confirmed:
+        return None
+    return (f"trial {running.id} is recording on the prosthesis: a tuning search takes the CPU the 1 kHz control "
+            "loop needs. Start it after the trial, or confirm to start it anyway")
+
+
+def _anthropometrics_problems(height_m: float, mass_kg: float) -> list[dict]:
+    out = []
+    for field, value, (lo, hi), unit in (("height_m", height_m, HEIGHT_RANGE_M, "m"),
+                                         ("mass_kg", mass_kg, MASS_RANGE_KG, "kg")):
+        if not lo <= value <= hi:
+            out.append({"field": f"subject.{field}", "value": value, "bound": f"{lo} to {hi}",
+                        "message": f"the subject's {field.split('_')[0]} ({value:g} {unit}) is outside the virtual "
+                                   f"patient's range {lo:g}-{hi:g} {unit}: no suggestion can be computed for them"})
+    return out
+
+
+def _validated(options: dict) -> None:
+    from controller.tune import TuneOptions  # the search's imports stay out of the server until first used
+
+    try:
+        TuneOptions(**options)
+    except ParameterError as exc:
+        raise refused_422(exc) from None
+
+
+@router.post("/jobs", status_code=status.HTTP_202_ACCEPTED, summary="start suggesting gains for a session's subject",
+             responses={409: {"description": "a job runs, the session is closed, or a hardware trial records"},
+                        422: {"description": "invalid options or a subject outside the virtual patient's range"}})
+def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning: TuningJobsDep,
+              runner: TuningRunnerDep, ctl: ControllerDep, store: StoreDep, settings: SettingsDep,
+              data_dir: DataDirDep) -> TuningJobPublic:
+    sess = records.session(body.session_id)
+    if sess.closed_at is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"session {sess.id} is closed: open a new session to tune")
+    subj = records.subject(sess.subject_id)
+    problems = _anthropometrics_problems(subj.height_m, subj.mass_kg)
+    if problems:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            {"message": "; ".join(p["message"] for p in problems), "problems": problems})
+    running = tuning.running()
+    if running is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"tuning job {running.id} is running: wait for it to finish "
+                                                      "or cancel it, then start again")
+    why = trial_refusal(settings.plant, records.running_trial(), body.confirm_during_trial)
+    if why:
+        raise HTTPException(status.HTTP_409_CONFLICT, why)
+    cfg = applied_config(ctl)
+    mode = body.mode or cfg.schedule.impedance + ("+humrac" if cfg.humrac_enabled else "")
+    options = {"subject": None, "height_m": subj.height_m, "mass_kg": subj.mass_kg, "mode": mode,
+               "evaluations": body.evaluations, "seeds": body.seeds, "heldout_seeds": body.heldout_seeds,
+               "seconds": body.seconds, "workers": default_workers(), "ray_address": None,
+               "start": cfg.schedule.model_dump(mode="json"), "storage": study_storage(data_dir),
+               "study_name": None, "sampler_seed": 0}
+    _validated(options)
+    job = tuning.add(sess.id, subj.id, mode, options, user.name)
+    # The study's name is unique in tuning.db even if a new records file starts its ids at 1 again.
+    options = {**options, "study_name": f"job-{job.id}-{int(job.created_at)}"}
+    store.audit(user.name, "tuning.start", None,
+                {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": body.seeds,
+                 "heldout_seeds": body.heldout_seeds, "seconds": body.seconds,
+                 "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
+                applied=True, detail=f"session {sess.id} tuning job {job.id}")
+    try:
+        runner.start(store, job.id, options)
+    except Exception as exc:
+        tuning.finish(job.id, "failed", error=f"the tuning process could not start: {exc}")
+        raise
+    return _public(tuning.job(job.id))
+
+
+@router.get("/jobs", summary="suggested-gains jobs, newest first (without their results)")
+def list_jobs(_: ViewerDep, tuning: TuningJobsDep,
+              session_id: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[TuningJobPublic]:
+    return [_public(j, with_result=False) for j in tuning.jobs(session_id)]
+
+
+@router.get("/jobs/{job_id}", summary="a job: state, progress and, once ended, its result")
+def get_job(job_id: int, _: ViewerDep, tuning: TuningJobsDep) -> TuningJobPublic:
+    return _public(tuning.job(job_id))
+
+
+@router.post("/jobs/{job_id}/cancel", summary="stop a running job (no proposal)",
+             responses={409: {"description": "the job is not running"}})
+def cancel_job(job_id: int, user: TherapistDep, tuning: TuningJobsDep, runner: TuningRunnerDep,
+               store: StoreDep) -> TuningJobPublic:
+    job = tuning.request_cancel(job_id, user.name)
+    store.audit(user.name, "tuning.cancel", "running", "cancelled", applied=True,
+                detail=f"session {job.session_id} tuning job {job_id}")
+    if not runner.cancel(job_id):   # no child of this server runs it (it just ended): nothing to stop
+        tuning.finish(job_id, "cancelled")
+    return _public(tuning.job(job_id))

@@ -1,0 +1,149 @@
+"""Suggested-gains jobs run in a child process, never in the server's event loop or threads.
+
+`TuningRunner.start` spawns one process per job (``multiprocessing`` spawn context) that lowers its
+priority (`NICE`), makes itself a process group (so a cancel that must terminate also ends the
+evaluation pool it starts) and calls `controller.tune.run_study`, writing progress and the result
+into the records SQLite (`sessions.tuning.TuningJobs`). Cancelling sets a shared flag the study
+polls between batches (``should_stop``); a child still alive `CANCEL_GRACE_S` later is terminated.
+A child whose server is gone stops at its next batch (the flag also reads the parent's pid), and
+kills itself `ORPHAN_GRACE_S` later at the latest.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import threading
+import time
+
+from sessions.store import Store
+from sessions.tuning import TuningJobs
+
+#: Niceness of a tuning child and its pool: the controller and the server come first.
+NICE = 10
+#: How long a cancelled study may take to reach its next batch boundary before it is terminated, s.
+CANCEL_GRACE_S = 20.0
+#: How long an orphaned child (its server died) may take to stop by itself, s.
+ORPHAN_GRACE_S = 60.0
+
+
+def default_workers() -> int:
+    """Evaluation processes of a job: the cores this server may use, minus one for the controller (>= 1)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, cores - 1)
+
+
+def study_storage(data_dir) -> str:
+    """The optuna storage URL of the data directory's studies (``tuning.db`` beside the records)."""
+    return f"sqlite:///{os.path.abspath(os.path.join(data_dir, 'tuning.db'))}"
+
+
+def _orphan_watch(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(1.0)
+    time.sleep(ORPHAN_GRACE_S)
+    os.killpg(os.getpgrp(), signal.SIGKILL)
+
+
+def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int) -> None:
+    """The child: run the study of ``job_id`` with ``options`` (`controller.tune.TuneOptions` fields)."""
+    os.setpgrp()
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
+    threading.Thread(target=_orphan_watch, args=(parent_pid,), daemon=True).start()
+    store = Store(db_path)
+    jobs = TuningJobs(store)
+    try:
+        from controller.tune import TuneOptions, run_study
+
+        def progress(done: int, total: int, best_cost: float | None) -> None:
+            phase = "held-out" if done >= total else "searching"
+            jobs.progress(job_id, phase, int(done), int(total), None if best_cost is None else float(best_cost))
+
+        def should_stop() -> bool:
+            return stop.is_set() or os.getppid() != parent_pid
+
+        result = run_study(TuneOptions(**options), progress=progress, should_stop=should_stop)
+        jobs.finish(job_id, "cancelled" if result.get("cancelled") else "done", result)
+    except BaseException as exc:
+        jobs.finish(job_id, "failed", error=f"{type(exc).__name__}: {exc}")
+        raise
+    finally:
+        store.close()
+
+
+class TuningRunner:
+    """The tuning child processes of one server process (one at a time; the store enforces it)."""
+
+    def __init__(self):
+        self._procs: dict[int, tuple[multiprocessing.Process, object, Store]] = {}
+        self._lock = threading.Lock()
+        self._ctx = multiprocessing.get_context("spawn")
+
+    def start(self, store: Store, job_id: int, options: dict) -> None:
+        """Spawn the child of ``job_id``; a thread marks the job failed if the child dies without a word."""
+        stop = self._ctx.Event()
+        proc = self._ctx.Process(target=run_job, args=(job_id, store.path, options, stop, os.getpid()),
+                                 name=f"kneetune-tuning-{job_id}", daemon=False)  # its pool needs children
+        proc.start()
+        with self._lock:
+            self._procs[job_id] = (proc, stop, store)
+        threading.Thread(target=self._watch, args=(store, job_id, proc), daemon=True,
+                         name=f"tuning-watch-{job_id}").start()
+
+    def _watch(self, store: Store, job_id: int, proc) -> None:
+        proc.join()
+        with self._lock:
+            self._procs.pop(job_id, None)
+        jobs = TuningJobs(store)
+        with contextlib.suppress(Exception):
+            if jobs.job(job_id).cancel_by:
+                jobs.finish(job_id, "cancelled", error="stopped before its study ended")
+            else:
+                jobs.finish(job_id, "failed", error=f"the tuning process ended without a result (exit code "
+                                                    f"{proc.exitcode}): see the server's console")
+
+    def alive(self, job_id: int) -> bool:
+        """Whether the child of ``job_id`` still runs."""
+        with self._lock:
+            entry = self._procs.get(job_id)
+        return entry is not None and entry[0].is_alive()
+
+    def cancel(self, job_id: int, grace_s: float = CANCEL_GRACE_S) -> bool:
+        """Ask the child to stop at its next batch; terminate it after ``grace_s``. False if no child runs."""
+        with self._lock:
+            entry = self._procs.get(job_id)
+        if entry is None:
+            return False
+        proc, stop, _ = entry
+        stop.set()
+        threading.Thread(target=self._terminate_late, args=(proc, grace_s), daemon=True,
+                         name=f"tuning-cancel-{job_id}").start()
+        return True
+
+    @staticmethod
+    def _terminate_late(proc, grace_s: float) -> None:
+        proc.join(grace_s)
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if not proc.is_alive():
+                return
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, sig)   # the child and its evaluation pool
+            proc.join(5.0)
+
+    def stop_all(self, grace_s: float = 2.0) -> None:
+        """At server shutdown: stop every child (multiprocessing would otherwise wait for them at exit)."""
+        with self._lock:
+            entries = list(self._procs.items())
+        for job_id, (_, stop, store) in entries:
+            with contextlib.suppress(Exception):
+                TuningJobs(store).finish(job_id, "interrupted", error="the server stopped while the job ran: "
+                                                                      "start it again")
+            stop.set()
+        for _, (proc, _, _) in entries:
+            self._terminate_late(proc, grace_s)

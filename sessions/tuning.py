@@ -1,0 +1,170 @@
+"""Suggested-gains jobs (migration 6 of `sessions.store`): their state, progress, result and uses.
+
+A job is one in-silico tuning study (`controller.tune.run_study`) on the virtual patient scaled to a
+session's subject. The dashboard's child process writes its progress and result here, so a server
+restart keeps finished results; `TuningJobs.interrupt_running` marks a job that was running when the
+server died. A proposal is never applied by its job: the therapist reviews it and sends it through
+``PUT /api/gains``, which records the use (`TuningJobs.add_use`: job, audit entry, who, when, the
+schedule version it produced) for the session report.
+
+Several processes open the same SQLite file (WAL): every write here is one statement.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from .records import Conflict, NotFound
+from .store import Store
+
+#: States of a job; only ``running`` changes (once, to one of the others).
+STATES = ("running", "done", "cancelled", "failed", "interrupted")
+ENDED = STATES[1:]
+
+
+@dataclass(frozen=True)
+class TuningJob:
+    """One suggested-gains job; ``result`` is `run_study`'s JSON dict once it ended (None before)."""
+
+    id: int
+    session_id: int
+    subject_id: int
+    mode: str
+    options: dict[str, Any]
+    state: str
+    created_at: float
+    created_by: str
+    ended_at: float | None
+    phase: str
+    done: int
+    total: int
+    best_cost: float | None
+    updated_at: float | None
+    cancel_by: str | None
+    result: dict[str, Any] | None
+    error: str
+
+    @property
+    def proposal(self) -> dict | None:
+        """The proposed schedule change (tuned fields per state), or None."""
+        return (self.result or {}).get("proposal")
+
+
+@dataclass(frozen=True)
+class TuningUse:
+    """A proposal of a job applied as a gain change."""
+
+    id: int
+    job_id: int
+    audit_id: int
+    at: float
+    user_name: str
+    schedule_version: int
+
+
+class TuningJobs:
+    """The tuning jobs of one store (shares its connection and lock, like `sessions.records.Records`)."""
+
+    def __init__(self, store: Store):
+        self.store = store
+        self._db = store._db
+        self._lock = store._lock
+
+    @staticmethod
+    def _job(r: sqlite3.Row) -> TuningJob:
+        d = dict(r)
+        d["options"] = json.loads(d["options"])
+        d["result"] = json.loads(d["result"]) if d["result"] else None
+        return TuningJob(**d)
+
+    def add(self, session_id: int, subject_id: int, mode: str, options: dict, user: str) -> TuningJob:
+        """A new running job (`Conflict` naming the running one if another runs)."""
+        with self._lock:
+            try:
+                cur = self._db.execute(
+                    "INSERT INTO tuning_jobs (session_id, subject_id, mode, options, state, created_at, created_by) "
+                    "VALUES (?, ?, ?, ?, 'running', ?, ?)",
+                    (session_id, subject_id, mode, json.dumps(options), time.time(), user))
+            except sqlite3.IntegrityError:
+                running = self.running()
+                raise Conflict(f"tuning job {running.id if running else '?'} is running: wait for it to finish or "
+                               "cancel it, then start again") from None
+        return self.job(cur.lastrowid)
+
+    def job(self, job_id: int) -> TuningJob:
+        """The job (`NotFound` if none)."""
+        with self._lock:
+            r = self._db.execute("SELECT * FROM tuning_jobs WHERE id = ?", (job_id,)).fetchone()
+        if r is None:
+            raise NotFound(f"no tuning job {job_id}")
+        return self._job(r)
+
+    def jobs(self, session_id: int | None = None, limit: int = 50) -> list[TuningJob]:
+        """Jobs newest first (of one session if given)."""
+        sql, args = "SELECT * FROM tuning_jobs", []
+        if session_id is not None:
+            sql, args = sql + " WHERE session_id = ?", [session_id]
+        with self._lock:
+            rows = self._db.execute(sql + " ORDER BY id DESC LIMIT ?", [*args, limit]).fetchall()
+        return [self._job(r) for r in rows]
+
+    def running(self) -> TuningJob | None:
+        """The running job, if any (at most one)."""
+        with self._lock:
+            r = self._db.execute("SELECT * FROM tuning_jobs WHERE state = 'running'").fetchone()
+        return self._job(r) if r else None
+
+    def progress(self, job_id: int, phase: str, done: int, total: int, best_cost: float | None) -> None:
+        """Progress of a running job (nothing if it ended meanwhile)."""
+        with self._lock:
+            self._db.execute("UPDATE tuning_jobs SET phase = ?, done = ?, total = ?, best_cost = ?, updated_at = ? "
+                             "WHERE id = ? AND state = 'running'", (phase, done, total, best_cost, time.time(), job_id))
+
+    def finish(self, job_id: int, state: str, result: dict | None = None, error: str = "") -> bool:
+        """End a running job in ``state`` (one of `ENDED`); False if it had ended already."""
+        if state not in ENDED:
+            raise ValueError(f"state must be one of {', '.join(ENDED)}, got {state!r}")
+        with self._lock:
+            cur = self._db.execute(
+                "UPDATE tuning_jobs SET state = ?, ended_at = ?, result = COALESCE(?, result), error = ?, "
+                "phase = ? WHERE id = ? AND state = 'running'",
+                (state, time.time(), None if result is None else json.dumps(result), error, state, job_id))
+        return cur.rowcount == 1
+
+    def request_cancel(self, job_id: int, user: str) -> TuningJob:
+        """Note who cancels a running job (`Conflict` if it ended)."""
+        job = self.job(job_id)
+        if job.state != "running":
+            raise Conflict(f"tuning job {job_id} is {job.state}: only a running job can be cancelled")
+        with self._lock:
+            self._db.execute("UPDATE tuning_jobs SET cancel_by = ?, phase = 'cancelling' "
+                             "WHERE id = ? AND state = 'running'", (user, job_id))
+        return self.job(job_id)
+
+    def interrupt_running(self) -> list[int]:
+        """Mark every running job interrupted (at server start: their process died with the server)."""
+        with self._lock:
+            ids = [r["id"] for r in self._db.execute("SELECT id FROM tuning_jobs WHERE state = 'running'")]
+        for i in ids:
+            self.finish(i, "interrupted", error="the server stopped while the job ran: start it again")
+        return ids
+
+    # -- uses ----------------------------------------------------------------------------
+    def add_use(self, job_id: int, audit_id: int, user: str, schedule_version: int) -> TuningUse:
+        """Record that a job's proposal became the gain change of audit entry ``audit_id``."""
+        with self._lock:
+            cur = self._db.execute("INSERT INTO tuning_uses (job_id, audit_id, at, user_name, schedule_version) "
+                                   "VALUES (?, ?, ?, ?, ?)", (job_id, audit_id, time.time(), user, schedule_version))
+            r = self._db.execute("SELECT * FROM tuning_uses WHERE id = ?", (cur.lastrowid,)).fetchone()
+        return TuningUse(**dict(r))
+
+    def uses(self, session_id: int) -> list[tuple[TuningJob, TuningUse]]:
+        """Uses of the session's jobs, oldest first."""
+        with self._lock:
+            rows = self._db.execute("SELECT u.* FROM tuning_uses u JOIN tuning_jobs j ON j.id = u.job_id "
+                                    "WHERE j.session_id = ? ORDER BY u.id", (session_id,)).fetchall()
+        return [(self.job(r["job_id"]), TuningUse(**dict(r))) for r in rows]
