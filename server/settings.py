@@ -51,5 +51,11 @@ class Settings(BaseSettings):
     forwarded_allow_ips: str = Field(
         default="", description="addresses of a reverse proxy whose X-Forwarded-For/-Proto are believed "
                                 "(comma-separated); empty: none, the peer address is the client")
+    tuning_seconds: float = Field(
+        default=30.0, ge=2, le=300, description="walking time of each scored walk of a suggested-gains job started "
+                                                "from the dashboard, s (the job's request may set its own)")
+    tuning_seeds: int = Field(default=2, ge=1, le=20, description="seeds each candidate of such a job is scored on")
+    tuning_heldout_seeds: int = Field(default=3, ge=1, le=20, description="seeds its start and proposal are "
+                                                                          "re-scored on")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

@@ -6,10 +6,11 @@ import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStrideP
          stuckHint } from "./live.js";
 import { SafetyStrip } from "./strip.js";
 import { GainsTable, SYMBOLS, describeDiff } from "./tuning.js";
+import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
-                strip: null };
+                strip: null, suggestion: null };  // suggestion: the tuning job whose proposal the edits hold
 
 function translate() {
   translatePage();
@@ -139,6 +140,9 @@ async function start(me) {
   $("accounts").hidden = me.user.role !== "admin";
   api("GET", "/api/normative").then(({ data }) => initStridePlot(data)).catch(failed);
   await Promise.all([loadGains(), loadMode(), loadView(), loadAudit(), me.user.role === "admin" ? loadUsers() : null]);
+  new SuggestPanel({ canTune: state.canTune, table: state.table, onFailed: failed, onAudit: loadAudit,
+                     runningMode: () => (state.mode ? state.mode.impedance + (state.mode.humrac ? "+humrac" : "") : ""),
+                     onReview: reviewSuggestion }).init().catch(failed);
   showGait();
   setInterval(showGait, 500);
   connectStream({ onBatch, onStale: (s) => { $("stream-banner").hidden = !s; }, onUnauthenticated: showGate });
@@ -341,6 +345,19 @@ function showProblems(title, lines, kind = "refused") {
   box.hidden = false;
 }
 
+/** Load a job's proposal into the table as edits; the normal apply path sends it, naming the job. */
+function reviewSuggestion(proposal, jobId) {
+  const t = state.table;
+  const target = {};
+  for (const s of ["state1", "state2", "state3", "state4"]) target[s] = { ...t.running[s], ...(proposal[s] || {}) };
+  t.loadTarget(target);
+  state.suggestion = jobId;
+  $("gains-problems").hidden = true;
+  toast(T.suggestLoaded(jobId));
+  $("gains-table").scrollIntoView({ block: "nearest" });
+  $("btn-review").focus();
+}
+
 async function applyChange(change, title, reasonValue = "") {
   const t = state.table;
   const items = t.diff().map((d) => describeDiff(d));
@@ -352,8 +369,10 @@ async function applyChange(change, title, reasonValue = "") {
   if (!ok) return;
   $("gains-problems").hidden = true;
   try {
-    const { data } = await api("PUT", "/api/gains", { schedule: change, reason },
-                               { "If-Match": `"${t.version}"` });
+    const body = { schedule: change, reason };
+    if (state.suggestion !== null) body.tuning_job = state.suggestion;
+    const { data } = await api("PUT", "/api/gains", body, { "If-Match": `"${t.version}"` });
+    state.suggestion = null;
     t.setRunning(data.schedule, data.version);
     setSchedule(data.schedule);
     $("gains-version").textContent = T.running(data.version);
@@ -372,13 +391,19 @@ async function applyChange(change, title, reasonValue = "") {
   }
 }
 
-$("btn-review").addEventListener("click", () => applyChange(state.table.change(), T.applyTitle));
+$("btn-review").addEventListener("click", () => applyChange(state.table.change(), T.applyTitle,
+  state.suggestion === null ? "" : T.suggestReason(state.suggestion)));
 $("gains-table").addEventListener("keydown", (ev) => {  // Enter in a cell: review the edits
   if (ev.key === "Enter" && !$("btn-review").disabled) { ev.preventDefault(); $("btn-review").click(); }
 });
-$("btn-discard").addEventListener("click", () => { state.table.discard(); $("gains-problems").hidden = true; });
-$("btn-defaults").addEventListener("click", () => { state.table.loadTarget(state.meta.defaults); $("gains-problems").hidden = true; });
+$("btn-discard").addEventListener("click", () => {
+  state.suggestion = null; state.table.discard(); $("gains-problems").hidden = true;
+});
+$("btn-defaults").addEventListener("click", () => {
+  state.suggestion = null; state.table.loadTarget(state.meta.defaults); $("gains-problems").hidden = true;
+});
 $("btn-undo").addEventListener("click", async () => {
+  state.suggestion = null;
   try {
     const { data } = await api("GET", "/api/audit?action=gains&limit=50");
     const last = data.find((e) => e.applied);
@@ -422,6 +447,8 @@ function summarise(e) {
   if (e.action === "subject.create") return L.subjectCreate(e.new.code);
   if (e.action === "subject.update") return L.subjectUpdate(detailId(e, "subject"));
   if (e.action === "questionnaire.response") return L.questionnaire;
+  if (e.action === "tuning.start") return L.tuningStart(e.new.job, T.modeNames[e.new.mode] || e.new.mode);
+  if (e.action === "tuning.cancel") return L.tuningCancel(detailId(e, "tuning job"));
   return L.other(e.action);
 }
 

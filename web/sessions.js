@@ -151,6 +151,8 @@ async function refresh() {
   const plan = data.session.plan;
   const labels = data.mode_labels;
   $("run-title").textContent = T.runTitle(data.session.id, data.subject.code, plan.protocol.title);
+  $("suggest-link").href = `./#suggest=${data.session.id}`;
+  $("suggest-link").hidden = data.session.closed_at !== null;
   $("run-order").textContent = (plan.randomised ? T.orderRandom(plan.seed) : T.orderListed) +
     (plan.blinded ? T.blindedTag : "") + T.conditionsList(plan.condition_order.join(", "));
   const done = new Set(data.progress.done);

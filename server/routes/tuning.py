@@ -51,9 +51,12 @@ class TuningStart(BaseModel):
     session_id: int = Field(ge=1, le=2**62, description="the session whose subject is tuned for")
     mode: Mode | None = Field(default=None, description="control mode to tune; default: the running one")
     evaluations: int = Field(default=200, ge=2, le=5000, description="candidates scored")
-    seeds: int = Field(default=2, ge=1, le=20, description="tuning seeds per candidate")
-    heldout_seeds: int = Field(default=3, ge=1, le=20, description="seeds start and proposal are re-scored on")
-    seconds: float = Field(default=30.0, ge=2, le=300, description="walking time per scored walk, s")
+    seeds: int | None = Field(default=None, ge=1, le=20, description="tuning seeds per candidate (default: the "
+                                                                         "server's ``tuning_seeds``)")
+    heldout_seeds: int | None = Field(default=None, ge=1, le=20, description="seeds start and proposal are "
+                                                                             "re-scored on (``tuning_heldout_seeds``)")
+    seconds: float | None = Field(default=None, ge=2, le=300, description="walking time per scored walk, s "
+                                                                          "(``tuning_seconds``)")
     confirm_during_trial: bool = Field(default=False, description="start although a trial records on the "
                                                                   "hardware (the search competes for the CPU)")
 
@@ -134,12 +137,13 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                                                       "or cancel it, then start again")
     why = trial_refusal(settings.plant, records.running_trial(), body.confirm_during_trial)
     if why:
-        raise HTTPException(status.HTTP_409_CONFLICT, why)
+        raise HTTPException(status.HTTP_409_CONFLICT, {"message": why, "confirm": "confirm_during_trial"})
     cfg = applied_config(ctl)
     mode = body.mode or cfg.schedule.impedance + ("+humrac" if cfg.humrac_enabled else "")
     options = {"subject": None, "height_m": subj.height_m, "mass_kg": subj.mass_kg, "mode": mode,
-               "evaluations": body.evaluations, "seeds": body.seeds, "heldout_seeds": body.heldout_seeds,
-               "seconds": body.seconds, "workers": default_workers(), "ray_address": None,
+               "evaluations": body.evaluations, "seeds": body.seeds or settings.tuning_seeds,
+               "heldout_seeds": body.heldout_seeds or settings.tuning_heldout_seeds,
+               "seconds": body.seconds or settings.tuning_seconds, "workers": default_workers(), "ray_address": None,
                "start": cfg.schedule.model_dump(mode="json"), "storage": study_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)
@@ -147,8 +151,8 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     # The study's name is unique in tuning.db even if a new records file starts its ids at 1 again.
     options = {**options, "study_name": f"job-{job.id}-{int(job.created_at)}"}
     store.audit(user.name, "tuning.start", None,
-                {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": body.seeds,
-                 "heldout_seeds": body.heldout_seeds, "seconds": body.seconds,
+                {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
+                 "heldout_seeds": options["heldout_seeds"], "seconds": options["seconds"],
                  "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
                 applied=True, detail=f"session {sess.id} tuning job {job.id}")
     try:

@@ -1,0 +1,186 @@
+// Suggested gains: a tuning search on the virtual patient scaled to the open session's subject
+// (/api/tuning/jobs), its progress with a cancel button, and its proposal as the usual diff with the
+// predicted metrics of what runs and of the proposal. "Review and apply" only loads the proposal into
+// the gains table as edits: the therapist applies them through the table's normal path.
+import { T, clock, num } from "./messages.js";
+import { api } from "./api.js";
+import { confirmDialog } from "./dialog.js";
+import { el } from "./dom.js";
+import { describeDiff } from "./tuning.js";
+
+const $ = (id) => document.getElementById(id);
+const MODES = ["neurimp", "viscimp", "neurimp+humrac", "viscimp+humrac"];
+const POLL_MS = 1000;
+const modeName = (m) => T.modeNames[m] || m;
+
+export class SuggestPanel {
+  /**
+   * @param {object} o
+   * @param {boolean} o.canTune therapist or admin
+   * @param {import("./tuning.js").GainsTable} o.table the gains table (what runs, fields and units)
+   * @param {() => string} o.runningMode e.g. "neurimp+humrac"
+   * @param {(proposal: object, jobId: number) => void} o.onReview load a proposal into the table as edits
+   * @param {(err: Error) => void} o.onFailed
+   * @param {() => void} [o.onAudit] the change log changed
+   */
+  constructor(o) {
+    Object.assign(this, o);
+    this.session = null;
+    this.job = null;
+    this.timer = null;
+    $("suggest-open").addEventListener("click", () => this.openForm());
+    $("suggest-close").addEventListener("click", () => { $("suggest-form").hidden = true; });
+    $("suggest-form").addEventListener("submit", (ev) => { ev.preventDefault(); this.start(false); });
+    $("suggest-cancel").addEventListener("click", () => this.cancel());
+    $("suggest-apply").addEventListener("click", () => {
+      if (this.job && this.job.result && this.job.result.proposal) this.onReview(this.job.result.proposal, this.job.id);
+    });
+  }
+
+  /** The session to tune for: #suggest=N (from the sessions page), else the newest open session. */
+  async init() {
+    const m = /suggest=(\d+)/.exec(location.hash);
+    const sessions = (await api("GET", "/api/sessions")).data;
+    this.session = (m && sessions.find((s) => s.id === Number(m[1]))) || sessions.find((s) => s.closed_at === null) || null;
+    if (this.session) {
+      const subject = (await api("GET", `/api/subjects/${this.session.subject_id}`)).data;
+      $("suggest-for").textContent = T.suggestFor(subject.code, this.session.id);
+    } else {
+      $("suggest-for").textContent = T.suggestNoSession;
+    }
+    this.enable();
+    const jobs = (await api("GET", "/api/tuning/jobs")).data;
+    const running = jobs.find((j) => j.state === "running");
+    const mine = this.session && jobs.find((j) => j.session_id === this.session.id);
+    const show = running || mine;
+    if (show) await this.follow(show.id);
+  }
+
+  enable() {
+    const running = this.job && this.job.state === "running";
+    $("suggest-open").disabled = !this.canTune || !this.session || this.session.closed_at !== null || running;
+  }
+
+  openForm() {
+    const sel = $("suggest-mode");
+    const current = this.runningMode();
+    sel.replaceChildren(...MODES.map((m) => el("option", { value: m, text: modeName(m) })));
+    sel.value = MODES.includes(current) ? current : "neurimp";
+    $("suggest-form").hidden = false;
+    sel.focus();
+  }
+
+  async start(confirmed) {
+    const body = { session_id: this.session.id, mode: $("suggest-mode").value,
+                   evaluations: Number($("suggest-evaluations").value) };
+    if (confirmed) body.confirm_during_trial = true;
+    try {
+      const { data } = await api("POST", "/api/tuning/jobs", body);
+      $("suggest-form").hidden = true;
+      if (this.onAudit) this.onAudit();
+      await this.follow(data.id, data);
+    } catch (err) {
+      if (err.status === 409 && err.detail && err.detail.confirm) {
+        const { ok } = await confirmDialog({ title: T.suggestTitle, warn: err.detail.message,
+                                             checks: [T.suggestConfirmTrial], ok: T.suggestStart });
+        if (ok) await this.start(true);
+        return;
+      }
+      this.onFailed(err);
+    }
+  }
+
+  async cancel() {
+    if (!this.job) return;
+    try {
+      this.show((await api("POST", `/api/tuning/jobs/${this.job.id}/cancel`)).data);
+      if (this.onAudit) this.onAudit();
+    } catch (err) { this.onFailed(err); }
+  }
+
+  /** Show job `id` and poll it until it ends. */
+  async follow(id, first = null) {
+    clearTimeout(this.timer);
+    let job = first || (await api("GET", `/api/tuning/jobs/${id}`)).data;
+    this.show(job);
+    while (job.state === "running") {
+      await new Promise((r) => { this.timer = setTimeout(r, POLL_MS); });
+      try { job = (await api("GET", `/api/tuning/jobs/${id}`)).data; } catch (err) { this.onFailed(err); return; }
+      this.show(job);
+    }
+  }
+
+  show(job) {
+    this.job = job;
+    this.enable();
+    const running = job.state === "running";
+    const other = this.session && job.session_id !== this.session.id;
+    $("suggest-progress").hidden = !running;
+    $("suggest-cancel").disabled = !this.canTune || job.phase === "cancelling";
+    $("suggest-result").hidden = true;
+    const what = $("suggest-what");
+    if (running) {
+      $("suggest-bar").value = job.total ? job.done / job.total : 0;
+      const line = job.phase === "cancelling" ? T.suggestCancelling(job.id)
+        : job.phase === "held-out" ? T.suggestHeldout(job.id)
+        : job.total ? T.suggestSearching(job.id, job.done, job.total, job.best_cost === null ? null : num(job.best_cost, 2))
+        : T.suggestStarting(job.id);
+      what.textContent = other ? `${T.suggestOther(job.id, job.session_id)} ${line}` : line;
+      return;
+    }
+    if (job.state === "done") {
+      what.textContent = T.suggestDone(job.id, modeName(job.mode), clock(job.ended_at));
+      if (!other) this.result(job);
+    } else if (job.state === "cancelled") what.textContent = T.suggestCancelled(job.id);
+    else what.textContent = T.suggestFailed(job.id, job.error);
+  }
+
+  result(job) {
+    const r = job.result;
+    if (!r) return;
+    const p = r.predicted || {};
+    const ms = (x, d, unit) => (x && x.mean !== null && x.mean !== undefined
+      ? `${num(x.mean, d, true)} ± ${num(x.sd || 0, d, true)}${unit}` : "–");
+    const rows = [
+      [T.suggestRmse, (q) => ms(q.stance_rmse_deg, 2, "°")],
+      [T.suggestCycles, (q) => (q.full_cycle_fraction ? `${num(100 * q.full_cycle_fraction.mean, 0)} %` : "–")],
+      [T.suggestFalls, (q) => (q.falls ? T.suggestFallsValue(q.falls.total, q.walks) : "–")],
+      [T.suggestHip, (q) => ms(q.hip_effort_nm_kg, 2, " Nm/kg")],
+    ];
+    $("suggest-metrics-head").replaceChildren(el("tr", {}, el("th", { text: "" }),
+      el("th", { scope: "col", text: T.suggestRunningCol(r.start ? r.start.version : "?") }),
+      el("th", { scope: "col", text: T.suggestProposalCol })));
+    $("suggest-metrics").replaceChildren(...rows.map(([label, f]) => el("tr", {},
+      el("th", { scope: "row", text: label }), el("td", { text: p.start ? f(p.start) : "–" }),
+      el("td", { text: p.proposal ? f(p.proposal) : "–" }))));
+    const diffs = this.diff(r.proposal || {});
+    $("suggest-diff").replaceChildren(...diffs.map((d) => el("li", { text: describeDiff(d) })));
+    const notes = [];
+    if (!diffs.length) notes.push(T.suggestNoChange);
+    if (r.improved === false) notes.push(T.suggestNotImproved);
+    const impedance = job.mode.split("+")[0];
+    if (this.table.impedance && impedance !== this.table.impedance) {
+      notes.push(T.suggestOtherMode(modeName(job.mode), modeName(this.runningMode())));
+    }
+    $("suggest-note").textContent = notes.join(" ");
+    $("suggest-note").hidden = !notes.length;
+    $("suggest-apply").hidden = !diffs.length;
+    $("suggest-apply").disabled = !this.canTune;
+    $("suggest-result").hidden = false;
+  }
+
+  /** The proposal against what runs now: [{state, field, from, to, unit}] of the values that differ. */
+  diff(proposal) {
+    const out = [];
+    const running = this.table.running || {};
+    for (const [state, fields] of Object.entries(proposal)) {
+      for (const [field, to] of Object.entries(fields || {})) {
+        const from = running[state] ? running[state][field] : null;
+        if (from === to) continue;
+        const f = this.table.fieldMeta ? this.table.fieldMeta[field] : null;
+        out.push({ state, field, from, to, unit: f && f.unit && f.unit !== "-" ? f.unit : "" });
+      }
+    }
+    return out;
+  }
+}
