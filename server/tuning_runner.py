@@ -108,11 +108,11 @@ class TuningRunner:
                 jobs.finish(job_id, "failed", error=f"the tuning process ended without a result (exit code "
                                                     f"{proc.exitcode}): see the server's console")
 
-    def alive(self, job_id: int) -> bool:
-        """Whether the child of ``job_id`` still runs."""
+    def pid(self, job_id: int) -> int | None:
+        """The process id of the child of ``job_id`` while this runner watches it."""
         with self._lock:
             entry = self._procs.get(job_id)
-        return entry is not None and entry[0].is_alive()
+        return None if entry is None else entry[0].pid
 
     def cancel(self, job_id: int, grace_s: float = CANCEL_GRACE_S) -> bool:
         """Ask the child to stop at its next batch; terminate it after ``grace_s``. False if no child runs."""

@@ -85,7 +85,8 @@ def test_a_schema_5_file_migrates_and_keeps_its_data(tmp_path):
     path = tmp_path / "k.sqlite3"
     db = sqlite3.connect(path)
     db.executescript("BEGIN;\n" + "\n".join(MIGRATIONS[:5]) + "\nPRAGMA user_version = 5;\nCOMMIT;")
-    db.execute("INSERT INTO audit (at, user_name, action, old, new, applied) VALUES (1.0, 'anna', 'gains', '1', '2', 1)")
+    db.execute("INSERT INTO audit (at, user_name, action, old, new, applied) "
+               "VALUES (1.0, 'anna', 'gains', '1', '2', 1)")
     db.commit()
     db.close()
     s = Store(path)

@@ -1,0 +1,209 @@
+"""``/api/tuning/jobs`` over a real SQLite file, the real search (`controller.tune.run_study`, tiny options)
+in a real child process: progress and result, one at a time, cancel stops the child, roles, bad input,
+the hardware-trial rule, a proposal applied only through ``PUT /api/gains`` (audited, linked, in the report)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from controller.law.params import GainSchedule, merge_schedule, parse
+from server.app import create_app
+from server.routes.tuning import trial_refusal
+from server.settings import Settings
+from sessions.models import Trial
+from sessions.records import Records
+from sessions.report import _sections, build_report
+from sessions.report_text import Texts
+from sessions.store import open_store
+from sessions.tuning import TuningJobs
+from tests.support.clinical import QUICK_PROTOCOL, SUBJECT, make_client, write_protocol
+from tests.support.fakes import login
+
+#: A search of a few seconds of CPU.
+TINY = {"evaluations": 2, "seeds": 1, "heldout_seeds": 1, "seconds": 3.0}
+JOB_TIMEOUT_S = 180.0
+
+
+@pytest.fixture
+def client(tmp_path):
+    write_protocol(tmp_path, QUICK_PROTOCOL)
+    c, ctl = make_client(tmp_path)
+    c.ctl = ctl
+    c.data_dir = tmp_path
+    yield c
+    c.app.state.tuning_runner.stop_all()
+
+
+def _session(client, **subject) -> int:
+    r = client.post("/api/subjects", json={**SUBJECT, **subject})
+    assert r.status_code == 201, r.text
+    r = client.post("/api/sessions", json={"subject_id": r.json()["id"], "protocol_id": "quick"})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def _wait(client, job_id: int, timeout_s: float = JOB_TIMEOUT_S) -> tuple[dict, list[dict]]:
+    seen = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = client.get(f"/api/tuning/jobs/{job_id}").json()
+        seen.append(job)
+        if job["state"] != "running":
+            return job, seen
+        time.sleep(0.2)
+    raise TimeoutError(seen[-1])
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_nothing(client):
+    sid = _session(client)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["state"] == "running" and job["mode"] == "neurimp"     # the running mode
+    assert job["options"]["height_m"] == SUBJECT["height_m"] and job["options"]["start"]["version"] == 1
+    job, seen = _wait(client, job["id"])
+    assert job["state"] == "done", job["error"]
+    assert any(s["total"] == 2 and s["done"] >= 1 for s in seen) or job["done"] == 2
+    res = job["result"]
+    assert res["cancelled"] is False and res["proposal"]
+    for which in ("start", "proposal"):
+        p = res["predicted"][which]
+        assert p["walks"] >= 1 and p["stance_rmse_deg"]["mean"] > 0
+    # inside the bounds: the running schedule with the proposal merged is a valid schedule
+    parse(GainSchedule, merge_schedule(GainSchedule(), res["proposal"], 2))
+    # the job changed nothing: the controller still runs version 1, nothing was sent
+    assert client.get("/api/gains").json()["version"] == 1
+    assert not any(c["op"] == "set_schedule" for c in client.ctl.sent)
+    starts = [e for e in client.get("/api/audit").json() if e["action"] == "tuning.start"]
+    assert len(starts) == 1 and starts[0]["new"]["job"] == job["id"] and starts[0]["user"] == "therapist"
+    assert [j["id"] for j in client.get(f"/api/tuning/jobs?session_id={sid}").json()] == [job["id"]]
+
+    # the therapist applies it (the dashboard's path): audited with the job's reason, linked, in the report
+    reason = f"suggested by tuning job {job['id']}"
+    r = client.put("/api/gains", headers={"If-Match": '"1"'},
+                   json={"schedule": res["proposal"], "reason": reason, "tuning_job": job["id"]})
+    assert r.status_code == 200, r.text
+    version = r.json()["version"]
+    entry = next(e for e in client.get("/api/audit").json() if e["action"] == "gains")
+    assert entry["reason"] == reason and entry["applied"] and entry["user"] == "therapist"
+    [(used, use)] = TuningJobs(client.app.state.store).uses(sid)
+    assert used.id == job["id"] and use.audit_id == entry["id"] and use.schedule_version == version == 2
+    rep = build_report(Records(client.app.state.store), sid, client.data_dir)
+    tx = Texts("en")
+    [rows] = [rows for title, _, rows in _sections(rep, tx) if title == tx("sec_suggestions")]
+    assert rows[0][0] == str(job["id"]) and rows[0][6] == "therapist" and rows[0][7] == "v2" and rows[0][8] == reason
+
+
+def test_one_at_a_time_cancel_stops_the_child_and_roles(client):
+    sid = _session(client)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 400})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    again = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert again.status_code == 409 and f"tuning job {job_id} is running" in again.json()["detail"]
+    login(client, "viewer")
+    assert client.get(f"/api/tuning/jobs/{job_id}").status_code == 200
+    assert client.post(f"/api/tuning/jobs/{job_id}/cancel").status_code == 403
+    assert client.post("/api/tuning/jobs", json={"session_id": sid, **TINY}).status_code == 403
+    login(client, "therapist")
+    runner = client.app.state.tuning_runner
+    pid = runner.pid(job_id)
+    assert pid is not None and _alive(pid)
+    r = client.post(f"/api/tuning/jobs/{job_id}/cancel")
+    assert r.status_code == 200 and r.json()["cancel_by"] == "therapist"
+    job, _ = _wait(client, job_id, timeout_s=60)
+    assert job["state"] == "cancelled" and (job["result"] is None or job["result"]["proposal"] is None)
+    deadline = time.monotonic() + 30
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid)
+    assert client.post(f"/api/tuning/jobs/{job_id}/cancel").status_code == 409
+    assert [e["action"] for e in client.get("/api/audit").json()][:2] == ["tuning.cancel", "tuning.start"]
+    # a cancelled job's (absent) proposal cannot be applied; neither can an unknown job's
+    for bad in (job_id, 999):
+        r = client.put("/api/gains", headers={"If-Match": '"1"'},
+                       json={"schedule": {"state1": {"k_i": 2.0}}, "reason": "x", "tuning_job": bad})
+        assert r.status_code == 422 and r.json()["detail"]["problems"][0]["field"] == "tuning_job", r.text
+    assert client.get("/api/gains").json()["version"] == 1
+
+
+def test_bad_input_is_4xx_and_starts_nothing(client):
+    tall = _session(client, code="T01", height_m=2.3)
+    r = client.post("/api/tuning/jobs", json={"session_id": tall, **TINY})
+    assert r.status_code == 422 and "outside the virtual patient's range 1.4-2.1 m" in r.json()["detail"]["message"]
+    light = _session(client, code="T02", mass_kg=35)
+    r = client.post("/api/tuning/jobs", json={"session_id": light, **TINY})
+    assert r.status_code == 422 and r.json()["detail"]["problems"][0]["field"] == "subject.mass_kg"
+    sid = _session(client, code="T03")
+    for body in ({"session_id": sid, "evaluations": 1}, {"session_id": sid, "mode": "pid"},
+                 {"session_id": sid, "seconds": "long"}, {"session_id": sid, "workers": 8}, {}):
+        r = client.post("/api/tuning/jobs", json=body)
+        assert r.status_code == 422, (body, r.text)
+    assert client.post("/api/tuning/jobs", json={"session_id": 12345}).status_code == 404
+    assert client.get("/api/tuning/jobs/12345").status_code == 404
+    client.post(f"/api/sessions/{sid}/close")
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert r.status_code == 409 and "closed" in r.json()["detail"]
+    assert client.get("/api/tuning/jobs").json() == []
+    assert not [e for e in client.get("/api/audit").json() if e["action"].startswith("tuning")]
+
+
+def _trial(tid: int = 7) -> Trial:
+    return Trial(id=tid, session_id=1, step_index=0, condition="1", slot=1, control_mode="neurimp",
+                 impedance="neurimp", humrac=False, speed_m_s=0.75, schedule={}, config={}, started_at=0.0,
+                 ended_at=None, status="running", recording="", started_by="t")
+
+
+def test_the_hardware_trial_rule():
+    assert trial_refusal("sim", _trial(), confirmed=False) is None          # the simulator: no patient at stake
+    assert trial_refusal("hardware", None, confirmed=False) is None         # no trial records
+    why = trial_refusal("hardware", _trial(7), confirmed=False)
+    assert "trial 7 is recording" in why and "1 kHz" in why
+    assert trial_refusal("hardware", _trial(7), confirmed=True) is None
+
+
+def test_a_hardware_trial_refuses_the_start_unless_confirmed(client):
+    sid = _session(client)
+    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, plant="hardware")
+    t = client.post(f"/api/sessions/{sid}/trials", json={"step_index": 0})
+    assert t.status_code == 201, t.text
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert r.status_code == 409 and r.json()["detail"]["confirm"] == "confirm_during_trial"
+    assert "1 kHz" in r.json()["detail"]["message"] and client.get("/api/tuning/jobs").json() == []
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "confirm_during_trial": True})
+    assert r.status_code == 202, r.text
+    start = next(e for e in client.get("/api/audit").json() if e["action"] == "tuning.start")
+    assert start["new"]["during_trial"] is True
+    assert client.post(f"/api/tuning/jobs/{r.json()['id']}/cancel").status_code == 200
+
+
+def test_a_job_running_when_the_server_died_is_interrupted_at_start_up(tmp_path):
+    store = open_store(tmp_path)
+    r = Records(store)
+    sid = _session_in(r)
+    job = TuningJobs(store).add(sid, 1, "neurimp", {}, "anna")
+    store.close()
+    app = create_app(Settings(data_dir=tmp_path, shm_name=None, view_3d=False))
+    again = TuningJobs(app.state.store).job(job.id)
+    assert again.state == "interrupted" and "start it again" in again.error
+    app.state.store.close()
+
+
+def _session_in(r: Records) -> int:
+    from sessions.models import SessionIn, SubjectIn
+    from sessions.protocol import builtin_protocols, make_plan
+
+    subj = r.add_subject(SubjectIn(**{k: v for k, v in SUBJECT.items() if k != "notes"}), "anna")
+    plan = make_plan(builtin_protocols()["pagel2017"])
+    return r.add_session(SessionIn(subject_id=subj.id), plan.model_dump(mode="json"), "anna", "sim").id
