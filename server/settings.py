@@ -57,5 +57,7 @@ class Settings(BaseSettings):
     tuning_seeds: int = Field(default=2, ge=1, le=20, description="seeds each candidate of such a job is scored on")
     tuning_heldout_seeds: int = Field(default=3, ge=1, le=20, description="seeds its start and proposal are "
                                                                           "re-scored on")
+    tuning_heldout_seconds: float = Field(default=60.0, ge=2, le=300, description="walking time of each of those "
+                                                                                  "re-scored walks, s")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

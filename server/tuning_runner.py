@@ -59,7 +59,7 @@ def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int) -> 
     store = Store(db_path)
     jobs = TuningJobs(store)
     try:
-        from controller.tune import TuneOptions, run_study
+        from controller.tune import run_study, tune_options
 
         def progress(done: int, total: int, best_cost: float | None) -> None:
             phase = "held-out" if done >= total else "searching"
@@ -68,7 +68,7 @@ def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int) -> 
         def should_stop() -> bool:
             return stop.is_set() or os.getppid() != parent_pid
 
-        result = run_study(TuneOptions(**options), progress=progress, should_stop=should_stop)
+        result = run_study(tune_options(**options), progress=progress, should_stop=should_stop)
         jobs.finish(job_id, "cancelled" if result.get("cancelled") else "done", result)
     except BaseException as exc:
         jobs.finish(job_id, "failed", error=f"{type(exc).__name__}: {exc}")
@@ -80,7 +80,8 @@ def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int) -> 
 class TuningRunner:
     """The tuning child processes of one server process (one at a time; the store enforces it)."""
 
-    def __init__(self):
+    def __init__(self, cancel_grace_s: float = CANCEL_GRACE_S):
+        self.cancel_grace_s = cancel_grace_s
         self._procs: dict[int, tuple[multiprocessing.Process, object, Store]] = {}
         self._lock = threading.Lock()
         self._ctx = multiprocessing.get_context("spawn")
@@ -114,15 +115,15 @@ class TuningRunner:
             entry = self._procs.get(job_id)
         return None if entry is None else entry[0].pid
 
-    def cancel(self, job_id: int, grace_s: float = CANCEL_GRACE_S) -> bool:
-        """Ask the child to stop at its next batch; terminate it after ``grace_s``. False if no child runs."""
+    def cancel(self, job_id: int) -> bool:
+        """Ask the child to stop at its next batch; terminate it `cancel_grace_s` later. False if no child runs."""
         with self._lock:
             entry = self._procs.get(job_id)
         if entry is None:
             return False
         proc, stop, _ = entry
         stop.set()
-        threading.Thread(target=self._terminate_late, args=(proc, grace_s), daemon=True,
+        threading.Thread(target=self._terminate_late, args=(proc, self.cancel_grace_s), daemon=True,
                          name=f"tuning-cancel-{job_id}").start()
         return True
 
@@ -132,8 +133,11 @@ class TuningRunner:
         for sig in (signal.SIGTERM, signal.SIGKILL):
             if not proc.is_alive():
                 return
-            with contextlib.suppress(ProcessLookupError, PermissionError):
+            try:
                 os.killpg(proc.pid, sig)   # the child and its evaluation pool
+            except ProcessLookupError:     # still starting: not yet its own process group
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(proc.pid, sig)
             proc.join(5.0)
 
     def stop_all(self, grace_s: float = 2.0) -> None:

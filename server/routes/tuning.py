@@ -55,8 +55,10 @@ class TuningStart(BaseModel):
                                                                          "server's ``tuning_seeds``)")
     heldout_seeds: int | None = Field(default=None, ge=1, le=20, description="seeds start and proposal are "
                                                                              "re-scored on (``tuning_heldout_seeds``)")
-    seconds: float | None = Field(default=None, ge=2, le=300, description="walking time per scored walk, s "
+    seconds: float | None = Field(default=None, ge=2, le=300, description="walking time of a tuning walk, s "
                                                                           "(``tuning_seconds``)")
+    heldout_seconds: float | None = Field(default=None, ge=2, le=300, description="walking time of a held-out "
+                                                                                  "walk, s (``tuning_heldout_seconds``)")
     confirm_during_trial: bool = Field(default=False, description="start although a trial records on the "
                                                                   "hardware (the search competes for the CPU)")
 
@@ -109,10 +111,10 @@ def _anthropometrics_problems(height_m: float, mass_kg: float) -> list[dict]:
 
 
 def _validated(options: dict) -> None:
-    from controller.tune import TuneOptions  # the search's imports stay out of the server until first used
+    from controller.tune import tune_options  # the search's imports stay out of the server until first used
 
     try:
-        TuneOptions(**options)
+        tune_options(**options)
     except ParameterError as exc:
         raise refused_422(exc) from None
 
@@ -143,7 +145,9 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     options = {"subject": None, "height_m": subj.height_m, "mass_kg": subj.mass_kg, "mode": mode,
                "evaluations": body.evaluations, "seeds": body.seeds or settings.tuning_seeds,
                "heldout_seeds": body.heldout_seeds or settings.tuning_heldout_seeds,
-               "seconds": body.seconds or settings.tuning_seconds, "workers": default_workers(), "ray_address": None,
+               "seconds": body.seconds or settings.tuning_seconds,
+               "heldout_seconds": body.heldout_seconds or settings.tuning_heldout_seconds,
+               "workers": default_workers(), "ray_address": None,
                "start": cfg.schedule.model_dump(mode="json"), "storage": study_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)
@@ -153,6 +157,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     store.audit(user.name, "tuning.start", None,
                 {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
                  "heldout_seeds": options["heldout_seeds"], "seconds": options["seconds"],
+                 "heldout_seconds": options["heldout_seconds"],
                  "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
                 applied=True, detail=f"session {sess.id} tuning job {job.id}")
     try:

@@ -23,7 +23,9 @@ from tests.support.clinical import QUICK_PROTOCOL, SUBJECT, make_client, write_p
 from tests.support.fakes import login
 
 #: A search of a few seconds of CPU.
-TINY = {"evaluations": 2, "seeds": 1, "heldout_seeds": 1, "seconds": 3.0}
+TINY = {"evaluations": 2, "seeds": 1, "heldout_seeds": 1, "seconds": 3.0, "heldout_seconds": 3.0}
+#: ViscImp from Table I on this subject: one CMA-ES generation after the start finds a better candidate.
+PROPOSING = {**TINY, "mode": "viscimp", "evaluations": 13}
 JOB_TIMEOUT_S = 180.0
 
 
@@ -67,14 +69,14 @@ def _alive(pid: int) -> bool:
 
 def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_nothing(client):
     sid = _session(client)
-    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **PROPOSING})
     assert r.status_code == 202, r.text
     job = r.json()
-    assert job["state"] == "running" and job["mode"] == "neurimp"     # the running mode
+    assert job["state"] == "running" and job["mode"] == "viscimp" and job["options"]["workers"] >= 1
     assert job["options"]["height_m"] == SUBJECT["height_m"] and job["options"]["start"]["version"] == 1
     job, seen = _wait(client, job["id"])
     assert job["state"] == "done", job["error"]
-    assert any(s["total"] == 2 and s["done"] >= 1 for s in seen) or job["done"] == 2
+    assert job["done"] == job["total"] == 13 and all(s["done"] <= 13 for s in seen)
     res = job["result"]
     assert res["cancelled"] is False and res["proposal"]
     for which in ("start", "proposal"):
@@ -107,9 +109,10 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
 
 def test_one_at_a_time_cancel_stops_the_child_and_roles(client):
     sid = _session(client)
-    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 400})
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 5000})
     assert r.status_code == 202, r.text
     job_id = r.json()["id"]
+    assert r.json()["mode"] == "neurimp"     # the running mode
     again = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
     assert again.status_code == 409 and f"tuning job {job_id} is running" in again.json()["detail"]
     login(client, "viewer")
@@ -136,6 +139,24 @@ def test_one_at_a_time_cancel_stops_the_child_and_roles(client):
                        json={"schedule": {"state1": {"k_i": 2.0}}, "reason": "x", "tuning_job": bad})
         assert r.status_code == 422 and r.json()["detail"]["problems"][0]["field"] == "tuning_job", r.text
     assert client.get("/api/gains").json()["version"] == 1
+
+
+def test_a_child_that_does_not_stop_in_time_is_terminated_with_its_pool(client):
+    client.app.state.tuning_runner.cancel_grace_s = 0.0   # no batch boundary is reached in time
+    sid = _session(client)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 5000})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    pid = client.app.state.tuning_runner.pid(job_id)
+    assert client.post(f"/api/tuning/jobs/{job_id}/cancel").status_code == 200
+    job, _ = _wait(client, job_id, timeout_s=30)
+    assert job["state"] == "cancelled" and job["result"] is None and "stopped before" in job["error"]
+    deadline = time.monotonic() + 10
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(pid, 0)      # nothing of its process group is left
 
 
 def test_bad_input_is_4xx_and_starts_nothing(client):

@@ -31,7 +31,8 @@ if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
 
 pytestmark = pytest.mark.slow
 
-TINY_ENV = {"KNEETUNE_TUNING_SECONDS": "3", "KNEETUNE_TUNING_SEEDS": "1", "KNEETUNE_TUNING_HELDOUT_SEEDS": "1"}
+TINY_ENV = {"KNEETUNE_TUNING_SECONDS": "3", "KNEETUNE_TUNING_SEEDS": "1", "KNEETUNE_TUNING_HELDOUT_SEEDS": "1",
+            "KNEETUNE_TUNING_HELDOUT_SECONDS": "3"}
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +80,8 @@ def test_suggest_review_and_apply(served, session_id):
 
         page.click("#suggest-open")
         assert page.input_value("#suggest-mode") == "neurimp"          # the running mode
-        page.fill("#suggest-evaluations", "2")
+        page.select_option("#suggest-mode", "viscimp")    # Table I's ViscImp: 13 candidates find a better one
+        page.fill("#suggest-evaluations", "13")
         page.click("#suggest-form button[type=submit]")
         page.wait_for_selector("#suggest-progress:not([hidden])", timeout=10000)
         assert re.search(r"Job \d+", page.inner_text("#suggest-what"))
