@@ -193,7 +193,7 @@ const en = {
   suggestCycles: "full gait cycles",
   suggestFalls: "falls",
   suggestHip: "hip effort",
-  suggestFallsValue: (n, walks) => `${n} in ${walks} walks`,
+  suggestFallsValue: (n, walks) => `${n} in ${walks} ${plural(walks, "walk", "walks")}`,
   suggestNotImproved: "The proposal did not score better than the running schedule on those walks: consider "
     + "keeping what runs.",
   suggestNoChange: "The search found no change to propose.",
@@ -570,7 +570,7 @@ const de = {
   suggestCycles: "vollständige Gangzyklen",
   suggestFalls: "Stürze",
   suggestHip: "Hüftaufwand",
-  suggestFallsValue: (n, walks) => `${n} in ${walks} Gängen`,
+  suggestFallsValue: (n, walks) => `${n} in ${walks} ${plural(walks, "Gang", "Gängen")}`,
   suggestNotImproved: "Der Vorschlag schnitt auf diesen Gängen nicht besser ab als der laufende Plan: behalten Sie "
     + "eher, was läuft.",
   suggestNoChange: "Die Suche fand keine Änderung zum Vorschlagen.",
