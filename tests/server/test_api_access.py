@@ -30,12 +30,14 @@ ROUTES = [
     ("GET", "/api/auth/me", None, {}),
     ("PUT", "/api/auth/me/language", {"language": "de"}, {}),
     ("GET", "/api/view", None, {}),
+    ("GET", "/api/tuning/jobs", None, {}),
 ]
 NEEDS = {"GET /api/gains": "viewer", "GET /api/gains/meta": "viewer", "GET /api/mode": "viewer",
          "GET /api/audit": "viewer", "GET /api/auth/me": "viewer", "GET /api/view": "viewer",
          "PUT /api/gains": "therapist", "PUT /api/mode": "therapist", "POST /api/estop": "viewer",
          "POST /api/estop/reset": "therapist", "GET /api/users": "admin", "POST /api/users": "admin",
-         "GET /api/tare": "viewer", "POST /api/tare": "therapist", "PUT /api/auth/me/language": "viewer"}
+         "GET /api/tare": "viewer", "POST /api/tare": "therapist", "PUT /api/auth/me/language": "viewer",
+         "GET /api/tuning/jobs": "viewer"}
 RANK = {"anonymous": -1, "viewer": 0, "therapist": 1, "admin": 2}
 
 

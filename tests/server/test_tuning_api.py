@@ -15,7 +15,7 @@ from server.routes.tuning import trial_refusal
 from server.settings import Settings
 from sessions.models import Trial
 from sessions.records import Records
-from sessions.report import _sections, build_report
+from sessions.report import _sections, build_report, render_html, render_pdf
 from sessions.report_text import Texts
 from sessions.store import open_store
 from sessions.tuning import TuningJobs
@@ -105,6 +105,9 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     tx = Texts("en")
     [rows] = [rows for title, _, rows in _sections(rep, tx) if title == tx("sec_suggestions")]
     assert rows[0][0] == str(job["id"]) and rows[0][6] == "therapist" and rows[0][7] == "v2" and rows[0][8] == reason
+    html = render_html(rep, lang="de")
+    assert reason in html and f"Auftrag {job['id']} (ViscImp) angewendet von therapist" in html
+    assert render_pdf(rep).startswith(b"%PDF")
 
 
 def test_one_at_a_time_cancel_stops_the_child_and_roles(client):
