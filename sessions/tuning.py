@@ -82,17 +82,24 @@ class TuningJobs:
         return TuningJob(**d)
 
     def add(self, session_id: int, subject_id: int, mode: str, options: dict, user: str) -> TuningJob:
-        """A new running job (`Conflict` naming the running one if another runs)."""
+        """A new running job (`Conflict` naming the running one if another runs).
+
+        Its optuna study is named ``job-<id>-<created, Unix s>`` in ``options["study_name"]``: unique in
+        the data directory's ``tuning.db`` even when a new records file starts its ids at 1 again.
+        """
+        now = time.time()
         with self._lock:
             try:
                 cur = self._db.execute(
                     "INSERT INTO tuning_jobs (session_id, subject_id, mode, options, state, created_at, created_by) "
                     "VALUES (?, ?, ?, ?, 'running', ?, ?)",
-                    (session_id, subject_id, mode, json.dumps(options), time.time(), user))
+                    (session_id, subject_id, mode, json.dumps(options), now, user))
             except sqlite3.IntegrityError:
                 running = self.running()
                 raise Conflict(f"tuning job {running.id if running else '?'} is running: wait for it to finish or "
                                "cancel it, then start again") from None
+            named = {**options, "study_name": f"job-{cur.lastrowid}-{int(now)}"}
+            self._db.execute("UPDATE tuning_jobs SET options = ? WHERE id = ?", (json.dumps(named), cur.lastrowid))
         return self.job(cur.lastrowid)
 
     def job(self, job_id: int) -> TuningJob:

@@ -57,8 +57,8 @@ class TuningStart(BaseModel):
                                                                              "re-scored on (``tuning_heldout_seeds``)")
     seconds: float | None = Field(default=None, ge=2, le=300, description="walking time of a tuning walk, s "
                                                                           "(``tuning_seconds``)")
-    heldout_seconds: float | None = Field(default=None, ge=2, le=300, description="walking time of a held-out "
-                                                                                  "walk, s (``tuning_heldout_seconds``)")
+    heldout_seconds: float | None = Field(default=None, ge=2, le=300,
+                                          description="walking time of a held-out walk, s (``tuning_heldout_seconds``)")
     confirm_during_trial: bool = Field(default=False, description="start although a trial records on the "
                                                                   "hardware (the search competes for the CPU)")
 
@@ -152,8 +152,6 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "study_name": None, "sampler_seed": 0}
     _validated(options)
     job = tuning.add(sess.id, subj.id, mode, options, user.name)
-    # The study's name is unique in tuning.db even if a new records file starts its ids at 1 again.
-    options = {**options, "study_name": f"job-{job.id}-{int(job.created_at)}"}
     store.audit(user.name, "tuning.start", None,
                 {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
                  "heldout_seeds": options["heldout_seeds"], "seconds": options["seconds"],
@@ -161,7 +159,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                  "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
                 applied=True, detail=f"session {sess.id} tuning job {job.id}")
     try:
-        runner.start(store, job.id, options)
+        runner.start(store, job.id, job.options)
     except Exception as exc:
         tuning.finish(job.id, "failed", error=f"the tuning process could not start: {exc}")
         raise

@@ -79,6 +79,7 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     assert job["done"] == job["total"] == 13 and all(s["done"] <= 13 for s in seen)
     res = job["result"]
     assert res["cancelled"] is False and res["proposal"]
+    assert res["study"]["name"] == job["options"]["study_name"] and (client.data_dir / "tuning.db").exists()
     for which in ("start", "proposal"):
         p = res["predicted"][which]
         assert p["walks"] >= 1 and p["stance_rmse_deg"]["mean"] > 0

@@ -33,7 +33,8 @@ def jobs():
 
 def test_one_job_runs_at_a_time_and_the_conflict_names_it(jobs):
     a = jobs.add(jobs.sid, 1, "neurimp", {"evaluations": 2}, "anna")
-    assert a.state == "running" and a.options == {"evaluations": 2} and jobs.running() == a
+    assert a.state == "running" and jobs.running() == a
+    assert a.options == {"evaluations": 2, "study_name": f"job-{a.id}-{int(a.created_at)}"}
     with pytest.raises(Conflict, match=f"tuning job {a.id} is running"):
         jobs.add(jobs.sid, 1, "viscimp", {}, "anna")
     assert jobs.finish(a.id, "done", {"proposal": {"state1": {"k_i": 2.0}}})
