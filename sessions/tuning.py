@@ -169,6 +169,12 @@ class TuningJobs:
             r = self._db.execute("SELECT * FROM tuning_uses WHERE id = ?", (cur.lastrowid,)).fetchone()
         return TuningUse(**dict(r))
 
+    def uses_of(self, job_id: int) -> list[TuningUse]:
+        """The uses of one job's proposal, oldest first."""
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM tuning_uses WHERE job_id = ? ORDER BY id", (job_id,)).fetchall()
+        return [TuningUse(**dict(r)) for r in rows]
+
     def uses(self, session_id: int) -> list[tuple[TuningJob, TuningUse]]:
         """Uses of the session's jobs, oldest first."""
         with self._lock:

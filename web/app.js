@@ -10,7 +10,7 @@ import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
-                strip: null, suggestion: null };  // suggestion: the tuning job whose proposal the edits hold
+                strip: null, suggest: null, suggestion: null };  // suggestion: the job whose proposal the edits hold
 
 function translate() {
   translatePage();
@@ -140,9 +140,10 @@ async function start(me) {
   $("accounts").hidden = me.user.role !== "admin";
   api("GET", "/api/normative").then(({ data }) => initStridePlot(data)).catch(failed);
   await Promise.all([loadGains(), loadMode(), loadView(), loadAudit(), me.user.role === "admin" ? loadUsers() : null]);
-  new SuggestPanel({ canTune: state.canTune, table: state.table, onFailed: failed, onAudit: loadAudit,
-                     runningMode: () => (state.mode ? state.mode.impedance + (state.mode.humrac ? "+humrac" : "") : ""),
-                     onReview: reviewSuggestion }).init().catch(failed);
+  state.suggest = new SuggestPanel({
+    canTune: state.canTune, table: state.table, onFailed: failed, onAudit: loadAudit, onReview: reviewSuggestion,
+    runningMode: () => (state.mode ? state.mode.impedance + (state.mode.humrac ? "+humrac" : "") : "") });
+  state.suggest.init().catch(failed);
   showGait();
   setInterval(showGait, 500);
   connectStream({ onBatch, onStale: (s) => { $("stream-banner").hidden = !s; }, onUnauthenticated: showGate });
@@ -372,6 +373,7 @@ async function applyChange(change, title, reasonValue = "") {
     const body = { schedule: change, reason };
     if (state.suggestion !== null) body.tuning_job = state.suggestion;
     const { data } = await api("PUT", "/api/gains", body, { "If-Match": `"${t.version}"` });
+    if (state.suggestion !== null) state.suggest.follow(state.suggestion).catch(failed);  // shows it applied
     state.suggestion = null;
     t.setRunning(data.schedule, data.version);
     setSchedule(data.schedule);

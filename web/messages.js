@@ -197,6 +197,7 @@ const en = {
   suggestNotImproved: "The proposal did not score better than the running schedule on those walks: consider "
     + "keeping what runs.",
   suggestNoChange: "The search found no change to propose.",
+  suggestApplied: (who, when, v) => `Applied by ${who} at ${when} as version ${v}.`,
   suggestOtherMode: (tuned, runs) => `Tuned for ${tuned} while ${runs} runs: these gains act once ${tuned} runs.`,
   suggestReview: "Review and apply…",
   suggestLoaded: (id) => `The proposal of job ${id} is in the table as edits: check them, change what you want, `
@@ -574,6 +575,7 @@ const de = {
   suggestNotImproved: "Der Vorschlag schnitt auf diesen Gängen nicht besser ab als der laufende Plan: behalten Sie "
     + "eher, was läuft.",
   suggestNoChange: "Die Suche fand keine Änderung zum Vorschlagen.",
+  suggestApplied: (who, when, v) => `Angewendet von ${who} um ${when} als Version ${v}.`,
   suggestOtherMode: (tuned, runs) => `Abgestimmt für ${tuned}, während ${runs} läuft: diese Verstärkungen wirken, `
     + `sobald ${tuned} läuft.`,
   suggestReview: "Prüfen und anwenden…",

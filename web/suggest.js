@@ -155,7 +155,7 @@ export class SuggestPanel {
       el("td", { text: p.proposal ? f(p.proposal) : "–" }))));
     const diffs = this.diff(r.proposal || {});
     $("suggest-diff").replaceChildren(...diffs.map((d) => el("li", { text: describeDiff(d) })));
-    const notes = [];
+    const notes = (job.uses || []).map((u) => T.suggestApplied(u.user_name, clock(u.at), u.schedule_version));
     if (!diffs.length) notes.push(T.suggestNoChange);
     if (r.improved === false) notes.push(T.suggestNotImproved);
     const impedance = job.mode.split("+")[0];

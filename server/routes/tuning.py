@@ -84,11 +84,18 @@ class TuningJobPublic(BaseModel):
     options: dict[str, Any]
     result: dict[str, Any] | None = Field(description="`controller.tune.run_study`'s result (only in a single "
                                                       "job's read, not in the list)")
+    uses: list[dict[str, Any]] = Field(default_factory=list, description="gain changes made from the proposal: "
+                                                                         "``{at, user_name, schedule_version}``")
 
 
-def _public(job: TuningJob, with_result: bool = True) -> TuningJobPublic:
-    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k != "result"}
-    return TuningJobPublic(**d, result=job.result if with_result else None)
+def _public(job: TuningJob, tuning=None) -> TuningJobPublic:
+    """The job; with ``tuning`` (a single job's read) its result and uses too."""
+    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k not in ("result", "uses")}
+    if tuning is None:
+        return TuningJobPublic(**d, result=None)
+    uses = [{"at": u.at, "user_name": u.user_name, "schedule_version": u.schedule_version}
+            for u in tuning.uses_of(job.id)]
+    return TuningJobPublic(**d, result=job.result, uses=uses)
 
 
 def trial_refusal(plant: str, running: Trial | None, confirmed: bool) -> str | None:
@@ -163,18 +170,18 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     except Exception as exc:
         tuning.finish(job.id, "failed", error=f"the tuning process could not start: {exc}")
         raise
-    return _public(tuning.job(job.id))
+    return _public(tuning.job(job.id), tuning)
 
 
 @router.get("/jobs", summary="suggested-gains jobs, newest first (without their results)")
 def list_jobs(_: ViewerDep, tuning: TuningJobsDep,
               session_id: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[TuningJobPublic]:
-    return [_public(j, with_result=False) for j in tuning.jobs(session_id)]
+    return [_public(j) for j in tuning.jobs(session_id)]
 
 
 @router.get("/jobs/{job_id}", summary="a job: state, progress and, once ended, its result")
 def get_job(job_id: int, _: ViewerDep, tuning: TuningJobsDep) -> TuningJobPublic:
-    return _public(tuning.job(job_id))
+    return _public(tuning.job(job_id), tuning)
 
 
 @router.post("/jobs/{job_id}/cancel", summary="stop a running job (no proposal)",
@@ -186,4 +193,4 @@ def cancel_job(job_id: int, user: TherapistDep, tuning: TuningJobsDep, runner: T
                 detail=f"session {job.session_id} tuning job {job_id}")
     if not runner.cancel(job_id):   # no child of this server runs it (it just ended): nothing to stop
         tuning.finish(job_id, "cancelled")
-    return _public(tuning.job(job_id))
+    return _public(tuning.job(job_id), tuning)

@@ -100,6 +100,7 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     version = r.json()["version"]
     entry = next(e for e in client.get("/api/audit").json() if e["action"] == "gains")
     assert entry["reason"] == reason and entry["applied"] and entry["user"] == "therapist"
+    assert client.get(f"/api/tuning/jobs/{job['id']}").json()["uses"][0]["schedule_version"] == 2
     [(used, use)] = TuningJobs(client.app.state.store).uses(sid)
     assert used.id == job["id"] and use.audit_id == entry["id"] and use.schedule_version == version == 2
     rep = build_report(Records(client.app.state.store), sid, client.data_dir)

@@ -113,5 +113,7 @@ def test_suggest_review_and_apply(served, session_id):
         page.wait_for_function("() => document.querySelector('#audit-body').textContent"
                                f".includes('suggested by tuning job {job}')", timeout=10000)
         assert page.locator(".gains td.changed").count() == 0
+        page.wait_for_function("() => document.querySelector('#suggest-note').textContent"
+                               f".includes('as version {version + 1}')", timeout=10000)
         assert errors == []
         browser.close()
