@@ -13,6 +13,8 @@ through ``PUT /api/gains`` with ``tuning_job`` (see `server.routes.gains`).
 
 from __future__ import annotations
 
+import contextlib
+import sqlite3
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, status
@@ -159,16 +161,17 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "study_name": None, "sampler_seed": 0}
     _validated(options)
     job = tuning.add(sess.id, subj.id, mode, options, user.name)
-    store.audit(user.name, "tuning.start", None,
-                {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
-                 "heldout_seeds": options["heldout_seeds"], "seconds": options["seconds"],
-                 "heldout_seconds": options["heldout_seconds"],
-                 "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
-                applied=True, detail=f"session {sess.id} tuning job {job.id}")
-    try:
+    try:   # a job that is not audited or has no process must not block the next one
+        store.audit(user.name, "tuning.start", None,
+                    {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
+                     "heldout_seeds": options["heldout_seeds"], "seconds": options["seconds"],
+                     "heldout_seconds": options["heldout_seconds"],
+                     "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
+                    applied=True, detail=f"session {sess.id} tuning job {job.id}")
         runner.start(store, job.id, job.options)
-    except Exception as exc:
-        tuning.finish(job.id, "failed", error=f"the tuning process could not start: {exc}")
+    except BaseException as exc:
+        with contextlib.suppress(sqlite3.Error):
+            tuning.finish(job.id, "failed", error=f"the job could not start: {exc}")
         raise
     return _public(tuning.job(job.id), tuning)
 
