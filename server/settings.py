@@ -59,5 +59,11 @@ class Settings(BaseSettings):
                                                                           "re-scored on")
     tuning_heldout_seconds: float = Field(default=60.0, ge=2, le=300, description="walking time of each of those "
                                                                                   "re-scored walks, s")
+    tuning_workers: int | None = Field(default=None, ge=1, le=512, description="evaluation processes of a "
+                                                                           "suggested-gains job (none: the cores "
+                                                                           "minus one for the controller)")
+    tuning_ray_address: str | None = Field(default=None, max_length=300, description="run the jobs' walks on this "
+                                                                                     "Ray cluster instead (needs "
+                                                                                     "kneetune[cluster])")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

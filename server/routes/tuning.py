@@ -156,7 +156,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "heldout_seeds": body.heldout_seeds or settings.tuning_heldout_seeds,
                "seconds": body.seconds or settings.tuning_seconds,
                "heldout_seconds": body.heldout_seconds or settings.tuning_heldout_seconds,
-               "workers": default_workers(), "ray_address": None,
+               "workers": settings.tuning_workers or default_workers(), "ray_address": settings.tuning_ray_address,
                "start": cfg.schedule.model_dump(mode="json"), "storage": study_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)

@@ -33,6 +33,7 @@ JOB_TIMEOUT_S = 180.0
 def client(tmp_path):
     write_protocol(tmp_path, QUICK_PROTOCOL)
     c, ctl = make_client(tmp_path)
+    c.app.state.settings = Settings(data_dir=tmp_path, shm_name=None, tuning_workers=1)   # whatever the cores
     c.ctl = ctl
     c.data_dir = tmp_path
     yield c
@@ -67,12 +68,13 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@pytest.mark.slow
 def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_nothing(client):
     sid = _session(client)
     r = client.post("/api/tuning/jobs", json={"session_id": sid, **PROPOSING})
     assert r.status_code == 202, r.text
     job = r.json()
-    assert job["state"] == "running" and job["mode"] == "viscimp" and job["options"]["workers"] >= 1
+    assert job["state"] == "running" and job["mode"] == "viscimp" and job["options"]["workers"] == 1
     assert job["options"]["height_m"] == SUBJECT["height_m"] and job["options"]["start"]["version"] == 1
     job, seen = _wait(client, job["id"])
     assert job["state"] == "done", job["error"]
@@ -112,6 +114,7 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     assert render_pdf(rep).startswith(b"%PDF")
 
 
+@pytest.mark.slow
 def test_one_at_a_time_cancel_stops_the_child_and_roles(client):
     sid = _session(client)
     r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 5000})
@@ -201,7 +204,7 @@ def test_the_hardware_trial_rule():
 
 def test_a_hardware_trial_refuses_the_start_unless_confirmed(client):
     sid = _session(client)
-    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, plant="hardware")
+    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, plant="hardware", tuning_workers=1)
     t = client.post(f"/api/sessions/{sid}/trials", json={"step_index": 0})
     assert t.status_code == 201, t.text
     r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})

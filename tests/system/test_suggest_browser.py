@@ -32,7 +32,7 @@ if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
 pytestmark = pytest.mark.slow
 
 TINY_ENV = {"KNEETUNE_TUNING_SECONDS": "3", "KNEETUNE_TUNING_SEEDS": "1", "KNEETUNE_TUNING_HELDOUT_SEEDS": "1",
-            "KNEETUNE_TUNING_HELDOUT_SECONDS": "3"}
+            "KNEETUNE_TUNING_HELDOUT_SECONDS": "3", "KNEETUNE_TUNING_WORKERS": "1"}
 
 
 @pytest.fixture(scope="module")

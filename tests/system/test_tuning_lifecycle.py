@@ -71,7 +71,13 @@ def _searching_job(c: httpx.Client, sid: int, served: Served) -> tuple[int, int]
     return job_id, child
 
 
-def test_a_search_outlives_no_server(tmp_path):
+def _group(pgid: int) -> list[int]:
+    return [int(d[6:]) for d in glob.glob("/proc/[0-9]*")
+            if (st := _stat(int(d[6:]))) is not None and int(st[2]) == pgid and st[0] != "Z"]
+
+
+def test_a_search_outlives_no_server(tmp_path, monkeypatch):
+    monkeypatch.setenv("KNEETUNE_TUNING_WORKERS", "2")   # a real evaluation pool under each search
     served = Served(tmp_path)
     try:
         served.wait_ready()
@@ -85,10 +91,11 @@ def test_a_search_outlives_no_server(tmp_path):
             os.kill(_server_pid(served), signal.SIGKILL)             # the server dies mid-search
             _until(lambda: c.get(f"/api/tuning/jobs/{job_id}").json()["state"] == "interrupted", 60,
                    "the restarted server did not mark the job")
-            _until(lambda: not _alive(child), 30, "the orphaned search did not stop")
+            _until(lambda: not _group(child), 60, "the orphaned search (or its pool) did not stop")
             job2, child2 = _searching_job(c, sid, served)             # one at a time is not blocked
+            assert len(_group(child2)) >= 3                            # the search and its two workers
         served.stop()                                                  # Ctrl-C of kneetune serve
-        _until(lambda: not _alive(child2), 15, "the search outlived kneetune serve")
+        _until(lambda: not _group(child2), 15, "the search or its pool outlived kneetune serve")
         store = open_store(tmp_path)
         assert TuningJobs(store).job(job2).state == "interrupted"
         store.close()
