@@ -7,7 +7,7 @@ server died. A proposal is never applied by its job: the therapist reviews it an
 ``PUT /api/gains``, which records the use (`TuningJobs.add_use`: job, audit entry, who, when, the
 schedule version it produced) for the session report.
 
-Several processes open the same SQLite file (WAL): every write here is one statement.
+Several processes open the same SQLite file (WAL): each write here is one statement or one transaction.
 """
 
 from __future__ import annotations
@@ -89,17 +89,22 @@ class TuningJobs:
         """
         now = time.time()
         with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
             try:
                 cur = self._db.execute(
                     "INSERT INTO tuning_jobs (session_id, subject_id, mode, options, state, created_at, created_by) "
                     "VALUES (?, ?, ?, ?, 'running', ?, ?)",
                     (session_id, subject_id, mode, json.dumps(options), now, user))
-            except sqlite3.IntegrityError:
+                named = {**options, "study_name": f"job-{cur.lastrowid}-{int(now)}"}
+                self._db.execute("UPDATE tuning_jobs SET options = ? WHERE id = ?", (json.dumps(named), cur.lastrowid))
+                self._db.execute("COMMIT")
+            except BaseException as exc:
+                self._db.execute("ROLLBACK")
+                if not isinstance(exc, sqlite3.IntegrityError):
+                    raise
                 running = self.running()
                 raise Conflict(f"tuning job {running.id if running else '?'} is running: wait for it to finish or "
                                "cancel it, then start again") from None
-            named = {**options, "study_name": f"job-{cur.lastrowid}-{int(now)}"}
-            self._db.execute("UPDATE tuning_jobs SET options = ? WHERE id = ?", (json.dumps(named), cur.lastrowid))
         return self.job(cur.lastrowid)
 
     def job(self, job_id: int) -> TuningJob:
