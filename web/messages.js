@@ -178,6 +178,7 @@ const en = {
   suggestStarting: (id) => `Job ${id}: starting the virtual patient…`,
   suggestSearching: (id, done, total, best) => `Job ${id}: ${done} of ${total} candidates scored`
     + (best === null ? "" : ` · best cost ${best}`),
+  suggestEta: (min) => ` · about ${min} min left`,
   suggestHeldout: (id) => `Job ${id}: re-scoring the running schedule and the proposal on walks it was not tuned on…`,
   suggestCancelling: (id) => `Job ${id}: stopping…`,
   suggestOther: (id, session) => `Job ${id} runs for session ${session}; one search runs at a time.`,
@@ -555,6 +556,7 @@ const de = {
   suggestStarting: (id) => `Auftrag ${id}: der virtuelle Patient startet…`,
   suggestSearching: (id, done, total, best) => `Auftrag ${id}: ${done} von ${total} Kandidaten bewertet`
     + (best === null ? "" : ` · beste Kosten ${best}`),
+  suggestEta: (min) => ` · noch etwa ${min} min`,
   suggestHeldout: (id) => `Auftrag ${id}: laufender Plan und Vorschlag werden auf nicht zur Abstimmung genutzten `
     + "Gängen neu bewertet…",
   suggestCancelling: (id) => `Auftrag ${id}: wird angehalten…`,

@@ -13,6 +13,13 @@ const MODES = ["neurimp", "viscimp", "neurimp+humrac", "viscimp+humrac"];
 const POLL_MS = 1000;
 const modeName = (m) => T.modeNames[m] || m;
 
+/** " · about N min left" from the rate so far (the held-out walks at the end are not in it). */
+function eta(job) {
+  if (job.phase !== "searching" || !job.done || !job.updated_at) return "";
+  const rate = job.done / Math.max(1, job.updated_at - job.created_at);
+  return T.suggestEta(Math.max(1, Math.round((job.total - job.done) / rate / 60)));
+}
+
 export class SuggestPanel {
   /**
    * @param {object} o
@@ -125,7 +132,7 @@ export class SuggestPanel {
         : job.phase === "held-out" ? T.suggestHeldout(job.id)
         : job.total ? T.suggestSearching(job.id, job.done, job.total, job.best_cost === null ? null : num(job.best_cost, 2))
         : T.suggestStarting(job.id);
-      what.textContent = other ? `${T.suggestOther(job.id, job.session_id)} ${line}` : line;
+      what.textContent = (other ? `${T.suggestOther(job.id, job.session_id)} ${line}` : line) + eta(job);
       return;
     }
     if (job.state === "done") {
