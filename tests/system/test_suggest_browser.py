@@ -115,5 +115,13 @@ def test_suggest_review_and_apply(served, session_id):
         assert page.locator(".gains td.changed").count() == 0
         page.wait_for_function("() => document.querySelector('#suggest-note').textContent"
                                f".includes('as version {version + 1}')", timeout=10000)
+        # a viewer sees the job and its result, and can neither start, cancel nor apply
+        viewer = browser.new_context().new_page()
+        viewer.goto(served.url + f"/#suggest={session_id}")
+        viewer.fill("#login-form [name=username]", "viewer")
+        viewer.fill("#login-form [name=password]", PASSWORD)
+        viewer.click("#login-form button[type=submit]")
+        viewer.wait_for_selector("#suggest-result:not([hidden])", timeout=15000)
+        assert viewer.is_disabled("#suggest-open") and viewer.is_disabled("#suggest-apply")
         assert errors == []
         browser.close()
