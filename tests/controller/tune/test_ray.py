@@ -33,7 +33,7 @@ def ray_head():
     # a short path: Ray's unix sockets live below the temp dir (108-byte limit)
     tmp = Path(tempfile.mkdtemp(prefix="kt-ray-", dir="/tmp"))
     token = tmp / "token"
-    token.write_text(secrets.token_hex(32))  # Ray >= 2.5x refuses to start a head without a token
+    token.write_text(secrets.token_hex(32))  # Ray 2.61 refuses to start a head without a token
     env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
     port = _free_port()
     head = subprocess.Popen([ray_cli, "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
