@@ -1,6 +1,6 @@
 """A suggested-gains job beside the 1 kHz loop: what it costs the controller and the API, and how long it takes.
 
-``python -m server.bench_tuning [--evaluations N] [--idle-s S] [--json]`` starts a private ``kneetune
+``kneetune bench job [--evaluations N] [--idle-s S] [--json]`` starts a private ``kneetune
 serve`` (simulator, temporary data directory, loopback ports), opens a session, reads every tick's
 period from the telemetry ring and times ``GET /api/status`` for ``S`` s idle, then again while a
 dashboard job of ``N`` candidates (the server's default walk times and seeds) runs. It prints the
@@ -11,7 +11,6 @@ figures are as noisy as its load.
 
 from __future__ import annotations
 
-import argparse
 import json
 import secrets
 import signal
@@ -104,12 +103,8 @@ def run(evaluations: int, idle_s: float) -> dict:
                     "improved": r.get("improved")}}
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m server.bench_tuning", description=__doc__.splitlines()[0])
-    p.add_argument("--evaluations", type=int, default=26, help="candidates of the job (default 26)")
-    p.add_argument("--idle-s", type=float, default=20.0, help="seconds measured before the job (default 20)")
-    p.add_argument("--json", action="store_true", help="print the result as JSON only")
-    args = p.parse_args(argv)
+def bench(args) -> int:
+    """Entry point of ``kneetune bench job``."""
     result = run(args.evaluations, args.idle_s)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -124,4 +119,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from .cli import main
+
+    sys.exit(main(["bench", "job", *sys.argv[1:]]))

@@ -147,6 +147,12 @@ def build_parser() -> argparse.ArgumentParser:
     btune.add_argument("--ray", metavar="ADDRESS", help="also measure on this Ray cluster ('local': start one)")
     btune.add_argument("--json", action="store_true", help="print one line of JSON")
     _target(btune, "controller.tune.bench:tune")
+    bjob = bsub.add_parser("job", help="a dashboard suggested-gains job beside the 1 kHz loop: its cost to the "
+                                       "loop and the API, and its time")
+    bjob.add_argument("--evaluations", type=int, default=26, help="candidates of the job (default 26)")
+    bjob.add_argument("--idle-s", type=float, default=20.0, help="seconds measured before the job (default 20)")
+    bjob.add_argument("--json", action="store_true", help="print the result as JSON only")
+    _target(bjob, "server.bench_tuning:bench")
     brep = bsub.add_parser("report", help="time of the session report (6 simulated trials x 2 min)")
     brep.add_argument("--trial-seconds", type=float, default=120.0, help="walking time per trial (default 120)")
     brep.add_argument("--lang", default="en", choices=["en", "de"], help="language of the report (default en)")
