@@ -41,7 +41,7 @@ from .commands import applied_config, refused_422
 router = APIRouter(prefix="/api/tuning", tags=["tuning"])
 
 Mode = Literal["neurimp", "viscimp", "neurimp+humrac", "viscimp+humrac"]
-#: The virtual patient's anthropometric range (the scaling is validated within it).
+#: The virtual patient's anthropometric range (`PatientOptions`; spelled out so the server does not import MuJoCo).
 HEIGHT_RANGE_M = (1.4, 2.1)
 MASS_RANGE_KG = (40.0, 150.0)
 

@@ -236,3 +236,12 @@ def _session_in(r: Records) -> int:
     subj = r.add_subject(SubjectIn(**{k: v for k, v in SUBJECT.items() if k != "notes"}), "anna")
     plan = make_plan(builtin_protocols()["pagel2017"])
     return r.add_session(SessionIn(subject_id=subj.id), plan.model_dump(mode="json"), "anna", "sim").id
+
+
+def test_the_routes_range_is_the_virtual_patients():
+    from controller.sim.patient.plant import PatientOptions
+    from controller.tune.space import field_bounds
+    from server.routes.tuning import HEIGHT_RANGE_M, MASS_RANGE_KG
+
+    assert field_bounds(PatientOptions, "height_m") == HEIGHT_RANGE_M
+    assert field_bounds(PatientOptions, "mass_kg") == MASS_RANGE_KG
