@@ -164,10 +164,12 @@ class Records:
         return Trial(**d)
 
     def add_trial(self, session_id: int, step_index: int, condition: str, slot: int, control_mode: str,
-                  impedance: str, humrac: bool, speed_m_s: float, config: dict, user: str) -> Trial:
+                  impedance: str, humrac: bool, speed_m_s: float, config: dict, user: str,
+                  beside_tuning_job: int | None = None) -> Trial:
         """Record the start of a trial (status running) with its configuration snapshot.
 
-        The row and its audit entry are one transaction: both are stored or neither.
+        The row and its audit entry are one transaction: both are stored or neither. A trial started
+        on the therapist's confirmation beside a running tuning job names the job in the entry.
         """
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
@@ -183,10 +185,12 @@ class Records:
                      json.dumps(config["schedule"]), json.dumps(config), time.time(), user))
                 tid = cur.lastrowid
                 self._db.execute("UPDATE trials SET recording = ? WHERE id = ?", (relative_recording_path(tid), tid))
-                self.store.audit(user, "trial.start", None,
-                                 {"control_mode": control_mode, "condition": condition, "slot": slot,
-                                  "schedule_version": config["schedule"]["version"]},
-                                 applied=True, detail=f"session {session_id} trial {tid}")
+                new = {"control_mode": control_mode, "condition": condition, "slot": slot,
+                       "schedule_version": config["schedule"]["version"]}
+                if beside_tuning_job is not None:
+                    new["beside_tuning_job"] = beside_tuning_job
+                self.store.audit(user, "trial.start", None, new, applied=True,
+                                 detail=f"session {session_id} trial {tid}")
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")

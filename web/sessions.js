@@ -230,7 +230,7 @@ function renderNow(data) {
   if (!therapist) return;
   if (st.kind === "walk") {
     const b = el("button", { class: "primary big", text: T.startTrial });
-    b.addEventListener("click", () => act(() => api("POST", `/api/sessions/${S.sessionId}/trials`, { step_index: st.index })));
+    b.addEventListener("click", () => act(() => startTrial(st.index)));
     box.append(b);
   } else {
     const b = el("button", { class: "primary big", text: T.openQuestionnaire });
@@ -239,6 +239,18 @@ function renderNow(data) {
       refresh();
     });
     box.append(b);
+  }
+}
+
+/** Start the walk of step `index`; beside a running tuning job on the hardware, only after a confirmation. */
+async function startTrial(index) {
+  try {
+    await api("POST", `/api/sessions/${S.sessionId}/trials`, { step_index: index });
+  } catch (err) {
+    if (err.status !== 409 || !err.detail || err.detail.confirm !== "confirm_tuning_job") throw err;
+    const { ok } = await confirmDialog({ title: T.startTrial, warn: err.detail.message,
+                                         checks: [T.trialBesideTuningConfirm], ok: T.startTrial });
+    if (ok) await api("POST", `/api/sessions/${S.sessionId}/trials`, { step_index: index, confirm_tuning_job: true });
   }
 }
 

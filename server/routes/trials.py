@@ -12,7 +12,9 @@ Controller and store agree in every failure order: the store says ``running`` be
 controller tags a record, and a trial the controller did not confirm is stopped there and
 marked aborted. If the store cannot be written (a full disk) the answer is 503 and the same
 request can be sent again: a stop whose trial the controller no longer runs only marks the store.
-No trial starts while the data disk is below ``trial_min_bytes`` (507).
+No trial starts while the data disk is below ``trial_min_bytes`` (507), nor on the hardware while a
+suggested-gains job runs unless the therapist confirms it (409 with ``confirm``; the audit entry names
+the job).
 """
 
 from __future__ import annotations
@@ -33,7 +35,17 @@ from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
 from sessions.recording import RecordingError, read_recording
 
-from ..deps import CommandLockDep, ControllerDep, DataDirDep, RecordsDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import (
+    CommandLockDep,
+    ControllerDep,
+    DataDirDep,
+    RecordsDep,
+    SettingsDep,
+    StoreDep,
+    TherapistDep,
+    TuningJobsDep,
+    ViewerDep,
+)
 from ..disk import too_full_for_a_trial
 from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit, warn
 
@@ -48,6 +60,16 @@ class TrialStart(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     step_index: int = Field(ge=0, le=1000)
+    confirm_tuning_job: bool = Field(default=False, description="start on the hardware although a suggested-gains "
+                                                                "job runs (the search competes for the CPU)")
+
+
+def tuning_refusal(plant: str, job_id: int | None, confirmed: bool) -> str | None:
+    """Why a trial may not start now, or None: a tuning job running beside a hardware trial, unless confirmed."""
+    if plant != "hardware" or job_id is None or confirmed:
+        return None
+    return (f"tuning job {job_id} is running: its search takes CPU the 1 kHz control loop needs while the patient "
+            "walks. Cancel the job (Suggested gains), or confirm to start the trial anyway")
 
 
 class TrialStop(BaseModel):
@@ -108,11 +130,15 @@ def _due_walk(records, session_id: int, step_index: int):
              summary="start the walk of a plan step",
              responses={409: {"description": "not now"}, 507: {"description": "the data disk is too full"}})
 def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
-                store: StoreDep, lock: CommandLockDep, settings: SettingsDep) -> Trial:
+                store: StoreDep, lock: CommandLockDep, settings: SettingsDep, tuning: TuningJobsDep) -> Trial:
     plan, step = _due_walk(records, session_id, body.step_index)
     running = records.running_trial()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {running.id} is running: stop it first")
+    job = tuning.running()
+    why = tuning_refusal(settings.plant, None if job is None else job.id, body.confirm_tuning_job)
+    if why:
+        raise HTTPException(status.HTTP_409_CONFLICT, {"message": why, "confirm": "confirm_tuning_job"})
     full = too_full_for_a_trial(settings.data_dir, settings.trial_min_bytes)
     if full:
         raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, full)
@@ -132,7 +158,8 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
                            action="humrac", old=cfg.humrac_enabled, new=humrac, reason=reason)
         cfg = applied_config(ctl)
         trial = records.add_trial(session_id, step.index, step.condition, step.slot, step.mode, imp, humrac,
-                                  plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user.name)
+                                  plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user.name,
+                                  beside_tuning_job=None if job is None or settings.plant != "hardware" else job.id)
         try:
             reply = ctl.send({"op": "trial_start", "trial_id": trial.id,
                               "label": f"session {session_id} {step.condition}/{step.slot} {step.mode}"},

@@ -245,3 +245,26 @@ def test_the_routes_range_is_the_virtual_patients():
 
     assert field_bounds(PatientOptions, "height_m") == HEIGHT_RANGE_M
     assert field_bounds(PatientOptions, "mass_kg") == MASS_RANGE_KG
+
+
+def test_a_hardware_trial_beside_a_running_job_needs_the_confirmation_and_names_the_job(client):
+    from server.routes.trials import tuning_refusal
+
+    assert tuning_refusal("sim", 3, confirmed=False) is None
+    assert tuning_refusal("hardware", None, confirmed=False) is None
+    assert "tuning job 3 is running" in tuning_refusal("hardware", 3, confirmed=False)
+    sid = _session(client)
+    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, plant="hardware", tuning_workers=1)
+    job = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 400})
+    assert job.status_code == 202, job.text
+    try:
+        t = client.post(f"/api/sessions/{sid}/trials", json={"step_index": 0})
+        assert t.status_code == 409 and t.json()["detail"]["confirm"] == "confirm_tuning_job"
+        assert f"tuning job {job.json()['id']} is running" in t.json()["detail"]["message"]
+        assert client.get(f"/api/sessions/{sid}").json()["trials"] == []
+        t = client.post(f"/api/sessions/{sid}/trials", json={"step_index": 0, "confirm_tuning_job": True})
+        assert t.status_code == 201, t.text
+        start = next(e for e in client.get("/api/audit").json() if e["action"] == "trial.start")
+        assert start["new"]["beside_tuning_job"] == job.json()["id"]
+    finally:
+        client.post(f"/api/tuning/jobs/{job.json()['id']}/cancel")
