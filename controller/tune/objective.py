@@ -12,6 +12,10 @@ The cost of one walk, in degrees of stance RMSE (docs/tuning.md explains each we
          + W_HIP * hip effort (Nm/kg, RMS of both hips)
          + W_TORQUE * share of ticks the safety layer clipped the torque or its rate (%)
          + W_IMPACT * terminal impact share
+
+and, in a study, ``W_HIP_EXCESS`` per Nm/kg of hip effort above the start schedule's on the same
+seed (`add_hip_excess`): a proposal should not make the patient compensate more than the schedule
+it replaces.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ CYCLES_MIN = 0.95
 W_HIP = 5.0
 W_TORQUE = 0.5
 W_IMPACT = 5.0
+W_HIP_EXCESS = 50.0
 #: the cost of a walk that produced no stance RMSE (no complete stride), deg
 NO_STRIDE_COST = 60.0
 #: the height and mass of the tuning seeds, as factors of the patient's: the centre, then the
@@ -71,6 +76,14 @@ def cost(m: dict[str, Any]) -> float:
 
 
 _VERSION = version("kneetune")
+
+def add_hip_excess(walks: list[dict[str, Any]], start_hip_by_seed: dict[int, float]) -> None:
+    """Add ``W_HIP_EXCESS`` x the hip effort above the start's on the same seed to each walk's cost."""
+    for w in walks:
+        base = start_hip_by_seed.get(w["key"][1])
+        if base is not None:
+            w["cost"] += W_HIP_EXCESS * max(0.0, w["hip_effort_nm_kg"] - base)
+
 
 #: the metrics a scored walk returns (the rest of run_walk's dict stays on the worker)
 KEPT = ("falls", "full_cycle_fraction", "hip_effort_nm_kg", "hip_time_at_limit_pct", "knee_torque_peak_nm",

@@ -24,7 +24,7 @@ from ..law.params import CONTROL_MODES, GainSchedule, merge_schedule, parse
 from ..sim.patient.plant import SUBJECTS, PatientOptions
 from ..sim.patient.walk import config_for
 from .engines import engine
-from .objective import HELDOUT_SEED0, walk_task
+from .objective import HELDOUT_SEED0, add_hip_excess, walk_task
 from .space import SearchSpace, check_within_bounds, field_bounds
 
 #: the cost of a candidate the schedule's validation refused (never scored)
@@ -168,6 +168,11 @@ def _open_study(opts: TuneOptions, space: SearchSpace):
     return study, popsize
 
 
+def _start_trial(study):
+    """The trial that walked the start schedule (the first enqueued one), or None."""
+    return next((t for t in study.get_trials(deepcopy=False) if t.user_attrs.get("start")), None)
+
+
 def _generation(study, space: SearchSpace, scorer: _Scorer, n: int, seeds: list[int]) -> None:
     trials, items = [], []
     for _ in range(n):
@@ -183,8 +188,14 @@ def _generation(study, space: SearchSpace, scorer: _Scorer, n: int, seeds: list[
         trials.append(t)
         items.append((t.number, sched.model_dump(mode="json")))
     scored = scorer.score(items, seeds, scorer.opts.seconds)
+    first = _start_trial(study)
+    start_hip = {int(k): v for k, v in (first.user_attrs.get("hip_by_seed", {}) if first else {}).items()}
     for t in trials:
         walks = scored[t.number]
+        if t.user_attrs.get("start"):
+            t.set_user_attr("hip_by_seed", {str(w["key"][1]): w["hip_effort_nm_kg"] for w in walks})
+        else:
+            add_hip_excess(walks, start_hip)
         s = summary(walks)
         t.set_user_attr("stance_rmse_deg", s["stance_rmse_deg"]["mean"])
         t.set_user_attr("falls", s["falls"]["total"])
@@ -230,7 +241,7 @@ def run_study(opts: TuneOptions, progress: Progress | None = None,
     with engine(opts.workers, opts.ray_address, opts.nice) as eng:
         scorer = _Scorer(opts, eng.map)
         if not done():  # the start is trial 0: it gives CMA-ES its search space and the baseline cost
-            study.enqueue_trial(space.x0())
+            study.enqueue_trial(space.x0(), user_attrs={"start": True})
             _generation(study, space, scorer, 1, tuning_seeds)
         while done() < opts.evaluations:
             if should_stop is not None and should_stop():
@@ -247,10 +258,12 @@ def run_study(opts: TuneOptions, progress: Progress | None = None,
                 progress(opts.evaluations, opts.evaluations, study.best_value)
         workers, engine_name = eng.workers, eng.name
     trials = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    first = _start_trial(study)
     result["history"] = [{"number": t.number, "cost": round(t.value, 4), **t.user_attrs} for t in trials]
     result["study"] = {"name": study.study_name, "storage": opts.storage, "evaluations_done": len(trials),
                        "best_cost": round(study.best_value, 4) if trials else None,
-                       "start_cost": round(trials[0].value, 4) if trials else None, "popsize": popsize,
+                       "start_cost": round(first.value, 4) if first and first.value is not None else None,
+                       "popsize": popsize,
                        "sampler": "optuna CmaEsSampler", "engine": engine_name, "workers": workers,
                        "space": space.describe(), "elapsed_s": round(time.monotonic() - t0, 1)}
     result["options"] = opts.model_dump(mode="json")
@@ -269,7 +282,10 @@ def _propose(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, star
                 diff.setdefault(s, {})[f] = v
     heldout = list(range(HELDOUT_SEED0, HELDOUT_SEED0 + opts.heldout_seeds))
     items = [("start", start.model_dump(mode="json"))] + ([("proposal", sched.model_dump(mode="json"))] if diff else [])
-    pred = {k: summary(v) for k, v in scorer.score(items, heldout, opts.heldout_seconds).items()}
+    walks = scorer.score(items, heldout, opts.heldout_seconds)
+    if diff:
+        add_hip_excess(walks["proposal"], {w["key"][1]: w["hip_effort_nm_kg"] for w in walks["start"]})
+    pred = {k: summary(v) for k, v in walks.items()}
     pred.setdefault("proposal", pred["start"])  # the start was the best candidate
     who = opts.subject or f"{opts.height_m:g} m / {opts.mass_kg:g} kg"
     return {"proposal": diff, "predicted": pred,

@@ -43,3 +43,13 @@ def test_a_walk_task_scales_the_patient_by_its_seed():
     t = O.walk_task("neurimp", 1.78, 85.0, 1, 10.0, {}, key=(3, 1))
     assert t["height_m"] == pytest.approx(1.78 * 1.05, abs=1e-4) and t["mass_kg"] == pytest.approx(85 * 0.95)
     assert t["key"] == (3, 1)
+
+
+def test_hip_effort_above_the_start_on_the_same_seed_costs_extra():
+    walks = [{"key": (5, 0), "hip_effort_nm_kg": 1.10, "cost": 10.0},
+             {"key": (5, 1), "hip_effort_nm_kg": 1.00, "cost": 10.0},
+             {"key": (5, 2), "hip_effort_nm_kg": 2.00, "cost": 10.0}]
+    O.add_hip_excess(walks, {0: 1.0, 1: 1.05})
+    assert walks[0]["cost"] == pytest.approx(10.0 + O.W_HIP_EXCESS * 0.10)  # above the start's on seed 0
+    assert walks[1]["cost"] == 10.0                                        # below: no bonus either
+    assert walks[2]["cost"] == 10.0                                        # no start walk on seed 2

@@ -23,6 +23,8 @@ def tiny():
 def test_the_start_is_trial_zero_and_the_proposal_stays_in_bounds(tiny):
     r, seen = tiny
     assert [h["number"] for h in r["history"]] == list(range(9))
+    assert r["history"][0]["start"] is True and "start" not in r["history"][1]
+    assert r["history"][0]["hip_by_seed"] == {"0": r["history"][0]["hip_effort_nm_kg"]}
     assert r["study"]["start_cost"] == r["history"][0]["cost"]
     assert r["study"]["best_cost"] == min(h["cost"] for h in r["history"])
     check_within_bounds(r["proposal"])
