@@ -90,12 +90,9 @@ def _log_in_when_running(http, proc: subprocess.Popen, password: str) -> None:
         time.sleep(0.3)
 
 
-def run(clients: int, seconds: float) -> dict:
-    """Run the benchmark; the result as a dict (see the module docstring)."""
-    import httpx
-
-    from controller.runtime.ipc import RingReader, Segment
-    from controller.runtime.loop import PERIOD_NS
+def private_serve(role: str) -> tuple[subprocess.Popen, int, str]:
+    """A private ``kneetune serve`` (simulator, a temporary data directory, loopback ports) with one
+    account ``bench`` of ``role``: the process, its HTTP port and the password."""
     from sessions.store import open_store
 
     from .auth import hash_password
@@ -103,13 +100,24 @@ def run(clients: int, seconds: float) -> dict:
     data_dir = Path(tempfile.mkdtemp(prefix="kneetune-bench-"))
     password = secrets.token_urlsafe(12)
     store = open_store(data_dir)
-    store.add_user("bench", "viewer", hash_password(password))
+    store.add_user("bench", role, hash_password(password))
     store.close()
-    port, viser_port = _free_port(), _free_port()
-    base = f"http://127.0.0.1:{port}"
+    port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port",
-                             str(viser_port), "--data-dir", str(data_dir)],
+                             str(_free_port()), "--data-dir", str(data_dir)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    return proc, port, password
+
+
+def run(clients: int, seconds: float) -> dict:
+    """Run the benchmark; the result as a dict (see the module docstring)."""
+    import httpx
+
+    from controller.runtime.ipc import RingReader, Segment
+    from controller.runtime.loop import PERIOD_NS
+
+    proc, port, password = private_serve("viewer")
+    base = f"http://127.0.0.1:{port}"
     try:
         with httpx.Client(base_url=base, timeout=5) as http:
             _log_in_when_running(http, proc, password)

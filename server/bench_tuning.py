@@ -12,17 +12,15 @@ figures are as noisy as its load.
 from __future__ import annotations
 
 import json
-import secrets
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .bench_stream import _free_port, _log_in_when_running
+from .bench_stream import _log_in_when_running, private_serve
 
 
 def _phase(http, reader, until) -> dict:
@@ -51,19 +49,8 @@ def run(evaluations: int, idle_s: float) -> dict:
     import httpx
 
     from controller.runtime.ipc import RingReader, Segment
-    from sessions.store import open_store
 
-    from .auth import hash_password
-
-    data_dir = Path(tempfile.mkdtemp(prefix="kneetune-bench-"))
-    password = secrets.token_urlsafe(12)
-    store = open_store(data_dir)
-    store.add_user("bench", "therapist", hash_password(password))
-    store.close()
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port",
-                             str(_free_port()), "--data-dir", str(data_dir)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    proc, port, password = private_serve("therapist")
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
             _log_in_when_running(http, proc, password)

@@ -2,11 +2,13 @@
 
 import json
 
+from controller.tune import TuneOptions
 from controller.tune.bench import measure
 
 
 def test_bench_tune_prints_the_rate_of_a_small_study():
     r = measure(3, workers=1)
     print(json.dumps(r))
-    assert r["engine"] == "in-process" and r["evaluations"] == 3 and r["walks"] == 6
+    assert r["engine"] == "in-process" and r["evaluations"] == 3
+    assert r["walks"] == 3 * TuneOptions.model_fields["seeds"].default
     assert r["evaluations_per_s"] > 0 and r["projected_200_evaluations_s"] > 0

@@ -9,26 +9,17 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import re
-import shutil
 import time
-from pathlib import Path
 
 import httpx
 import pytest
 
+from tests.support.browser import ARTIFACTS, CHROMIUM, require_browser
+from tests.support.browser import WEBGL_ARGS as ARGS
 from tests.support.serve import PASSWORD, ServerOnly
 
-CHROMIUM = os.environ.get("KNEETUNE_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-ARTIFACTS = Path(os.environ.get("KNEETUNE_TEST_ARTIFACTS", Path(__file__).parents[1] / "artifacts"))
-
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed "
-                                     "(pip install -e '.[test]')")
-if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
-    pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
+playwright_api = require_browser()
 
 pytestmark = pytest.mark.slow
 

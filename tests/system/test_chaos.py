@@ -43,6 +43,7 @@ from controller.runtime.ipc import MailboxClient, RingReader, Segment
 from server.auth import hash_password
 from sessions.recording import read_recording, recording_path
 from sessions.store import open_store
+from tests.support.procs import alive, proc_stat
 from tests.support.serve import PASSWORD, free_port
 
 pytestmark = pytest.mark.slow
@@ -63,22 +64,9 @@ def _wait(pred, timeout_s: float, what: str):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def _stat(pid: int) -> list[str] | None:
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return text[text.rindex(")") + 2:].split()
-
-
-def _alive(pid: int) -> bool:
-    st = _stat(pid)
-    return st is not None and st[0] != "Z"
-
-
 def _child(parent: int, module: str) -> int | None:
     for d in glob.glob("/proc/[0-9]*"):
-        st = _stat(int(d[6:]))
+        st = proc_stat(int(d[6:]))
         if st is None or st[0] == "Z" or int(st[1]) != parent:
             continue
         with contextlib.suppress(OSError):
@@ -195,7 +183,7 @@ def test_server_killed_the_controller_keeps_its_parameters_and_the_board(system)
     board = s.rig.query("board")
     before = s.ticks()
     os.kill(server, signal.SIGKILL)
-    _wait(lambda: not _alive(server), 10, "the server to die")
+    _wait(lambda: not alive(server), 10, "the server to die")
     # while no server exists
     _wait(lambda: s.ticks() > before + 1000, 30, "the loop to tick on")
     cfg = s.applied()
@@ -215,7 +203,7 @@ def test_server_killed_the_controller_keeps_its_parameters_and_the_board(system)
     with httpx.Client(base_url=s.http.base_url, cookies=cookie, timeout=10) as c:
         g = _wait(lambda: (r := c.get("/api/gains")).status_code == 200 and r.json(), 60, "the new server")
     assert g["version"] == s.version and g["schedule"]["state1"]["K"] == K_SET
-    assert _alive(new)
+    assert alive(new)
 
 
 def test_recorder_killed_nothing_recorded_before_is_lost(system):
@@ -225,7 +213,7 @@ def test_recorder_killed_nothing_recorded_before_is_lost(system):
     before = s.recording()
     assert len(before.records) > 0
     os.kill(recorder, signal.SIGKILL)
-    _wait(lambda: not _alive(recorder), 10, "the recorder to die")
+    _wait(lambda: not alive(recorder), 10, "the recorder to die")
     tick_at_kill = int(s.reader.latest(1)["tick"][-1])
     _wait(lambda: (p := s.pid_of("sessions.recorder")) and p != recorder, 30, "a restarted recorder")
     _wait(lambda: int(s.recording().records["tick"][-1]) > tick_at_kill + 2000, 30,
@@ -245,7 +233,7 @@ def test_controller_killed_the_board_goes_to_passive_damping_and_the_recording_i
     controller = s.pid_of("controller.runtime.process")
     board = _wait(lambda: (b := s.rig.query("board"))["mode"] == 2 and b, 10, "the board in torque mode")
     os.kill(controller, signal.SIGKILL)
-    _wait(lambda: not _alive(controller), 10, "the controller to die")
+    _wait(lambda: not alive(controller), 10, "the controller to die")
     st = _wait(lambda: (b := s.rig.query("board"))["mode"] != 2 and b, 10, "the board to leave torque mode")
     assert st["mode"] == 1, "passive damping, not a free joint"
     assert st["tripped"] and st["watchdog_trips"] >= board["watchdog_trips"] + 1   # its own watchdog did it

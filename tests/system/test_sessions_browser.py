@@ -10,23 +10,14 @@ with the reason otherwise. Screenshots go to ``tests/artifacts/``.
 from __future__ import annotations
 
 import json
-import os
 import re
-import shutil
-from pathlib import Path
 
 import pytest
 
+from tests.support.browser import ARGS, ARTIFACTS, CHROMIUM, require_browser
 from tests.support.serve import PASSWORD
 
-CHROMIUM = os.environ.get("KNEETUNE_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-ARTIFACTS = Path(os.environ.get("KNEETUNE_TEST_ARTIFACTS", Path(__file__).parents[1] / "artifacts"))
-
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
-if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
-    pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
+playwright_api = require_browser()
 
 pytestmark = pytest.mark.slow
 

@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import io
-import os
-import shutil
 import zipfile
 
 import pytest
@@ -13,15 +11,10 @@ import pytest
 from sessions.records import Records
 from sessions.simulate import simulated_session
 from sessions.store import open_store
+from tests.support.browser import ARGS, CHROMIUM, require_browser
 from tests.support.serve import PASSWORD, Served
 
-CHROMIUM = os.environ.get("KNEETUNE_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
-if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
-    pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)", allow_module_level=True)
+playwright_api = require_browser()
 
 pytestmark = pytest.mark.slow
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import json
 import os
@@ -17,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from controller.runtime.ipc import RingReader, Segment
+from tests.support.procs import alive, children, proc_stat
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
@@ -27,36 +27,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _proc_stat(pid: int) -> list[str] | None:
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except (FileNotFoundError, ProcessLookupError):
-        return None
-    return text[text.rindex(")") + 2:].split()   # state, ppid, pgrp, ...
-
-
-def _alive(pid: int) -> bool:
-    st = _proc_stat(pid)
-    return st is not None and st[0] != "Z"
-
-
-def _children(pid: int) -> dict[int, str]:
-    out = {}
-    for d in glob.glob("/proc/[0-9]*"):
-        st = _proc_stat(int(d[6:]))
-        if st is not None and int(st[1]) == pid and st[0] != "Z":
-            with contextlib.suppress(OSError):
-                out[int(d[6:])] = Path(d, "cmdline").read_bytes().replace(b"\0", b" ").decode()
-    return out
-
-
 def _group(pgid: int) -> list[int]:
     return [int(d[6:]) for d in glob.glob("/proc/[0-9]*")
-            if (st := _proc_stat(int(d[6:]))) is not None and int(st[2]) == pgid and st[0] != "Z"]
+            if (st := proc_stat(int(d[6:]))) is not None and int(st[2]) == pgid and st[0] != "Z"]
 
 
 def _child(sup: int, module: str) -> int | None:
-    return next((p for p, cmd in _children(sup).items() if f"-m {module}" in cmd), None)
+    return next((p for p, cmd in children(sup).items() if f"-m {module}" in cmd), None)
 
 
 USER, PASSWORD = "watcher", "correct horse battery"
@@ -138,12 +115,12 @@ class Serve:
         code = self.proc.wait(timeout=30)
         assert code == expected_code, self.err.read_text()
         assert not glob.glob(f"/dev/shm/kneetune-{self.pid}-*"), "shared memory leaked"
-        _wait(lambda: not _alive(self.controller) and not _alive(self.server) and not _group(self.pid),
+        _wait(lambda: not alive(self.controller) and not alive(self.server) and not _group(self.pid),
               10, "every process of the run to end")
 
     def kill_all(self) -> None:
         for pid in (self.server, self.controller, self.pid):
-            if pid and _alive(pid):
+            if pid and alive(pid):
                 os.kill(pid, signal.SIGKILL)
 
 
@@ -166,7 +143,7 @@ def test_server_killed_loop_keeps_running_and_server_is_restarted_then_sigterm_c
     before = serve.ticks()
     time.sleep(0.5)
     assert serve.ticks() > before + 100          # the loop did not notice
-    assert _alive(serve.controller)
+    assert alive(serve.controller)
     new_server = _wait(lambda: (p := _child(serve.pid, "server.process")) and p != serve.server and p,
                        30, "a new server process")
     st = _wait(lambda: serve.status(), 30, "the restarted server")
@@ -194,7 +171,7 @@ def test_dead_controller_is_reported_not_restarted_and_ctrl_c_cleans_up(serve):
     assert "THE CONTROLLER STOPPED (killed by SIGKILL)" in serve.err.read_text()
     time.sleep(1.0)
     assert _child(serve.pid, "controller.runtime.process") is None   # not silently restarted
-    assert _alive(serve.server)
+    assert alive(serve.server)
 
     os.killpg(serve.pid, signal.SIGINT)   # what Ctrl-C in the terminal does
     serve.assert_clean_exit(1)
@@ -204,7 +181,7 @@ def test_killed_supervisor_takes_its_children_and_segment_with_it(serve):
     os.kill(serve.pid, signal.SIGKILL)
     serve.proc.wait(timeout=10)
     # the children asked for SIGTERM on their parent's death; the resource tracker unlinks
-    _wait(lambda: not _alive(serve.controller) and not _alive(serve.server), 20, "the children to end")
+    _wait(lambda: not alive(serve.controller) and not alive(serve.server), 20, "the children to end")
     _wait(lambda: not glob.glob(f"/dev/shm/kneetune-{serve.pid}-*"), 20, "the segment to be removed")
 
 
@@ -220,4 +197,4 @@ def test_controller_that_cannot_start_is_reported_and_nothing_is_left(tmp_path):
     assert "dashboard at" not in out
     assert not glob.glob(f"/dev/shm/kneetune-{proc.pid}-*")
     # the resource tracker of the dead controller may take a moment to exit after the supervisor
-    _wait(lambda: not _children(proc.pid) and not _group(proc.pid), 10, "the process group to be empty")
+    _wait(lambda: not children(proc.pid) and not _group(proc.pid), 10, "the process group to be empty")

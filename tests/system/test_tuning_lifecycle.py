@@ -9,13 +9,13 @@ import glob
 import os
 import signal
 import time
-from pathlib import Path
 
 import httpx
 import pytest
 
 from sessions.store import open_store
 from sessions.tuning import TuningJobs
+from tests.support.procs import children, proc_stat
 from tests.support.serve import Served, login
 
 pytestmark = pytest.mark.slow
@@ -23,31 +23,8 @@ pytestmark = pytest.mark.slow
 TINY = {"evaluations": 5000, "seeds": 1, "heldout_seeds": 1, "seconds": 3.0, "heldout_seconds": 3.0}
 
 
-def _stat(pid: int) -> list[str] | None:
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except (FileNotFoundError, ProcessLookupError):
-        return None
-    return text[text.rindex(")") + 2:].split()   # state, ppid, pgrp, ...
-
-
-def _alive(pid: int) -> bool:
-    st = _stat(pid)
-    return st is not None and st[0] != "Z"
-
-
-def _children(pid: int) -> dict[int, str]:
-    out = {}
-    for d in glob.glob("/proc/[0-9]*"):
-        st = _stat(int(d[6:]))
-        if st is not None and int(st[1]) == pid and st[0] != "Z":
-            with contextlib.suppress(OSError):
-                out[int(d[6:])] = Path(d, "cmdline").read_bytes().replace(b"\0", b" ").decode()
-    return out
-
-
 def _server_pid(served: Served) -> int:
-    return next(p for p, cmd in _children(served.proc.pid).items() if "-m server.process" in cmd)
+    return next(p for p, cmd in children(served.proc.pid).items() if "-m server.process" in cmd)
 
 
 def _until(pred, timeout_s: float, what: str):
@@ -67,13 +44,13 @@ def _searching_job(c: httpx.Client, sid: int, served: Served) -> tuple[int, int]
     assert r.status_code == 202, r.text
     job_id = r.json()["id"]
     _until(lambda: c.get(f"/api/tuning/jobs/{job_id}").json()["done"] > 0, 60, "the search did not start")
-    child = next(p for p, cmd in _children(_server_pid(served)).items() if "spawn_main" in cmd)
+    child = next(p for p, cmd in children(_server_pid(served)).items() if "spawn_main" in cmd)
     return job_id, child
 
 
 def _group(pgid: int) -> list[int]:
     return [int(d[6:]) for d in glob.glob("/proc/[0-9]*")
-            if (st := _stat(int(d[6:]))) is not None and int(st[2]) == pgid and st[0] != "Z"]
+            if (st := proc_stat(int(d[6:]))) is not None and int(st[2]) == pgid and st[0] != "Z"]
 
 
 def test_a_search_outlives_no_server(tmp_path, monkeypatch):

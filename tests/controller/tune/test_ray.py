@@ -13,17 +13,12 @@ from pathlib import Path
 import pytest
 
 from controller.tune import TuneOptions, run_study
+from tests.support.serve import free_port
 
 pytestmark = pytest.mark.slow
 
 TINY = dict(subject="A", mode="neurimp", evaluations=6, seeds=1, heldout_seeds=1, seconds=3.0,
             heldout_seconds=3.0, popsize=5)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +30,7 @@ def ray_head():
     token = tmp / "token"
     token.write_text(secrets.token_hex(32))  # Ray 2.61 refuses to start a head without a token
     env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
-    port = _free_port()
+    port = free_port()
     head = subprocess.Popen([ray_cli, "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
                              "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={tmp / 'r'}"],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
