@@ -101,8 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     tbody.add_argument("--height", type=float, metavar="M", help="body height, m (with --mass)")
     tune.add_argument("--mass", type=float, metavar="KG", help="body mass, kg (with --height)")
     tune.add_argument("--evaluations", type=int, default=200, metavar="N", help="candidates to score (default 200)")
-    tune.add_argument("--seeds", type=int, default=4, metavar="K",
-                      help="walks per candidate, across the +-5 %% band of height and mass (default 4)")
+    tune.add_argument("--seeds", type=int, default=2, metavar="K",
+                      help="walks per candidate, across the +-5 %% band of height and mass (default 2)")
     tune.add_argument("--heldout-seeds", type=int, default=3, metavar="K",
                       help="held-out walks re-scoring the start and the proposal (default 3)")
     tune.add_argument("--seconds", type=float, default=30.0, help="walking time of a tuning walk, s (default 30)")

@@ -54,7 +54,7 @@ class Settings(BaseSettings):
     tuning_seconds: float = Field(
         default=30.0, ge=2, le=300, description="walking time of each scored walk of a suggested-gains job started "
                                                 "from the dashboard, s (the job's request may set its own)")
-    tuning_seeds: int = Field(default=4, ge=1, le=20, description="seeds each candidate of such a job is scored on")
+    tuning_seeds: int = Field(default=2, ge=1, le=20, description="seeds each candidate of such a job is scored on")
     tuning_heldout_seeds: int = Field(default=3, ge=1, le=20, description="seeds its start and proposal are "
                                                                           "re-scored on")
     tuning_heldout_seconds: float = Field(default=60.0, ge=2, le=300, description="walking time of each of those "

@@ -1,6 +1,6 @@
 """``kneetune bench tune``: the evaluation rate of a tuning study by engine and worker count.
 
-Each configuration runs the same study (the defaults of ``kneetune tune``: S1, NeurImp, 4 walks
+Each configuration runs the same study (the defaults of ``kneetune tune``: S1, NeurImp, 2 walks
 of 30 s per candidate) for ``--evaluations`` candidates, pool start-up included, and reports
 the wall time, the rate and the projected time of a 200-evaluation study. Prints JSON.
 """

@@ -42,7 +42,7 @@ class TuneOptions(BaseModel):
     mass_kg: float | None = Field(default=None, ge=40, le=150, description="body mass, kg (without subject)")
     mode: Literal["viscimp", "neurimp", "viscimp+humrac", "neurimp+humrac"] = "neurimp"
     evaluations: int = Field(default=200, ge=2, le=10_000, description="candidates scored")
-    seeds: int = Field(default=4, ge=1, le=20, description="tuning walks per candidate (seeds 0..K-1)")
+    seeds: int = Field(default=2, ge=1, le=20, description="tuning walks per candidate (seeds 0..K-1)")
     heldout_seeds: int = Field(default=3, ge=1, le=20, description="held-out walks for the start and the proposal")
     seconds: float = Field(default=30.0, ge=2, le=600, description="walking time of a tuning walk, s")
     heldout_seconds: float = Field(default=60.0, ge=2, le=600, description="walking time of a held-out walk, s")
