@@ -43,6 +43,8 @@ BAND = 0.05
 TUNING_DESIGN = ((0.0, 0.0), (BAND, -BAND), (-BAND, BAND), (BAND, BAND), (-BAND, -BAND))
 #: held-out seeds start here (never used for tuning); their factors are drawn uniformly in the band
 HELDOUT_SEED0 = 1000
+#: a walk's result carries the version it ran on (a Ray worker on another version is refused)
+_VERSION = version("kneetune")
 
 
 def body_factors(seed: int) -> tuple[float, float]:
@@ -74,8 +76,6 @@ def cost(m: dict[str, Any]) -> float:
     c += W_IMPACT * (m["terminal_impact_fraction"] or 0.0)
     return c if math.isfinite(c) else 1e6
 
-
-_VERSION = version("kneetune")
 
 def add_hip_excess(walks: list[dict[str, Any]], start_hip_by_seed: dict[int, float]) -> None:
     """Add ``W_HIP_EXCESS`` x the hip effort above the start's on the same seed to each walk's cost."""
