@@ -18,6 +18,11 @@ def default_data_dir() -> Path:
     return Path(env) if env else Path(platformdirs.user_data_dir("kneetune", appauthor=False))
 
 
+def tuning_storage(data_dir: str | Path) -> str:
+    """The optuna storage URL of the tuning studies: ``tuning.db`` in the data directory (beside the records)."""
+    return f"sqlite:///{Path(data_dir).resolve() / 'tuning.db'}"
+
+
 class Settings(BaseSettings):
     """Configuration of the server process (the supervisor passes it through the environment)."""
 

@@ -38,11 +38,6 @@ def default_workers() -> int:
     return max(1, cores - 1)
 
 
-def study_storage(data_dir) -> str:
-    """The optuna storage URL of the data directory's studies (``tuning.db`` beside the records)."""
-    return f"sqlite:///{os.path.abspath(os.path.join(data_dir, 'tuning.db'))}"
-
-
 def _orphan_watch(parent_pid: int) -> None:
     while os.getppid() == parent_pid:
         time.sleep(1.0)

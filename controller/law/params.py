@@ -16,6 +16,7 @@ import json
 import math
 from typing import Any, Literal
 
+from annotated_types import Ge, Gt, Le, Lt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import ParameterError
@@ -169,6 +170,17 @@ def _problems(exc: ValidationError, data: Any) -> list[dict]:
         problems.append({"field": loc, "value": err.get("input") if err["loc"] else None,
                          "bound": bound, "message": msg})
     return problems
+
+
+def field_bounds(model: type[BaseModel], name: str) -> tuple[float | None, float | None]:
+    """The lower and upper bound (``ge``/``gt``, ``le``/``lt``) of ``model.name``; None where it has none."""
+    lo = hi = None
+    for m in model.model_fields[name].metadata:
+        if isinstance(m, Ge | Gt):
+            lo = float(getattr(m, "ge", getattr(m, "gt", None)))
+        if isinstance(m, Le | Lt):
+            hi = float(getattr(m, "le", getattr(m, "lt", None)))
+    return lo, hi
 
 
 def parse(model: type[_Frozen], data: Any) -> Any:

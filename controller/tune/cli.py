@@ -23,12 +23,12 @@ ROWS = (("stance_rmse_deg", "stance RMSE, deg", 2), ("full_cycle_fraction", "ful
 
 
 def default_storage(data_dir: str | None) -> str:
-    """The optuna storage URL of the studies: ``tuning.db`` in the data directory."""
-    from server.settings import default_data_dir
+    """The optuna storage URL of the studies in ``data_dir`` (default: the server's), created if missing."""
+    from server.settings import default_data_dir, tuning_storage
 
     d = Path(data_dir) if data_dir else default_data_dir()
     d.mkdir(parents=True, exist_ok=True)
-    return f"sqlite:///{(d / 'tuning.db').resolve()}"
+    return tuning_storage(d)
 
 
 def options(args):

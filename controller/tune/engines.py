@@ -11,7 +11,7 @@ import multiprocessing as mp
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Protocol
@@ -26,6 +26,8 @@ class Engine(Protocol):
 
     def map(self, tasks: list[dict[str, Any]]) -> list[dict[str, Any]]: ...
 
+    def close(self) -> None: ...
+
 
 class InProcess:
     """One worker: the walks run here, one after another."""
@@ -35,6 +37,9 @@ class InProcess:
 
     def map(self, tasks):
         return [evaluate(t) for t in tasks]
+
+    def close(self) -> None:
+        pass
 
 
 def _exit_with(parent_pid: int) -> None:
@@ -91,7 +96,6 @@ class RayCluster:
                                     "and RAY_AUTH_TOKEN_PATH set to the cluster's token?)") from None
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote = ray.remote(num_cpus=1)(evaluate)
-        self.address = address
 
     def map(self, tasks):
         out = self._ray.get([self._remote.remote(t) for t in tasks])
@@ -110,13 +114,11 @@ class RayCluster:
 def engine(workers: int | None = None, ray_address: str | None = None, nice: int = 0) -> Iterator[Engine]:
     """The engine for ``workers`` (None: all cores) or a Ray cluster at ``ray_address``; closed on exit."""
     if ray_address:
-        e: Any = RayCluster(ray_address)
+        e: Engine = RayCluster(ray_address)
     else:
         n = workers or os.cpu_count() or 1
         e = InProcess() if n == 1 else LocalPool(n, nice)
     try:
         yield e
     finally:
-        close: Callable[[], None] | None = getattr(e, "close", None)
-        if close is not None:
-            close()
+        e.close()

@@ -14,11 +14,16 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from annotated_types import Ge, Le
-from pydantic import BaseModel
-
 from ..errors import ParameterError
-from ..law.params import GTO_LOOP_GAIN_MAX, GainSchedule, StateGains, activation_peak_gain, merge_schedule, parse
+from ..law.params import (
+    GTO_LOOP_GAIN_MAX,
+    GainSchedule,
+    StateGains,
+    activation_peak_gain,
+    field_bounds,
+    merge_schedule,
+    parse,
+)
 
 STATES = ("state1", "state2", "state3", "state4")
 #: fields of each impedance model (eq. 1; eq. 2-4)
@@ -28,17 +33,6 @@ THRESHOLD_FIELDS = ("theta_set_deg", "exit_theta_deg", "exit_dtheta_deg_s")
 #: Nms/deg; a window wider than a clinician would try wastes the evaluations
 WINDOW_HI = {"K": 8.0, "k_i": 8.0, "k_MS": 8.0, "B": 0.3, "b_i": 0.3, "b_MS": 0.3}
 THRESHOLD_SPAN_DEG = {"theta_set_deg": 10.0, "exit_theta_deg": 10.0, "exit_dtheta_deg_s": 20.0}
-
-
-def field_bounds(model: type[BaseModel], name: str) -> tuple[float | None, float | None]:
-    """The ``ge``/``le`` bounds of ``model.name``."""
-    lo = hi = None
-    for m in model.model_fields[name].metadata:
-        if isinstance(m, Ge):
-            lo = float(m.ge)
-        if isinstance(m, Le):
-            hi = float(m.le)
-    return lo, hi
 
 
 def safe_bounds(name: str) -> tuple[float, float]:

@@ -20,12 +20,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..errors import ParameterError
-from ..law.params import CONTROL_MODES, GainSchedule, merge_schedule, parse
+from ..law.params import CONTROL_MODES, GainSchedule, field_bounds, merge_schedule, parse
 from ..sim.patient.plant import SUBJECTS, PatientOptions
 from ..sim.patient.walk import config_for
 from .engines import engine
 from .objective import HELDOUT_SEED0, add_hip_excess, walk_task
-from .space import SearchSpace, check_within_bounds, field_bounds
+from .space import SearchSpace, check_within_bounds
 
 #: the cost of a candidate the schedule's validation refused (never scored)
 REFUSED_COST = 1e3

@@ -13,12 +13,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from annotated_types import Ge, Gt, Le, Lt
 from fastapi import APIRouter, Header, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
-from controller.law.params import ControllerConfig, GainSchedule, StateGains, merge_schedule, parse
+from controller.law.params import ControllerConfig, GainSchedule, StateGains, field_bounds, merge_schedule, parse
 from sessions.records import NotFound
 
 from ..deps import (
@@ -80,12 +79,7 @@ class GainsMeta(BaseModel):
 def _field_meta() -> list[FieldMeta]:
     out = []
     for name, info in StateGains.model_fields.items():
-        lo = hi = None
-        for m in info.metadata:
-            if isinstance(m, Ge | Gt):
-                lo = float(getattr(m, "ge", getattr(m, "gt", None)))
-            if isinstance(m, Le | Lt):
-                hi = float(getattr(m, "le", getattr(m, "lt", None)))
+        lo, hi = field_bounds(StateGains, name)
         parts = [p.strip() for p in (info.description or "").split(",")]
         out.append(FieldMeta(name=name, label=parts[0], unit=parts[1] if len(parts) > 1 else "",
                              min=lo, max=hi, description=info.description or ""))

@@ -35,7 +35,8 @@ from ..deps import (
     TuningRunnerDep,
     ViewerDep,
 )
-from ..tuning_runner import default_workers, study_storage
+from ..settings import tuning_storage
+from ..tuning_runner import default_workers
 from .commands import applied_config, refused_422
 
 router = APIRouter(prefix="/api/tuning", tags=["tuning"])
@@ -157,7 +158,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "seconds": body.seconds or settings.tuning_seconds,
                "heldout_seconds": body.heldout_seconds or settings.tuning_heldout_seconds,
                "workers": settings.tuning_workers or default_workers(), "ray_address": settings.tuning_ray_address,
-               "start": cfg.schedule.model_dump(mode="json"), "storage": study_storage(data_dir),
+               "start": cfg.schedule.model_dump(mode="json"), "storage": tuning_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)
     job = tuning.add(sess.id, subj.id, mode, options, user.name)

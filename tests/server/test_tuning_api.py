@@ -239,8 +239,8 @@ def _session_in(r: Records) -> int:
 
 
 def test_the_routes_range_is_the_virtual_patients():
+    from controller.law.params import field_bounds
     from controller.sim.patient.plant import PatientOptions
-    from controller.tune.space import field_bounds
     from server.routes.tuning import HEIGHT_RANGE_M, MASS_RANGE_KG
 
     assert field_bounds(PatientOptions, "height_m") == HEIGHT_RANGE_M

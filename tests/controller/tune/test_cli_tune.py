@@ -21,8 +21,7 @@ def test_tune_prints_json_writes_the_put_body_and_stores_the_study(tmp_path):
     assert r["study"]["name"] == "cli" and r["study"]["evaluations_done"] == 5
     assert (tmp_path / "tuning.db").stat().st_size > 0
     assert r["study"]["storage"].endswith("tuning.db")
-    if r["proposal"]:
-        assert json.loads(out.read_text()) == r["put_body"]
+    assert json.loads(out.read_text()) == r["put_body"]
     # the stored study resumes: five more evaluations, the first five unchanged
     p2 = _tune(*[a if a != "5" else "10" for a in TINY], "--json", "--data-dir", str(tmp_path), "--study", "cli")
     assert p2.returncode == 0, p2.stderr
