@@ -1,8 +1,8 @@
 """Offline training of the CLME estimator (`controller.law.clme`) on real gait data.
 
 Reproducible: ``python -m controller.models.clme_train --out controller/models/clme_linear.json``
-regenerates the shipped model byte for byte (coefficients are rounded to 10 significant
-digits, so the last bits of the linear-algebra library do not show).
+regenerates the shipped model (coefficients rounded to 10 significant digits; the "mlp" fit
+ends at its loss minimum, so another BLAS or CPU moves it by about 1e-5 deg: docs/clme.md).
 
 Data (the package copy in ``controller/sim/data``, or ``--data DIR``):
 
@@ -81,6 +81,11 @@ MLP_STEPS = 4000
 MLP_LEARNING_RATE = 0.01
 MLP_WEIGHT_DECAY = 1e-3
 MLP_SEED = 0
+#: L-BFGS after Adam: stop at this largest gradient component (standardised loss), at most this
+#: many iterations; a result whose gradient is still above the second bound is refused.
+MLP_POLISH_GTOL = 1e-10
+MLP_POLISH_MAXITER = 20_000
+MLP_POLISH_GTOL_ACCEPT = 1e-7
 
 
 @dataclass(frozen=True)
@@ -248,13 +253,39 @@ def _stack(curves: list[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return u, y, w / w.sum()
 
 
+def _mlp_loss(v: np.ndarray, x: np.ndarray, t: np.ndarray, w: np.ndarray, hidden: int) -> tuple[float, np.ndarray]:
+    """Curve-weighted squared error plus L2 weight decay, and its gradient, at the flat parameters ``v``."""
+    w1, c1, w2, c2 = _mlp_unflat(v, hidden)
+    h = np.tanh(x @ w1 + c1)
+    r = h @ w2 + c2 - t
+    loss = float(np.sum(w[:, None] * r * r)) + 0.5 * MLP_WEIGHT_DECAY * float(np.sum(w1 * w1) + np.sum(w2 * w2))
+    e = 2 * r * w[:, None]
+    dh = (e @ w2.T) * (1 - h * h)
+    grad = (x.T @ dh + MLP_WEIGHT_DECAY * w1, dh.sum(0), h.T @ e + MLP_WEIGHT_DECAY * w2, e.sum(0))
+    return loss, np.concatenate([g.ravel() for g in grad])
+
+
+def _mlp_unflat(v: np.ndarray, hidden: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    n1 = N_INPUTS * hidden
+    return (v[:n1].reshape(N_INPUTS, hidden), v[n1:n1 + hidden], v[n1 + hidden:n1 + 3 * hidden].reshape(hidden, 2),
+            v[n1 + 3 * hidden:])
+
+
 def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEPS, seed: int = MLP_SEED) -> ClmeModel:
-    """Train the one-hidden-layer tanh network (numpy, full-batch Adam, deterministic).
+    """Train the one-hidden-layer tanh network: full-batch Adam from a seeded start, then to the minimum.
 
     Inputs and both targets are standardised (weighted mean and SD over the training curves),
     the loss is the curve-weighted mean squared error of angle and velocity together plus L2
     weight decay; the standardisation is then folded into the weights.
+
+    Adam with a constant step does not settle: it wanders at the bottom of its basin, and the
+    last bits of the linear-algebra library (BLAS kernel, SIMD) move its end point by up to a
+    degree. So Adam only picks the basin, and L-BFGS then descends to the basin's minimum
+    (`MLP_POLISH_GTOL`), a point that the arithmetic's last bits move by about 1e-5 deg
+    (docs/clme.md, "Reproducible on any machine").
     """
+    from scipy.optimize import minimize
+
     u, y, w = _stack(curves)
     mu_u, sd_u = w @ u, np.sqrt(w @ (u - w @ u) ** 2)
     mu_y, sd_y = w @ y, np.sqrt(w @ (y - w @ y) ** 2)
@@ -276,10 +307,18 @@ def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEP
             a2 *= b2
             a2 += (1 - b2) * g * g
             p -= lr * (a1 / (1 - b1**k)) / (np.sqrt(a2 / (1 - b2**k)) + 1e-8)
-    w1 = params[0] / sd_u[:, None]  # (6, hidden), per raw feature unit
-    c1 = params[1] - mu_u @ w1
-    w2 = params[2] * sd_y  # (hidden, 2)
-    c2 = params[3] * sd_y + mu_y
+    res = minimize(_mlp_loss, np.concatenate([p.ravel() for p in params]), args=(x, t, w, hidden), jac=True,
+                   method="L-BFGS-B", options={"maxiter": MLP_POLISH_MAXITER, "gtol": MLP_POLISH_GTOL, "ftol": 0.0,
+                                               "maxcor": 30})
+    gmax = float(np.max(np.abs(_mlp_loss(res.x, x, t, w, hidden)[1])))
+    if gmax > MLP_POLISH_GTOL_ACCEPT:
+        raise RuntimeError(f"the CLME network did not reach its minimum (largest gradient {gmax:.2g} > "
+                           f"{MLP_POLISH_GTOL_ACCEPT:g}; {res.message}): the recipe or the data changed")
+    w1, c1, w2, c2 = _mlp_unflat(res.x, hidden)
+    w1 = w1 / sd_u[:, None]  # (6, hidden), per raw feature unit
+    c1 = c1 - mu_u @ w1
+    w2 = w2 * sd_y  # (hidden, 2)
+    c2 = c2 * sd_y + mu_y
     units = tuple(HiddenUnit(weights=tuple(_round(x) for x in w1[:, j]), bias=_round(c1[j])) for j in range(hidden))
     return ClmeModel(features="mlp", hidden=units,
                      angle_coef=tuple(_round(x) for x in w2[:, 0]), angle_offset_deg=_round(c2[0]),
@@ -396,7 +435,8 @@ def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
                   "of knee angle and velocity from the sound leg's thigh and shank and the residual thigh (angles and "
                   "velocities); "
                   f"full-batch Adam, {MLP_STEPS} steps, step {MLP_LEARNING_RATE}, weight decay {MLP_WEIGHT_DECAY}, "
-                  f"seed {MLP_SEED}; standardised inputs and targets; each curve weighted equally")
+                  f"seed {MLP_SEED}, then L-BFGS to the minimum; standardised inputs and targets; each curve weighted "
+                  "equally")
     else:
         method = (f"CLME after Vallery et al. 2011: {kind} least squares from the sound leg's thigh and shank "
                   "and the residual thigh (angles and velocities) to the prosthetic knee angle; a separate "

@@ -136,26 +136,50 @@ def test_schwartz_sound_leg_is_half_a_stride_away(data_dir, curves):
     assert slow.stance.mean() == pytest.approx(0.62)
 
 
+def _assert_same(shipped, fresh, rel: float, where: str = "model") -> None:
+    """Equal structure and text; numbers within ``rel``, rounded RMSE figures within one rounding step."""
+    if isinstance(shipped, dict):
+        assert shipped.keys() == fresh.keys(), where
+        for k in shipped:
+            _assert_same(shipped[k], fresh[k], rel, f"{where}.{k}")
+    elif isinstance(shipped, list | tuple):
+        assert len(shipped) == len(fresh), where
+        for i, (s, f) in enumerate(zip(shipped, fresh, strict=True)):
+            _assert_same(s, f, rel, f"{where}[{i}]")
+    elif isinstance(shipped, float) and where.endswith(("_rmse_deg", "_rmse_deg_s")):
+        assert shipped == pytest.approx(fresh, abs=2e-3), where   # RMSE figures, rounded to 1e-3
+    elif isinstance(shipped, float):
+        assert shipped == pytest.approx(fresh, rel=rel, abs=1e-12), where
+    else:
+        assert shipped == fresh, where
+
+
 @pytest.mark.parametrize("kind", ["linear", "quadratic"])
 def test_shipped_model_equals_fresh_training(trained, kind):
-    fresh = trained[kind]
-    path = MODELS / f"clme_{kind}.json"
-    assert clme.dumps(fresh) == path.read_text(encoding="utf-8"), f"regenerate: {clme_train.command(kind)}"
-    assert fresh.training.command == clme_train.command(kind)
+    # least squares, rounded to 10 digits: another LAPACK may flip a last digit, never more
+    fresh, shipped = trained[kind], clme.load(MODELS / f"clme_{kind}.json")
+    regenerate = f"regenerate: {clme_train.command(kind)}"
+    assert fresh.training.command == shipped.training.command == clme_train.command(kind)
+    _assert_same(shipped.model_dump(), fresh.model_dump(), rel=1e-8, where=regenerate)
 
 
 def test_shipped_mlp_equals_fresh_training(trained, curves):
-    # Gradient descent may differ in the last bits between BLAS builds: compare to a tolerance.
+    # the fit ends at its loss minimum: another BLAS or CPU moves it by ~3e-5 deg (docs/clme.md)
     fresh, shipped = trained["mlp"], clme.load(MODELS / "clme_mlp.json")
+    regenerate = f"regenerate: {clme_train.command('mlp')}"
     assert shipped.training.command == clme_train.command("mlp")
     assert len(shipped.hidden) == clme_train.MLP_HIDDEN
     for c in curves:
         for f, s in zip(clme_train.predict(fresh, c.inputs), clme_train.predict(shipped, c.inputs), strict=True):
-            np.testing.assert_allclose(s, f, atol=1e-4, err_msg=f"regenerate: {clme_train.command('mlp')}")
-    for f, s in zip(fresh.training.held_out, shipped.training.held_out, strict=True):
-        assert (f.test, f.split) == (s.test, s.split)
-        assert s.angle_rmse_deg == pytest.approx(f.angle_rmse_deg, abs=2e-3)
-        assert s.velocity_rmse_deg_s == pytest.approx(f.velocity_rmse_deg_s, abs=2e-3)
+            np.testing.assert_allclose(s, f, rtol=0, atol=1e-3, err_msg=regenerate)
+    _assert_same(shipped.training.model_dump(), fresh.training.model_dump(), rel=1e-8, where=regenerate)
+    _assert_same([shipped.input_lo, shipped.input_hi], [fresh.input_lo, fresh.input_hi], rel=1e-8, where=regenerate)
+
+
+def test_mlp_training_refuses_a_fit_that_did_not_reach_its_minimum(curves, monkeypatch):
+    monkeypatch.setattr(clme_train, "MLP_POLISH_MAXITER", 3)
+    with pytest.raises(RuntimeError, match="did not reach its minimum"):
+        clme_train.fit_mlp(curves)
 
 
 def test_default_model_is_the_lowest_held_out_error_and_within_the_target():
