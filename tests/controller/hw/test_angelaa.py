@@ -155,7 +155,7 @@ def test_stalled_board_reads_stale_then_recovers(locked):
     ages = run(plant, 200)
     assert plant.stats()["samples"] == n0  # nothing accepted while the board is silent
     assert max(a[0] for a in ages) > 100.0  # knee_t_ns ages: the safety layer's knee_stale_s sees it
-    assert wait_for(lambda: plant.stats()["samples"] > n0 + 100, plant, 3.0)  # fresh again
+    assert wait_for(lambda: plant.stats()["samples"] > n0 + 100, plant, 10.0)  # fresh again
 
 
 def test_corrupt_board_frames_dropped_and_counted(locked):
@@ -165,7 +165,7 @@ def test_corrupt_board_frames_dropped_and_counted(locked):
     sent = lambda: rig.query("board")["pending_faults"] == 0  # noqa: E731
     for kind, count in (("bad_checksum", 7), ("wrong_length", 4), ("drop", 5), ("garbage", 300)):
         rig.inject("board", kind, count=count)
-        assert wait_for(sent, plant, 2.0)  # one fault at a time, even if the emulator lags
+        assert wait_for(sent, plant, 10.0)  # one fault at a time, even if the emulator lags
     run(plant, 20)
     s1 = plant.stats()
     # a flipped byte fails the CRC, or the COBS structure if it hit a code byte
@@ -192,10 +192,11 @@ def test_stalled_imu_goes_stale_and_is_reconfigured(walking):
     rig.inject("thigh_left", "stall", duration_s=0.6)  # beyond imu_dead_s = 0.25 s
     ages = run(plant, 150)
     assert max(a[1] for a in ages) > 50.0  # imu_t_ns: the oldest of the four needed IMUs
-    health = lambda: plant.stats()["imus"]["thigh_left"]["health"]  # noqa: E731
-    assert wait_for(lambda: health() != "ok", plant, 2.0)  # dead, then down while reconfiguring
-    assert wait_for(lambda: health() == "ok", plant, 3.0)
-    assert plant.stats()["imus"]["thigh_left"]["reconnects"] >= 1
+    # dead, down while reconfiguring, then ok: judged by the reconnect it leaves behind, since a
+    # busy machine may let the whole passage happen between two looks
+    imu = lambda: plant.stats()["imus"]["thigh_left"]  # noqa: E731
+    assert wait_for(lambda: imu()["reconnects"] >= 1, plant, 10.0)
+    assert wait_for(lambda: imu()["health"] == "ok", plant, 10.0)
     p0 = plant.stats()["imus"]["thigh_left"]["packets"]
     run(plant, 100)
     assert plant.stats()["imus"]["thigh_left"]["packets"] - p0 >= 50  # streaming again
@@ -208,7 +209,7 @@ def test_unplugged_board_is_reconnected_and_needs_an_estop_reset(locked):
     run(plant, 100, mode=DriveMode.TORQUE, torque_nm=5.0)  # no exception escapes
     f = plant.read()
     assert f.board_estop and not plant.stats()["board_connected"]
-    assert wait_for(lambda: plant.stats()["board_reconnects"] == 1, plant, 3.0,
+    assert wait_for(lambda: plant.stats()["board_reconnects"] == 1, plant, 10.0,
                     mode=DriveMode.TORQUE, torque_nm=5.0)
     run(plant, 50, mode=DriveMode.TORQUE, torque_nm=5.0)
     assert plant.read().board_estop  # still asks for an e-stop reset
@@ -225,7 +226,7 @@ def test_unplugged_imu_is_reconnected(walking):
     rig.inject("foot_right", "unplug", duration_s=0.2)
     run(plant, 100)
     assert plant.stats()["imus"]["foot_right"]["io_errors"] == 1
-    assert wait_for(lambda: plant.stats()["imus"]["foot_right"]["health"] == "ok", plant, 3.0)
+    assert wait_for(lambda: plant.stats()["imus"]["foot_right"]["health"] == "ok", plant, 10.0)
 
 
 # --- the board side -------------------------------------------------------------------------

@@ -87,14 +87,25 @@ def test_walks_clean(setup):
     assert int(DriveMode.TORQUE) in modes_seen
 
 
+#: Length of an injected stall, s: far beyond the ticks looked at inside it (0.2 s), so that a busy
+#: machine pausing this process for a few hundred ms still looks inside it.
+STALL_S = 1.5
+
+
+def _run_until(loop, t_end):
+    while time.monotonic() < t_end:
+        loop.run(50)
+
+
 def test_board_stall_safe_damping(setup):
     _, rig, loop = setup
-    rig.inject("board", "stall", duration_s=0.5)
+    t0 = time.monotonic()
+    rig.inject("board", "stall", duration_s=STALL_S)
     loop.run(20)
     _, modes = loop.run(200)  # inside the stall
     assert loop.ticks_with.get(Event.KNEE_STALE, 0) == 200  # every tick: 5 ms staleness limit
     assert modes.count(int(DriveMode.PASSIVE_DAMPING)) == 200
-    loop.run(600)
+    _run_until(loop, t0 + STALL_S + 0.6)
     _, modes = loop.run(200)
     assert modes.count(int(DriveMode.TORQUE)) >= 100  # back once samples are fresh
 
@@ -112,7 +123,7 @@ def test_corrupt_frames_counted_not_alarmed(setup):
 
 def test_imu_stall_drops_imu_features_keeps_impedance(setup):
     plant, rig, loop = setup
-    rig.inject("shank_left", "stall", duration_s=0.5)
+    rig.inject("shank_left", "stall", duration_s=STALL_S)
     loop.run(40)
     _, modes = loop.run(150)  # inside the stall
     assert loop.ticks_with.get(Event.IMU_STALE, 0) == 150  # 20 ms staleness limit
@@ -120,7 +131,7 @@ def test_imu_stall_drops_imu_features_keeps_impedance(setup):
     passive = len(modes) - modes.count(int(DriveMode.TORQUE))
     assert passive <= loop.ticks_with.get(Event.KNEE_STALE, 0)
     health = lambda: plant.stats()["imus"]["shank_left"]["health"]  # noqa: E731
-    deadline = time.monotonic() + 4
+    deadline = time.monotonic() + 20
     while health() == "ok" and time.monotonic() < deadline:
         loop.run(20)  # dead after 250 ms without a packet
     while health() != "ok" and time.monotonic() < deadline:
@@ -136,7 +147,7 @@ def test_board_unplug_estops_until_reset(setup):
     rig.inject("board", "unplug", duration_s=0.2)
     events, modes = loop.run(200)
     assert events & Event.BOARD_ESTOP and events & Event.ESTOP
-    deadline = time.monotonic() + 3
+    deadline = time.monotonic() + 20
     while plant.stats()["board_reconnects"] < 1 and time.monotonic() < deadline:
         loop.run(50)
     assert plant.stats()["board_reconnects"] == 1

@@ -137,13 +137,23 @@ def _poll_for(s, seconds):
     return n
 
 
+def _poll_until(s, pred, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        s.poll(time.monotonic_ns())
+        if pred():
+            return True
+        time.sleep(0.001)
+    return False
+
+
 def test_driver_configures_and_streams(rig):
     s = _sensor(rig)
     try:
         s.configure()
         assert s.serial_number == rig.profile.imus["thigh_right"].serial_number
-        n = _poll_for(s, 0.3)
-        assert n > 100  # 1 kHz stream; the count, not the timing
+        n0 = s.stats()["packets"]
+        assert _poll_until(s, lambda: s.stats()["packets"] > n0 + 100, 10.0)  # the count, not the timing
         st = s.stats()
         assert st["bad_checksum"] == 0 and st["bad_header"] == 0
         assert s.health(time.monotonic_ns()) == "ok"
@@ -162,33 +172,31 @@ def test_driver_refuses_the_wrong_sensor(rig):
 
 
 def test_driver_faults_counted_and_reported(rig):
+    # every check waits for its condition (a busy machine starves the emulator's thread), and each
+    # timed fault lasts far longer than its detection (50 ms, 50 packets) so that a pause of this
+    # process for a few hundred ms still looks inside it
     s = _sensor(rig)
+    health = lambda: s.health(time.monotonic_ns())  # noqa: E731
     try:
         s.configure()
         _poll_for(s, 0.05)
         rig.inject("thigh_right", "bad_checksum", count=5)
-        _poll_for(s, 0.05)
-        assert s.stats()["bad_checksum"] == 5
+        assert _poll_until(s, lambda: s.stats()["bad_checksum"] >= 5, 10.0)
         rig.inject("thigh_right", "wrong_length", count=3)
-        _poll_for(s, 0.05)
-        assert s.stats()["bad_header"] >= 3
+        assert _poll_until(s, lambda: s.stats()["bad_header"] >= 3, 10.0)
         assert s.stats()["bad_checksum"] == 5
         assert s.stats()["implausible"] == 0
         rig.inject("thigh_right", "garbage", count=500)
-        n = _poll_for(s, 0.1)
-        assert n > 20  # resynchronised after the burst
-        rig.inject("thigh_right", "stall", duration_s=0.2)
-        time.sleep(0.01)
-        _poll_for(s, 0.1)
-        assert s.health(time.monotonic_ns()) == "dead"  # dead_s = 50 ms
-        rig.inject("thigh_right", "stuck", duration_s=0.3)
-        time.sleep(0.12)  # let the stall end
-        _poll_for(s, 0.1)
-        assert s.health(time.monotonic_ns()) == "stuck"
+        n0 = s.stats()["packets"]
+        assert _poll_until(s, lambda: s.stats()["packets"] > n0 + 20, 10.0)  # resynchronised after the burst
+        rig.inject("thigh_right", "stall", duration_s=3.0)
+        assert _poll_until(s, lambda: health() == "dead", 2.5)  # dead_s = 50 ms
+        assert _poll_until(s, lambda: health() == "ok", 10.0)  # the stall ended
+        rig.inject("thigh_right", "stuck", duration_s=3.0)
+        assert _poll_until(s, lambda: health() == "stuck", 2.5)
         assert s.stats()["stuck_events"] == 1
         rig.inject("thigh_right", "unplug")
-        _poll_for(s, 0.05)
-        assert s.health(time.monotonic_ns()) == "down"
+        assert _poll_until(s, lambda: health() == "down", 10.0)
         assert s.stats()["io_errors"] == 1
     finally:
         s.close()

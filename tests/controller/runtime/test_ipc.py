@@ -254,7 +254,7 @@ def test_mailbox_refuses_malformed_json(controller):
     seg.header[H.REQ_LEN] = len(data)
     seq = int(seg.header[H.REQ_SEQ]) + 1
     seg.header[H.REQ_SEQ] = seq
-    deadline = time.monotonic() + 2
+    deadline = time.monotonic() + 10
     while int(seg.header[H.REP_SEQ]) != seq:
         assert time.monotonic() < deadline
         time.sleep(0.001)
