@@ -92,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help='gain schedule change as JSON, the body PUT /api/gains takes, e.g. {"state4": {"B": 0.02}}')
     simu.add_argument("--speed", type=float, metavar="M_S", help="walking speed, m/s (default: the patient's)")
     simu.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    simu.add_argument("--plot", metavar="FILE.png", help="draw the walk: a stick-figure strip of one stride and the "
+                                                        "joint curves against the normative band")
     _target(simu, "controller.sim.cli:simulate")
 
     tune = sub.add_parser("tune", help="suggested gains: search the per-state gains on the virtual patient")

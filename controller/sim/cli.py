@@ -2,13 +2,16 @@
 
 The walk itself is `controller.sim.patient.run_walk` (the real tick against the patient, as
 fast as it runs); this module reads the arguments, checks a ``--gains`` file before anything
-runs, shows a progress bar on a terminal and prints the metrics as a table or as JSON.
+runs, shows a progress bar on a terminal and prints the metrics as a table or as JSON (with the
+``gait`` and ``humrac`` blocks of `controller.sim.patient.gait_measures`); ``--plot FILE.png``
+draws the walk (`controller.sim.patient.plot`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -65,6 +68,25 @@ def load_gains(path: str | Path, mode: str) -> dict:
     except ParameterError as exc:
         raise UsageError(f"the gains file {path} is {exc}") from None
     return doc
+
+
+def plot_path(path: str | Path) -> Path:
+    """The ``--plot`` file, checked before anything runs: a ``.png`` in an existing directory.
+
+    Raises
+    ------
+    UsageError
+        The name does not end in ``.png``, or its directory does not exist or is not writable.
+    """
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise UsageError(f"--plot {path}: the picture is a PNG, give a file name ending in .png")
+    d = p.parent if str(p.parent) else Path(".")
+    if not d.is_dir():
+        raise UsageError(f"--plot {path}: the directory {d} does not exist")
+    if not os.access(d, os.W_OK) or (p.exists() and (p.is_dir() or not os.access(p, os.W_OK))):
+        raise UsageError(f"--plot {path}: cannot write there")
+    return p
 
 
 def patient_options(args):
@@ -152,17 +174,24 @@ def simulate(args) -> int:
             raise UsageError(f"--seconds must be a walking time from 0 to {MAX_SECONDS:g} s")
         gains = load_gains(args.gains, args.mode) if args.gains else None
         options = patient_options(args)
+        plot = plot_path(args.plot) if args.plot else None
     except UsageError as exc:
         print(f"kneetune simulate: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from .patient import run_walk
+    from .patient.walk import record_walk, walk_metrics
 
     bar = ProgressBar(sys.stderr, f"{args.mode} {args.seconds:g} s") if sys.stderr.isatty() else None
     try:
-        metrics = run_walk(args.mode, args.seconds, options, gains=gains, progress=bar)
+        rec = record_walk(args.mode, args.seconds, options, gains=gains, progress=bar)
+        metrics = walk_metrics(rec, args.mode, args.seconds, progress=bar)
     finally:
         if bar is not None:
             bar.close()
+    if plot is not None:
+        from .patient.plot import plot_walk
+
+        plot_walk(rec, metrics, plot)
+        print(f"kneetune simulate: wrote {plot}", file=sys.stderr)
     if args.json:
         print(json.dumps(metrics))
     else:

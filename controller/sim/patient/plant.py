@@ -379,6 +379,16 @@ class VirtualPatient:
             out[_POSE_NAMES[name]] = (float(x), float(z), float(math.atan2(-R[0, 2], R[2, 2])))
         return out
 
+    @property
+    def handrail_force_n(self) -> float:
+        """The handrail force on the trunk this step, N."""
+        return float(self._S[H.S_RAIL_F])
+
+    @property
+    def handrail_cap_n(self) -> float:
+        """The handrail force's bound (``rail_max_bw`` body weights), N."""
+        return self.human.rail_max_bw * self.mass_kg * H.G
+
     def contacts(self) -> dict[str, bool]:
         """Which foot spheres carry load now."""
         th = 0.005 * 9.81 * self.mass_kg

@@ -2,7 +2,9 @@
 
 `run_walk` runs `controller.law.step` in closed loop with `VirtualPatient` as fast as it goes
 (the configuration comes from `controller.law.params.mode_config`, as for the simulated trials) and
-returns the metrics of `kneetune simulate` as a JSON-ready dict (see `metrics`).
+returns the metrics of `kneetune simulate` as a JSON-ready dict (see `metrics`; the ``gait`` and
+``humrac`` blocks: `controller.sim.patient.gait_measures`). `record_walk` keeps the walk's 1 kHz
+channels (`WalkRecord`) for the plot and `walk_metrics` measures them.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import itertools
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,7 +21,8 @@ import numpy as np
 from ... import law
 from ...errors import ParameterError
 from ...law.params import CONTROL_MODES, ControllerConfig, GainSchedule, merge_schedule, mode_config, parse
-from ...law.safety import Event
+from ...law.safety import Event, clme_inputs_in_range
+from .gait_measures import gait_block, humrac_block
 from .plant import PatientOptions, VirtualPatient
 
 #: Thresholds of the diagnosis (what a clinician would call clearly worse than the pilot's gait).
@@ -33,6 +37,7 @@ IMPACT_MARGIN_DEG = 1.0
 IMPACT_WINDOW_MS = 150
 #: the safety layer clipped the commanded torque or its rate
 _CLIPPED = int(Event.SATURATED | Event.RATE_LIMITED)
+_ADAPTIVE_LIMITED = int(Event.ADAPTIVE_LIMITED)
 
 
 def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
@@ -56,6 +61,108 @@ def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
     return mode_config(mode, base)
 
 
+@dataclass(frozen=True)
+class WalkRecord:
+    """The 1 kHz channels of one walk (n ticks) and the plant it ran on (stopped).
+
+    Attributes
+    ----------
+    knee_deg, reference_deg : numpy.ndarray, shape (n,)
+        Frame knee angle and theta_phys, deg.
+    gait_state, gait_event : numpy.ndarray of int8
+        FSM state after the tick; 1 prosthetic heel strike, 2 toe-off, 0 none.
+    fallen : numpy.ndarray of bool
+    torque_nm : numpy.ndarray
+        Commanded knee torque, Nm.
+    events : numpy.ndarray of int32
+        `controller.law.safety.Event` flags.
+    qpos : numpy.ndarray, shape (n, 10)
+        The body's joint positions after the tick (`controller.sim.patient.body` order).
+    touch_n : numpy.ndarray, shape (n, 4)
+        Foot touch sensors, N.
+    handrail_n : numpy.ndarray
+        Handrail force on the trunk, N.
+    humrac_on : numpy.ndarray
+        HuMRAC's on/off weight, 0-1.
+    clme_inputs_ok : numpy.ndarray of bool
+        The frame's six CLME inputs inside the model's valid range.
+    plant : VirtualPatient
+    wall_s : float
+        Wall time of the loop, s.
+    """
+
+    knee_deg: np.ndarray
+    reference_deg: np.ndarray
+    gait_state: np.ndarray
+    gait_event: np.ndarray
+    fallen: np.ndarray
+    torque_nm: np.ndarray
+    events: np.ndarray
+    qpos: np.ndarray
+    touch_n: np.ndarray
+    handrail_n: np.ndarray
+    humrac_on: np.ndarray
+    clme_inputs_ok: np.ndarray
+    plant: VirtualPatient
+    wall_s: float
+
+
+def record_walk(mode: str, seconds: float, options: PatientOptions | None = None, gains: dict | None = None,
+                progress: Callable[[float], None] | None = None) -> WalkRecord:
+    """Walk ``seconds`` of simulated time in control ``mode`` and keep its channels (see `run_walk`)."""
+    if not (math.isfinite(seconds) and 0 < seconds <= 3600):
+        raise ValueError("seconds must be in (0, 3600]")
+    cfg = config_for(mode, gains)
+    options = options or PatientOptions()
+    tc = law.compile_config(cfg)
+    plant = VirtualPatient(options)
+    plant.start()
+    n = round(seconds * 1000)
+    knee = np.empty(n)
+    ref = np.empty(n)
+    state = np.empty(n, np.int8)
+    ev = np.empty(n, np.int8)
+    fallen = np.empty(n, np.bool_)
+    torque = np.empty(n)
+    events = np.empty(n, np.int32)
+    qpos = np.empty((n, plant.data.qpos.shape[0]))
+    touch = np.empty((n, plant.data.sensordata.shape[0]))
+    rail = np.empty(n)
+    on = np.empty(n)
+    clme_ok = np.empty(n, np.bool_)
+    in_range, rng = clme_inputs_in_range, tc.clme_range
+    try:
+        f = plant.read()
+        st = law.TickState(tc, f.knee_angle_deg)
+        read, write, step = plant.read, plant.write, law.step
+        q, sens = plant.data.qpos, plant.data.sensordata
+        chunk = 1000
+        t0 = time.perf_counter()
+        for i in range(n):
+            f = read()
+            clme_ok[i] = in_range(rng, f.sound_thigh_angle_deg, f.sound_thigh_velocity_deg_s, f.sound_shank_angle_deg,
+                                  f.sound_shank_velocity_deg_s, f.thigh_angle_deg, f.thigh_velocity_deg_s)
+            st, c = step(st, f, tc)
+            write(c)
+            knee[i] = f.knee_angle_deg
+            torque[i] = c.knee_torque_nm
+            events[i] = c.events
+            ref[i] = f.reference_knee_angle_deg
+            state[i] = c.gait_state
+            ev[i] = 1 if f.heel_strike else (2 if f.toe_off else 0)
+            fallen[i] = plant.fallen
+            qpos[i] = q
+            touch[i] = sens
+            rail[i] = plant.handrail_force_n
+            on[i] = st.hum.on
+            if progress is not None and i % chunk == chunk - 1:
+                progress((i + 1) / n)
+        wall = time.perf_counter() - t0
+    finally:
+        plant.stop()
+    return WalkRecord(knee, ref, state, ev, fallen, torque, events, qpos, touch, rail, on, clme_ok, plant, wall)
+
+
 def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, gains: dict | None = None,
              progress: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Walk ``seconds`` of simulated time in control ``mode`` and measure the gait.
@@ -77,48 +184,24 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
     dict
         See `metrics`; plus ``mode``, ``seconds``, ``subject``, ``seed``, ``realtime_factor``.
     """
-    if not (math.isfinite(seconds) and 0 < seconds <= 3600):
-        raise ValueError("seconds must be in (0, 3600]")
-    cfg = config_for(mode, gains)
-    options = options or PatientOptions()
-    tc = law.compile_config(cfg)
-    plant = VirtualPatient(options)
-    plant.start()
-    n = round(seconds * 1000)
-    knee = np.empty(n)
-    ref = np.empty(n)
-    state = np.empty(n, np.int8)
-    ev = np.empty(n, np.int8)
-    fallen = np.empty(n, np.bool_)
-    torque = np.empty(n)
-    events = np.empty(n, np.int32)
-    try:
-        f = plant.read()
-        st = law.TickState(tc, f.knee_angle_deg)
-        read, write, step = plant.read, plant.write, law.step
-        chunk = 1000
-        t0 = time.perf_counter()
-        for i in range(n):
-            f = read()
-            st, c = step(st, f, tc)
-            write(c)
-            knee[i] = f.knee_angle_deg
-            torque[i] = c.knee_torque_nm
-            events[i] = c.events
-            ref[i] = f.reference_knee_angle_deg
-            state[i] = c.gait_state
-            ev[i] = 1 if f.heel_strike else (2 if f.toe_off else 0)
-            fallen[i] = plant.fallen
-            if progress is not None and i % chunk == chunk - 1:
-                progress((i + 1) / n)
-        wall = time.perf_counter() - t0
-    finally:
-        plant.stop()
+    return walk_metrics(record_walk(mode, seconds, options, gains, progress), mode, seconds, progress)
+
+
+def walk_metrics(rec: WalkRecord, mode: str, seconds: float,
+                 progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """The metrics of `run_walk` from a recorded walk."""
+    plant, options = rec.plant, rec.plant.options
     out = {"mode": mode, "seconds": seconds, "subject": options.subject, "height_m": plant.height_m,
            "mass_kg": plant.mass_kg, "seed": options.seed, "speed_m_s": options.speed_m_s,
            "actuator": options.actuator}
-    out.update(metrics(knee, ref, state, ev, fallen, plant, torque, events))
-    out["realtime_factor"] = round(seconds / wall, 1) if wall > 0 else None
+    out.update(metrics(rec.knee_deg, rec.reference_deg, rec.gait_state, rec.gait_event, rec.fallen, plant,
+                       rec.torque_nm, rec.events))
+    hs, to = np.flatnonzero(rec.gait_event == 1), np.flatnonzero(rec.gait_event == 2)
+    out["gait"] = gait_block(rec.qpos, rec.touch_n, rec.fallen, hs, to, plant.geometry, rec.handrail_n,
+                             plant.handrail_cap_n)
+    out["humrac"] = humrac_block(rec.clme_inputs_ok, rec.fallen, hs, to, rec.humrac_on,
+                                 (rec.events & _ADAPTIVE_LIMITED) != 0)
+    out["realtime_factor"] = round(seconds / rec.wall_s, 1) if rec.wall_s > 0 else None
     if progress is not None:
         progress(1.0)
     return out
