@@ -136,6 +136,32 @@ def test_simulate_needs_height_and_mass_together(capsys):
     assert "--mass" in capsys.readouterr().err
 
 
+def test_simulate_plots_the_walk_and_measures_its_gait(tmp_path):
+    png = tmp_path / "walk.png"
+    r = _simulate("--mode", "neurimp+humrac", "--seconds", "4", "--plot", str(png), "--json")
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    assert {"stride_s", "step_length_m", "correlation", "handrail_at_cap_pct"} <= set(m["gait"])
+    assert {"reference_invalid_pct", "active_pct"} <= set(m["humrac"])
+    head = png.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    assert width > 1000 and height > 600, (width, height)
+    assert str(png) in r.stderr
+
+
+@pytest.mark.parametrize("name, says", [("walk.jpg", "ending in .png"), ("no/such/dir/walk.png", "does not exist")])
+def test_simulate_refuses_a_bad_plot_file_and_runs_nothing(tmp_path, capsys, name, says):
+    from server.cli import main
+
+    t0 = time.monotonic()
+    assert main(["simulate", "--seconds", "600", "--plot", str(tmp_path / name), "--json"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and says in out.err, out.err
+    assert list(tmp_path.iterdir()) == []
+    assert time.monotonic() - t0 < 60                              # refused before a 600 s walk
+
+
 # -- the default plant ---------------------------------------------------------------------------
 
 def test_the_simulator_is_the_virtual_patient_and_replay_is_named():

@@ -3,8 +3,9 @@
 Walks the cohort (S1, S2, A) in all four modes on Table I unscaled at 0.75 m/s, three seeds
 each; the three bad tunings (ViscImp, seed 0, each subject); and three bodies outside the
 cohort (`BODIES`) in all four modes (seed 0). Then `evaluate` checks every gate of `GATES` per
-subject (or body) and mode, and `table` prints them as a Markdown table: one row per gate, one
-column per subject and mode, each cell the measured value and whether it meets the gate.
+subject (or body) and mode, and `table` prints them as Markdown: how many columns meet each
+gate, then per subject or body a row per gate and a column per mode, each cell the measured
+value and whether it meets the gate.
 ``kneetune bench sim``'s real-time factor is measured once at the end (one core).
 
 Run (about 60 walks of 120 s; a few minutes with 2 workers on an idle machine)::
@@ -73,14 +74,16 @@ def _mean(rows: list[dict], *path: str) -> float | None:
 
 @dataclass(frozen=True)
 class Gate:
-    """One gate: ``measure`` gives the value over one subject's (or body's) walks in one mode,
-    ``ok`` whether it meets the gate (None: not defined for that mode)."""
+    """One gate: ``measure`` gives the value over one subject's (or body's) walks in one mode
+    (None: nothing to measure, e.g. no counted stride, which does not meet the gate), ``ok``
+    whether it meets the gate; ``humrac_only``: defined for the HuMRAC modes alone."""
 
     name: str
     target: str
     measure: Callable[[list[dict], dict], float | None]
     ok: Callable[[float], bool]
     digits: int = 1
+    humrac_only: bool = False
 
 
 def _at_limit(rows: list[dict], _ctx: dict) -> float | None:
@@ -90,10 +93,8 @@ def _at_limit(rows: list[dict], _ctx: dict) -> float | None:
 
 
 def _humrac_gain(rows: list[dict], ctx: dict) -> float | None:
-    """Stance RMSE with HuMRAC minus without it (the same impedance), deg; None without HuMRAC."""
+    """Stance RMSE with HuMRAC minus without it (the same impedance), deg."""
     mode = rows[0]["mode"]
-    if "+humrac" not in mode:
-        return None
     base = ctx["by_mode"].get(mode.replace("+humrac", ""))
     a, b = _mean(rows, "stance_rmse_deg", "mean"), base and _mean(base, "stance_rmse_deg", "mean")
     return None if a is None or b is None else a - b
@@ -132,7 +133,7 @@ GATES: tuple[Gate, ...] = (
          lambda v: v <= 5),
     Gate("hip at its limit % of time (worse side)", "<= 2", _at_limit, lambda v: v <= 2),
     Gate("HuMRAC reference valid % of stance", ">= 90", _ref_valid, lambda v: v >= 90, 0),
-    Gate("stance RMSE with - without HuMRAC deg", "< 0", _humrac_gain, lambda v: v < 0, 2),
+    Gate("stance RMSE with - without HuMRAC deg", "< 0", _humrac_gain, lambda v: v < 0, 2, humrac_only=True),
     Gate("stance RMSE deg", "3-8", lambda r, c: _mean(r, "stance_rmse_deg", "mean"), lambda v: 3 <= v <= 8),
 )
 
@@ -165,7 +166,8 @@ def evaluate(rows: list[dict]) -> dict[tuple[str, str], dict[str, Cell]]:
     Returns
     -------
     dict
-        (who, mode) -> gate name -> `Cell` (value None: not measured or not defined).
+        (who, mode) -> gate name -> `Cell` (value None: nothing measured, not met; ``ok``
+        None: the gate is not defined for the mode).
     """
     base = [r for r in rows if r["case"] == "Table I"]
     whos = list(dict.fromkeys(r["who"] for r in base))
@@ -179,8 +181,11 @@ def evaluate(rows: list[dict]) -> dict[tuple[str, str], dict[str, Cell]]:
                 continue
             cells = {}
             for g in GATES:
+                if g.humrac_only and "+humrac" not in mode:
+                    cells[g.name] = Cell(None, None)
+                    continue
                 v = g.measure(rs, {"by_mode": by_mode})
-                cells[g.name] = Cell(v, None if v is None else bool(g.ok(v)))
+                cells[g.name] = Cell(v, v is not None and bool(g.ok(v)))
             out[(who, mode)] = cells
     return out
 
@@ -208,31 +213,44 @@ def bad_tuning(rows: list[dict]) -> dict[tuple[str, str], Cell]:
 
 def _cell(c: Cell, digits: int) -> str:
     if c.value is None:
-        return "-"
+        return "-" if c.ok is None else "none **no**"
     return f"{c.value:.{digits}f} {'yes' if c.ok else '**no**'}"
 
 
+def _who_label(who: str, rows: list[dict]) -> str:
+    r = next(x for x in rows if x["who"] == who)
+    seeds = sorted({x["seed"] for x in rows if x["who"] == who and x["case"] == "Table I"})
+    return f"{who} ({r['height_m']:g} m / {r['mass_kg']:g} kg; seeds {', '.join(map(str, seeds))})"
+
+
 def table(rows: list[dict]) -> str:
-    """The gates as Markdown: one row per gate, one column per (subject or body, mode), and a
-    last column counting the columns that meet it; then the bad tunings and the real-time factor."""
+    """The gates as Markdown: how many (subject or body, mode) columns meet each gate; then per
+    subject or body one table (a row per gate, a column per mode, each cell the measured value and
+    whether it meets the gate); then the bad tunings."""
     ev = evaluate(rows)
-    cols = list(ev)
-    head = "| gate | target | " + " | ".join(f"{w} {m}" for w, m in cols) + " | met |"
-    lines = [head, "|---|---|" + "---|" * len(cols) + "---|"]
+    whos = list(dict.fromkeys(w for w, _ in ev))
+    cohort = [w for w in whos if w in COHORT]
+    lines = ["| gate | target | cohort (S1, S2, A x 4 modes) | unseen bodies (3 x 4 modes) |", "|---|---|---|---|"]
     for g in GATES:
-        cells = [ev[c][g.name] for c in cols]
-        defined = [c for c in cells if c.ok is not None]
-        met = sum(c.ok for c in defined)
-        lines.append(f"| {g.name} | {g.target} | " + " | ".join(_cell(c, g.digits) for c in cells)
-                     + f" | {met}/{len(defined)} |")
+        out = []
+        for group in (cohort, [w for w in whos if w not in COHORT]):
+            cells = [ev[(w, m)][g.name] for w in group for m in MODES if (w, m) in ev]
+            defined = [c for c in cells if c.ok is not None]
+            out.append(f"{sum(c.ok for c in defined)}/{len(defined)}" if defined else "-")
+        lines.append(f"| {g.name} | {g.target} | {out[0]} | {out[1]} |")
+    for who in whos:
+        modes = [m for m in MODES if (who, m) in ev]
+        lines += ["", f"**{_who_label(who, rows)}**", "",
+                  "| gate | target | " + " | ".join(modes) + " |", "|---|---|" + "---|" * len(modes)]
+        lines += [f"| {g.name} | {g.target} | "
+                  + " | ".join(_cell(ev[(who, m)][g.name], g.digits) for m in modes) + " |" for g in GATES]
     bt = bad_tuning(rows)
     if bt:
-        lines += ["", "| bad tuning (ViscImp, seed 0) | " + " | ".join(COHORT) + " |",
-                  "|---|" + "---|" * len(COHORT)]
+        lines += ["", "| bad tuning (ViscImp, seed 0): new kinds of finding against Table I | "
+                  + " | ".join(COHORT) + " |", "|---|" + "---|" * len(COHORT)]
         for case in BAD_TUNING:
             cells = [bt.get((case, s), Cell(None, None)) for s in COHORT]
-            lines.append(f"| {case}: told apart from Table I (new kinds of finding) | "
-                         + " | ".join(_cell(c, 0) for c in cells) + " |")
+            lines.append(f"| {case} | " + " | ".join(_cell(c, 0) for c in cells) + " |")
     return "\n".join(lines)
 
 

@@ -43,7 +43,7 @@ def _strip(ax, rec: WalkRecord, s: G.Stride | None) -> None:
     ticks = np.linspace(s.a, s.b, STRIP_POSES).round().astype(int)
     pos = G.joint_positions(rec.qpos[ticks], g)
     thr = G.CONTACT_BW * g.mass_kg * 9.81 / 4
-    gap = 0.42 * g.height_m
+    gap = 0.5 * g.height_m
     for k, i in enumerate(ticks):
         dx = k * gap - pos["hip"][k, 0]
 
@@ -86,10 +86,10 @@ def _curves(ax, y_deg: np.ndarray, sts: list[G.Stride], joint: str | None, title
     r = None
     if sts:
         cyc = np.array([G.cycle(y_deg, s) for s in sts])
-        for c in cyc[:: max(1, len(cyc) // 40)]:
+        for c in cyc[:: max(1, len(cyc) // 25)]:
             ax.plot(pct, c, color=color, lw=0.5, alpha=0.25)
         m = cyc.mean(axis=0)
-        ax.plot(pct, m, color=color, lw=2.2, label="virtual patient, mean")
+        ax.plot(pct, m, color=color, lw=2.2)
         ax.axvline(100 * np.mean([(s.off - s.a) / (s.b - s.a) for s in sts]), color=color, ls=":", lw=1.2)
         if joint is not None:
             r = G.pearson(m, G.normative(joint).mean_deg)
@@ -154,8 +154,8 @@ def plot_walk(rec: WalkRecord, metrics: dict, path: str | Path) -> Path:
                                   in_contact=True)
     ss = G.strides(s_hs, s_to, rec.fallen)
     ang = G.body_angles_deg(rec.qpos)
-    fig = plt.figure(figsize=(13, 8.6), dpi=110)
-    grid = fig.add_gridspec(3, 3, height_ratios=[1.1, 1, 1], hspace=0.45, wspace=0.25)
+    fig = plt.figure(figsize=(13, 8.2), dpi=100)
+    grid = fig.add_gridspec(3, 3, height_ratios=[1.0, 1, 1], hspace=0.45, wspace=0.25)
     _strip(fig.add_subplot(grid[0, :]), rec, _stride_for_strip(sp))
     _curves(fig.add_subplot(grid[1, 0]), ang["s_hip"], ss, "hip", "sound hip flexion", _SOUND)
     _curves(fig.add_subplot(grid[1, 1]), ang["s_knee"], ss, "knee", "sound knee flexion", _SOUND)
@@ -163,9 +163,14 @@ def plot_walk(rec: WalkRecord, metrics: dict, path: str | Path) -> Path:
     ax = fig.add_subplot(grid[2, 0])
     _curves(ax, ang["p_hip"], sp, "hip", "residual hip flexion", _PROSTHETIC)
     _curves(fig.add_subplot(grid[2, 1]), ang["p_knee"], sp, "knee", "prosthetic knee flexion", _PROSTHETIC)
-    ax_text = fig.add_subplot(grid[2, 2])
-    _summary(ax_text, metrics)
-    ax_text.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="lower left", frameon=False)
+    _summary(fig.add_subplot(grid[2, 2]), metrics)
+    from matplotlib.lines import Line2D
+
+    handles, labels = ax.get_legend_handles_labels()
+    handles += [Line2D([], [], color=_PROSTHETIC, lw=2.2), Line2D([], [], color=_SOUND, lw=2.2),
+                Line2D([], [], color="0.4", ls=":", lw=1.2)]
+    labels = [labels[0], "prosthetic side", "sound side", "mean toe-off"]
+    fig.legend(handles, labels, loc="upper right", bbox_to_anchor=(0.99, 0.93), fontsize=8, frameon=False)
     who = metrics.get("subject") or f"{metrics.get('height_m')} m / {metrics.get('mass_kg')} kg"
     fig.suptitle(f"virtual patient {who}, {metrics.get('mode')}, seed {metrics.get('seed')}, "
                  f"{metrics.get('seconds'):g} s at {metrics.get('speed_m_s')} m/s: {len(sp)} prosthetic and "

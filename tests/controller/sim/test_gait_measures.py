@@ -259,7 +259,9 @@ def test_gates_pass_a_walk_like_a_persons_and_name_what_fails():
     ev = gates.evaluate(bad)
     fails = {k for k, c in ev[("S1", "neurimp")].items() if c.ok is False}
     assert fails == {"falls (sum over seeds)", "shorter step length m"}
-    assert "**no**" in gates.table(bad) and "| falls (sum over seeds) | 0 |" in gates.table(bad)
+    text = gates.table([{**r, "height_m": 1.78, "mass_kg": 85.0} for r in bad])
+    assert "| falls (sum over seeds) | 0 | 1/2 | - |" in text         # met by one of the two columns
+    assert "| falls (sum over seeds) | 0 | 0 yes | 2 **no** |" in text
 
 
 def test_a_bad_tuning_is_told_apart_by_a_new_kind_of_finding():
