@@ -22,6 +22,7 @@ import argparse
 import json
 import multiprocessing as mp
 import re
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -269,8 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         seeds = [int(s) for s in a.seeds.split(",")]
         t0 = time.monotonic()
+        todo = jobs(a.seconds, seeds)
+        rows = []
         with mp.get_context("spawn").Pool(a.workers) as pool:
-            rows = pool.map(_one, jobs(a.seconds, seeds), chunksize=1)
+            for row in pool.imap(_one, todo, chunksize=1):
+                rows.append(row)
+                print(f"walk {len(rows)}/{len(todo)} ({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
         print(f"{len(rows)} walks of {a.seconds:g} s in {time.monotonic() - t0:.0f} s wall ({a.workers} workers)")
         if a.out:
             a.out.write_text(json.dumps(rows, indent=1, default=float) + "\n")
