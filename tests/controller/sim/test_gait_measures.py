@@ -3,6 +3,7 @@ present and sane on a short real walk; the gate checker on constructed walks."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import mujoco
@@ -271,3 +272,13 @@ def test_a_bad_tuning_is_told_apart_by_a_new_kind_of_finding():
     worse = _row(case="state 1 K x0.3", diagnosis=["worse gait: stance RMSE 14.6 deg (> 10.0)"])
     bt = gates.bad_tuning([base, same, worse])
     assert bt[("state 4 B x0.1", "S1")].ok is False and bt[("state 1 K x0.3", "S1")].ok is True
+
+
+def test_the_gate_checker_reads_earlier_walks(tmp_path, capsys):
+    rows = [{**_row(m), "height_m": 1.78, "mass_kg": 85.0} for m in gates.MODES]
+    f = tmp_path / "gates.json"
+    f.write_text(json.dumps(rows))
+    assert gates.main(["--rows", str(f), "--no-bench"]) == 0
+    out = capsys.readouterr().out
+    assert "**S1 (1.78 m / 85 kg; seeds 0)**" in out
+    assert "| stance RMSE deg | 3-8 | 5.0 yes | 5.0 yes | 5.0 yes | 5.0 yes |" in out
