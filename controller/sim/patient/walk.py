@@ -182,7 +182,8 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
     Returns
     -------
     dict
-        See `metrics`; plus ``mode``, ``seconds``, ``subject``, ``seed``, ``realtime_factor``.
+        See `metrics`; plus ``mode``, ``seconds``, ``subject``, ``seed``, ``realtime_factor`` and
+        the ``gait`` and ``humrac`` blocks (`controller.sim.patient.gait_measures`).
     """
     return walk_metrics(record_walk(mode, seconds, options, gains, progress), mode, seconds, progress)
 
