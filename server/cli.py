@@ -69,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=int, default=7, help="seed of the single-seed view and figures (default 7)")
     rep.add_argument("--seeds", type=int, default=10,
                      help="perturbation draws of the over-seeds table, seeds 0..N-1 (default 10; 0: skip)")
+    rep.add_argument("--perturbation", choices=["paper", "band"], default="paper",
+                     help="paper: three 15 Nm sinusoids up to 100 Hz, 36 Nm peak (default); band: the 8-30 Hz "
+                          "multisine of 15 Nm RMS, for comparison")
+    rep.add_argument("--loads", choices=["inverse_dynamics", "measured"], default="inverse_dynamics",
+                     help="hip loads: consistent with the reference by inverse dynamics (default), or Winter's A.5")
     _target(rep, "controller.sim.reproduce:main")
 
     clme = sub.add_parser("clme", help="the CLME reference estimator")

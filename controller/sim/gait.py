@@ -92,6 +92,9 @@ class StanceReference:
         Absolute thigh and shank angles, rad (A.3).
     w_t_fn, w_s_fn : callable
         Their angular velocities, rad/s (A.3 omega / time_scale).
+    dth_t_fn, dth_s_fn, ddth_t_fn, ddth_s_fn : callable
+        First (rad/s) and second (rad/s^2) derivatives of the angle splines ``th_t_fn``,
+        ``th_s_fn``: the motion that is exactly the reference (for inverse dynamics).
     knee_a3_deg_fn, knee_a4_deg_fn : callable
         Reference knee flexion, deg: A.3 theta_t - theta_s (consistent with the model state)
         and A.4 (fibula-head line).
@@ -111,6 +114,10 @@ class StanceReference:
     th_s_fn: object
     w_t_fn: object
     w_s_fn: object
+    dth_t_fn: object
+    dth_s_fn: object
+    ddth_t_fn: object
+    ddth_s_fn: object
     knee_a3_deg_fn: object
     knee_a4_deg_fn: object
     F_x_fn: object
@@ -148,9 +155,9 @@ def stance_reference(duration_s: float = 1.11, mass_kg: float = 85.0) -> StanceR
     ls = mass_kg / WINTER_SUBJECT_MASS_KG
     t = (w["time_s"][sl] - t0) * k
 
-    def sp(y, scale=1.0):
+    def sp(y, scale=1.0, nu=0):
         f = CubicSpline(t, np.asarray(y[sl], float) * scale)
-        return lambda tt, f=f: float(f(tt))
+        return lambda tt, f=f: float(f(tt, nu))
 
     th_t = w["thigh_theta_deg"] * RAD_PER_DEG
     th_s = w["leg_theta_deg"] * RAD_PER_DEG
@@ -163,6 +170,7 @@ def stance_reference(duration_s: float = 1.11, mass_kg: float = 85.0) -> StanceR
         duration_s=duration_s, time_scale=k, load_scale=ls,
         th_t_fn=sp(th_t), th_s_fn=sp(th_s),
         w_t_fn=sp(w["thigh_omega_rad_s"], 1 / k), w_s_fn=sp(w_s, 1 / k),
+        dth_t_fn=sp(th_t, nu=1), dth_s_fn=sp(th_s, nu=1), ddth_t_fn=sp(th_t, nu=2), ddth_s_fn=sp(th_s, nu=2),
         knee_a3_deg_fn=sp(w["thigh_theta_deg"] - w["leg_theta_deg"]),
         knee_a4_deg_fn=sp(w["a4_knee_angle_deg"]),
         F_x_fn=sp(w["thigh_hip_rx_N"], ls), F_y_fn=sp(w["thigh_hip_ry_N"], ls),

@@ -1,24 +1,29 @@
 """``kneetune reproduce``: the paper's stance simulations (Sec. III-A), Table II, Fig. 3, Fig. 4.
 
 Runs the same `controller.law.step` as the 1 kHz loop against the stance plant of
-`controller.sim.stance` (Fig. 2c, held by the documented hip spring-damper) for:
+`controller.sim.stance` (Fig. 2c, hip loads consistent with the reference by inverse dynamics,
+held by the documented hip spring-damper) for:
 
 * unperturbed ViscImp and NeurImp (Table II, row 1; Fig. 3);
 * perturbed NeurImp and ViscImp without and with HuMRAC (rows 2, 3; Fig. 4), HuMRAC tracking
   theta_ref = theta_phys with the stance reference model throughout (the paper simulates stance
   only; `controller.law.humrac`, docs/humrac.md); unperturbed with HuMRAC too, reported under
-  ``config.humrac`` (it must not track worse than without).
+  ``config.humrac`` (it must not track worse than without); over seeds, HuMRAC with eq. 16's
+  stance/swing fade as well (``over_seeds.humrac_eq16``).
 
-RMSE is eq. 19 with its typo fixed, sqrt(mean((theta_phys - theta_K)^2)), over full stance
-(``measured``) and from heel strike until the reference knee first exceeds the 2->3 angle of
-Table I (``measured_window``).
+RMSE is eq. 19 with its typo fixed, sqrt(mean((theta_phys - theta_K)^2)), over the paper's
+window, every sample of the simulated stance (``window: "paper"``: ``measured``,
+``over_seeds.rows``), and, as our own diagnostic, from heel strike until the reference knee
+first exceeds the 2->3 angle of Table I (``"hs_to_20deg"``: ``measured_window``,
+``over_seeds.rows_window``).
 
-One perturbation is one draw of phases (`controller.sim.perturbation`), so the perturbed rows
-are also run over ``n_seeds`` draws (seeds 0 .. n_seeds - 1, default 10) and reported under
-``over_seeds`` as mean, SD (population), minimum and maximum, with the number of runs in which
-the FSM left state 2 before the reference knee passed the 2->3 angle (an early state change;
-the unperturbed runs stay in states 1-2), the knee motion the perturbation itself causes, and
-the perturbation's spectrum.
+One perturbation is one seeded draw (`controller.sim.perturbation`; by default the paper's
+three 15 Nm sinusoids with a 36 Nm peak), so the perturbed rows are also run over ``n_seeds``
+draws (seeds 0 .. n_seeds - 1, default 10) and reported under ``over_seeds`` as mean, SD
+(population), minimum and maximum, with the runs in which the FSM left state 2 before the
+reference knee passed the 2->3 angle (an early state change: counted, never dropped), the knee
+motion the perturbation itself causes, and the perturbation's spectrum. ``plant_consistency``
+checks the plant against its reference (`plant_consistency`).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import numpy as np
 from ..law.params import ControllerConfig, GainSchedule, HumracParams, Limits
 from ..units import DEG_PER_RAD
 from .perturbation import Perturbation, PerturbationSpec, draw_perturbation
-from .stance import StanceOptions, StanceResult, simulate_stance
+from .stance import HipHold, StanceOptions, StanceResult, simulate_stance
 
 #: Table II and the torque ranges quoted in Sec. III-B2 of the paper.
 PAPER = {
@@ -61,24 +66,58 @@ def simulation_limits() -> Limits:
 #: the simulation's adaptation gain (the paper reduced it on the hardware), no effort low-pass.
 SIM_HUMRAC = HumracParams(reference="given", phases="stance_only", Gamma=3e5, Gamma_swing=None, gamma_s=0.0,
                           leakage_per_s=0.0)
+#: The same with eq. 16 as the paper wrote it: stance and swing models faded over +-2 deg around
+#: the transition angles, the incoming estimate reset at each fade.
+SIM_HUMRAC_EQ16 = SIM_HUMRAC.model_copy(update={"phases": "stance_swing"})
 
 
-def controller_config(impedance: str, humrac: bool = False) -> ControllerConfig:
+def controller_config(impedance: str, humrac: bool = False,
+                      humrac_params: HumracParams = SIM_HUMRAC) -> ControllerConfig:
     """Table I gains x 5 (Sec. III-A1: ``gain_scale``), k_GTO scaled too, simulation limits."""
     return ControllerConfig(schedule=GainSchedule(impedance=impedance), limits=simulation_limits(),
-                            gain_scale=5.0, scale_k_gto=True, humrac_enabled=humrac, humrac=SIM_HUMRAC)
+                            gain_scale=5.0, scale_k_gto=True, humrac_enabled=humrac, humrac=humrac_params)
 
 
 def run_case(opt: StanceOptions, impedance: str, perturbation: Perturbation | None = None,
-             humrac: bool = False) -> StanceResult:
+             humrac: bool = False, humrac_params: HumracParams = SIM_HUMRAC) -> StanceResult:
     """One closed-loop stance with the real tick."""
     from .. import law
-    cfg = law.compile_config(controller_config(impedance, humrac))
-    knee0 = None
     from .gait import stance_reference
+    cfg = law.compile_config(controller_config(impedance, humrac, humrac_params))
     ref = stance_reference(opt.duration_s, opt.mass_kg)
     knee0 = (ref.th_t_fn(0.0) - ref.th_s_fn(0.0)) * DEG_PER_RAD
     return simulate_stance(opt, controller=(cfg, law.TickState(cfg, knee0), law.step), perturbation=perturbation)
+
+
+#: The consistency check's stabilising knee PD about theta_phys (Nm/deg, Nms/deg): the plant is
+#: open-loop unstable (the knee buckles at ~ +35 1/s without stiffness), so even exact loads need
+#: it; its torque is the measure of inconsistency.
+CONSISTENCY_PD = (10.0, 0.1)
+
+
+def plant_consistency(opt: StanceOptions) -> dict:
+    """The plant driven by the reference's own knee moment: how far from theta_phys it ends up.
+
+    The knee moment is Winter's (mass-scaled) plus `CONSISTENCY_PD`; the RMSE (deg) and the PD's
+    torque (Nm rms) measure how far loads and reference disagree. Run without the hip spring
+    (``rmse_deg``, the headline ``plant_consistency_rmse_deg``), with the hip spring of every
+    row (``held``), and both with Winter's measured hip loads (``measured_loads``).
+    """
+    def one(o: StanceOptions) -> dict:
+        r = simulate_stance(o, knee_pd=CONSISTENCY_PD)
+        ok = bool(np.isfinite(r.knee_deg).all())
+        return {"rmse_deg": _r3(r.rmse_deg()) if ok else None,
+                "correction_rms_nm": _r3(float(np.sqrt(np.mean((r.tau_nm - r.tau_phys_nm) ** 2)))) if ok else None,
+                "hold_force_rms_n": _r3(float(np.sqrt(np.mean(r.hold_force_n ** 2)))) if ok else None}
+
+    free = opt.model_copy(update={"hip_hold": HipHold(axes="none")})
+    out = one(free)
+    out["held"] = one(opt)
+    out["measured_loads"] = {"free": one(free.model_copy(update={"loads": "measured"})),
+                             "held": one(opt.model_copy(update={"loads": "measured"}))}
+    out["knee_pd"] = {"k_nm_deg": CONSISTENCY_PD[0], "b_nms_deg": CONSISTENCY_PD[1]}
+    out["loads"] = opt.loads
+    return out
 
 
 def _r(x: float) -> float | None:
@@ -111,7 +150,8 @@ def _early(res: StanceResult, thr: float) -> bool:
     return bool(np.nanmax(res.gait_state[:end]) > 2)
 
 
-def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: int = DEFAULT_SEEDS) -> dict:
+def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: int = DEFAULT_SEEDS,
+                   spec: PerturbationSpec | None = None) -> dict:
     """Table II over ``n_seeds`` perturbation draws (seeds 0 .. n_seeds - 1).
 
     Parameters
@@ -120,35 +160,47 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
     base : dict
         The unperturbed results of `run_all` (``unperturbed_<imp>`` and ``unperturbed_<imp>_on``).
     n_seeds : int
+    spec : PerturbationSpec, optional
+        How the perturbation is drawn (default: the paper's design).
 
     Returns
     -------
     dict
-        ``seeds``, ``rows`` and ``rows_window`` (RMSE statistics in deg, see the module
-        docstring), ``unperturbed_on`` (HuMRAC on, unperturbed), ``early_state_changes`` (runs in
-        which the FSM left state 2 before the reference passed the 2->3 angle, all perturbed
-        rows together) and per row, ``perturbation_effect_deg`` (RMS of the perturbed minus the
-        unperturbed knee trajectory, deg), ``per_seed_deg`` (every run's RMSE), ``spectrum``,
-        and ``paper_comparison``.
+        ``seeds``, ``window`` / ``diagnostic_window`` (the windows of ``rows`` / ``rows_window``),
+        ``rows`` and ``rows_window`` (RMSE statistics in deg, see the module docstring),
+        ``unperturbed_on`` (HuMRAC on, unperturbed), ``humrac_eq16`` (perturbed, HuMRAC with
+        eq. 16's stance/swing fade: statistics, every run, early state changes),
+        ``early_state_changes`` (runs in which the FSM left state 2 before the reference passed
+        the 2->3 angle, all perturbed rows of ``rows`` together; every such run is kept) and per
+        row, ``early_state_change_seeds``, ``perturbation_effect_deg`` (RMS of the perturbed
+        minus the unperturbed knee trajectory, deg), ``per_seed_deg`` (every run's RMSE),
+        ``spectrum``, and ``paper_comparison``.
     """
     seeds = list(range(n_seeds))
     thr = GainSchedule().state2.exit_theta_deg
-    spec = PerturbationSpec()
-    full = {(i, m): [] for i in _IMPS for m in ("off", "on")}
-    window = {(i, m): [] for i in _IMPS for m in ("off", "on")}
-    early = {(i, m): 0 for i in _IMPS for m in ("off", "on")}
+    spec = spec or PerturbationSpec()
+    modes = ("off", "on", "eq16")
+    full = {(i, m): [] for i in _IMPS for m in modes}
+    window = {(i, m): [] for i in _IMPS for m in modes}
+    early = {(i, m): [] for i in _IMPS for m in modes}
     effect = {(i, m): [] for i in _IMPS for m in ("off", "on")}
+    tau_peak = {i: [] for i in _IMPS}
     draws = []
     for s in seeds:
         pert = draw_perturbation(s, opt.duration_s, spec, dt_s=opt.dt_s)
         draws.append(pert)
         for imp in _IMPS:
-            for mode in ("off", "on"):
-                r = run_case(opt, imp, pert, humrac=mode == "on")
-                ref = base[f"unperturbed_{imp}" + ("_on" if mode == "on" else "")]
+            for mode in modes:
+                r = run_case(opt, imp, pert, humrac=mode != "off",
+                             humrac_params=SIM_HUMRAC_EQ16 if mode == "eq16" else SIM_HUMRAC)
                 full[imp, mode].append(r.rmse_deg("full", thr))
                 window[imp, mode].append(r.rmse_deg("to_threshold", thr))
-                early[imp, mode] += _early(r, thr)
+                if _early(r, thr):
+                    early[imp, mode].append(s)
+                if mode == "eq16":
+                    tau_peak[imp].append(float(np.nanmax(np.abs(r.tau_nm))))
+                    continue
+                ref = base[f"unperturbed_{imp}" + ("_on" if mode == "on" else "")]
                 d = r.knee_deg - ref.knee_deg
                 effect[imp, mode].append(float(np.sqrt(np.mean(d * d))))
 
@@ -160,22 +212,33 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
 
     doc = {
         "seeds": seeds,
+        "window": "paper", "diagnostic_window": "hs_to_20deg",
         "rows": rows("full", full),
         "rows_window": rows("to_threshold", window),
         "unperturbed_on": {w: {i: _stats([base[f"unperturbed_{i}_on"].rmse_deg(n, thr)]) for i in _IMPS}
                            for w, n in (("rows", "full"), ("rows_window", "to_threshold"))},
-        "early_state_changes": int(sum(early.values())),
-        "early_state_changes_by_row": {i: {m: early[i, m] for m in ("off", "on")} for i in _IMPS},
+        "humrac_eq16": {
+            "params": SIM_HUMRAC_EQ16.model_dump(mode="json"),
+            "rows": {i: _stats(full[i, "eq16"]) for i in _IMPS},
+            "rows_window": {i: _stats(window[i, "eq16"]) for i in _IMPS},
+            "stance_only_rows": {i: _stats(full[i, "on"]) for i in _IMPS},
+            "per_seed_deg": {i: [_r3(x) for x in full[i, "eq16"]] for i in _IMPS},
+            "early_state_change_seeds": {i: early[i, "eq16"] for i in _IMPS},
+            "tau_peak_nm": {i: _stats(tau_peak[i]) for i in _IMPS},
+        },
+        "early_state_changes": int(sum(len(early[i, m]) for i in _IMPS for m in ("off", "on"))),
+        "early_state_changes_by_row": {i: {m: len(early[i, m]) for m in ("off", "on")} for i in _IMPS},
+        "early_state_change_seeds": {i: {m: early[i, m] for m in ("off", "on")} for i in _IMPS},
         "early_state_change_unperturbed": {i: {m: _early(base[f"unperturbed_{i}" + s_], thr) for m, s_ in
                                                (("off", ""), ("on", "_on"))} for i in _IMPS},
         "perturbation_effect_deg": {i: {m: _stats(effect[i, m]) for m in ("off", "on")} for i in _IMPS},
         "per_seed_deg": {w: {i: {m: [_r3(x) for x in per[i, m]] for m in ("off", "on")} for i in _IMPS}
                          for w, per in (("rows", full), ("rows_window", window))},
         "spectrum": {
-            "reading": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all "
-                       "components, phases drawn per seed with crest factor closest to peak/rms, amplitude set so "
-                       "that the peak over the stance is exactly peak_nm (controller/sim/perturbation.py)",
-            "band_hz": list(spec.band_hz), "n_components": len(draws[0].frequencies_hz),
+            "reading": _SPEC_READING[spec.design],
+            "spec": spec.model_dump(mode="json"),
+            "band_hz": [round(x, 4) for x in spec.band_for(opt.duration_s)],
+            "n_components": len(draws[0].frequencies_hz),
             "frequencies_hz": [round(f, 4) for f in draws[0].frequencies_hz],
             "component_amplitude_nm": _stats([p.amplitude_nm for p in draws]),
             "rms_nm": _stats([p.rms_nm for p in draws]), "peak_nm": spec.peak_nm,
@@ -184,6 +247,17 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
     }
     doc["paper_comparison"] = _paper_comparison(doc)
     return doc
+
+
+#: What each perturbation design means, in the JSON (controller/sim/perturbation.py has the reasons).
+_SPEC_READING = {
+    "paper": "the paper as written: n_components sinusoids of amplitude_nm each, frequencies log-uniform in "
+             "band_hz (1/T_stance to 100 Hz) and phases drawn per seed, phases then bisected so that the peak of "
+             "|tau_pert| over the stance is exactly peak_nm (controller/sim/perturbation.py)",
+    "band": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all components, "
+            "phases drawn per seed with crest factor closest to peak/rms, amplitude set so that the peak over the "
+            "stance is exactly peak_nm (controller/sim/perturbation.py)",
+}
 
 
 def _paper_comparison(o: dict) -> dict:
@@ -208,14 +282,17 @@ def _paper_comparison(o: dict) -> dict:
 
 
 def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
-            opt: StanceOptions | None = None, n_seeds: int = DEFAULT_SEEDS) -> tuple[dict, dict[str, StanceResult]]:
+            opt: StanceOptions | None = None, n_seeds: int = DEFAULT_SEEDS,
+            spec: PerturbationSpec | None = None) -> tuple[dict, dict[str, StanceResult]]:
     """Run every case; return (the JSON document, the raw results by case name).
 
     ``seed`` is the single-seed view (``measured``, ``measured_window``, the figures);
-    ``n_seeds`` > 0 adds ``over_seeds`` (`run_over_seeds`).
+    ``n_seeds`` > 0 adds ``over_seeds`` (`run_over_seeds`); ``spec``: how perturbations are
+    drawn (default: the paper's design).
     """
     opt = opt or StanceOptions(height_m=height_m, mass_kg=mass_kg)
-    pert = draw_perturbation(seed, opt.duration_s, dt_s=opt.dt_s)
+    spec = spec or PerturbationSpec()
+    pert = draw_perturbation(seed, opt.duration_s, spec, dt_s=opt.dt_s)
     res = {
         "unperturbed_viscimp": run_case(opt, "viscimp"),
         "unperturbed_neurimp": run_case(opt, "neurimp"),
@@ -238,16 +315,24 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
             "torque_range_nm": {k: (_range(res[k]) if k in res else None) for k in PAPER["torque_range_nm"]},
         }
 
+    consistency = plant_consistency(opt)
     doc = {
         "paper": PAPER,
+        "window": "paper",
+        "diagnostic_window": "hs_to_20deg",
         "measured": table("full"),
         "measured_window": table("to_threshold"),
+        "plant_consistency_rmse_deg": consistency["rmse_deg"],
+        "plant_consistency": consistency,
+        "perturbation": {"reading": _SPEC_READING[spec.design], "spec": spec.model_dump(mode="json"),
+                         "band_hz": [round(x, 4) for x in spec.band_for(opt.duration_s)], "draw": pert.as_dict()},
         "config": {
             "subject": {"height_m": opt.height_m, "mass_kg": opt.mass_kg, "geometry": opt.geometry},
             "stance_duration_s": opt.duration_s,
             "integrator": f"classical RK4, fixed step {opt.dt_s * 1e3:g} ms, controller torque zero-order hold",
-            "plant": "Fig. 2c: double inverted pendulum on a fixed ankle pivot, feed-forward Winter A.5 hip "
-                     "force and moment scaled by body mass, stance time-normalised",
+            "plant": "Fig. 2c: double inverted pendulum on a fixed ankle pivot, feed-forward hip loads, stance "
+                     "time-normalised; " + _LOADS[opt.loads],
+            "loads": opt.loads,
             "hip_hold": opt.hip_hold.model_dump(),
             "ankle_moment": opt.ankle_moment, "ankle_motion": opt.ankle_motion,
             "reference": {"a3": "Winter A.3 theta_thigh - theta_leg", "a4": "Winter A.4 knee angle"}[opt.reference],
@@ -255,8 +340,9 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
             "limits": {**simulation_limits().model_dump(),
                        "note": "simulation limits, wide enough not to clip the paper's torques"},
             "rmse": "eq. 19 (typo fixed): sqrt(mean((theta_phys - theta_K)^2)), every 1 ms sample",
-            "window": f"measured_window: heel strike until the reference knee first exceeds {thr:g} deg "
-                      "(Table I 2->3 angle)",
+            "window": "measured (window 'paper'): every sample of the simulated stance, as eq. 19 over all N "
+                      f"samples; measured_window ('hs_to_20deg', ours, a diagnostic): heel strike until the "
+                      f"reference knee first exceeds {thr:g} deg (Table I 2->3 angle)",
             "perturbation": pert.as_dict(),
             "humrac": {
                 "params": SIM_HUMRAC.model_dump(mode="json"),
@@ -269,12 +355,20 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
                                               for i in ("viscimp", "neurimp")}},
             },
             "full_stance_limit": _full_stance_note(res, thr),
+            "paper_window_bound_deg": _r3(paper_window_bound_deg(res["unperturbed_viscimp"].ref_deg, thr)),
             "data": "Winter (2009) Appendix A, Tables A.3-A.5 (controller/sim/data/PROVENANCE.md)",
         },
     }
     if n_seeds > 0:
-        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds)
+        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds, spec)
     return doc, res
+
+
+_LOADS = {
+    "inverse_dynamics": "vertical hip force and knee moment Winter A.5 scaled by body mass, horizontal hip force "
+                        "and hip moment by inverse dynamics of the reference on this plant (consistent with it)",
+    "measured": "Winter A.5 hip force and moment scaled by body mass (not consistent with the stretched reference)",
+}
 
 
 def _full_stance_note(res: dict[str, StanceResult], thr: float) -> str:
@@ -290,10 +384,22 @@ def _full_stance_note(res: dict[str, StanceResult], thr: float) -> str:
                      f"reference {r.ref_deg[-1]:.1f} deg, FSM states {sorted({int(s) for s in r.gait_state})}")
     k2 = 5.0 * g2.K
     return ("Late stance stays in state 2 (set-point {:g} deg, K x5 = {:.1f} Nm/deg): holding the reference's "
-            "toe-off flexion would need about {:.0f} Nm of flexion torque from the loads, so the knee cannot "
-            "follow the pre-swing flexion; ".format(g2.theta_set_deg, k2, k2 * (res['unperturbed_viscimp'].ref_deg[-1]
-                                                                                - g2.theta_set_deg))
+            "toe-off flexion would need about {:.0f} Nm of extra flexion torque, so the knee cannot follow the "
+            "pre-swing flexion; a knee that never passes the 2->3 angle cannot have a paper-window RMSE below "
+            "{:.2f} deg (paper_window_bound_deg); ".format(
+                g2.theta_set_deg, k2, k2 * (res['unperturbed_viscimp'].ref_deg[-1] - g2.theta_set_deg),
+                paper_window_bound_deg(res['unperturbed_viscimp'].ref_deg, thr))
             + "; ".join(parts))
+
+
+def paper_window_bound_deg(ref_deg: np.ndarray, thr_deg: float) -> float:
+    """Lowest paper-window RMSE (deg) of any knee that stays at or below ``thr_deg``.
+
+    The knee of a run without an early state change never exceeds the 2->3 angle (above it the
+    FSM enters state 3), so its error is at least max(0, theta_phys - thr) at every sample.
+    """
+    gap = np.maximum(0.0, np.asarray(ref_deg) - thr_deg)
+    return float(np.sqrt(np.mean(gap * gap)))
 
 
 def format_table(doc: dict) -> str:
@@ -475,12 +581,19 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
 
 
 def main(args) -> int:
-    """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds)."""
+    """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds,
+    perturbation, loads)."""
     n_seeds = getattr(args, "seeds", DEFAULT_SEEDS)
     if n_seeds < 0 or n_seeds > 1000:
         sys.stderr.write(f"error: --seeds must be 0..1000, got {n_seeds}\n")
         return 2
-    doc, res = run_all(args.height, args.mass, args.seed, n_seeds=n_seeds)
+    try:
+        opt = StanceOptions(height_m=args.height, mass_kg=args.mass, loads=getattr(args, "loads", "inverse_dynamics"))
+        spec = PerturbationSpec(design=getattr(args, "perturbation", "paper"))
+    except ValueError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    doc, res = run_all(args.height, args.mass, args.seed, opt=opt, n_seeds=n_seeds, spec=spec)
     if args.out:
         write_figures(res, Path(args.out))
     if args.json:

@@ -1,26 +1,39 @@
 """The paper's stance simulation (Sec. III-A, Fig. 2c): one prosthetic stance phase.
 
 Plant: double inverted pendulum on an ankle pivot (`controller.law.dynamics`, model c), driven at
-the hip by Winter's physiological hip force and moment (feed-forward, time-normalised to the
-stance duration, scaled by body mass), with the knee moment M_k = -(tau + tau_pert) from the
+the hip by a physiological hip force and moment (feed-forward, time-normalised to the stance
+duration, scaled by body mass), with the knee moment M_k = -(tau + tau_pert) from the
 controller's flexion-positive torque tau and the perturbation.
+
+Loads consistent with the reference (``StanceOptions.loads``). The reference motion is Winter's
+A.3 stance stretched to 1.11 s; Winter's own hip loads belong to his 1.43 m/s gait, his subject
+and a foot that carries an ankle moment, so on this plant they do not reproduce the reference
+(driven by the measured knee moment the knee ends up degrees off). By default
+(``"inverse_dynamics"``) the vertical hip force and the knee moment are Winter's, mass-scaled,
+and the horizontal hip force F_x and the hip moment M_h are solved from the plant's own two
+equations of motion along the reference motion (the shank's for F_x, the thigh's for M_h), so
+the plant driven by the reference's knee moment moves exactly along theta_phys. ``"measured"``
+keeps all of Winter's A.5 hip loads (the earlier plant, for comparison).
 
 Integration: classical RK4 at a fixed 1 kHz step; the controller's torque is held over the
 step (zero-order hold, as the real loop does); loads and perturbation are evaluated at the
 RK4 stages (t, t + dt/2, t + dt).
 
-Holding the leg up (`HipHold`). The literal plant is open-loop unstable: the leg falls about
-the ankle (Re lambda ~ +10..13 1/s) whatever the knee does (eigenvalues of the linearised plant). The
-user's own hip holds the residual limb on its path, so by default the hip point is attached
-to the measured hip path through a horizontal spring-damper (20 kN/m, 2 kN s/m, the user's
-hip/pelvis stiffness order of magnitude); the vertical hip load stays purely feed-forward so
-the knee keeps its degree of freedom. The same choice is used for every row.
+Holding the leg up (`HipHold`). The plant is open-loop unstable: the leg falls about the ankle
+(Re lambda ~ +10..13 1/s) whatever the knee does, and without knee stiffness the knee buckles
+under the hip load (~ +35 1/s; eigenvalues of the linearised plant). Consistent loads do not
+change that: they make the reference a solution, not a stable one. The user's own hip holds the
+residual limb on its path, so by default the hip point is attached to the reference hip path
+through a horizontal spring-damper (20 kN/m, 2 kN s/m, the user's hip/pelvis stiffness order of
+magnitude); the vertical hip load stays purely feed-forward so the knee keeps its degree of
+freedom. On the reference path the holding force is zero. The same choice is used for every row.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
 from typing import Literal
 
 import numpy as np
@@ -65,6 +78,9 @@ class StanceOptions(_Frozen):
     ankle_motion: bool = Field(default=False, description="move the ankle as measured (paper: fixed pivot)")
     reference: Literal["a3", "a4"] = Field(
         default="a3", description="reference knee angle: A.3 theta_t - theta_s (model-consistent) or A.4")
+    loads: Literal["inverse_dynamics", "measured"] = Field(
+        default="inverse_dynamics",
+        description="hip F_x and M_h solved on this plant along the reference (consistent), or Winter's A.5")
 
 
 @dataclass
@@ -112,6 +128,25 @@ def stance_leg(opt: StanceOptions) -> LegModel:
     return winter_leg(opt.height_m, opt.mass_kg, phase="stance")
 
 
+def inverse_dynamics_hip(k: ChainCoeffs, th_t: float, th_s: float, w_t: float, w_s: float, al_t: float,
+                         al_s: float, F_y: float, M_k: float, M_a: float = 0.0, a_x: float = 0.0,
+                         a_y: float = 0.0) -> tuple[float, float]:
+    """Horizontal hip force F_x (N) and hip moment M_h (Nm) that give the chain the accelerations
+    (al_t, al_s), rad/s^2, in the state (th_t, th_s, w_t, w_s), rad and rad/s, when the vertical
+    hip force F_y (N), knee moment M_k (extensor +), ankle moment M_a (Nm) and pivot acceleration
+    (a_x, a_y), m/s^2, are given: `chain_accel` solved for its loads (shank row for F_x, thigh
+    row for M_h).
+    """
+    ct, st = math.cos(th_t), math.sin(th_t)
+    cs, ss = math.cos(th_s), math.sin(th_s)
+    fx, fy = -a_x, -k.g - a_y
+    sD, M_ts = math.sin(th_t - th_s), k.c * math.cos(th_t - th_s)
+    Q_t, Q_s = k.M_tt * al_t + M_ts * al_s, M_ts * al_t + k.M_ss * al_s
+    F_x = (k.g_s * (-ss * fx + cs * fy) + k.L_s * cs * F_y + M_k + M_a + k.c * sD * w_t * w_t - Q_s) / (k.L_s * ss)
+    M_h = Q_t - (k.g_t * (-st * fx + ct * fy) + k.L_t * (-st * F_x + ct * F_y) - M_k - k.c * sD * w_s * w_s)
+    return F_x, M_h
+
+
 class _Loads:
     """Feed-forward loads and the hip path sampled at the RK4 stage times (every dt/2)."""
 
@@ -119,15 +154,30 @@ class _Loads:
         h = opt.dt_s / 2
         ts = [i * h for i in range(2 * n + 1)]
         z = [0.0] * len(ts)
-        self.F_x = [ref.F_x_fn(t) for t in ts]
         self.F_y = [ref.F_y_fn(t) for t in ts]
-        self.M_h = [ref.M_h_fn(t) for t in ts]
         self.M_a = [ref.M_a_fn(t) for t in ts] if opt.ankle_moment else z
         self.a_x = [ref.a_x_fn(t) for t in ts] if opt.ankle_motion else z
         self.a_y = [ref.a_y_fn(t) for t in ts] if opt.ankle_motion else z
         self.M_k = [ref.M_k_fn(t) for t in ts]
-        hip = [stance_hip(k, ref.th_t_fn(t), ref.th_s_fn(t), ref.w_t_fn(t), ref.w_s_fn(t)) for t in ts]
-        self.hip = hip
+        if opt.loads == "inverse_dynamics":
+            # the exact derivatives of the angle splines, so that theta_phys solves the plant
+            self.w_t_fn, self.w_s_fn = ref.dth_t_fn, ref.dth_s_fn
+            ids = [inverse_dynamics_hip(k, ref.th_t_fn(t), ref.th_s_fn(t), ref.dth_t_fn(t), ref.dth_s_fn(t),
+                                        ref.ddth_t_fn(t), ref.ddth_s_fn(t), self.F_y[j], self.M_k[j],
+                                        self.M_a[j], self.a_x[j], self.a_y[j]) for j, t in enumerate(ts)]
+            self.F_x, self.M_h = [x[0] for x in ids], [x[1] for x in ids]
+        else:
+            self.w_t_fn, self.w_s_fn = ref.w_t_fn, ref.w_s_fn
+            self.F_x = [ref.F_x_fn(t) for t in ts]
+            self.M_h = [ref.M_h_fn(t) for t in ts]
+        self.hip = [stance_hip(k, ref.th_t_fn(t), ref.th_s_fn(t), self.w_t_fn(t), self.w_s_fn(t)) for t in ts]
+
+
+@cache
+def _loads(opt: StanceOptions) -> _Loads:
+    """The loads of ``opt`` (read-only; cached: sampling the splines costs more than a stance)."""
+    return _Loads(stance_reference(opt.duration_s, opt.mass_kg), stance_coeffs(stance_leg(opt)), opt,
+                  round(opt.duration_s / opt.dt_s))
 
 
 def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Perturbation | None = None,
@@ -148,11 +198,10 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
         whose size shows how consistent model and data are.
     """
     ref = stance_reference(opt.duration_s, opt.mass_kg)
-    leg = stance_leg(opt)
-    k = stance_coeffs(leg)
+    k = stance_coeffs(stance_leg(opt))
     dt = opt.dt_s
     n = round(opt.duration_s / dt)
-    L = _Loads(ref, k, opt, n)
+    L = _loads(opt)
     hold = opt.hip_hold
     kx = hold.k_n_m if hold.axes != "none" else 0.0
     bx = hold.b_ns_m if hold.axes != "none" else 0.0
@@ -173,7 +222,7 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
         return w_t, w_s, a_t, a_s, Fh_x
 
     th_t, th_s = ref.th_t_fn(0.0), ref.th_s_fn(0.0)
-    w_t, w_s = ref.w_t_fn(0.0), ref.w_s_fn(0.0)
+    w_t, w_s = L.w_t_fn(0.0), L.w_s_fn(0.0)
     frame = SensorFrame()
     if controller is not None:
         cfg, cst, step = controller
@@ -201,7 +250,7 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
         else:
             M_k_ctrl = 0.0                      # the measured moment itself enters at the RK4 stages
             if knee_pd is not None:
-                dref = (ref.w_t_fn(t) - ref.w_s_fn(t)) * DEG_PER_RAD
+                dref = (L.w_t_fn(t) - L.w_s_fn(t)) * DEG_PER_RAD
                 M_k_ctrl = -(knee_pd[0] * (r - knee) + knee_pd[1] * (dref - dknee))
             tau = -(M_k_ctrl + L.M_k[min(2 * i, 2 * n)])
             state = 0

@@ -118,7 +118,8 @@ def test_torque_sign_flexes_the_knee():
 @pytest.mark.parametrize("imp", ["viscimp", "neurimp"])
 def test_first_stance_matches_the_paper_stance_simulation(imp):
     """Same plant, same tick: configured like Sec. III-A (x hold, no ankle moment, 1.11 s stance,
-    gains x5), the walking simulator's first stance equals `simulate_stance` within 0.1 deg."""
+    gains x5, Winter's measured hip loads), the walking simulator's first stance equals
+    `simulate_stance` within 0.1 deg."""
     from controller.sim.gait import stride_table
     from controller.sim.reproduce import controller_config, run_case
     from controller.sim.stance import HipHold, StanceOptions
@@ -129,7 +130,7 @@ def test_first_stance_matches_the_paper_stance_simulation(imp):
                                     cadence_steps_min=120 / stride_s))
     cfg = law.compile_config(controller_config(imp))
     r = _run(sim, 1.111, cfg)
-    ref = run_case(StanceOptions(), imp)
+    ref = run_case(StanceOptions(loads="measured"), imp)
     assert np.max(np.abs(r[:, 1] - ref.knee_deg)) < 0.1
 
 
