@@ -246,6 +246,11 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
         },
     }
     doc["paper_comparison"] = _paper_comparison(doc)
+    for imp in _IMPS:                     # the rise per draw: each seed against the unperturbed run
+        rise = np.asarray(full[imp, "off"]) - base[f"unperturbed_{imp}"].rmse_deg("full", thr)
+        doc["paper_comparison"][imp]["perturbation_rise_deg"].update(
+            {**{k: v for k, v in _stats(rise).items() if k != "mean"}, "median": _r3(float(np.median(rise))),
+             "seeds_raised": int(np.sum(rise > 0))})
     return doc
 
 
@@ -412,8 +417,9 @@ def format_table(doc: dict) -> str:
     def delta(a, b):
         return "   --  " if a is None or b is None else f"{100 * (b - a) / a:+7.2f}"
 
-    lines = ["Table II analogue: RMSE theta_phys vs theta_K, deg (paper | full stance | heel strike to 2->3 angle)",
-             f"{'simulation':34s} {'paper':>7s} {'full':>7s} {'window':>7s}"]
+    lines = ["Table II analogue: RMSE theta_phys vs theta_K, deg (paper | the paper's window, all of the simulated "
+             "stance | ours, heel strike to the 2->3 angle, a diagnostic)",
+             f"{'simulation':34s} {'paper':>7s} {'paper':>7s} {'HS-20deg':>8s}"]
     for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
         lines.append(f"{'unperturbed ' + label:34s} {f(p['unperturbed'][imp])} {f(m['unperturbed'][imp])} "
                      f"{f(w['unperturbed'][imp])}")
@@ -437,9 +443,16 @@ def format_table(doc: dict) -> str:
         ms = "     --     " if v is None else f"{v[0]:6.0f}..{v[1]:<4.0f}"
         lines.append(f"  {k:24s} {ps} | {ms}")
     pe = doc["config"]["perturbation"]
+    c = doc["plant_consistency"]
     lines.append("")
-    lines.append(f"perturbation: seed {pe['seed']}, f = {pe['frequencies_hz']} Hz, phases = {pe['phases_rad']} rad, "
-                 f"amplitude {pe['amplitude_nm']} Nm each, peak {pe['peak_nm']} Nm")
+    lines.append(f"perturbation ({pe['design']}): seed {pe['seed']}, f = {pe['frequencies_hz']} Hz, phases = "
+                 f"{pe['phases_rad']} rad, amplitude {pe['amplitude_nm']} Nm each, peak {pe['peak_nm']:g} Nm")
+    lines.append(f"plant consistency (loads {c['loads']}; reference knee moment + {c['knee_pd']['k_nm_deg']:g} Nm/deg "
+                 f"PD, no hip spring): {c['rmse_deg']} deg from theta_phys, PD {c['correction_rms_nm']} Nm rms "
+                 f"(Winter's measured loads: {c['measured_loads']['free']['rmse_deg']} deg, "
+                 f"{c['measured_loads']['free']['correction_rms_nm']} Nm rms)")
+    lines.append("no knee that stays below the 2->3 angle can do better than "
+                 f"{doc['config']['paper_window_bound_deg']} deg over the paper's window (paper_window_bound_deg)")
     lines.append("limits: simulation limits (400 Nm, 1e5 Nm/s, walls off), wide enough not to clip the paper's torques")
     if "over_seeds" in doc:
         lines += ["", *format_over_seeds(doc["over_seeds"])]
@@ -461,7 +474,7 @@ def format_over_seeds(o: dict) -> list[str]:
     sp = o["spectrum"]
     lines = [f"Table II over {len(o['seeds'])} perturbation draws (seeds {o['seeds'][0]}-{o['seeds'][-1]}): "
              "RMSE deg, mean +- SD [min, max]",
-             f"{'simulation':28s} {'paper':>6s}  {'full stance':34s}  {'window':34s}"]
+             f"{'simulation':28s} {'paper':>6s}  {'paper window':34s}  {'HS-20deg (ours)':34s}"]
     for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
         lines.append(f"{'unperturbed ' + label:28s} {p['unperturbed'][imp]:6.2f}  {s(o['rows']['unperturbed'][imp])}  "
                      f"{s(o['rows_window']['unperturbed'][imp])}")
@@ -472,26 +485,37 @@ def format_over_seeds(o: dict) -> list[str]:
     for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
         lines.append(f"{'unperturbed ' + label + ' + HuMRAC':28s} {'--':>6s}  {s(o['unperturbed_on']['rows'][imp])}  "
                      f"{s(o['unperturbed_on']['rows_window'][imp])}")
+    eq = o["humrac_eq16"]
+    for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
+        lines.append(f"{'perturbed ' + label + ' + eq.16':28s} {'--':>6s}  {s(eq['rows'][imp])}  "
+                     f"{s(eq['rows_window'][imp])}")
     n_runs = 4 * len(o["seeds"])
-    lines.append("early FSM state changes (left state 2 before the reference passed the 2->3 angle): "
-                 f"{o['early_state_changes']} of {n_runs} perturbed runs {o['early_state_changes_by_row']}")
+    lines.append("early FSM state changes (left state 2 before the reference passed the 2->3 angle; kept in "
+                 f"the rows): {o['early_state_changes']} of {n_runs} perturbed runs, seeds "
+                 f"{o['early_state_change_seeds']}")
     for imp in ("viscimp", "neurimp"):
         c = o["paper_comparison"][imp]
         e = o["perturbation_effect_deg"][imp]["off"]
-        lines.append(f"{imp}: perturbation raises RMSE by {n(c['perturbation_rise_deg']['measured'], '+.2f')} deg "
-                     f"(paper {c['perturbation_rise_deg']['paper']:+.2f}); knee moved {n(e['mean'], '.2f')} deg rms "
+        ri = c["perturbation_rise_deg"]
+        lines.append(f"{imp}: perturbation raises RMSE by {n(ri['measured'], '+.2f')} +- {n(ri.get('sd'), '.2f')} "
+                     f"deg (median {n(ri.get('median'), '+.2f')}, raised in {ri.get('seeds_raised')} of "
+                     f"{len(o['seeds'])} draws; paper {ri['paper']:+.2f}); knee moved {n(e['mean'], '.2f')} deg rms "
                      f"by it; HuMRAC {n(c['humrac_reduction_pct']['measured'], '.1f')} % "
                      f"(paper {c['humrac_reduction_pct']['paper']:.1f} %); perturbed-on minus unperturbed-on "
                      f"{n(c['perturbed_on_minus_unperturbed_on_deg'], '+.3f')} deg")
     ca = sp["component_amplitude_nm"]
-    lines.append(f"perturbation: {sp['n_components']} harmonics of 1/T in {sp['band_hz'][0]:g}-{sp['band_hz'][1]:g} "
-                 f"Hz, each {ca['mean']:.2f} Nm (range {ca['min']:.2f}-{ca['max']:.2f}), "
+    what = "sinusoids drawn per seed" if sp["spec"]["design"] == "paper" else "harmonics of 1/T"
+    lines.append(f"perturbation ({sp['spec']['design']}): {sp['n_components']} {what} in {sp['band_hz'][0]:g}-"
+                 f"{sp['band_hz'][1]:g} Hz, each {ca['mean']:.2f} Nm (range {ca['min']:.2f}-{ca['max']:.2f}), "
                  f"RMS {sp['rms_nm']['mean']:.2f} Nm, peak {sp['peak_nm']:g} Nm")
     return lines
 
 
-def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
-    """Fig. 3 and Fig. 4 analogues as PNG and SVG in ``out``."""
+def write_figures(res: dict[str, StanceResult], out: Path, perturbation: dict | None = None) -> list[Path]:
+    """Fig. 3 and Fig. 4 analogues as PNG and SVG in ``out``.
+
+    ``perturbation``: the draw's `Perturbation.as_dict`, for its components (else an FFT of tau_pert).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -506,7 +530,7 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
     ax.plot(u_n.t_s, u_n.knee_deg, color="0.7", label=f"NeurImp ({u_n.rmse_deg():.2f} deg)")
     i = int(np.argmax(u_v.ref_deg > GainSchedule().state2.exit_theta_deg))
     ax.axvline(u_v.t_s[i], color="0.6", lw=0.8, ls="-.")
-    ax.text(u_v.t_s[i], 0.98, "window end \n(ref. > 2->3 angle) ", fontsize=7, color="0.4",
+    ax.text(u_v.t_s[i], 0.98, "end of our diagnostic \nwindow (ref. > 2->3 angle) ", fontsize=7, color="0.4",
             transform=ax.get_xaxis_transform(), va="top", ha="right")
     ax.set_xlabel("time since heel strike (s)")
     ax.set_ylabel(r"knee angle $\theta_K$ (deg, flexion +)")
@@ -555,14 +579,19 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
     a.set_ylabel(r"$\tau_{pert}$ (Nm)")
     a.set_xlabel("time since heel strike (s)")
     a = axs[3, 1]
-    n = len(pert.tau_pert_nm) - 1                      # one full period of the harmonics
-    amp = 2 * np.abs(np.fft.rfft(pert.tau_pert_nm[:n])) / n
-    f = np.fft.rfftfreq(n, pert.t_s[1] - pert.t_s[0])
-    keep = f <= 60
-    a.stem(f[keep], amp[keep], linefmt="tab:red", markerfmt=" ", basefmt="0.6")
+    if perturbation is not None:                       # the components as defined (no leakage)
+        f = np.asarray(perturbation["frequencies_hz"])
+        a.stem(f, np.full(f.size, perturbation["amplitude_nm"]), linefmt="tab:red", markerfmt="o", basefmt="0.6")
+        a.set_xscale("log")
+        a.set_xlim(0.5, 150)
+    else:
+        n = len(pert.tau_pert_nm) - 1
+        amp = 2 * np.abs(np.fft.rfft(pert.tau_pert_nm[:n])) / n
+        f = np.fft.rfftfreq(n, pert.t_s[1] - pert.t_s[0])
+        a.stem(f[f <= 105], amp[f <= 105], linefmt="tab:red", markerfmt=" ", basefmt="0.6")
     a.set_xlabel("frequency (Hz)")
     a.set_ylabel("amplitude (Nm)")
-    a.set_title(r"spectrum of $\tau_{pert}$", fontsize=9)
+    a.set_title(r"components of $\tau_{pert}$", fontsize=9)
     for a in axs.flat:
         a.grid(alpha=0.3)
     for r_ in range(3):
@@ -595,7 +624,7 @@ def main(args) -> int:
         return 2
     doc, res = run_all(args.height, args.mass, args.seed, opt=opt, n_seeds=n_seeds, spec=spec)
     if args.out:
-        write_figures(res, Path(args.out))
+        write_figures(res, Path(args.out), doc["perturbation"]["draw"])
     if args.json:
         sys.stdout.write(json.dumps(doc, indent=2) + "\n")
     else:
