@@ -233,9 +233,9 @@ class HumracParams(_Frozen):
     reference: Literal["given", "clme"] = Field(
         default="clme",
         description="reference knee angle: given in the frame (simulator) or CLME (sound leg and residual thigh)")
-    clme_model: Literal["linear", "quadratic", "mlp"] = Field(
+    clme_model: Literal["linear", "quadratic", "mlp", "mlp_paper"] = Field(
         default="mlp", description="CLME estimator shipped in controller/models (docs/clme.md: the lowest held-out "
-                                   "error, mlp, is the default)")
+                                   "error, mlp, is the default; mlp_paper: the paper's, sound leg only)")
     reference_velocity: Literal["derivative", "estimated"] = Field(
         default="derivative",
         description="CLME reference velocity: the low-passed derivative of the CLME angle (consistent with it), "

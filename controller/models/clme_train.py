@@ -255,7 +255,7 @@ def _stack(curves: list[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _mlp_loss(v: np.ndarray, x: np.ndarray, t: np.ndarray, w: np.ndarray, hidden: int) -> tuple[float, np.ndarray]:
     """Curve-weighted squared error plus L2 weight decay, and its gradient, at the flat parameters ``v``."""
-    w1, c1, w2, c2 = _mlp_unflat(v, hidden)
+    w1, c1, w2, c2 = _mlp_unflat(v, hidden, x.shape[1])
     h = np.tanh(x @ w1 + c1)
     r = h @ w2 + c2 - t
     loss = float(np.sum(w[:, None] * r * r)) + 0.5 * MLP_WEIGHT_DECAY * float(np.sum(w1 * w1) + np.sum(w2 * w2))
@@ -265,13 +265,15 @@ def _mlp_loss(v: np.ndarray, x: np.ndarray, t: np.ndarray, w: np.ndarray, hidden
     return loss, np.concatenate([g.ravel() for g in grad])
 
 
-def _mlp_unflat(v: np.ndarray, hidden: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    n1 = N_INPUTS * hidden
-    return (v[:n1].reshape(N_INPUTS, hidden), v[n1:n1 + hidden], v[n1 + hidden:n1 + 3 * hidden].reshape(hidden, 2),
+def _mlp_unflat(v: np.ndarray, hidden: int,
+                n_in: int = N_INPUTS) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    n1 = n_in * hidden
+    return (v[:n1].reshape(n_in, hidden), v[n1:n1 + hidden], v[n1 + hidden:n1 + 3 * hidden].reshape(hidden, 2),
             v[n1 + 3 * hidden:])
 
 
-def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEPS, seed: int = MLP_SEED) -> ClmeModel:
+def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEPS, seed: int = MLP_SEED,
+            inputs: tuple[int, ...] = tuple(range(N_INPUTS))) -> ClmeModel:
     """Train the one-hidden-layer tanh network: full-batch Adam from a seeded start, then to the minimum.
 
     Inputs and both targets are standardised (weighted mean and SD over the training curves),
@@ -282,17 +284,19 @@ def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEP
     last bits of the linear-algebra library (BLAS kernel, SIMD) move its end point by up to a
     degree. So Adam only picks the basin, and L-BFGS then descends to the basin's minimum
     (`MLP_POLISH_GTOL`), a point that the arithmetic's last bits move by about 1e-5 deg
-    (docs/clme.md, "Reproducible on any machine").
+    (docs/clme.md, "Reproducible on any machine"). ``inputs``: indices of the inputs the network
+    sees (the weights of the others are 0), e.g. `SOUND_LEG_ONLY` for the paper's CLME.
     """
     from scipy.optimize import minimize
 
     u, y, w = _stack(curves)
+    u = u[:, list(inputs)]
     mu_u, sd_u = w @ u, np.sqrt(w @ (u - w @ u) ** 2)
     mu_y, sd_y = w @ y, np.sqrt(w @ (y - w @ y) ** 2)
     x, t = (u - mu_u) / sd_u, (y - mu_y) / sd_y
     rng = np.random.default_rng(seed)
-    params = [rng.normal(0, 0.5, (N_INPUTS, hidden)), np.zeros(hidden), rng.normal(0, 1 / np.sqrt(hidden), (hidden, 2)),
-              np.zeros(2)]
+    params = [rng.normal(0, 0.5, (len(inputs), hidden)), np.zeros(hidden),
+              rng.normal(0, 1 / np.sqrt(hidden), (hidden, 2)), np.zeros(2)]
     m1 = [np.zeros_like(p) for p in params]
     m2 = [np.zeros_like(p) for p in params]
     b1, b2, lr, wd = 0.9, 0.999, MLP_LEARNING_RATE, MLP_WEIGHT_DECAY
@@ -314,9 +318,11 @@ def fit_mlp(curves: list[Curve], hidden: int = MLP_HIDDEN, steps: int = MLP_STEP
     if gmax > MLP_POLISH_GTOL_ACCEPT:
         raise RuntimeError(f"the CLME network did not reach its minimum (largest gradient {gmax:.2g} > "
                            f"{MLP_POLISH_GTOL_ACCEPT:g}; {res.message}): the recipe or the data changed")
-    w1, c1, w2, c2 = _mlp_unflat(res.x, hidden)
-    w1 = w1 / sd_u[:, None]  # (6, hidden), per raw feature unit
-    c1 = c1 - mu_u @ w1
+    w_in, c1, w2, c2 = _mlp_unflat(res.x, hidden, len(inputs))
+    w_in = w_in / sd_u[:, None]  # per raw feature unit
+    c1 = c1 - mu_u @ w_in
+    w1 = np.zeros((N_INPUTS, hidden))  # (6, hidden): the inputs not used weigh 0
+    w1[list(inputs)] = w_in
     w2 = w2 * sd_y  # (hidden, 2)
     c2 = c2 * sd_y + mu_y
     units = tuple(HiddenUnit(weights=tuple(_round(x) for x in w1[:, j]), bias=_round(c1[j])) for j in range(hidden))
@@ -329,13 +335,11 @@ def fit(curves: list[Curve], kind: Features = "linear", inputs: tuple[int, ...] 
     """Fit the angle and the velocity maps, each curve weighted equally.
 
     "linear" and "quadratic": least squares; "mlp": :func:`fit_mlp` with the fixed recipe.
-    ``inputs``: indices of the inputs used ("linear" and "quadratic" only; the coefficients
-    of the others are 0), e.g. ``(0, 1, 2, 3)`` for the sound leg alone.
+    ``inputs``: indices of the inputs used (the coefficients or weights of the others are 0),
+    e.g. ``(0, 1, 2, 3)`` for the sound leg alone.
     """
     if kind == "mlp":
-        if len(inputs) != N_INPUTS:
-            raise ValueError("the mlp estimator uses all six inputs")
-        return fit_mlp(curves)
+        return fit_mlp(curves, inputs=inputs)
     keep = _feature_mask(kind, inputs)
     a = np.vstack([np.column_stack([features(c.inputs, kind)[:, keep], np.ones(len(c.knee_deg))]) for c in curves])
     y = np.vstack([np.column_stack([c.knee_deg, c.knee_vel_deg_s]) for c in curves])
@@ -408,13 +412,22 @@ def _sources(data_dir: Path) -> tuple[DataSource, ...]:
     )
 
 
-def command(kind: Features) -> str:
-    """The command line that regenerates the shipped model of feature set ``kind``."""
+def command(kind: Features, inputs: tuple[int, ...] = tuple(range(N_INPUTS))) -> str:
+    """The command line that regenerates the shipped model of feature set ``kind`` on ``inputs``."""
     extra = "" if kind == "linear" else f" --features {kind}"
+    if tuple(inputs) == SOUND_LEG_ONLY:
+        return (f"python -m controller.models.clme_train{extra} --inputs sound_leg "
+                f"--out controller/models/clme_{SOUND_LEG_MODELS[kind]}.json")
     return f"python -m controller.models.clme_train{extra} --out controller/models/clme_{kind}.json"
 
 
-def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
+#: Shipped sound-leg-only estimators by feature set: the paper's CLME (Pagel et al. 2017, a neural
+#: network from the sound leg alone; ``HumracParams.clme_model="mlp_paper"``, ``--clme paper``).
+SOUND_LEG_MODELS = {"mlp": "mlp_paper"}
+
+
+def train(data_dir: Path | None = None, kind: Features = "linear",
+          inputs: tuple[int, ...] = tuple(range(N_INPUTS))) -> ClmeModel:
     """Fit on all curves and attach the training block (sources, preprocessing, held-out error).
 
     Parameters
@@ -423,17 +436,21 @@ def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
         Directory with the gait CSVs; default :func:`default_data_dir`.
     kind : {"linear", "quadratic", "mlp"}
         Feature set.
+    inputs : tuple of int
+        Indices of the inputs used (default all six; `SOUND_LEG_ONLY`: the paper's CLME).
     """
     data_dir = default_data_dir() if data_dir is None else Path(data_dir)
     curves = load_curves(data_dir)
-    model = fit(curves, kind)
-    held = held_out_rows(curves, kind)
+    model = fit(curves, kind, inputs)
+    held = held_out_rows(curves, kind, inputs)
     loco = [r for r in held if r.split == HELD_OUT_SPLIT]
     lo, hi = input_range(curves)
     if kind == "mlp":
+        source = ("the sound leg's thigh and shank (angles and velocities; the residual thigh weighs 0)"
+                  if tuple(inputs) == SOUND_LEG_ONLY else
+                  "the sound leg's thigh and shank and the residual thigh (angles and velocities)")
         method = (f"CLME with a neural network (as in Pagel et al. 2017): {MLP_HIDDEN} tanh units, linear read-out "
-                  "of knee angle and velocity from the sound leg's thigh and shank and the residual thigh (angles and "
-                  "velocities); "
+                  f"of knee angle and velocity from {source}; "
                   f"full-batch Adam, {MLP_STEPS} steps, step {MLP_LEARNING_RATE}, weight decay {MLP_WEIGHT_DECAY}, "
                   f"seed {MLP_SEED}, then L-BFGS to the minimum; standardised inputs and targets; each curve weighted "
                   "equally")
@@ -443,7 +460,7 @@ def train(data_dir: Path | None = None, kind: Features = "linear") -> ClmeModel:
                   "least-squares fit for the knee velocity; each curve weighted equally")
     training = Training(
         method=method,
-        command=command(kind),
+        command=command(kind, inputs),
         sources=_sources(data_dir),
         preprocessing={
             "angles": "Winter convention, CCW from +x, vertical = 90 deg; features are deviations from vertical",
@@ -525,6 +542,7 @@ def evaluate(data_dir: Path | None = None) -> dict:
     x = np.vstack([c.inputs for c in curves])
     runs = {kind: (kind, tuple(range(N_INPUTS)), True) for kind in ("linear", "quadratic", "mlp")}
     runs["linear_sound_leg_only"] = ("linear", SOUND_LEG_ONLY, False)
+    runs["mlp_paper"] = ("mlp", SOUND_LEG_ONLY, True)
     out: dict = {}
     for name, (kind, inputs, shipped) in runs.items():
         rows = [error_row(fit(held_out_train(curves, t), kind, inputs), held_out_train(curves, t), t, HELD_OUT_SPLIT)
@@ -590,9 +608,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="model file to write (default: print the JSON)")
     ap.add_argument("--data", type=Path, default=None, help="directory with the gait CSVs (default: package copy)")
     ap.add_argument("--features", choices=[*N_FEATURES, "mlp"], default="linear", help="feature set")
+    ap.add_argument("--inputs", choices=["all", "sound_leg"], default="all",
+                    help="all six inputs, or the sound leg's four only (the paper's CLME with --features mlp)")
     args = ap.parse_args(argv)
     try:
-        model = train(args.data, args.features)
+        model = train(args.data, args.features,
+                      SOUND_LEG_ONLY if args.inputs == "sound_leg" else tuple(range(N_INPUTS)))
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -314,3 +314,22 @@ def test_evaluate_command_reports_every_estimator_per_speed_band():
     assert d["angle_rmse_deg"] < 0.3 * doc["estimators"]["constant"]["angle_rmse_deg"]
     # the same numbers as the shipped model's training block (the same protocol, the same data)
     assert d["angle_rmse_deg"] == pytest.approx(clme.load().training.held_out_angle_rmse_deg, abs=2e-3)
+
+
+def test_paper_clme_uses_the_sound_leg_only_and_matches_its_shipped_file(data_dir, curves):
+    """The paper's CLME (``clme_model="mlp_paper"``): the residual thigh weighs nothing, and the
+    shipped file is what its command trains, within tolerances a different BLAS cannot break."""
+    inputs = clme_train.SOUND_LEG_ONLY
+    fresh, shipped = clme_train.train(data_dir, "mlp", inputs), clme.load(MODELS / "clme_mlp_paper.json")
+    assert shipped.training.command == clme_train.command("mlp", inputs) == fresh.training.command
+    assert all(u.weights[4] == u.weights[5] == 0.0 for u in shipped.hidden)
+    for c in curves:
+        moved = c.inputs.copy()
+        moved[:, 4:] += 25.0                      # another residual thigh: the same estimate
+        np.testing.assert_array_equal(clme_train.predict(shipped, moved)[0], clme_train.predict(shipped, c.inputs)[0])
+        np.testing.assert_allclose(clme_train.predict(shipped, c.inputs)[0], clme_train.predict(fresh, c.inputs)[0],
+                                   atol=0.2, err_msg=f"regenerate: {fresh.training.command}")
+    assert shipped.training.held_out_angle_rmse_deg == pytest.approx(fresh.training.held_out_angle_rmse_deg, abs=0.05)
+    # worse than the default's six inputs, far better than a constant
+    default = clme.load(MODELS / "clme_mlp.json").training.held_out_angle_rmse_deg
+    assert default < shipped.training.held_out_angle_rmse_deg < 6.0
