@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "multisine of 15 Nm RMS, for comparison")
     rep.add_argument("--loads", choices=["inverse_dynamics", "measured"], default="inverse_dynamics",
                      help="hip loads: consistent with the reference by inverse dynamics (default), or Winter's A.5")
+    rep.add_argument("--clme", choices=["given", "paper"], default="given",
+                     help="HuMRAC's reference: theta_phys given (the paper's simulation, default) or the paper's CLME "
+                          "estimate from the sound leg (mlp_paper)")
     _target(rep, "controller.sim.reproduce:main")
 
     clme = sub.add_parser("clme", help="the CLME reference estimator")
@@ -97,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help='gain schedule change as JSON, the body PUT /api/gains takes, e.g. {"state4": {"B": 0.02}}')
     simu.add_argument("--speed", type=float, metavar="M_S", help="walking speed, m/s (default: the patient's)")
     simu.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    simu.add_argument("--clme", choices=["default", "paper"], default="default",
+                      help="HuMRAC's CLME reference: the default estimator (mlp) or the paper's (sound leg only)")
     _target(simu, "controller.sim.cli:simulate")
 
     tune = sub.add_parser("tune", help="suggested gains: search the per-state gains on the virtual patient")

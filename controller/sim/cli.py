@@ -159,7 +159,8 @@ def simulate(args) -> int:
 
     bar = ProgressBar(sys.stderr, f"{args.mode} {args.seconds:g} s") if sys.stderr.isatty() else None
     try:
-        metrics = run_walk(args.mode, args.seconds, options, gains=gains, progress=bar)
+        metrics = run_walk(args.mode, args.seconds, options, gains=gains, progress=bar,
+                           clme_model="mlp_paper" if getattr(args, "clme", None) == "paper" else None)
     finally:
         if bar is not None:
             bar.close()

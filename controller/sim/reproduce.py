@@ -69,6 +69,17 @@ SIM_HUMRAC = HumracParams(reference="given", phases="stance_only", Gamma=3e5, Ga
 #: The same with eq. 16 as the paper wrote it: stance and swing models faded over +-2 deg around
 #: the transition angles, the incoming estimate reset at each fade.
 SIM_HUMRAC_EQ16 = SIM_HUMRAC.model_copy(update={"phases": "stance_swing"})
+#: ``--clme``: theta_ref given (theta_phys, the paper's simulation) or the paper's CLME estimate
+#: from the sound leg (``mlp_paper``; the sound leg is Winter's, half a stride later).
+CLME_REFERENCES = {"given": {"reference": "given"}, "paper": {"reference": "clme", "clme_model": "mlp_paper"}}
+
+
+def humrac_variants(clme: str = "given") -> tuple[HumracParams, HumracParams]:
+    """(stance model throughout, eq. 16) HuMRAC parameters of the simulation for the reference ``clme``."""
+    if clme not in CLME_REFERENCES:
+        raise ValueError(f"clme must be one of {sorted(CLME_REFERENCES)}, got {clme!r}")
+    upd = CLME_REFERENCES[clme]
+    return SIM_HUMRAC.model_copy(update=upd), SIM_HUMRAC_EQ16.model_copy(update=upd)
 
 
 def controller_config(impedance: str, humrac: bool = False,
@@ -151,7 +162,7 @@ def _early(res: StanceResult, thr: float) -> bool:
 
 
 def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: int = DEFAULT_SEEDS,
-                   spec: PerturbationSpec | None = None) -> dict:
+                   spec: PerturbationSpec | None = None, clme: str = "given") -> dict:
     """Table II over ``n_seeds`` perturbation draws (seeds 0 .. n_seeds - 1).
 
     Parameters
@@ -162,6 +173,8 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
     n_seeds : int
     spec : PerturbationSpec, optional
         How the perturbation is drawn (default: the paper's design).
+    clme : {"given", "paper"}
+        HuMRAC's reference (`humrac_variants`).
 
     Returns
     -------
@@ -179,6 +192,7 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
     seeds = list(range(n_seeds))
     thr = GainSchedule().state2.exit_theta_deg
     spec = spec or PerturbationSpec()
+    hp, hp16 = humrac_variants(clme)
     modes = ("off", "on", "eq16")
     full = {(i, m): [] for i in _IMPS for m in modes}
     window = {(i, m): [] for i in _IMPS for m in modes}
@@ -192,7 +206,7 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
         for imp in _IMPS:
             for mode in modes:
                 r = run_case(opt, imp, pert, humrac=mode != "off",
-                             humrac_params=SIM_HUMRAC_EQ16 if mode == "eq16" else SIM_HUMRAC)
+                             humrac_params=hp16 if mode == "eq16" else hp)
                 full[imp, mode].append(r.rmse_deg("full", thr))
                 window[imp, mode].append(r.rmse_deg("to_threshold", thr))
                 if _early(r, thr):
@@ -218,7 +232,7 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
         "unperturbed_on": {w: {i: _stats([base[f"unperturbed_{i}_on"].rmse_deg(n, thr)]) for i in _IMPS}
                            for w, n in (("rows", "full"), ("rows_window", "to_threshold"))},
         "humrac_eq16": {
-            "params": SIM_HUMRAC_EQ16.model_dump(mode="json"),
+            "params": hp16.model_dump(mode="json"),
             "rows": {i: _stats(full[i, "eq16"]) for i in _IMPS},
             "rows_window": {i: _stats(window[i, "eq16"]) for i in _IMPS},
             "stance_only_rows": {i: _stats(full[i, "on"]) for i in _IMPS},
@@ -288,25 +302,27 @@ def _paper_comparison(o: dict) -> dict:
 
 def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
             opt: StanceOptions | None = None, n_seeds: int = DEFAULT_SEEDS,
-            spec: PerturbationSpec | None = None) -> tuple[dict, dict[str, StanceResult]]:
+            spec: PerturbationSpec | None = None, clme: str = "given") -> tuple[dict, dict[str, StanceResult]]:
     """Run every case; return (the JSON document, the raw results by case name).
 
     ``seed`` is the single-seed view (``measured``, ``measured_window``, the figures);
     ``n_seeds`` > 0 adds ``over_seeds`` (`run_over_seeds`); ``spec``: how perturbations are
-    drawn (default: the paper's design).
+    drawn (default: the paper's design); ``clme``: HuMRAC's reference, theta_phys given or the
+    paper's CLME estimate (`humrac_variants`; the RMSE is against theta_phys either way).
     """
     opt = opt or StanceOptions(height_m=height_m, mass_kg=mass_kg)
     spec = spec or PerturbationSpec()
+    hp = humrac_variants(clme)[0]
     pert = draw_perturbation(seed, opt.duration_s, spec, dt_s=opt.dt_s)
     res = {
         "unperturbed_viscimp": run_case(opt, "viscimp"),
         "unperturbed_neurimp": run_case(opt, "neurimp"),
         "perturbed_neurimp_off": run_case(opt, "neurimp", pert),
         "perturbed_viscimp_off": run_case(opt, "viscimp", pert),
-        "perturbed_neurimp_on": run_case(opt, "neurimp", pert, humrac=True),
-        "perturbed_viscimp_on": run_case(opt, "viscimp", pert, humrac=True),
-        "unperturbed_viscimp_on": run_case(opt, "viscimp", humrac=True),
-        "unperturbed_neurimp_on": run_case(opt, "neurimp", humrac=True),
+        "perturbed_neurimp_on": run_case(opt, "neurimp", pert, humrac=True, humrac_params=hp),
+        "perturbed_viscimp_on": run_case(opt, "viscimp", pert, humrac=True, humrac_params=hp),
+        "unperturbed_viscimp_on": run_case(opt, "viscimp", humrac=True, humrac_params=hp),
+        "unperturbed_neurimp_on": run_case(opt, "neurimp", humrac=True, humrac_params=hp),
     }
     thr = GainSchedule().state2.exit_theta_deg
 
@@ -350,7 +366,8 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
                       f"reference knee first exceeds {thr:g} deg (Table I 2->3 angle)",
             "perturbation": pert.as_dict(),
             "humrac": {
-                "params": SIM_HUMRAC.model_dump(mode="json"),
+                "params": hp.model_dump(mode="json"),
+                "clme": clme,
                 "note": "theta_ref = theta_phys (A.3) given in the frame with its derivative; stance reference "
                         "model (Fig. 2b, 1.80 m / 85 kg whatever the simulated subject) throughout; tau_a = "
                         "-k_u^T x with eq. 14 as printed; eq. 15 solved for the shifted A (docs/humrac.md)",
@@ -365,7 +382,7 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
         },
     }
     if n_seeds > 0:
-        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds, spec)
+        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds, spec, clme)
     return doc, res
 
 
@@ -611,7 +628,7 @@ def write_figures(res: dict[str, StanceResult], out: Path, perturbation: dict | 
 
 def main(args) -> int:
     """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds,
-    perturbation, loads)."""
+    perturbation, loads, clme)."""
     n_seeds = getattr(args, "seeds", DEFAULT_SEEDS)
     if n_seeds < 0 or n_seeds > 1000:
         sys.stderr.write(f"error: --seeds must be 0..1000, got {n_seeds}\n")
@@ -622,7 +639,8 @@ def main(args) -> int:
     except ValueError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
-    doc, res = run_all(args.height, args.mass, args.seed, opt=opt, n_seeds=n_seeds, spec=spec)
+    doc, res = run_all(args.height, args.mass, args.seed, opt=opt, n_seeds=n_seeds, spec=spec,
+                       clme=getattr(args, "clme", "given"))
     if args.out:
         write_figures(res, Path(args.out), doc["perturbation"]["draw"])
     if args.json:

@@ -174,6 +174,25 @@ class _Loads:
 
 
 @cache
+def sound_leg(opt: StanceOptions) -> tuple[tuple[float, float, float, float], ...]:
+    """The sound leg at every tick: (thigh deg, thigh deg/s, shank deg, shank deg/s), Winter convention.
+
+    Winter's stride half a stride later (a symmetric gait, as the CLME is trained), on the same
+    time stretch as the stance reference; for a CLME reference (``--clme paper``).
+    """
+    from .gait import stance_reference, stride_table
+
+    st = stride_table()
+    k = stance_reference(opt.duration_s, opt.mass_kg).time_scale
+    n = round(opt.duration_s / opt.dt_s)
+    phase = (np.arange(n + 1) * opt.dt_s / (k * st.stride_s) + 0.5) % 1.0
+    c, d = st.columns, DEG_PER_RAD / (k * st.stride_s)
+    cols = [np.interp(phase, st.phase, c["th_t"]) * DEG_PER_RAD, np.interp(phase, st.phase, c["dth_t"]) * d,
+            np.interp(phase, st.phase, c["th_s"]) * DEG_PER_RAD, np.interp(phase, st.phase, c["dth_s"]) * d]
+    return tuple(tuple(float(x) for x in row) for row in np.column_stack(cols))
+
+
+@cache
 def _loads(opt: StanceOptions) -> _Loads:
     """The loads of ``opt`` (read-only; cached: sampling the splines costs more than a stance)."""
     return _Loads(stance_reference(opt.duration_s, opt.mass_kg), stance_coeffs(stance_leg(opt)), opt,
@@ -226,6 +245,7 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
     frame = SensorFrame()
     if controller is not None:
         cfg, cst, step = controller
+        sound = sound_leg(opt)
     names = ("knee", "ref", "a3", "a4", "tau", "pert", "state", "tht", "ths", "hold", "phys")
     cols = {name: np.zeros(n + 1) for name in names}
     for i in range(n + 1):
@@ -243,6 +263,8 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
             # to zero together, so the two must agree (tabulated omega differs by a few deg/s)
             frame.reference_knee_velocity_deg_s = (ref_fn(t + 1e-4) - ref_fn(t - 1e-4)) / 2e-4
             frame.heel_strike = i == 0
+            (frame.sound_thigh_angle_deg, frame.sound_thigh_velocity_deg_s, frame.sound_shank_angle_deg,
+             frame.sound_shank_velocity_deg_s) = sound[i]
             cst, cmd = step(cst, frame, cfg)
             tau = cmd.knee_torque_nm
             M_k_ctrl = -tau

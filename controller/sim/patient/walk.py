@@ -57,7 +57,7 @@ def config_for(mode: str, gains: dict | None = None) -> ControllerConfig:
 
 
 def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, gains: dict | None = None,
-             progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[float], None] | None = None, clme_model: str | None = None) -> dict[str, Any]:
     """Walk ``seconds`` of simulated time in control ``mode`` and measure the gait.
 
     Parameters
@@ -71,6 +71,8 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
         refused whole (`controller.errors.ParameterError`) if any value is out of bounds.
     progress : callable, optional
         Called with the finished share (0-1) about every simulated second.
+    clme_model : str, optional
+        HuMRAC's CLME estimator instead of the default (``"mlp_paper"``: the paper's, sound leg only).
 
     Returns
     -------
@@ -80,6 +82,9 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
     if not (math.isfinite(seconds) and 0 < seconds <= 3600):
         raise ValueError("seconds must be in (0, 3600]")
     cfg = config_for(mode, gains)
+    if clme_model is not None:
+        hp = type(cfg.humrac).model_validate({**cfg.humrac.model_dump(), "clme_model": clme_model})   # validated
+        cfg = cfg.model_copy(update={"humrac": hp})
     options = options or PatientOptions()
     tc = law.compile_config(cfg)
     plant = VirtualPatient(options)

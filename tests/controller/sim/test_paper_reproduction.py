@@ -230,3 +230,22 @@ def test_bad_seed_count_is_refused_with_a_message(capsys):
     args = Namespace(json=True, out=None, height=1.80, mass=85.0, seed=7, seeds=-1)
     assert reproduce.main(args) == 2
     assert "--seeds must be 0..1000" in capsys.readouterr().err
+
+
+def test_reproduce_with_the_papers_clme_reference(table):
+    """``--clme paper``: HuMRAC tracks the paper's CLME estimate (sound leg only) instead of
+    theta_phys; the rows without HuMRAC do not change, the rows with it do."""
+    doc, _ = run_all(1.80, 85.0, seed=7, n_seeds=0, clme="paper")
+    h = doc["config"]["humrac"]
+    assert h["clme"] == "paper" and h["params"]["reference"] == "clme" and h["params"]["clme_model"] == "mlp_paper"
+    assert _finite(doc)
+    given = table[0]
+    for imp in ("viscimp", "neurimp"):
+        assert doc["measured"]["perturbed"][imp]["off"] == given["measured"]["perturbed"][imp]["off"]
+        assert abs(doc["measured"]["perturbed"][imp]["on"] - given["measured"]["perturbed"][imp]["on"]) > 1.0
+
+
+def test_reproduce_refuses_an_unknown_clme_reference():
+    from controller.sim.reproduce import humrac_variants
+    with pytest.raises(ValueError, match="clme must be one of"):
+        humrac_variants("linear")

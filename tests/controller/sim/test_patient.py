@@ -200,3 +200,22 @@ def test_underdamped_swing_extension_shows_as_terminal_impact():
     assert soft["terminal_impact_fraction"] >= 0.9
     assert soft["terminal_impact_fraction"] > base["terminal_impact_fraction"] + 0.3
     assert any("terminal impact" in d for d in soft["diagnosis"])
+
+
+def test_simulate_takes_the_papers_clme(monkeypatch):
+    """``kneetune simulate --clme paper`` walks with HuMRAC's CLME set to ``mlp_paper``; a name
+    that is no shipped estimator is refused before the walk."""
+    from argparse import Namespace
+
+    import controller.sim.patient as patient
+    from controller.sim import cli as sim_cli
+
+    seen = {}
+    monkeypatch.setattr(patient, "run_walk", lambda *a, **kw: seen.update(kw) or {})
+    monkeypatch.setattr(sim_cli, "format_table", lambda m: "")
+    args = Namespace(mode="neurimp+humrac", seconds=1.0, gains=None, subject=None, height=None, mass=None,
+                     seed=0, speed=None, json=False, clme="paper")
+    assert sim_cli.simulate(args) == 0 and seen["clme_model"] == "mlp_paper"
+    monkeypatch.undo()
+    with pytest.raises((ValueError, ParameterError)):
+        run_walk("neurimp+humrac", 1.0, clme_model="no_such_model")

@@ -154,3 +154,16 @@ def test_inverse_dynamics_solves_the_equations_of_motion():
     F_x, M_h = inverse_dynamics_hip(k, *state, 2.0, -3.0, F_y=-800.0, M_k=25.0, M_a=-40.0, a_x=0.3, a_y=-0.2)
     a_t, a_s = chain_accel(k, *state, F_x, -800.0, M_h, 25.0, -40.0, 0.3, -0.2)
     assert a_t == pytest.approx(2.0, abs=1e-9) and a_s == pytest.approx(-3.0, abs=1e-9)
+
+
+def test_sound_leg_is_winters_stride_half_a_stride_later_on_the_stance_time_scale():
+    from controller.sim.gait import stance_reference, stride_table
+    from controller.sim.stance import sound_leg
+
+    opt = StanceOptions()
+    s, st = sound_leg(opt), stride_table()
+    k = stance_reference(opt.duration_s, opt.mass_kg).time_scale
+    assert len(s) == round(opt.duration_s / opt.dt_s) + 1
+    j = int(np.argmin(np.abs(st.phase - 0.5)))
+    assert s[0][0] == pytest.approx(np.degrees(st.columns["th_t"][j]), abs=1e-6)
+    assert s[0][3] == pytest.approx(np.degrees(st.columns["dth_s"][j]) / (k * st.stride_s), abs=1e-6)
