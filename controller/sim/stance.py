@@ -110,8 +110,9 @@ class StanceResult:
     def rmse_deg(self, window: Literal["full", "to_threshold"] = "full", threshold_deg: float = 20.0) -> float:
         """RMSE (eq. 19, typo fixed: sqrt(mean((theta_phys - theta_K)^2))), deg.
 
-        ``window="to_threshold"``: from heel strike until the reference knee angle first
-        exceeds ``threshold_deg`` (the 2->3 transition angle of Table I).
+        ``window="full"``: every sample of the simulated stance, the paper's window;
+        ``"to_threshold"`` (ours, a diagnostic): from heel strike until the reference knee angle
+        first exceeds ``threshold_deg`` (the 2->3 transition angle of Table I).
         """
         e = self.ref_deg - self.knee_deg
         if window == "to_threshold":
@@ -208,8 +209,10 @@ def simulate_stance(opt: StanceOptions, *, controller=None, perturbation: Pertur
     opt : StanceOptions
     controller : tuple (cfg, state, step), optional
         A compiled `controller.law` configuration, a fresh state and the ``step`` function;
-        its flexion-positive torque is applied as M_k = -tau. Without it the knee is driven by
-        Winter's measured knee moment (A.5), the consistency check of the model.
+        its flexion-positive torque is applied as M_k = -tau. Its frame carries the reference
+        (theta_phys and its derivative) and the sound leg (`sound_leg`) for a CLME reference.
+        Without it the knee is driven by the reference's knee moment (Winter's A.5, mass-scaled):
+        the consistency check of the model.
     perturbation : Perturbation, optional
         Knee moment tau_pert(t), flexion +, added at the plant (not seen by the controller).
     knee_pd : (Nm/deg, Nms/deg), optional
