@@ -69,6 +69,14 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=int, default=7, help="seed of the single-seed view and figures (default 7)")
     rep.add_argument("--seeds", type=int, default=10,
                      help="perturbation draws of the over-seeds table, seeds 0..N-1 (default 10; 0: skip)")
+    rep.add_argument("--perturbation", choices=["paper", "band"], default="paper",
+                     help="paper: three 15 Nm sinusoids up to 100 Hz, 36 Nm peak (default); band: the 8-30 Hz "
+                          "multisine of 15 Nm RMS, for comparison")
+    rep.add_argument("--loads", choices=["inverse_dynamics", "measured"], default="inverse_dynamics",
+                     help="hip loads: consistent with the reference by inverse dynamics (default), or Winter's A.5")
+    rep.add_argument("--clme", choices=["given", "paper"], default="given",
+                     help="HuMRAC's reference: theta_phys given (the paper's simulation, default) or the paper's CLME "
+                          "estimate from the sound leg (mlp_paper)")
     _target(rep, "controller.sim.reproduce:main")
 
     clme = sub.add_parser("clme", help="the CLME reference estimator")
@@ -94,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     simu.add_argument("--json", action="store_true", help="print the metrics as JSON")
     simu.add_argument("--plot", metavar="FILE.png", help="draw the walk: a stick-figure strip of one stride and the "
                                                         "joint curves against the normative band")
+    simu.add_argument("--clme", choices=["default", "paper"], default="default",
+                      help="HuMRAC's CLME reference: the default estimator (mlp) or the paper's (sound leg only)")
     _target(simu, "controller.sim.cli:simulate")
 
     tune = sub.add_parser("tune", help="suggested gains: search the per-state gains on the virtual patient")

@@ -182,7 +182,8 @@ def simulate(args) -> int:
 
     bar = ProgressBar(sys.stderr, f"{args.mode} {args.seconds:g} s") if sys.stderr.isatty() else None
     try:
-        rec = record_walk(args.mode, args.seconds, options, gains=gains, progress=bar)
+        clme = "mlp_paper" if args.clme == "paper" else None
+        rec = record_walk(args.mode, args.seconds, options, gains=gains, progress=bar, clme_model=clme)
         metrics = walk_metrics(rec, args.mode, args.seconds, progress=bar)
     finally:
         if bar is not None:

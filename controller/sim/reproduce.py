@@ -1,24 +1,29 @@
 """``kneetune reproduce``: the paper's stance simulations (Sec. III-A), Table II, Fig. 3, Fig. 4.
 
 Runs the same `controller.law.step` as the 1 kHz loop against the stance plant of
-`controller.sim.stance` (Fig. 2c, held by the documented hip spring-damper) for:
+`controller.sim.stance` (Fig. 2c, hip loads consistent with the reference by inverse dynamics,
+held by the documented hip spring-damper) for:
 
 * unperturbed ViscImp and NeurImp (Table II, row 1; Fig. 3);
 * perturbed NeurImp and ViscImp without and with HuMRAC (rows 2, 3; Fig. 4), HuMRAC tracking
   theta_ref = theta_phys with the stance reference model throughout (the paper simulates stance
   only; `controller.law.humrac`, docs/humrac.md); unperturbed with HuMRAC too, reported under
-  ``config.humrac`` (it must not track worse than without).
+  ``config.humrac`` (it must not track worse than without); over seeds, HuMRAC with eq. 16's
+  stance/swing fade as well (``over_seeds.humrac_eq16``).
 
-RMSE is eq. 19 with its typo fixed, sqrt(mean((theta_phys - theta_K)^2)), over full stance
-(``measured``) and from heel strike until the reference knee first exceeds the 2->3 angle of
-Table I (``measured_window``).
+RMSE is eq. 19 with its typo fixed, sqrt(mean((theta_phys - theta_K)^2)), over the paper's
+window, every sample of the simulated stance (``window: "paper"``: ``measured``,
+``over_seeds.rows``), and, as our own diagnostic, from heel strike until the reference knee
+first exceeds the 2->3 angle of Table I (``"hs_to_20deg"``: ``measured_window``,
+``over_seeds.rows_window``).
 
-One perturbation is one draw of phases (`controller.sim.perturbation`), so the perturbed rows
-are also run over ``n_seeds`` draws (seeds 0 .. n_seeds - 1, default 10) and reported under
-``over_seeds`` as mean, SD (population), minimum and maximum, with the number of runs in which
-the FSM left state 2 before the reference knee passed the 2->3 angle (an early state change;
-the unperturbed runs stay in states 1-2), the knee motion the perturbation itself causes, and
-the perturbation's spectrum.
+One perturbation is one seeded draw (`controller.sim.perturbation`; by default the paper's
+three 15 Nm sinusoids with a 36 Nm peak), so the perturbed rows are also run over ``n_seeds``
+draws (seeds 0 .. n_seeds - 1, default 10) and reported under ``over_seeds`` as mean, SD
+(population), minimum and maximum, with the runs in which the FSM left state 2 before the
+reference knee passed the 2->3 angle (an early state change: counted, never dropped), the knee
+motion the perturbation itself causes, and the perturbation's spectrum. ``plant_consistency``
+checks the plant against its reference (`plant_consistency`).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import numpy as np
 from ..law.params import ControllerConfig, GainSchedule, HumracParams, Limits
 from ..units import DEG_PER_RAD
 from .perturbation import Perturbation, PerturbationSpec, draw_perturbation
-from .stance import StanceOptions, StanceResult, simulate_stance
+from .stance import HipHold, StanceOptions, StanceResult, simulate_stance
 
 #: Table II and the torque ranges quoted in Sec. III-B2 of the paper.
 PAPER = {
@@ -61,24 +66,69 @@ def simulation_limits() -> Limits:
 #: the simulation's adaptation gain (the paper reduced it on the hardware), no effort low-pass.
 SIM_HUMRAC = HumracParams(reference="given", phases="stance_only", Gamma=3e5, Gamma_swing=None, gamma_s=0.0,
                           leakage_per_s=0.0)
+#: The same with eq. 16 as the paper wrote it: stance and swing models faded over +-2 deg around
+#: the transition angles, the incoming estimate reset at each fade.
+SIM_HUMRAC_EQ16 = SIM_HUMRAC.model_copy(update={"phases": "stance_swing"})
+#: ``--clme``: theta_ref given (theta_phys, the paper's simulation) or the paper's CLME estimate
+#: from the sound leg (``mlp_paper``; the sound leg is Winter's, half a stride later).
+CLME_REFERENCES = {"given": {"reference": "given"}, "paper": {"reference": "clme", "clme_model": "mlp_paper"}}
 
 
-def controller_config(impedance: str, humrac: bool = False) -> ControllerConfig:
+def humrac_variants(clme: str = "given") -> tuple[HumracParams, HumracParams]:
+    """(stance model throughout, eq. 16) HuMRAC parameters of the simulation for the reference ``clme``."""
+    if clme not in CLME_REFERENCES:
+        raise ValueError(f"clme must be one of {sorted(CLME_REFERENCES)}, got {clme!r}")
+    upd = CLME_REFERENCES[clme]
+    return SIM_HUMRAC.model_copy(update=upd), SIM_HUMRAC_EQ16.model_copy(update=upd)
+
+
+def controller_config(impedance: str, humrac: bool = False,
+                      humrac_params: HumracParams = SIM_HUMRAC) -> ControllerConfig:
     """Table I gains x 5 (Sec. III-A1: ``gain_scale``), k_GTO scaled too, simulation limits."""
     return ControllerConfig(schedule=GainSchedule(impedance=impedance), limits=simulation_limits(),
-                            gain_scale=5.0, scale_k_gto=True, humrac_enabled=humrac, humrac=SIM_HUMRAC)
+                            gain_scale=5.0, scale_k_gto=True, humrac_enabled=humrac, humrac=humrac_params)
 
 
 def run_case(opt: StanceOptions, impedance: str, perturbation: Perturbation | None = None,
-             humrac: bool = False) -> StanceResult:
+             humrac: bool = False, humrac_params: HumracParams = SIM_HUMRAC) -> StanceResult:
     """One closed-loop stance with the real tick."""
     from .. import law
-    cfg = law.compile_config(controller_config(impedance, humrac))
-    knee0 = None
     from .gait import stance_reference
+    cfg = law.compile_config(controller_config(impedance, humrac, humrac_params))
     ref = stance_reference(opt.duration_s, opt.mass_kg)
     knee0 = (ref.th_t_fn(0.0) - ref.th_s_fn(0.0)) * DEG_PER_RAD
     return simulate_stance(opt, controller=(cfg, law.TickState(cfg, knee0), law.step), perturbation=perturbation)
+
+
+#: The consistency check's stabilising knee PD about theta_phys (Nm/deg, Nms/deg): the plant is
+#: open-loop unstable (the knee buckles at ~ +35 1/s without stiffness), so even exact loads need
+#: it; its torque is the measure of inconsistency.
+CONSISTENCY_PD = (10.0, 0.1)
+
+
+def plant_consistency(opt: StanceOptions) -> dict:
+    """The plant driven by the reference's own knee moment: how far from theta_phys it ends up.
+
+    The knee moment is Winter's (mass-scaled) plus `CONSISTENCY_PD`; the RMSE (deg) and the PD's
+    torque (Nm rms) measure how far loads and reference disagree. Run without the hip spring
+    (``rmse_deg``, the headline ``plant_consistency_rmse_deg``), with the hip spring of every
+    row (``held``), and both with Winter's measured hip loads (``measured_loads``).
+    """
+    def one(o: StanceOptions) -> dict:
+        r = simulate_stance(o, knee_pd=CONSISTENCY_PD)
+        ok = bool(np.isfinite(r.knee_deg).all())
+        return {"rmse_deg": _r3(r.rmse_deg()) if ok else None,
+                "correction_rms_nm": _r3(float(np.sqrt(np.mean((r.tau_nm - r.tau_phys_nm) ** 2)))) if ok else None,
+                "hold_force_rms_n": _r3(float(np.sqrt(np.mean(r.hold_force_n ** 2)))) if ok else None}
+
+    free = opt.model_copy(update={"hip_hold": HipHold(axes="none")})
+    out = one(free)
+    out["held"] = one(opt)
+    out["measured_loads"] = {"free": one(free.model_copy(update={"loads": "measured"})),
+                             "held": one(opt.model_copy(update={"loads": "measured"}))}
+    out["knee_pd"] = {"k_nm_deg": CONSISTENCY_PD[0], "b_nms_deg": CONSISTENCY_PD[1]}
+    out["loads"] = opt.loads
+    return out
 
 
 def _r(x: float) -> float | None:
@@ -111,7 +161,8 @@ def _early(res: StanceResult, thr: float) -> bool:
     return bool(np.nanmax(res.gait_state[:end]) > 2)
 
 
-def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: int = DEFAULT_SEEDS) -> dict:
+def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: int = DEFAULT_SEEDS,
+                   spec: PerturbationSpec | None = None, clme: str = "given") -> dict:
     """Table II over ``n_seeds`` perturbation draws (seeds 0 .. n_seeds - 1).
 
     Parameters
@@ -120,35 +171,50 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
     base : dict
         The unperturbed results of `run_all` (``unperturbed_<imp>`` and ``unperturbed_<imp>_on``).
     n_seeds : int
+    spec : PerturbationSpec, optional
+        How the perturbation is drawn (default: the paper's design).
+    clme : {"given", "paper"}
+        HuMRAC's reference (`humrac_variants`).
 
     Returns
     -------
     dict
-        ``seeds``, ``rows`` and ``rows_window`` (RMSE statistics in deg, see the module
-        docstring), ``unperturbed_on`` (HuMRAC on, unperturbed), ``early_state_changes`` (runs in
-        which the FSM left state 2 before the reference passed the 2->3 angle, all perturbed
-        rows together) and per row, ``perturbation_effect_deg`` (RMS of the perturbed minus the
-        unperturbed knee trajectory, deg), ``per_seed_deg`` (every run's RMSE), ``spectrum``,
-        and ``paper_comparison``.
+        ``seeds``, ``window`` / ``diagnostic_window`` (the windows of ``rows`` / ``rows_window``),
+        ``rows`` and ``rows_window`` (RMSE statistics in deg, see the module docstring),
+        ``unperturbed_on`` (HuMRAC on, unperturbed), ``humrac_eq16`` (perturbed, HuMRAC with
+        eq. 16's stance/swing fade: statistics, every run, early state changes),
+        ``early_state_changes`` (runs in which the FSM left state 2 before the reference passed
+        the 2->3 angle, all perturbed rows of ``rows`` together; every such run is kept) and per
+        row, ``early_state_change_seeds``, ``perturbation_effect_deg`` (RMS of the perturbed
+        minus the unperturbed knee trajectory, deg), ``per_seed_deg`` (every run's RMSE),
+        ``spectrum``, and ``paper_comparison``.
     """
     seeds = list(range(n_seeds))
     thr = GainSchedule().state2.exit_theta_deg
-    spec = PerturbationSpec()
-    full = {(i, m): [] for i in _IMPS for m in ("off", "on")}
-    window = {(i, m): [] for i in _IMPS for m in ("off", "on")}
-    early = {(i, m): 0 for i in _IMPS for m in ("off", "on")}
+    spec = spec or PerturbationSpec()
+    hp, hp16 = humrac_variants(clme)
+    modes = ("off", "on", "eq16")
+    full = {(i, m): [] for i in _IMPS for m in modes}
+    window = {(i, m): [] for i in _IMPS for m in modes}
+    early = {(i, m): [] for i in _IMPS for m in modes}
     effect = {(i, m): [] for i in _IMPS for m in ("off", "on")}
+    tau_peak = {i: [] for i in _IMPS}
     draws = []
     for s in seeds:
         pert = draw_perturbation(s, opt.duration_s, spec, dt_s=opt.dt_s)
         draws.append(pert)
         for imp in _IMPS:
-            for mode in ("off", "on"):
-                r = run_case(opt, imp, pert, humrac=mode == "on")
-                ref = base[f"unperturbed_{imp}" + ("_on" if mode == "on" else "")]
+            for mode in modes:
+                r = run_case(opt, imp, pert, humrac=mode != "off",
+                             humrac_params=hp16 if mode == "eq16" else hp)
                 full[imp, mode].append(r.rmse_deg("full", thr))
                 window[imp, mode].append(r.rmse_deg("to_threshold", thr))
-                early[imp, mode] += _early(r, thr)
+                if _early(r, thr):
+                    early[imp, mode].append(s)
+                if mode == "eq16":
+                    tau_peak[imp].append(float(np.nanmax(np.abs(r.tau_nm))))
+                    continue
+                ref = base[f"unperturbed_{imp}" + ("_on" if mode == "on" else "")]
                 d = r.knee_deg - ref.knee_deg
                 effect[imp, mode].append(float(np.sqrt(np.mean(d * d))))
 
@@ -160,22 +226,33 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
 
     doc = {
         "seeds": seeds,
+        "window": "paper", "diagnostic_window": "hs_to_20deg",
         "rows": rows("full", full),
         "rows_window": rows("to_threshold", window),
         "unperturbed_on": {w: {i: _stats([base[f"unperturbed_{i}_on"].rmse_deg(n, thr)]) for i in _IMPS}
                            for w, n in (("rows", "full"), ("rows_window", "to_threshold"))},
-        "early_state_changes": int(sum(early.values())),
-        "early_state_changes_by_row": {i: {m: early[i, m] for m in ("off", "on")} for i in _IMPS},
+        "humrac_eq16": {
+            "params": hp16.model_dump(mode="json"),
+            "rows": {i: _stats(full[i, "eq16"]) for i in _IMPS},
+            "rows_window": {i: _stats(window[i, "eq16"]) for i in _IMPS},
+            "stance_only_rows": {i: _stats(full[i, "on"]) for i in _IMPS},
+            "per_seed_deg": {i: [_r3(x) for x in full[i, "eq16"]] for i in _IMPS},
+            "early_state_change_seeds": {i: early[i, "eq16"] for i in _IMPS},
+            "tau_peak_nm": {i: _stats(tau_peak[i]) for i in _IMPS},
+        },
+        "early_state_changes": int(sum(len(early[i, m]) for i in _IMPS for m in ("off", "on"))),
+        "early_state_changes_by_row": {i: {m: len(early[i, m]) for m in ("off", "on")} for i in _IMPS},
+        "early_state_change_seeds": {i: {m: early[i, m] for m in ("off", "on")} for i in _IMPS},
         "early_state_change_unperturbed": {i: {m: _early(base[f"unperturbed_{i}" + s_], thr) for m, s_ in
                                                (("off", ""), ("on", "_on"))} for i in _IMPS},
         "perturbation_effect_deg": {i: {m: _stats(effect[i, m]) for m in ("off", "on")} for i in _IMPS},
         "per_seed_deg": {w: {i: {m: [_r3(x) for x in per[i, m]] for m in ("off", "on")} for i in _IMPS}
                          for w, per in (("rows", full), ("rows_window", window))},
         "spectrum": {
-            "reading": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all "
-                       "components, phases drawn per seed with crest factor closest to peak/rms, amplitude set so "
-                       "that the peak over the stance is exactly peak_nm (controller/sim/perturbation.py)",
-            "band_hz": list(spec.band_hz), "n_components": len(draws[0].frequencies_hz),
+            "reading": _SPEC_READING[spec.design],
+            "spec": spec.model_dump(mode="json"),
+            "band_hz": [round(x, 4) for x in spec.band_for(opt.duration_s)],
+            "n_components": len(draws[0].frequencies_hz),
             "frequencies_hz": [round(f, 4) for f in draws[0].frequencies_hz],
             "component_amplitude_nm": _stats([p.amplitude_nm for p in draws]),
             "rms_nm": _stats([p.rms_nm for p in draws]), "peak_nm": spec.peak_nm,
@@ -183,7 +260,23 @@ def run_over_seeds(opt: StanceOptions, base: dict[str, StanceResult], n_seeds: i
         },
     }
     doc["paper_comparison"] = _paper_comparison(doc)
+    for imp in _IMPS:                     # the rise per draw: each seed against the unperturbed run
+        rise = np.asarray(full[imp, "off"]) - base[f"unperturbed_{imp}"].rmse_deg("full", thr)
+        doc["paper_comparison"][imp]["perturbation_rise_deg"].update(
+            {**{k: v for k, v in _stats(rise).items() if k != "mean"}, "median": _r3(float(np.median(rise))),
+             "seeds_raised": int(np.sum(rise > 0))})
     return doc
+
+
+#: What each perturbation design means, in the JSON (controller/sim/perturbation.py has the reasons).
+_SPEC_READING = {
+    "paper": "the paper as written: n_components sinusoids of amplitude_nm each, frequencies log-uniform in "
+             "band_hz (1/T_stance to 100 Hz) and phases drawn per seed, phases then bisected so that the peak of "
+             "|tau_pert| over the stance is exactly peak_nm (controller/sim/perturbation.py)",
+    "band": "band-limited multisine: every harmonic of 1/T_stance in band_hz, one amplitude for all components, "
+            "phases drawn per seed with crest factor closest to peak/rms, amplitude set so that the peak over the "
+            "stance is exactly peak_nm (controller/sim/perturbation.py)",
+}
 
 
 def _paper_comparison(o: dict) -> dict:
@@ -208,23 +301,28 @@ def _paper_comparison(o: dict) -> dict:
 
 
 def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
-            opt: StanceOptions | None = None, n_seeds: int = DEFAULT_SEEDS) -> tuple[dict, dict[str, StanceResult]]:
+            opt: StanceOptions | None = None, n_seeds: int = DEFAULT_SEEDS,
+            spec: PerturbationSpec | None = None, clme: str = "given") -> tuple[dict, dict[str, StanceResult]]:
     """Run every case; return (the JSON document, the raw results by case name).
 
     ``seed`` is the single-seed view (``measured``, ``measured_window``, the figures);
-    ``n_seeds`` > 0 adds ``over_seeds`` (`run_over_seeds`).
+    ``n_seeds`` > 0 adds ``over_seeds`` (`run_over_seeds`); ``spec``: how perturbations are
+    drawn (default: the paper's design); ``clme``: HuMRAC's reference, theta_phys given or the
+    paper's CLME estimate (`humrac_variants`; the RMSE is against theta_phys either way).
     """
     opt = opt or StanceOptions(height_m=height_m, mass_kg=mass_kg)
-    pert = draw_perturbation(seed, opt.duration_s, dt_s=opt.dt_s)
+    spec = spec or PerturbationSpec()
+    hp = humrac_variants(clme)[0]
+    pert = draw_perturbation(seed, opt.duration_s, spec, dt_s=opt.dt_s)
     res = {
         "unperturbed_viscimp": run_case(opt, "viscimp"),
         "unperturbed_neurimp": run_case(opt, "neurimp"),
         "perturbed_neurimp_off": run_case(opt, "neurimp", pert),
         "perturbed_viscimp_off": run_case(opt, "viscimp", pert),
-        "perturbed_neurimp_on": run_case(opt, "neurimp", pert, humrac=True),
-        "perturbed_viscimp_on": run_case(opt, "viscimp", pert, humrac=True),
-        "unperturbed_viscimp_on": run_case(opt, "viscimp", humrac=True),
-        "unperturbed_neurimp_on": run_case(opt, "neurimp", humrac=True),
+        "perturbed_neurimp_on": run_case(opt, "neurimp", pert, humrac=True, humrac_params=hp),
+        "perturbed_viscimp_on": run_case(opt, "viscimp", pert, humrac=True, humrac_params=hp),
+        "unperturbed_viscimp_on": run_case(opt, "viscimp", humrac=True, humrac_params=hp),
+        "unperturbed_neurimp_on": run_case(opt, "neurimp", humrac=True, humrac_params=hp),
     }
     thr = GainSchedule().state2.exit_theta_deg
 
@@ -238,16 +336,24 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
             "torque_range_nm": {k: (_range(res[k]) if k in res else None) for k in PAPER["torque_range_nm"]},
         }
 
+    consistency = plant_consistency(opt)
     doc = {
         "paper": PAPER,
+        "window": "paper",
+        "diagnostic_window": "hs_to_20deg",
         "measured": table("full"),
         "measured_window": table("to_threshold"),
+        "plant_consistency_rmse_deg": consistency["rmse_deg"],
+        "plant_consistency": consistency,
+        "perturbation": {"reading": _SPEC_READING[spec.design], "spec": spec.model_dump(mode="json"),
+                         "band_hz": [round(x, 4) for x in spec.band_for(opt.duration_s)], "draw": pert.as_dict()},
         "config": {
             "subject": {"height_m": opt.height_m, "mass_kg": opt.mass_kg, "geometry": opt.geometry},
             "stance_duration_s": opt.duration_s,
             "integrator": f"classical RK4, fixed step {opt.dt_s * 1e3:g} ms, controller torque zero-order hold",
-            "plant": "Fig. 2c: double inverted pendulum on a fixed ankle pivot, feed-forward Winter A.5 hip "
-                     "force and moment scaled by body mass, stance time-normalised",
+            "plant": "Fig. 2c: double inverted pendulum on a fixed ankle pivot, feed-forward hip loads, stance "
+                     "time-normalised; " + _LOADS[opt.loads],
+            "loads": opt.loads,
             "hip_hold": opt.hip_hold.model_dump(),
             "ankle_moment": opt.ankle_moment, "ankle_motion": opt.ankle_motion,
             "reference": {"a3": "Winter A.3 theta_thigh - theta_leg", "a4": "Winter A.4 knee angle"}[opt.reference],
@@ -255,11 +361,13 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
             "limits": {**simulation_limits().model_dump(),
                        "note": "simulation limits, wide enough not to clip the paper's torques"},
             "rmse": "eq. 19 (typo fixed): sqrt(mean((theta_phys - theta_K)^2)), every 1 ms sample",
-            "window": f"measured_window: heel strike until the reference knee first exceeds {thr:g} deg "
-                      "(Table I 2->3 angle)",
+            "window": "measured (window 'paper'): every sample of the simulated stance, as eq. 19 over all N "
+                      f"samples; measured_window ('hs_to_20deg', ours, a diagnostic): heel strike until the "
+                      f"reference knee first exceeds {thr:g} deg (Table I 2->3 angle)",
             "perturbation": pert.as_dict(),
             "humrac": {
-                "params": SIM_HUMRAC.model_dump(mode="json"),
+                "params": hp.model_dump(mode="json"),
+                "clme": clme,
                 "note": "theta_ref = theta_phys (A.3) given in the frame with its derivative; stance reference "
                         "model (Fig. 2b, 1.80 m / 85 kg whatever the simulated subject) throughout; tau_a = "
                         "-k_u^T x with eq. 14 as printed; eq. 15 solved for the shifted A (docs/humrac.md)",
@@ -269,12 +377,20 @@ def run_all(height_m: float = 1.80, mass_kg: float = 85.0, seed: int = 7,
                                               for i in ("viscimp", "neurimp")}},
             },
             "full_stance_limit": _full_stance_note(res, thr),
+            "paper_window_bound_deg": _r3(paper_window_bound_deg(res["unperturbed_viscimp"].ref_deg, thr)),
             "data": "Winter (2009) Appendix A, Tables A.3-A.5 (controller/sim/data/PROVENANCE.md)",
         },
     }
     if n_seeds > 0:
-        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds)
+        doc["over_seeds"] = run_over_seeds(opt, res, n_seeds, spec, clme)
     return doc, res
+
+
+_LOADS = {
+    "inverse_dynamics": "vertical hip force and knee moment Winter A.5 scaled by body mass, horizontal hip force "
+                        "and hip moment by inverse dynamics of the reference on this plant (consistent with it)",
+    "measured": "Winter A.5 hip force and moment scaled by body mass (not consistent with the stretched reference)",
+}
 
 
 def _full_stance_note(res: dict[str, StanceResult], thr: float) -> str:
@@ -290,10 +406,22 @@ def _full_stance_note(res: dict[str, StanceResult], thr: float) -> str:
                      f"reference {r.ref_deg[-1]:.1f} deg, FSM states {sorted({int(s) for s in r.gait_state})}")
     k2 = 5.0 * g2.K
     return ("Late stance stays in state 2 (set-point {:g} deg, K x5 = {:.1f} Nm/deg): holding the reference's "
-            "toe-off flexion would need about {:.0f} Nm of flexion torque from the loads, so the knee cannot "
-            "follow the pre-swing flexion; ".format(g2.theta_set_deg, k2, k2 * (res['unperturbed_viscimp'].ref_deg[-1]
-                                                                                - g2.theta_set_deg))
+            "toe-off flexion would need about {:.0f} Nm of extra flexion torque, so the knee cannot follow the "
+            "pre-swing flexion; a knee that never passes the 2->3 angle cannot have a paper-window RMSE below "
+            "{:.2f} deg (paper_window_bound_deg); ".format(
+                g2.theta_set_deg, k2, k2 * (res['unperturbed_viscimp'].ref_deg[-1] - g2.theta_set_deg),
+                paper_window_bound_deg(res['unperturbed_viscimp'].ref_deg, thr))
             + "; ".join(parts))
+
+
+def paper_window_bound_deg(ref_deg: np.ndarray, thr_deg: float) -> float:
+    """Lowest paper-window RMSE (deg) of any knee that stays at or below ``thr_deg``.
+
+    The knee of a run without an early state change never exceeds the 2->3 angle (above it the
+    FSM enters state 3), so its error is at least max(0, theta_phys - thr) at every sample.
+    """
+    gap = np.maximum(0.0, np.asarray(ref_deg) - thr_deg)
+    return float(np.sqrt(np.mean(gap * gap)))
 
 
 def format_table(doc: dict) -> str:
@@ -306,8 +434,9 @@ def format_table(doc: dict) -> str:
     def delta(a, b):
         return "   --  " if a is None or b is None else f"{100 * (b - a) / a:+7.2f}"
 
-    lines = ["Table II analogue: RMSE theta_phys vs theta_K, deg (paper | full stance | heel strike to 2->3 angle)",
-             f"{'simulation':34s} {'paper':>7s} {'full':>7s} {'window':>7s}"]
+    lines = ["Table II analogue: RMSE theta_phys vs theta_K, deg (paper | the paper's window, all of the simulated "
+             "stance | ours, heel strike to the 2->3 angle, a diagnostic)",
+             f"{'simulation':34s} {'paper':>7s} {'paper':>7s} {'HS-20deg':>8s}"]
     for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
         lines.append(f"{'unperturbed ' + label:34s} {f(p['unperturbed'][imp])} {f(m['unperturbed'][imp])} "
                      f"{f(w['unperturbed'][imp])}")
@@ -331,9 +460,16 @@ def format_table(doc: dict) -> str:
         ms = "     --     " if v is None else f"{v[0]:6.0f}..{v[1]:<4.0f}"
         lines.append(f"  {k:24s} {ps} | {ms}")
     pe = doc["config"]["perturbation"]
+    c = doc["plant_consistency"]
     lines.append("")
-    lines.append(f"perturbation: seed {pe['seed']}, f = {pe['frequencies_hz']} Hz, phases = {pe['phases_rad']} rad, "
-                 f"amplitude {pe['amplitude_nm']} Nm each, peak {pe['peak_nm']} Nm")
+    lines.append(f"perturbation ({pe['design']}): seed {pe['seed']}, f = {pe['frequencies_hz']} Hz, phases = "
+                 f"{pe['phases_rad']} rad, amplitude {pe['amplitude_nm']} Nm each, peak {pe['peak_nm']:g} Nm")
+    lines.append(f"plant consistency (loads {c['loads']}; reference knee moment + {c['knee_pd']['k_nm_deg']:g} Nm/deg "
+                 f"PD, no hip spring): {c['rmse_deg']} deg from theta_phys, PD {c['correction_rms_nm']} Nm rms "
+                 f"(Winter's measured loads: {c['measured_loads']['free']['rmse_deg']} deg, "
+                 f"{c['measured_loads']['free']['correction_rms_nm']} Nm rms)")
+    lines.append("no knee that stays below the 2->3 angle can do better than "
+                 f"{doc['config']['paper_window_bound_deg']} deg over the paper's window (paper_window_bound_deg)")
     lines.append("limits: simulation limits (400 Nm, 1e5 Nm/s, walls off), wide enough not to clip the paper's torques")
     if "over_seeds" in doc:
         lines += ["", *format_over_seeds(doc["over_seeds"])]
@@ -355,7 +491,7 @@ def format_over_seeds(o: dict) -> list[str]:
     sp = o["spectrum"]
     lines = [f"Table II over {len(o['seeds'])} perturbation draws (seeds {o['seeds'][0]}-{o['seeds'][-1]}): "
              "RMSE deg, mean +- SD [min, max]",
-             f"{'simulation':28s} {'paper':>6s}  {'full stance':34s}  {'window':34s}"]
+             f"{'simulation':28s} {'paper':>6s}  {'paper window':34s}  {'HS-20deg (ours)':34s}"]
     for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
         lines.append(f"{'unperturbed ' + label:28s} {p['unperturbed'][imp]:6.2f}  {s(o['rows']['unperturbed'][imp])}  "
                      f"{s(o['rows_window']['unperturbed'][imp])}")
@@ -366,26 +502,37 @@ def format_over_seeds(o: dict) -> list[str]:
     for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
         lines.append(f"{'unperturbed ' + label + ' + HuMRAC':28s} {'--':>6s}  {s(o['unperturbed_on']['rows'][imp])}  "
                      f"{s(o['unperturbed_on']['rows_window'][imp])}")
+    eq = o["humrac_eq16"]
+    for imp, label in (("viscimp", "ViscImp"), ("neurimp", "NeurImp")):
+        lines.append(f"{'perturbed ' + label + ' + eq.16':28s} {'--':>6s}  {s(eq['rows'][imp])}  "
+                     f"{s(eq['rows_window'][imp])}")
     n_runs = 4 * len(o["seeds"])
-    lines.append("early FSM state changes (left state 2 before the reference passed the 2->3 angle): "
-                 f"{o['early_state_changes']} of {n_runs} perturbed runs {o['early_state_changes_by_row']}")
+    lines.append("early FSM state changes (left state 2 before the reference passed the 2->3 angle; kept in "
+                 f"the rows): {o['early_state_changes']} of {n_runs} perturbed runs, seeds "
+                 f"{o['early_state_change_seeds']}")
     for imp in ("viscimp", "neurimp"):
         c = o["paper_comparison"][imp]
         e = o["perturbation_effect_deg"][imp]["off"]
-        lines.append(f"{imp}: perturbation raises RMSE by {n(c['perturbation_rise_deg']['measured'], '+.2f')} deg "
-                     f"(paper {c['perturbation_rise_deg']['paper']:+.2f}); knee moved {n(e['mean'], '.2f')} deg rms "
+        ri = c["perturbation_rise_deg"]
+        lines.append(f"{imp}: perturbation raises RMSE by {n(ri['measured'], '+.2f')} +- {n(ri.get('sd'), '.2f')} "
+                     f"deg (median {n(ri.get('median'), '+.2f')}, raised in {ri.get('seeds_raised')} of "
+                     f"{len(o['seeds'])} draws; paper {ri['paper']:+.2f}); knee moved {n(e['mean'], '.2f')} deg rms "
                      f"by it; HuMRAC {n(c['humrac_reduction_pct']['measured'], '.1f')} % "
                      f"(paper {c['humrac_reduction_pct']['paper']:.1f} %); perturbed-on minus unperturbed-on "
                      f"{n(c['perturbed_on_minus_unperturbed_on_deg'], '+.3f')} deg")
     ca = sp["component_amplitude_nm"]
-    lines.append(f"perturbation: {sp['n_components']} harmonics of 1/T in {sp['band_hz'][0]:g}-{sp['band_hz'][1]:g} "
-                 f"Hz, each {ca['mean']:.2f} Nm (range {ca['min']:.2f}-{ca['max']:.2f}), "
+    what = "sinusoids drawn per seed" if sp["spec"]["design"] == "paper" else "harmonics of 1/T"
+    lines.append(f"perturbation ({sp['spec']['design']}): {sp['n_components']} {what} in {sp['band_hz'][0]:g}-"
+                 f"{sp['band_hz'][1]:g} Hz, each {ca['mean']:.2f} Nm (range {ca['min']:.2f}-{ca['max']:.2f}), "
                  f"RMS {sp['rms_nm']['mean']:.2f} Nm, peak {sp['peak_nm']:g} Nm")
     return lines
 
 
-def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
-    """Fig. 3 and Fig. 4 analogues as PNG and SVG in ``out``."""
+def write_figures(res: dict[str, StanceResult], out: Path, perturbation: dict | None = None) -> list[Path]:
+    """Fig. 3 and Fig. 4 analogues as PNG and SVG in ``out``.
+
+    ``perturbation``: the draw's `Perturbation.as_dict`, for its components (else an FFT of tau_pert).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -400,7 +547,7 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
     ax.plot(u_n.t_s, u_n.knee_deg, color="0.7", label=f"NeurImp ({u_n.rmse_deg():.2f} deg)")
     i = int(np.argmax(u_v.ref_deg > GainSchedule().state2.exit_theta_deg))
     ax.axvline(u_v.t_s[i], color="0.6", lw=0.8, ls="-.")
-    ax.text(u_v.t_s[i], 0.98, "window end \n(ref. > 2->3 angle) ", fontsize=7, color="0.4",
+    ax.text(u_v.t_s[i], 0.98, "end of our diagnostic \nwindow (ref. > 2->3 angle) ", fontsize=7, color="0.4",
             transform=ax.get_xaxis_transform(), va="top", ha="right")
     ax.set_xlabel("time since heel strike (s)")
     ax.set_ylabel(r"knee angle $\theta_K$ (deg, flexion +)")
@@ -449,14 +596,19 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
     a.set_ylabel(r"$\tau_{pert}$ (Nm)")
     a.set_xlabel("time since heel strike (s)")
     a = axs[3, 1]
-    n = len(pert.tau_pert_nm) - 1                      # one full period of the harmonics
-    amp = 2 * np.abs(np.fft.rfft(pert.tau_pert_nm[:n])) / n
-    f = np.fft.rfftfreq(n, pert.t_s[1] - pert.t_s[0])
-    keep = f <= 60
-    a.stem(f[keep], amp[keep], linefmt="tab:red", markerfmt=" ", basefmt="0.6")
+    if perturbation is not None:                       # the components as defined (no leakage)
+        f = np.asarray(perturbation["frequencies_hz"])
+        a.stem(f, np.full(f.size, perturbation["amplitude_nm"]), linefmt="tab:red", markerfmt="o", basefmt="0.6")
+        a.set_xscale("log")
+        a.set_xlim(0.5, 150)
+    else:
+        n = len(pert.tau_pert_nm) - 1
+        amp = 2 * np.abs(np.fft.rfft(pert.tau_pert_nm[:n])) / n
+        f = np.fft.rfftfreq(n, pert.t_s[1] - pert.t_s[0])
+        a.stem(f[f <= 105], amp[f <= 105], linefmt="tab:red", markerfmt=" ", basefmt="0.6")
     a.set_xlabel("frequency (Hz)")
     a.set_ylabel("amplitude (Nm)")
-    a.set_title(r"spectrum of $\tau_{pert}$", fontsize=9)
+    a.set_title(r"components of $\tau_{pert}$", fontsize=9)
     for a in axs.flat:
         a.grid(alpha=0.3)
     for r_ in range(3):
@@ -475,14 +627,22 @@ def write_figures(res: dict[str, StanceResult], out: Path) -> list[Path]:
 
 
 def main(args) -> int:
-    """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds)."""
+    """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds,
+    perturbation, loads, clme)."""
     n_seeds = getattr(args, "seeds", DEFAULT_SEEDS)
     if n_seeds < 0 or n_seeds > 1000:
         sys.stderr.write(f"error: --seeds must be 0..1000, got {n_seeds}\n")
         return 2
-    doc, res = run_all(args.height, args.mass, args.seed, n_seeds=n_seeds)
+    try:
+        opt = StanceOptions(height_m=args.height, mass_kg=args.mass, loads=getattr(args, "loads", "inverse_dynamics"))
+        spec = PerturbationSpec(design=getattr(args, "perturbation", "paper"))
+    except ValueError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return 2
+    doc, res = run_all(args.height, args.mass, args.seed, opt=opt, n_seeds=n_seeds, spec=spec,
+                       clme=getattr(args, "clme", "given"))
     if args.out:
-        write_figures(res, Path(args.out))
+        write_figures(res, Path(args.out), doc["perturbation"]["draw"])
     if args.json:
         sys.stdout.write(json.dumps(doc, indent=2) + "\n")
     else:

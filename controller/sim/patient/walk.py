@@ -108,11 +108,14 @@ class WalkRecord:
 
 
 def record_walk(mode: str, seconds: float, options: PatientOptions | None = None, gains: dict | None = None,
-                progress: Callable[[float], None] | None = None) -> WalkRecord:
+                progress: Callable[[float], None] | None = None, clme_model: str | None = None) -> WalkRecord:
     """Walk ``seconds`` of simulated time in control ``mode`` and keep its channels (see `run_walk`)."""
     if not (math.isfinite(seconds) and 0 < seconds <= 3600):
         raise ValueError("seconds must be in (0, 3600]")
     cfg = config_for(mode, gains)
+    if clme_model is not None:
+        hp = type(cfg.humrac).model_validate({**cfg.humrac.model_dump(), "clme_model": clme_model})   # validated
+        cfg = cfg.model_copy(update={"humrac": hp})
     options = options or PatientOptions()
     tc = law.compile_config(cfg)
     plant = VirtualPatient(options)
@@ -164,7 +167,7 @@ def record_walk(mode: str, seconds: float, options: PatientOptions | None = None
 
 
 def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, gains: dict | None = None,
-             progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[float], None] | None = None, clme_model: str | None = None) -> dict[str, Any]:
     """Walk ``seconds`` of simulated time in control ``mode`` and measure the gait.
 
     Parameters
@@ -178,6 +181,8 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
         refused whole (`controller.errors.ParameterError`) if any value is out of bounds.
     progress : callable, optional
         Called with the finished share (0-1) about every simulated second.
+    clme_model : str, optional
+        HuMRAC's CLME estimator instead of the default (``"mlp_paper"``: the paper's, sound leg only).
 
     Returns
     -------
@@ -185,7 +190,7 @@ def run_walk(mode: str, seconds: float, options: PatientOptions | None = None, g
         See `metrics`; plus ``mode``, ``seconds``, ``subject``, ``seed``, ``realtime_factor`` and
         the ``gait`` and ``humrac`` blocks (`controller.sim.patient.gait_measures`).
     """
-    return walk_metrics(record_walk(mode, seconds, options, gains, progress), mode, seconds, progress)
+    return walk_metrics(record_walk(mode, seconds, options, gains, progress, clme_model), mode, seconds, progress)
 
 
 def walk_metrics(rec: WalkRecord, mode: str, seconds: float,
