@@ -202,20 +202,21 @@ def test_underdamped_swing_extension_shows_as_terminal_impact():
     assert any("terminal impact" in d for d in soft["diagnosis"])
 
 
-def test_simulate_takes_the_papers_clme(monkeypatch):
+def test_simulate_takes_the_papers_clme(monkeypatch, capsys):
     """``kneetune simulate --clme paper`` walks with HuMRAC's CLME set to ``mlp_paper``; a name
     that is no shipped estimator is refused before the walk."""
-    from argparse import Namespace
+    import json
 
-    import controller.sim.patient as patient
+    import controller.sim.patient.walk as walk
     from controller.sim import cli as sim_cli
+    from server.cli import build_parser
 
-    seen = {}
-    monkeypatch.setattr(patient, "run_walk", lambda *a, **kw: seen.update(kw) or {})
-    monkeypatch.setattr(sim_cli, "format_table", lambda m: "")
-    args = Namespace(mode="neurimp+humrac", seconds=1.0, gains=None, subject=None, height=None, mass=None,
-                     seed=0, speed=None, json=False, clme="paper")
+    seen, real = {}, walk.record_walk
+    monkeypatch.setattr(walk, "record_walk", lambda *a, **kw: seen.update(kw) or real(*a, **kw))   # a spy
+    args = build_parser().parse_args(["simulate", "--mode", "neurimp+humrac", "--seconds", "1", "--clme", "paper",
+                                      "--json"])
     assert sim_cli.simulate(args) == 0 and seen["clme_model"] == "mlp_paper"
+    assert json.loads(capsys.readouterr().out)["mode"] == "neurimp+humrac"
     monkeypatch.undo()
     with pytest.raises((ValueError, ParameterError)):
         run_walk("neurimp+humrac", 1.0, clme_model="no_such_model")
