@@ -42,7 +42,7 @@ from .settings import default_data_dir
 #: How long the controller may take to start (plant start-up, JIT warm-up), s.
 CONTROLLER_START_S = 120.0
 #: How long the server may take to answer its first request, s.
-SERVER_START_S = 30.0
+SERVER_START_S = 90.0
 #: How long a child gets to stop after SIGTERM before it is killed, s.
 STOP_GRACE_S = 5.0
 POLL_S = 0.1
