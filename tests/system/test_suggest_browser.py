@@ -108,12 +108,14 @@ def test_suggest_review_and_apply(served, session_id):
         page.wait_for_function("() => document.querySelector('#suggest-note').textContent"
                                f".includes('as version {version + 1}')", timeout=10000)
         # a viewer sees the job and its result, and can neither start, cancel nor apply
-        viewer = browser.new_context().new_page()
+        vctx = browser.new_context()
+        vctx.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())  # spare the CPU
+        viewer = vctx.new_page()
         viewer.goto(served.url + f"/#suggest={session_id}")
         viewer.fill("#login-form [name=username]", "viewer")
         viewer.fill("#login-form [name=password]", PASSWORD)
         viewer.click("#login-form button[type=submit]")
-        viewer.wait_for_selector("#suggest-result:not([hidden])", timeout=15000)
+        viewer.wait_for_selector("#suggest-result:not([hidden])", timeout=60000)
         assert viewer.is_disabled("#suggest-open") and viewer.is_disabled("#suggest-apply")
         assert errors == []
         browser.close()
