@@ -66,8 +66,12 @@ class _Board:
                                                          kb.MsgType.NACK}))
         self.hello: tuple | None = None
 
-    def open_and_handshake(self, timeout_s: float = 0.5) -> tuple:
-        """Open the port, ask for HELLO, return its payload (blocking; not for the tick)."""
+    def open_and_handshake(self, timeout_s: float = 2.0, resend_s: float = 0.25) -> tuple:
+        """Open the port, ask for HELLO every ``resend_s`` until one comes or ``timeout_s`` passes.
+
+        Blocking, not for the tick. A board still booting, or a host busy with the other ports,
+        may miss the first request; asking again costs nothing before the loop runs.
+        """
         try:
             s = serial.Serial(self.port, self.baud, timeout=0.01, write_timeout=0.1, exclusive=True)
         except (OSError, serial.SerialException) as exc:
@@ -75,11 +79,16 @@ class _Board:
                              "the profile's board_port") from None
         try:
             s.reset_input_buffer()
-            s.write(kb.encode_frame(kb.MsgType.HELLO_REQUEST, 0, 0))
+            request = kb.encode_frame(kb.MsgType.HELLO_REQUEST, 0, 0)
             dec = kb.FrameDecoder()
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline:
+            now = time.monotonic()
+            deadline, resend_at = now + timeout_s, now
+            while now < deadline:
+                if now >= resend_at:
+                    s.write(request)
+                    resend_at = now + resend_s
                 dec.feed(s.read(256))
+                now = time.monotonic()
                 while (fr := dec.next()) is not None:
                     if fr[0] == kb.MsgType.HELLO:
                         fd = s.fileno()

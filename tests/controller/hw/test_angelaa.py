@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
+import threading
 import time
+import tty
 
 import pytest
 
+from controller.errors import PlantError
 from controller.hw import kneeboard as kb
 from controller.hw.actuator import TorqueLoopPI
-from controller.hw.angelaa import AngelaaHardware
+from controller.hw.angelaa import AngelaaHardware, _Board
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import default_actuator, default_torque_loop
 from controller.hw.testing import emulated_plant, measure_torque_step
@@ -349,3 +353,48 @@ def test_plant_withholds_torque_on_stale_samples(locked):
     assert plant.stats()["torque_withheld"] - w0 >= 20  # passive damping after torque_hold_s
     assert wait_for(lambda: rig.query("board")["mode"] == 2, plant, 2.0, mode=DriveMode.TORQUE,
                     torque_nm=10.0)  # and torque again with fresh samples
+
+
+
+def _board_answering_request(n: int, fds: list):
+    """A pty whose far end answers only the n-th HELLO_REQUEST; (port, times of the requests seen)."""
+    ctl, sub = os.openpty()
+    fds += (ctl, sub)
+    tty.setraw(sub)
+    seen = []
+
+    def serve():
+        dec = kb.FrameDecoder()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and len(seen) < n:
+            try:
+                dec.feed(os.read(ctl, 256))
+            except OSError:
+                return
+            while (fr := dec.next()) is not None:
+                if fr[0] == kb.MsgType.HELLO_REQUEST:
+                    seen.append(time.monotonic())
+                    if len(seen) == n:
+                        os.write(ctl, kb.encode_frame(kb.MsgType.HELLO, 0, 0, 0x0100, 14,
+                                                      kb.PROTOCOL_VERSION, 1, 0))
+
+    threading.Thread(target=serve, daemon=True).start()
+    return os.ttyname(sub), seen
+
+
+def test_handshake_asks_again_when_a_request_goes_unanswered():
+    fds: list[int] = []
+    try:
+        port, seen = _board_answering_request(3, fds)
+        hello = _Board(port, 115200).open_and_handshake(timeout_s=2.0, resend_s=0.1)
+        assert hello[1] == 14 and len(seen) == 3          # the third request answered
+        assert seen[2] - seen[0] > 0.15                    # asked again at its pace, not flooded
+        port, seen = _board_answering_request(99, fds)     # a board that never answers
+        b = _Board(port, 115200)
+        t0 = time.monotonic()
+        with pytest.raises(PlantError, match=r"did not answer HELLO_REQUEST within 0\.5 s"):
+            b.open_and_handshake(timeout_s=0.5, resend_s=0.1)
+        assert time.monotonic() - t0 >= 0.5 and len(seen) >= 3 and b.fd < 0
+    finally:
+        for fd in fds:
+            os.close(fd)
