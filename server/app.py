@@ -71,6 +71,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if scene is not None:
             scene.stop()
         app.state.tuning_runner.stop_all()
+        app.state.report_jobs.worker.stop()
         app.state.telemetry.close()
         _last_audit_flush(app.state.store)
         app.state.store.close()

@@ -1,5 +1,8 @@
 """Reports (HTML and PDF) and the de-identified archive, each built in the background with progress.
 
+Builds run one at a time in a child process (`server.report_worker`), never in the API process: the
+e-stop and the status answer at once whatever is being built.
+
 A report is built in one language (``lang``: ``en`` or ``de``, `sessions.report_text`); the
 archive is language-free. Both are jobs of `ReportJobs`: start with a POST (202 and the job),
 poll the job, then download.
@@ -10,7 +13,6 @@ from __future__ import annotations
 import secrets
 import threading
 import time
-import traceback
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -19,17 +21,18 @@ from fastapi.responses import HTMLResponse, Response
 from pydantic import BaseModel, ConfigDict
 
 from sessions.analysis import AnalysisOptions
-from sessions.export import deidentified_archive
-from sessions.records import Records
-from sessions.report import build_report, render_html, render_pdf
 
+from .. import report_worker
 from ..deps import DataDirDep, RecordsDep, StoreDep, TherapistDep
+from ..report_worker import ReportWorker
 
 router = APIRouter(tags=["reports"])
 
 
 Lang = Literal["en", "de"]
 LANG_NAMES = {"en": "English", "de": "German"}
+#: How long ``GET /api/sessions/{id}/archive.zip`` waits for its build, s.
+WAIT_ARCHIVE_S = 120.0
 
 
 @dataclass
@@ -49,55 +52,46 @@ class Job:
     zip: bytes = b""
     created: float = field(default_factory=time.time)
     took_s: float | None = None
+    ended: threading.Event = field(default_factory=threading.Event, repr=False)
 
 
 class ReportJobs:
-    """The report and archive jobs of one server process (the newest 20 kept)."""
+    """The report and archive jobs of one server process (the newest 20 kept), built by one `ReportWorker`."""
 
     KEEP = 20
 
-    def __init__(self):
+    def __init__(self, worker: ReportWorker | None = None):
         self._jobs: dict[str, Job] = {}
         self._lock = threading.Lock()
+        self.worker = worker or ReportWorker()
 
     def start(self, store, session_id: int, data_dir, options: AnalysisOptions | None = None, lang: str = "en",
               kind: str = "report") -> Job:
-        """Start building in a thread; returns the job at once."""
+        """Queue the build for the build process (`server.report_worker`); returns the job at once."""
         job = Job(secrets.token_hex(8), session_id, kind=kind, lang=lang)
         with self._lock:
             self._jobs[job.id] = job
             for old in sorted(self._jobs.values(), key=lambda j: j.created)[:-self.KEEP]:
                 del self._jobs[old.id]
-        run = self._run_report if kind == "report" else self._run_archive
-        threading.Thread(target=self._guarded, args=(run, job, store, data_dir, options), daemon=True,
-                         name=f"{kind}-{job.id}").start()
-        return job
-
-    @staticmethod
-    def _guarded(run, job: Job, *args) -> None:
         t0 = time.perf_counter()
-        try:
-            run(job, *args)
-            job.progress, job.what, job.state = 1.0, "done", "done"
-        except Exception as exc:
-            traceback.print_exc()
-            job.state, job.error = "failed", f"{type(exc).__name__}: {exc}"
-        job.took_s = time.perf_counter() - t0
 
-    @staticmethod
-    def _at(job: Job, lo: float, hi: float):
-        def cb(f, what):
-            job.progress, job.what = lo + (hi - lo) * f, what
-        return cb
+        def report(what: str, *args) -> None:
+            if what == "progress":
+                job.progress, job.what = args
+                return
+            if what == "done":
+                for part, data in args[0].items():
+                    setattr(job, part, data)
+                job.progress, job.what, job.state = 1.0, "done", "done"
+            else:
+                job.state, job.error = "failed", args[0]
+            job.took_s = time.perf_counter() - t0
+            job.ended.set()
 
-    def _run_report(self, job: Job, store, data_dir, options) -> None:
-        rep = build_report(Records(store), job.session_id, data_dir, options, self._at(job, 0.0, 0.6))
-        job.html = render_html(rep, self._at(job, 0.6, 0.8), lang=job.lang)
-        job.pdf = render_pdf(rep, self._at(job, 0.8, 1.0), lang=job.lang)
-
-    def _run_archive(self, job: Job, store, data_dir, options) -> None:
-        job.zip = deidentified_archive(Records(store), job.session_id, data_dir, options,
-                                       progress=self._at(job, 0.0, 1.0))
+        ahead = self.worker.submit(report_worker.request(kind, store.path, session_id, data_dir, options, lang), report)
+        if ahead:
+            job.what = f"queued behind {ahead} other build{'s' if ahead > 1 else ''}"
+        return job
 
     def get(self, job_id: str, kind: str = "report") -> Job:
         """The job (404 if unknown, dropped, or of another kind)."""
@@ -211,9 +205,14 @@ def archive_zip(job_id: str, _: TherapistDep, jobs: JobsDep) -> Response:
 
 @router.get("/api/sessions/{session_id}/archive.zip", summary="the session, de-identified (zip), built while you wait",
             response_class=Response, responses={200: {"description": "the zip", "content": {"application/zip": {}}}})
-def archive(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep,
+def archive(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep, jobs: JobsDep,
             data_dir: DataDirDep) -> Response:
-    data = deidentified_archive(records, session_id, data_dir)
+    records.session(session_id)
+    job = jobs.start(store, session_id, data_dir, kind="archive")
+    if not job.ended.wait(WAIT_ARCHIVE_S):
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"the archive is still being built: fetch it from "
+                                                                 f"/api/archives/{job.id} when it is done")
+    data = _done(jobs, job.id, "archive").zip
     store.audit(user.name, "export.deidentified", None, None, applied=True, detail=f"session {session_id}")
     return Response(data, media_type="application/zip",
                     headers={"Content-Disposition": f'attachment; filename="session-{session_id}-deidentified.zip"'})

@@ -143,6 +143,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     if problems:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                             {"message": "; ".join(p["message"] for p in problems), "problems": problems})
+    runner.reap(tuning)
     running = tuning.running()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"tuning job {running.id} is running: wait for it to finish "
@@ -161,7 +162,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "start": cfg.schedule.model_dump(mode="json"), "storage": tuning_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)
-    job = tuning.add(sess.id, subj.id, mode, options, user.name)
+    job = runner.add(tuning, sess.id, subj.id, mode, options, user.name)
     try:   # a job that is not audited or has no process must not block the next one
         store.audit(user.name, "tuning.start", None,
                     {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
@@ -171,20 +172,29 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                     applied=True, detail=f"session {sess.id} tuning job {job.id}")
         runner.start(store, job.id, job.options)
     except BaseException as exc:
+        runner.disown(job.id)
         with contextlib.suppress(sqlite3.Error):
             tuning.finish(job.id, "failed", error=f"the job could not start: {exc}")
         raise
     return _public(tuning.job(job.id), tuning)
 
 
+def _reap(runner, tuning) -> None:
+    """A read shows a dead job as failed; on a full disk it shows the row as it is (the watcher retries)."""
+    with contextlib.suppress(sqlite3.Error):
+        runner.reap(tuning)
+
+
 @router.get("/jobs", summary="suggested-gains jobs, newest first (without their results)")
-def list_jobs(_: ViewerDep, tuning: TuningJobsDep,
+def list_jobs(_: ViewerDep, tuning: TuningJobsDep, runner: TuningRunnerDep,
               session_id: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[TuningJobPublic]:
+    _reap(runner, tuning)
     return [_public(j) for j in tuning.jobs(session_id)]
 
 
 @router.get("/jobs/{job_id}", summary="a job: state, progress and, once ended, its result")
-def get_job(job_id: int, _: ViewerDep, tuning: TuningJobsDep) -> TuningJobPublic:
+def get_job(job_id: int, _: ViewerDep, tuning: TuningJobsDep, runner: TuningRunnerDep) -> TuningJobPublic:
+    _reap(runner, tuning)
     return _public(tuning.job(job_id), tuning)
 
 

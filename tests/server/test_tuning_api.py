@@ -20,6 +20,7 @@ from sessions.report_text import Texts
 from sessions.store import open_store
 from sessions.tuning import TuningJobs
 from tests.support.clinical import QUICK_PROTOCOL, SUBJECT, make_client, write_protocol
+from tests.support.disk import fill, small_tmpfs
 from tests.support.fakes import login
 
 #: A search of a few seconds of CPU.
@@ -268,3 +269,60 @@ def test_a_hardware_trial_beside_a_running_job_needs_the_confirmation_and_names_
         assert start["new"]["beside_tuning_job"] == job.json()["id"]
     finally:
         client.post(f"/api/tuning/jobs/{job.json()['id']}/cancel")
+
+
+@pytest.fixture
+def disk_client(tmp_path):
+    with small_tmpfs(tmp_path, "64m") as mnt:
+        write_protocol(mnt, QUICK_PROTOCOL)
+        c, _ = make_client(mnt)
+        c.app.state.settings = Settings(data_dir=mnt, shm_name=None, tuning_workers=1)
+        c.data_dir = mnt
+        yield c
+        c.app.state.tuning_runner.stop_all()
+        c.app.state.store.close()
+
+
+@pytest.mark.slow
+def test_a_job_whose_process_dies_on_a_full_disk_ends_failed_when_the_disk_returns(disk_client, capfd):
+    client = disk_client
+    sid = _session(client)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 5000})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    pid = client.app.state.tuning_runner.pid(job_id)
+    filler = client.data_dir / "filler"
+    fill(filler)
+    try:
+        deadline = time.monotonic() + 90   # its next progress write fails and the study raises
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(pid), "the child kept running on a full disk"
+        deadline = time.monotonic() + 10
+        while "cannot be written yet" not in (err := capfd.readouterr().err) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert f"tuning job {job_id} ended but its end cannot be written yet" in err
+        assert TuningJobs(client.app.state.store).job(job_id).state == "running"   # nothing could be written
+    finally:
+        os.unlink(filler)
+    job, _ = _wait(client, job_id, timeout_s=10)     # retried once the disk has room
+    assert job["state"] == "failed" and "exit code" in job["error"], job
+    assert "OperationalError" in job["error"] or "full" in job["error"], job["error"]
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert r.status_code == 202, r.text
+    client.post(f"/api/tuning/jobs/{r.json()['id']}/cancel")
+
+
+def test_a_running_row_without_a_child_fails_and_blocks_nothing(client):
+    sid = _session(client)
+    tuning = TuningJobs(client.app.state.store)
+    orphan = tuning.add(sid, 1, "neurimp", {}, "therapist")   # its child never started (or its end was lost)
+    assert client.get(f"/api/tuning/jobs/{orphan.id}").json()["state"] == "failed"
+    assert "start the job again" in tuning.job(orphan.id).error
+    orphan = tuning.add(sid, 1, "neurimp", {}, "therapist")
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 400})
+    assert r.status_code == 202, r.text
+    assert tuning.job(orphan.id).state == "failed"
+    job_id = r.json()["id"]
+    assert client.get(f"/api/tuning/jobs/{job_id}").json()["state"] == "running"   # its own child: not reaped
+    client.post(f"/api/tuning/jobs/{job_id}/cancel")

@@ -8,10 +8,8 @@ freed. Needs ``mount -t tmpfs`` (root); skipped, saying so, where that is not pe
 
 from __future__ import annotations
 
-import errno
 import json
 import os
-import subprocess
 import time
 
 import httpx
@@ -19,6 +17,7 @@ import pytest
 
 from sessions.recorder import read_status
 from sessions.recording import count_missing, read_recording
+from tests.support.disk import fill, small_tmpfs
 from tests.support.serve import Served, login, wait_controller
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
@@ -31,31 +30,8 @@ FULL_S = float(os.environ.get("KNEETUNE_DISK_FULL_S", "4"))   # held full, s
 
 @pytest.fixture
 def small_disk(tmp_path):
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48m", "tmpfs", str(mnt)], capture_output=True, text=True)
-    if r.returncode:
-        pytest.skip(f"a tmpfs cannot be mounted here ({r.stderr.strip()}): run as root for the disk-full test")
-    yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=False)
-
-
-def _fill(path) -> int:
-    """Write ``path`` until the filesystem refuses even one byte; returns the bytes written."""
-    n = 0
-    with open(path, "wb", buffering=0) as f:
-        for size in (1 << 20, 1 << 12, 1):
-            block = b"\0" * size
-            while True:
-                try:
-                    w = f.write(block)
-                except OSError as exc:
-                    assert exc.errno == errno.ENOSPC
-                    break
-                n += w
-                if w < size:
-                    break
-    return n
+    with small_tmpfs(tmp_path) as mnt:
+        yield mnt
 
 
 def _audit(c) -> list[dict]:
@@ -86,7 +62,7 @@ def test_a_full_data_disk_loses_no_sample_and_no_audit_entry_and_stops_no_proces
             trial = r.json()
             time.sleep(1.5)
 
-            filled = _fill(filler)
+            filled = fill(filler)
             t_full = time.time()
             status = c.get("/api/status").json()
             assert status["disk"]["low"] is True and status["disk"]["free_bytes"] < 4_000_000
@@ -141,7 +117,7 @@ def test_a_full_data_disk_loses_no_sample_and_no_audit_entry_and_stops_no_proces
             assert t_full - t["started_at"] > 1.0 and t["ended_at"] - t_free > 0.4
 
             # the next trial does not start on a disk below the minimum a trial needs
-            _fill(filler)
+            fill(filler)
             r = c.post(f"/api/sessions/{sess['id']}/trials", json={"step_index": 1})
             codes.append(("POST trial (full)", r.status_code))
             assert r.status_code == 507 and "free space" in r.json()["detail"], r.text

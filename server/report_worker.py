@@ -1,0 +1,177 @@
+"""Report and archive builds in one child process, one build at a time, never in the API process.
+
+A build (`sessions.report.build_report` and its HTML and PDF, or `sessions.export.deidentified_archive`)
+takes seconds of CPU; in the server's threads it held the interpreter lock that the e-stop and status
+routes need, and six at once made an e-stop wait 5.6 s. Here the API process only queues a build and
+collects its progress and result over a pipe: a thread feeds the builds, oldest first, to one
+spawned child at a lower priority (`NICE`) that reads the store file itself (SQLite WAL: its reads
+never block a writer). A child that dies fails the build it had (build it again) and is replaced at
+the next build; an idle child exits after `IDLE_EXIT_S`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import queue
+import threading
+from collections.abc import Callable
+from dataclasses import asdict
+
+from sessions.analysis import AnalysisOptions
+
+#: Niceness of the build child: the controller and the API come first.
+NICE = 10
+#: An idle child exits after this long, s (its memory back to the machine).
+IDLE_EXIT_S = 60.0
+#: How often the feeding thread checks that a building child is still alive, s.
+POLL_S = 0.5
+
+#: ``(kind, store path, session id, data dir, AnalysisOptions fields or None, lang)``.
+Request = tuple[str, str, int, str, dict | None, str]
+#: Called with ``("progress", fraction, what)``, then once ``("done", parts)`` or ``("failed", message)``.
+Report = Callable[..., None]
+
+
+def _build(req: Request, progress) -> dict:
+    from sessions.export import deidentified_archive
+    from sessions.records import Records
+    from sessions.report import build_report, render_html, render_pdf
+    from sessions.store import Store
+
+    kind, path, session_id, data_dir, options, lang = req
+    opts = None if options is None else AnalysisOptions(**options)
+    store = Store(path)
+    try:
+        records = Records(store)
+        if kind == "archive":
+            return {"zip": deidentified_archive(records, session_id, data_dir, opts, progress=progress(0.0, 1.0))}
+        rep = build_report(records, session_id, data_dir, opts, progress(0.0, 0.6))
+        html = render_html(rep, progress(0.6, 0.8), lang=lang)
+        return {"html": html, "pdf": render_pdf(rep, progress(0.8, 1.0), lang=lang)}
+    finally:
+        store.close()
+
+
+def serve(conn) -> None:
+    """The child: build each request received on ``conn`` and answer on it; ends at ``None`` or EOF."""
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            return
+        if req is None:
+            return
+
+        def progress(lo: float, hi: float):
+            def cb(f: float, what: str) -> None:
+                conn.send(("progress", lo + (hi - lo) * float(f), str(what)))
+            return cb
+
+        try:
+            conn.send(("done", _build(req, progress)))
+        except Exception as exc:
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+
+
+class ReportWorker:
+    """The build child of one server process and the thread that feeds it, oldest build first."""
+
+    def __init__(self, idle_exit_s: float = IDLE_EXIT_S):
+        self.idle_exit_s = idle_exit_s
+        self._queue: queue.Queue[tuple[Request, Report] | None] = queue.Queue()
+        self._ctx = multiprocessing.get_context("spawn")
+        self._proc = None
+        self._conn = None
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    def submit(self, req: Request, report: Report) -> int:
+        """Queue a build; returns how many builds are ahead of it."""
+        with self._lock:
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._feed, daemon=True, name="report-worker")
+                self._thread.start()
+            ahead = self._queue.qsize()
+            self._queue.put((req, report))
+        return ahead
+
+    def pid(self) -> int | None:
+        """The build child's process id while it lives."""
+        proc = self._proc
+        return proc.pid if proc is not None and proc.is_alive() else None
+
+    def _spawn(self) -> None:
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(target=serve, args=(child,), name="kneetune-reports", daemon=True)
+        proc.start()
+        child.close()
+        self._proc, self._conn = proc, parent
+
+    def _retire(self) -> None:
+        proc, conn = self._proc, self._conn
+        self._proc = self._conn = None
+        if conn is not None:
+            with contextlib.suppress(OSError, ValueError):
+                conn.send(None)
+            conn.close()
+        if proc is not None:
+            proc.join(2.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(2.0)
+
+    def _feed(self) -> None:
+        while True:
+            try:
+                item = self._queue.get(timeout=self.idle_exit_s)
+            except queue.Empty:
+                self._retire()
+                continue
+            if item is None:
+                self._retire()
+                return
+            req, report = item
+            try:
+                self._run(req, report)
+            except Exception as exc:   # the pipe broke (the child died): this build fails, the next respawns
+                self._retire()
+                report("failed", f"the report process ended while building ({type(exc).__name__}): build it again")
+
+    def _run(self, req: Request, report: Report) -> None:
+        if self._proc is None or not self._proc.is_alive():
+            self._retire()
+            self._spawn()
+        conn = self._conn
+        conn.send(req)
+        while True:
+            if not conn.poll(POLL_S):
+                if not self._proc.is_alive():
+                    code = self._proc.exitcode
+                    self._retire()
+                    report("failed", f"the report process ended while building (exit code {code}): build it again")
+                    return
+                continue
+            msg = conn.recv()
+            report(*msg)
+            if msg[0] != "progress":
+                return
+
+    def stop(self, grace_s: float = 2.0) -> None:
+        """At server shutdown: end the feeding thread and the child (queued builds are dropped)."""
+        self._queue.put(None)
+        thread = self._thread
+        if thread is not None:
+            thread.join(grace_s)
+        if thread is None or thread.is_alive():
+            self._retire()
+
+
+def request(kind: str, store_path: str, session_id: int, data_dir, options: AnalysisOptions | None,
+            lang: str) -> Request:
+    """A build request (plain data: it crosses to the child)."""
+    return (kind, str(store_path), int(session_id), str(data_dir), None if options is None else asdict(options), lang)
+
