@@ -43,6 +43,8 @@ COOKIE_NAME = "kneetune_session"
 DEVICE_COOKIE = "kneetune_device"
 #: Accounts a device cookie remembers (the browser of a shared clinic laptop).
 DEVICE_NAMES_MAX = 6
+#: Length of the device cookies' HMAC key, bytes; a shorter ``device.key`` is replaced.
+DEVICE_KEY_BYTES = 32
 CSRF_HEADER = "X-CSRF-Token"
 #: Rank of each role: a route that needs a rank admits every role at or above it.
 ROLE_RANK = {"viewer": 0, "therapist": 1, "admin": 2}
@@ -177,18 +179,35 @@ class DeviceKeys:
 
     @classmethod
     def in_dir(cls, data_dir: str | Path) -> DeviceKeys:
-        """The key of a data directory (made on first use)."""
+        """The key of a data directory, made on first use and whenever the file holds less than
+        `DEVICE_KEY_BYTES` (a start on a full disk left it short: a short key would sign forgeable cookies).
+
+        The key is written to a temporary file, synced and renamed, so a crash or a full disk never
+        leaves a short ``device.key``; if it cannot be written, this run signs with a key kept in memory
+        (device cookies then last until the server stops).
+        """
         path = Path(data_dir) / "device.key"
+        with contextlib.suppress(FileNotFoundError):
+            key = path.read_bytes()
+            if len(key) >= DEVICE_KEY_BYTES:
+                return cls(key)
+        key = secrets.token_bytes(DEVICE_KEY_BYTES)
+        tmp = path.with_name(f".device.key.{os.getpid()}")
         try:
-            return cls(path.read_bytes())
-        except FileNotFoundError:
-            key = secrets.token_bytes(32)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "wb") as f:
+                f.write(key)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
             with contextlib.suppress(OSError):
-                path.parent.mkdir(parents=True, exist_ok=True)
-                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-                with os.fdopen(fd, "wb") as f:
-                    f.write(key)
-            return cls(key)
+                tmp.unlink()
+            with contextlib.suppress(OSError, ValueError):
+                print(f"kneetune: {path} cannot be written ({exc}): device cookies last until this server stops",
+                      file=sys.stderr, flush=True)
+        return cls(key)
 
     def _entry(self, name: str) -> str:
         tag = hashlib.sha256(name.lower().encode("utf-8", "backslashreplace")).digest()[:9]
@@ -201,6 +220,11 @@ class DeviceKeys:
             return False
         want = self._entry(name)
         return any(hmac.compare_digest(e.encode(), want.encode()) for e in cookie.split("~"))
+
+    def limit_key(self, name: str) -> str:
+        """The login limiter's key of a known browser of ``name``: the account and its device entry, never
+        the rest of the cookie (text appended to a stolen cookie must not open a fresh window)."""
+        return f"device:{name.lower()}:{self._entry(name)}"
 
     def add(self, cookie: str | None, name: str) -> str:
         """The cookie value remembering ``name`` too (the oldest entry goes beyond the maximum)."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
@@ -91,7 +90,7 @@ def login(body: Credentials, request: Request, response: Response, store: StoreD
     cookie = request.cookies.get(auth.DEVICE_COOKIE)
     name = body.username.lower()
     if devices.knows(cookie, name):
-        keys: tuple[str, ...] = (f"device:{name}:{hashlib.sha256(cookie.encode()).hexdigest()[:16]}",)
+        keys: tuple[str, ...] = (devices.limit_key(name),)
     else:
         keys = (f"ip:{request.client.host if request.client else '?'}", f"user:{name}")
     wait = limiter.retry_after_s(*keys)

@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 
 from server import auth, users_cli
 from sessions.store import Store, open_store
+from tests.support.disk import fill, small_tmpfs
 from tests.support.fakes import PASSWORD, FakeController, add_users, login, make_app
 
 
@@ -115,3 +116,36 @@ def test_user_add_reads_the_password_from_stdin(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdin", io.StringIO("short\n"))
     assert users_cli.add(_cli_args(tmp_path, name="bert")) == 1
     assert [u.name for u in open_store(tmp_path).users()] == ["anna"]
+
+
+def test_text_appended_to_a_stolen_device_cookie_opens_no_new_window(client):
+    assert client.post("/api/auth/login", json={"username": "therapist", "password": PASSWORD}).status_code == 200
+    stolen = client.cookies.get(auth.DEVICE_COOKIE)
+    assert stolen
+    thief = TestClient(client.app, base_url="http://127.0.0.1:8000")
+    codes = []
+    for i in range(6):
+        thief.cookies.set(auth.DEVICE_COOKIE, f"{stolen}~junk{i}", path="/api/auth")
+        codes.append(thief.post("/api/auth/login", json={"username": "therapist", "password": "guess"}).status_code)
+    assert codes == [401] * 3 + [429] * 3      # the limit of make_app: 3 a minute, keyed on the account's entry
+
+
+def test_a_short_device_key_is_replaced_atomically_and_never_signs(tmp_path):
+    (tmp_path / "device.key").write_bytes(b"")            # a first start on a full disk left it empty
+    keys = auth.DeviceKeys.in_dir(tmp_path)
+    assert len((tmp_path / "device.key").read_bytes()) == auth.DEVICE_KEY_BYTES
+    assert [p.name for p in tmp_path.iterdir()] == ["device.key"]   # no temporary file left
+    forged = auth.DeviceKeys(b"").add(None, "therapist")              # what an empty key would have signed
+    assert not keys.knows(forged, "therapist")
+    assert auth.DeviceKeys.in_dir(tmp_path).knows(keys.add(None, "therapist"), "therapist")   # kept from now on
+    assert (tmp_path / "device.key").stat().st_mode & 0o777 == 0o600
+
+
+def test_a_device_key_that_cannot_be_written_is_kept_in_memory(tmp_path, capfd):
+    with small_tmpfs(tmp_path, "1m") as mnt:
+        fill(mnt / "filler")
+        keys = auth.DeviceKeys.in_dir(mnt)
+        assert not (mnt / "device.key").exists() and [p.name for p in mnt.iterdir()] == ["filler"]
+        assert "device cookies last until this server stops" in capfd.readouterr().err
+        assert keys.knows(keys.add(None, "anna"), "anna") and not keys.knows(auth.DeviceKeys(b"").add(None, "anna"),
+                                                                               "anna")
