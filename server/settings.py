@@ -70,5 +70,8 @@ class Settings(BaseSettings):
     tuning_ray_address: str | None = Field(default=None, max_length=300, description="run the jobs' walks on this "
                                                                                      "Ray cluster instead (needs "
                                                                                      "kneetune[cluster])")
+    stall_threshold_s: float = Field(
+        default=0.05, gt=0.002, le=10, description="a controller tick later than this after the previous one is a "
+                                                   "stall: a safety event of the running trial, s")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

@@ -98,7 +98,8 @@ class Telemetry:
         seg = self._attach()
         ctl = {"running": False, "plant": self.settings.plant, "lifecycle": "absent", "state": None,
                "loop_hz": None, "period_err_p99_us": None, "overruns": None, "ticks": None,
-               "late_gt_1ms": None, "rt_priority": False, "pid": None, "exit_code": None, "error": ""}
+               "late_gt_1ms": None, "rt_priority": False, "pid": None, "exit_code": None, "error": "",
+               "stalled": False, "stall_max_ms": None}
         safety = {"estop": None, "events": [], "mode": None}
         patient = None
         if seg is None:
@@ -106,7 +107,8 @@ class Telemetry:
         c = self._reader.counters()
         age_s = (time.perf_counter_ns() - c["heartbeat_ns"]) / 1e9 if c["heartbeat_ns"] else None
         running = c["state"] == "running" and age_s is not None and age_s < self.settings.heartbeat_timeout_s
-        ctl.update(running=running, plant=c["plant"], lifecycle=c["state"], overruns=c["overruns"],
+        stalled = c["state"] == "running" and age_s is not None and age_s > self.settings.stall_threshold_s
+        ctl.update(running=running, stalled=stalled, plant=c["plant"], lifecycle=c["state"], overruns=c["overruns"],
                    ticks=c["ticks"], late_gt_1ms=c["late_gt_1ms"], pid=c["pid"] or None,
                    rt_priority=bool(c["rt_flags"] & RtFlag.FIFO), heartbeat_age_s=age_s,
                    exit_code=c["exit_code"] if c["state"] in ("failed", "died", "stopped") else None,
@@ -123,6 +125,9 @@ class Telemetry:
                 per = rec["period_ns"][1:]
                 ctl["loop_hz"] = round(per.size * 1e9 / float(per.sum()), 2)
                 ctl["period_err_p99_us"] = round(float(np.percentile(np.abs(per - PERIOD_NS), 99)) / 1e3, 1)
+                longest_ns = int(per.max())
+                if longest_ns > self.settings.stall_threshold_s * 1e9:
+                    ctl["stall_max_ms"] = round(longest_ns / 1e6, 1)
             ev = int(np.bitwise_or.reduce(rec["safety_events"]))
             safety.update(estop=bool(last["flags"] & Flag.ESTOP), events=describe(ev),
                           mode={0: "off", 1: "passive_damping", 2: "torque"}.get(int(last["mode"])))

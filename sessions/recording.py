@@ -352,6 +352,21 @@ def count_missing(records: np.ndarray) -> tuple[int, int]:
     return missed, absent - missed
 
 
+def controller_stalls(records: np.ndarray, threshold_s: float) -> list[tuple[float, float]]:
+    """The controller's stalls in ``records``: ``(start, duration)`` of each tick that came more than
+    ``threshold_s`` after the previous executed one, s (start: seconds from the first sample).
+
+    A stall (the process stopped, starved or swapped out) leaves the knee on its last command for its
+    whole duration; the loop's skipped deadlines count it (``overruns``), but only this says how long.
+    """
+    if len(records) < 2:
+        return []
+    per = records["period_ns"].astype(np.int64)
+    idx = np.flatnonzero(per[1:] > int(threshold_s * 1e9)) + 1
+    t = records["t_ns"].astype(np.int64)
+    return [(float(t[i - 1] - t[0]) * 1e-9, float(per[i]) * 1e-9) for i in idx]
+
+
 def has_end_marker(path: str | Path) -> bool:
     """True when the file ends with an intact end block (reads only its last 28 bytes)."""
     try:

@@ -107,12 +107,14 @@ export class SafetyStrip {
     this.button.textContent = up ? T.estop : T.estopUnavailable;
     const plant = T.plantNames[c.plant] || c.plant;
     this.ctl.textContent = up ? T.controllerRunning(plant)
+      : c.stalled ? T.controllerStalled(num(c.heartbeat_age_s, 1))
       : (c.lifecycle === "absent" ? T.controllerAbsent : T.controllerStopped(T.lifecycles[c.lifecycle] || c.lifecycle));
     this.ctl.className = `chip ${up ? "ok" : "bad"}`;
     if (up && c.loop_hz !== null) {
       const steady = Math.abs(c.loop_hz - 1000) < TIMING_OK_HZ && c.period_err_p99_us < TIMING_OK_US;
-      this.loop.textContent = steady ? T.timingOk : T.timingBad;
-      this.loop.className = `chip ${steady ? "muted" : "warn"}`;
+      this.loop.textContent = c.stall_max_ms !== null ? T.timingStalled(num(c.stall_max_ms, 0))
+        : steady ? T.timingOk : T.timingBad;
+      this.loop.className = `chip ${c.stall_max_ms !== null ? "bad" : steady ? "muted" : "warn"}`;
       this.loop.title = T.timingTitle(num(c.loop_hz, 0), num(c.period_err_p99_us, 1));
     } else {
       this.loop.textContent = T.timingUnknown;

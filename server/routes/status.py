@@ -38,7 +38,9 @@ def get_status(telemetry: TelemetryDep, settings: SettingsDep, store: StoreDep, 
     -------
     dict
         ``{"controller": {"running", "plant", "state" (1-4), "loop_hz", "period_err_p99_us",
-        "overruns", "trial_id", ...}, "safety": {"estop", "events", "mode"}, "patient": {"falls" (since the
+        "overruns", "trial_id", "stalled" (its lifecycle says running but its last tick is older than
+        ``stall_threshold_s``), "stall_max_ms" (the longest tick period in the window if over that threshold, else
+        null), ...}, "safety": {"estop", "events", "mode"}, "patient": {"falls" (since the
         controller started), "fallen" (down now, being set back standing), "contacts"} or null
         (a plant without a body model, e.g. the hardware), "recorder": {"known", "alive", "age_s",
         "recording"}, "disk": {"free_bytes", "warn_below_bytes", "trial_min_bytes", "low"},

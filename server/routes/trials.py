@@ -33,7 +33,7 @@ from sessions.export import trial_c3d, trial_csv
 from sessions.models import Trial
 from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
-from sessions.recording import RecordingError, read_recording
+from sessions.recording import RecordingError, controller_stalls, read_recording
 
 from ..deps import (
     CommandLockDep,
@@ -177,7 +177,7 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
 
 @router.post("/api/trials/{trial_id}/stop", summary="stop the running trial")
 def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
-               lock: CommandLockDep, data_dir: DataDirDep) -> TrialPublic:
+               lock: CommandLockDep, data_dir: DataDirDep, settings: SettingsDep) -> TrialPublic:
     t = records.trial(trial_id)
     if t.status != "running":
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {trial_id} is not running (it is {t.status})")
@@ -202,7 +202,7 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     while time.monotonic() < end and not trial_complete(data_dir, trial_id):
         time.sleep(0.02)
     try:
-        _note_safety(records, t, data_dir, ctl, reply)
+        _note_safety(records, t, data_dir, ctl, reply, settings.stall_threshold_s)
     except sqlite3.Error as exc:   # the trial is stopped and stored; only its notes could not be
         warn(f"trial {trial_id}: safety events not stored ({exc})")
     if body.accept and not body.abort:
@@ -218,8 +218,8 @@ def accept_trial(trial_id: int, body: TrialAccept, user: TherapistDep, records: 
                    data_dir)
 
 
-def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
-    """Safety events of a trial: e-stop, safety flags in the recording, recording problems."""
+def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold_s: float) -> None:
+    """Safety events of a trial: e-stop, safety flags in the recording, controller stalls, recording problems."""
     try:
         doc = ctl.config() or {}
     except Exception:
@@ -244,6 +244,14 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
         bits = int(np.bitwise_or.reduce(flags))
         records.add_safety_event(t.session_id, t.id, "safety flags",
                                  f"safety flags 0x{bits:x} raised in {int(np.count_nonzero(flags))} ticks")
+    stalls = controller_stalls(rec.records, stall_threshold_s)
+    if stalls:
+        at_s, longest_s = max(stalls, key=lambda st: st[1])
+        records.add_safety_event(t.session_id, t.id, "controller stall",
+                                 f"the 1 kHz loop stalled {len(stalls)} time{'s' if len(stalls) > 1 else ''} for more "
+                                 f"than {stall_threshold_s * 1e3:g} ms, the longest {longest_s * 1e3:.0f} ms at "
+                                 f"{at_s:.1f} s into the trial: the knee held its last command meanwhile",
+                                 at=t.started_at + at_s)
     if not rec.complete:
         records.add_safety_event(t.session_id, t.id, "recording cut", "no end marker: the recorder did not finish")
     if rec.lost_total or rec.torn_tail_bytes:

@@ -225,3 +225,16 @@ def test_a_disk_error_keeps_the_records_pending_until_the_disk_takes_them(tmp_pa
     finally:
         seg.close()
         seg.unlink()
+
+
+def test_controller_stalls_are_the_ticks_later_than_the_threshold():
+    from controller.runtime.ipc import RECORD_DTYPE
+    from sessions.recording import controller_stalls
+
+    r = np.zeros(6, RECORD_DTYPE)
+    r["period_ns"] = [1_000_000, 1_000_000, 3_000_000_000, 1_000_000, 50_000_000, 51_000_000]
+    r["t_ns"] = np.cumsum(r["period_ns"])
+    # the 50 ms period is not over the threshold; a stall starts at the tick before it
+    stalls = controller_stalls(r, 0.05)
+    assert [x for st in stalls for x in st] == pytest.approx([0.001, 3.0, 3.052, 0.051])
+    assert controller_stalls(r, 5.0) == [] and controller_stalls(r[:1], 0.0) == []
