@@ -37,6 +37,7 @@ from pathlib import Path
 from controller.runtime.ipc import H, Lifecycle, Segment
 
 from . import instances
+from .disk import free_bytes
 from .settings import default_data_dir
 
 #: How long the controller may take to start (plant start-up, JIT warm-up), s.
@@ -48,6 +49,8 @@ STOP_GRACE_S = 5.0
 POLL_S = 0.1
 #: A running controller whose last tick is older than this is reported as stalled, s.
 STALL_S = 1.0
+#: A data disk with less free than this is named as why the dashboard did not start, bytes.
+FULL_DISK_BYTES = 1_000_000
 
 
 def _describe_exit(code: int) -> str:
@@ -302,6 +305,15 @@ class Supervisor:
             self.seg.unlink()
             self.seg = None
 
+    def _why_no_dashboard(self) -> str:
+        """The likely reason the server process did not come up: a full data disk, else the port."""
+        free = free_bytes(self.data_dir)
+        if 0 <= free < FULL_DISK_BYTES:
+            return (f"the dashboard could not start: the data disk of {self.data_dir} is full ({free} bytes free; "
+                    "the store cannot be opened). Free space on it and start again")
+        return (f"the dashboard could not start on {self.host}:{self.port} (is the port in use? "
+                "choose another with --port)")
+
     def run(self) -> int:
         """Run until Ctrl-C or SIGTERM; returns the exit status of ``kneetune serve``."""
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -316,8 +328,7 @@ class Supervisor:
             if not self.wait_server_ready():
                 if self._stop_signal is not None:
                     return 0
-                _say(f"the dashboard could not start on {self.host}:{self.port} (is the port in use? "
-                     "choose another with --port)")
+                _say(self._why_no_dashboard())
                 return 1
             self._banner()
             while self._stop_signal is None:

@@ -76,7 +76,9 @@ def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int, why
             return stop.is_set() or os.getppid() != parent_pid
 
         result = run_study(tune_options(**options), progress=progress, should_stop=should_stop)
-        jobs.finish(job_id, "cancelled" if result.get("cancelled") else "done", result)
+        late = stop.is_set()   # a cancel after the last batch: the therapist asked for no proposal
+        jobs.finish(job_id, "cancelled" if result.get("cancelled") or late else "done", result,
+                    error="cancelled after its search ended: its result is kept, not offered" if late else "")
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
         if why is not None:

@@ -17,7 +17,7 @@ from controller.errors import KneetuneError
 
 from .models import Response, SafetyEvent, Session, SessionIn, Subject, SubjectIn, Trial
 from .recording import relative_recording_path
-from .store import Store
+from .store import Store, rollback
 
 
 class NotFound(KneetuneError, LookupError):
@@ -193,7 +193,7 @@ class Records:
                                  detail=f"session {session_id} trial {tid}")
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                rollback(self._db)
                 raise
         t = self.trial(tid)
         self._set_aside_old_recording(t.recording)
@@ -222,7 +222,7 @@ class Records:
                                  detail=f"session {t.session_id} trial {trial_id}")
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                rollback(self._db)
                 raise
         return self.trial(trial_id)
 

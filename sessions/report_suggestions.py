@@ -3,7 +3,8 @@
 A use (`sessions.tuning.TuningUse`) is recorded by ``PUT /api/gains`` when a change names its job:
 the row gives the job, its mode, the predicted stance RMSE of the running schedule and of the
 proposal (held-out seeds of the virtual patient), who applied it, when, the schedule version it
-produced and the reason of its audit entry.
+produced and the reason of its audit entry, and each field applied otherwise than proposed (the
+prediction is the proposal's, not that of what ran).
 """
 
 from __future__ import annotations
@@ -26,7 +27,16 @@ def suggestion_rows(uses: list[tuple[TuningJob, TuningUse]], audit: list, tx: Te
     reasons = {e.id: e.reason for e in audit}
     return [[str(job.id), MODE_LABELS.get(job.mode, job.mode), tx.count(job.done), _rmse(job, "start", tx),
              _rmse(job, "proposal", tx), tx.when(use.at), use.user_name, f"v{use.schedule_version}",
-             reasons.get(use.audit_id, "")] for job, use in uses]
+             " ".join(p for p in (reasons.get(use.audit_id, ""), _differs(use, tx)) if p)] for job, use in uses]
+
+
+def _differs(use: TuningUse, tx: Texts) -> str:
+    """The fields applied otherwise than proposed, in words ("" if applied as proposed)."""
+    if not use.differs:
+        return ""
+    items = [f"{key.replace('state', tx('h_state') + ' ').replace('.', ' ')}: "
+             f"{'-' if d['proposed'] is None else d['proposed']} → {d['applied']}" for key, d in use.differs.items()]
+    return tx("suggest_differs", fields="; ".join(items))
 
 
 def suggestion_headers(tx: Texts) -> list[str]:

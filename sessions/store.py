@@ -10,8 +10,8 @@ run, so opening an older file brings it up to date and a newer file is refused. 
   the one step of a ``pending`` entry to its outcome: a change to the controller is written
   before it is sent, then marked ``applied``, ``refused`` or ``unconfirmed``);
 * clinical tables (`sessions.records`); each account's UI language; marks on trials;
-* ``tuning_jobs`` and ``tuning_uses``: suggested-gains jobs and the gain changes made from them
-  (`sessions.tuning`).
+* ``tuning_jobs`` and ``tuning_uses``: suggested-gains jobs and the gain changes made from them,
+  with how a change differed from its proposal (`sessions.tuning`).
 
 One `Store` is shared by the server's threads; a lock serialises its single connection.
 """
@@ -214,10 +214,21 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER tuning_uses_no_delete BEFORE DELETE ON tuning_uses
         BEGIN SELECT RAISE(ABORT, 'uses of a suggestion are a clinical record'); END;
     """,
+    # 7: how an applied change differed from its job's proposal (`sessions.tuning.TuningUse.differs`)
+    """
+    ALTER TABLE tuning_uses ADD COLUMN differs TEXT NOT NULL DEFAULT '{}';
+    """,
 )
 
 #: Languages of the browser UI (`web/messages.js`); "" follows the browser.
 LANGUAGES = ("", "en", "de")
+
+
+def rollback(db: sqlite3.Connection) -> None:
+    """Roll back the open transaction, if SQLite kept one: a failed ``COMMIT`` on a full disk has already
+    ended it, and the rollback's own error ("no transaction is active") must not hide the disk's."""
+    if db.in_transaction:
+        db.execute("ROLLBACK")
 
 
 class StoreError(KneetuneError):
@@ -343,10 +354,10 @@ class Store:
                     (name, role, password_hash, time.time()))
                 self._db.execute("COMMIT")
             except sqlite3.IntegrityError:
-                self._db.execute("ROLLBACK")
+                rollback(self._db)
                 raise UserExists(f"an account named {name!r} exists already") from None
             except BaseException:
-                self._db.execute("ROLLBACK")
+                rollback(self._db)
                 raise
             return self.user_by_id(cur.lastrowid)
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .records import Conflict, NotFound
-from .store import Store
+from .store import Store, rollback
 
 #: States of a job; only ``running`` changes (once, to one of the others).
 STATES = ("running", "done", "cancelled", "failed", "interrupted")
@@ -56,7 +56,8 @@ class TuningJob:
 
 @dataclass(frozen=True)
 class TuningUse:
-    """A proposal of a job applied as a gain change."""
+    """A proposal of a job applied as a gain change; ``differs``: ``{"state1.K": {"proposed", "applied"}}`` for
+    each field the change set otherwise than the proposal (``proposed`` None: a field the proposal left alone)."""
 
     id: int
     job_id: int
@@ -64,6 +65,33 @@ class TuningUse:
     at: float
     user_name: str
     schedule_version: int
+    differs: dict[str, dict[str, Any]]
+
+    @classmethod
+    def of(cls, r: sqlite3.Row) -> TuningUse:
+        """From a ``tuning_uses`` row."""
+        return cls(**{**dict(r), "differs": json.loads(r["differs"] or "{}")})
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, int | float) and isinstance(b, int | float) and not isinstance(a, bool):
+        return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(a)))
+    return a == b
+
+
+def proposal_differences(proposal: dict, before: dict, applied: dict) -> dict[str, dict[str, Any]]:
+    """How the ``applied`` schedule (JSON) differs from ``proposal`` applied on ``before``: each proposed field set
+    to another value and each other field changed too, ``{"stateN.field": {"proposed", "applied"}}``."""
+    out = {}
+    for state in ("state1", "state2", "state3", "state4"):
+        prop, old, new = proposal.get(state) or {}, before.get(state) or {}, applied.get(state) or {}
+        for name in sorted(set(new) | set(prop)):
+            if name in prop:
+                if not _same(prop[name], new.get(name)):
+                    out[f"{state}.{name}"] = {"proposed": prop[name], "applied": new.get(name)}
+            elif old.get(name) != new.get(name):
+                out[f"{state}.{name}"] = {"proposed": None, "applied": new.get(name)}
+    return out
 
 
 class TuningJobs:
@@ -99,7 +127,7 @@ class TuningJobs:
                 self._db.execute("UPDATE tuning_jobs SET options = ? WHERE id = ?", (json.dumps(named), cur.lastrowid))
                 self._db.execute("COMMIT")
             except BaseException as exc:
-                self._db.execute("ROLLBACK")
+                rollback(self._db)
                 if not isinstance(exc, sqlite3.IntegrityError):
                     raise
                 running = self.running()
@@ -148,13 +176,18 @@ class TuningJobs:
         return cur.rowcount == 1
 
     def request_cancel(self, job_id: int, user: str) -> TuningJob:
-        """Note who cancels a running job (`Conflict` if it ended)."""
+        """Note who cancels a running job (`Conflict` if it ended or a cancel was asked already)."""
         job = self.job(job_id)
         if job.state != "running":
             raise Conflict(f"tuning job {job_id} is {job.state}: only a running job can be cancelled")
         with self._lock:
-            self._db.execute("UPDATE tuning_jobs SET cancel_by = ?, phase = 'cancelling' "
-                             "WHERE id = ? AND state = 'running'", (user, job_id))
+            cur = self._db.execute("UPDATE tuning_jobs SET cancel_by = ?, phase = 'cancelling' "
+                                   "WHERE id = ? AND state = 'running' AND cancel_by IS NULL", (user, job_id))
+        if cur.rowcount != 1:
+            again = self.job(job_id)
+            raise Conflict(f"tuning job {job_id} is being cancelled already (by {again.cancel_by})"
+                           if again.state == "running" else
+                           f"tuning job {job_id} is {again.state}: only a running job can be cancelled")
         return self.job(job_id)
 
     def interrupt_running(self) -> list[int]:
@@ -166,23 +199,26 @@ class TuningJobs:
         return ids
 
     # -- uses ----------------------------------------------------------------------------
-    def add_use(self, job_id: int, audit_id: int, user: str, schedule_version: int) -> TuningUse:
-        """Record that a job's proposal became the gain change of audit entry ``audit_id``."""
+    def add_use(self, job_id: int, audit_id: int, user: str, schedule_version: int,
+                differs: dict | None = None) -> TuningUse:
+        """Record that a job's proposal became the gain change of audit entry ``audit_id`` (``differs``: see
+        `TuningUse`)."""
         with self._lock:
-            cur = self._db.execute("INSERT INTO tuning_uses (job_id, audit_id, at, user_name, schedule_version) "
-                                   "VALUES (?, ?, ?, ?, ?)", (job_id, audit_id, time.time(), user, schedule_version))
+            cur = self._db.execute("INSERT INTO tuning_uses (job_id, audit_id, at, user_name, schedule_version, "
+                                   "differs) VALUES (?, ?, ?, ?, ?, ?)",
+                                   (job_id, audit_id, time.time(), user, schedule_version, json.dumps(differs or {})))
             r = self._db.execute("SELECT * FROM tuning_uses WHERE id = ?", (cur.lastrowid,)).fetchone()
-        return TuningUse(**dict(r))
+        return TuningUse.of(r)
 
     def uses_of(self, job_id: int) -> list[TuningUse]:
         """The uses of one job's proposal, oldest first."""
         with self._lock:
             rows = self._db.execute("SELECT * FROM tuning_uses WHERE job_id = ? ORDER BY id", (job_id,)).fetchall()
-        return [TuningUse(**dict(r)) for r in rows]
+        return [TuningUse.of(r) for r in rows]
 
     def uses(self, session_id: int) -> list[tuple[TuningJob, TuningUse]]:
         """Uses of the session's jobs, oldest first."""
         with self._lock:
             rows = self._db.execute("SELECT u.* FROM tuning_uses u JOIN tuning_jobs j ON j.id = u.job_id "
                                     "WHERE j.session_id = ? ORDER BY u.id", (session_id,)).fetchall()
-        return [(self.job(r["job_id"]), TuningUse(**dict(r))) for r in rows]
+        return [(self.job(r["job_id"]), TuningUse.of(r)) for r in rows]

@@ -5,8 +5,10 @@
 422 naming each field, value and bound, and then nothing is sent. Fields left out of the
 body keep their running values, so ``{"schedule": {"state1": {"K": 4}}}`` changes one gain.
 New gains take effect at the next entry into their state (`controller.law`). A change made from a
-suggested-gains proposal names its job (``tuning_job``, a finished job): the use is recorded with
-the audit entry and the version it produced (`sessions.tuning`).
+suggested-gains proposal names its job (``tuning_job``): a finished job with a proposal, of a session that
+is open (and that of the trial recording, if one records), for the mode the change runs; otherwise 422
+and nothing is sent. The use is recorded with the audit entry, the version it produced and each field
+set otherwise than proposed (`sessions.tuning`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller.errors import ParameterError
 from controller.law.params import ControllerConfig, GainSchedule, StateGains, field_bounds, merge_schedule, parse
 from sessions.records import NotFound
+from sessions.tuning import TuningJob, proposal_differences
 
 from ..deps import (
     CommandLockDep,
@@ -115,21 +118,38 @@ def _version_of(if_match: str) -> int | None:
     return int(tag) if tag.isascii() and tag.isdigit() and len(tag) < 19 else None  # "²".isdigit() is True
 
 
-def _check_tuning_job(tuning, job_id: int | None) -> None:
-    """422 unless ``job_id`` is None or a finished job with a proposal."""
+def _tuning_refusal(job: TuningJob, records, mode: str) -> str | None:
+    """Why a change may not name ``job``, or None: only a finished proposal of an open session, for the mode the
+    change runs, and (while a trial records) of the trial's session."""
+    if job.state != "done" or not job.proposal:
+        return f"tuning job {job.id} is {job.state}" + ("" if job.state != "done" else " without a proposal")
+    if records.session(job.session_id).closed_at is not None:
+        return f"tuning job {job.id} belongs to session {job.session_id}, which is closed"
+    trial = records.running_trial()
+    if trial is not None and trial.session_id != job.session_id:
+        return f"tuning job {job.id} belongs to session {job.session_id}, but trial {trial.id} of session " \
+               f"{trial.session_id} is recording"
+    if job.mode != mode:
+        return f"tuning job {job.id} tuned {job.mode}, but this change runs {mode}"
+    return None
+
+
+def _check_tuning_job(tuning, records, job_id: int | None, mode: str) -> TuningJob | None:
+    """The job a change names (None if it names none); 422 unless `_tuning_refusal` admits it."""
     if job_id is None:
-        return
+        return None
     try:
         job = tuning.job(job_id)
-        why = None if job.state == "done" and job.proposal else f"tuning job {job_id} is {job.state}" + (
-            "" if job.state != "done" else " without a proposal")
+        why = _tuning_refusal(job, records, mode)
     except NotFound:
-        why = f"there is no tuning job {job_id}"
+        job, why = None, f"there is no tuning job {job_id}"
     if why:
-        message = f"{why}: a change can name only a finished job's proposal; nothing was applied"
+        message = f"{why}: a change can name only a finished proposal of an open session for the running mode; " \
+                  "nothing was applied"
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
             "message": message, "problems": [{"field": "tuning_job", "value": job_id, "bound": "a finished job",
                                               "message": message}]})
+    return job
 
 
 @router.get("", summary="the running gain schedule and its version")
@@ -159,7 +179,6 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
                              "problems": [{"field": "If-Match", "value": jsonable(if_match[:40]),
                                            "bound": "integer >= 0", "message": "not a version"}]})
     reason = require_reason(body.reason, "gain change")
-    _check_tuning_job(tuning, body.tuning_job)
     with lock:
         config = applied_config(ctl)
         current = config.schedule
@@ -173,9 +192,13 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
             parse(ControllerConfig, {**config.model_dump(mode="json"), "schedule": new.model_dump(mode="json")})
         except ParameterError as exc:
             raise refused_422(exc, _words) from None
+        job = _check_tuning_job(tuning, records, body.tuning_job,
+                                new.impedance + ("+humrac" if config.humrac_enabled else ""))
+        differs = None if job is None else proposal_differences(job.proposal, current.model_dump(mode="json"),
+                                                                new.model_dump(mode="json"))
         send_and_audit(ctl, store, user, {"op": "set_schedule", "schedule": new.model_dump(mode="json")},
                        action="gains", old=current.model_dump(mode="json"), new=new.model_dump(mode="json"),
                        reason=reason, on_applied=None if body.tuning_job is None else
-                       lambda entry_id: tuning.add_use(body.tuning_job, entry_id, user.name, new.version))
+                       lambda entry_id: tuning.add_use(job.id, entry_id, user.name, new.version, differs))
         records.mark_running_trial(gain_change=True)
     return _public(new, response)

@@ -9,9 +9,9 @@ modes were walked. The form text fills ``{first}``/``{second}`` with the modes, 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Path, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from sessions.instruments import Instrument, fill, latest, load_instruments, validate_answers
@@ -58,7 +58,8 @@ def _labels(plan, step) -> tuple[str, str]:
 
 @router.get("/api/sessions/{session_id}/questionnaire/{step_index}",
             summary="the form of a questionnaire step, texts filled in (blinded: first/second)")
-def get_form(session_id: int, step_index: int, _: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> dict:
+def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _: ViewerDep, records: RecordsDep,
+             data_dir: DataDirDep) -> dict:
     _sess, plan, step = _step(records, session_id, step_index)
     inst = latest(load_instruments(data_dir), plan.protocol.instrument)
     first, second = _labels(plan, step)

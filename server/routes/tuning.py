@@ -4,7 +4,8 @@
 the candidates of `controller.tune.run_study` in a child process (`server.tuning_runner`), starting
 from the running schedule, in the running mode unless another is asked. One job at a time (409
 naming the one that runs). While a trial records on the hardware the start is refused (409) unless
-the body confirms it: the search takes CPU the 1 kHz loop needs. ``GET`` reads jobs (viewers too):
+the body confirms it: the search takes CPU the 1 kHz loop needs. A server whose ``tuning_workers``
+exceeds the cores minus one refuses every start (409 saying so). ``GET`` reads jobs (viewers too):
 state, progress and, once done, the result (proposal, predicted metrics of the start and the
 proposal on held-out seeds, history). ``POST .../cancel`` stops a running job (therapist). Start and
 cancel are audited. A job never changes the gains: the therapist reviews the proposal and applies it
@@ -45,6 +46,9 @@ Mode = Literal["neurimp", "viscimp", "neurimp+humrac", "viscimp+humrac"]
 #: The virtual patient's anthropometric range (`PatientOptions`; spelled out so the server does not import MuJoCo).
 HEIGHT_RANGE_M = (1.4, 2.1)
 MASS_RANGE_KG = (40.0, 150.0)
+#: Simulated walking one job may ask for (candidates x tuning walks x their seconds, plus the re-scoring), s: about
+#: 8 jobs of the defaults (200 x 2 x 30 s + 2 x 3 x 60 s); 5,000 x 20 x 300 s would take days.
+MAX_WALKING_S = 100_000.0
 
 
 class TuningStart(BaseModel):
@@ -109,6 +113,18 @@ def trial_refusal(plant: str, running: Trial | None, confirmed: bool) -> str | N
             "loop needs. Start it after the trial, or confirm to start it anyway")
 
 
+def workers_refusal(workers: int | None, ray_address: str | None) -> str | None:
+    """Why the server's ``tuning_workers`` may not run a job here, or None: more local evaluation processes than
+    the cores minus one leave the 1 kHz loop no core of its own (on 2 cores, 2 workers put 0.1 % of its ticks
+    over 1 ms late and stalled it for 130 ms; one was within noise)."""
+    limit = default_workers()
+    if ray_address or workers is None or workers <= limit:
+        return None
+    return (f"KNEETUNE_TUNING_WORKERS is {workers}, but this machine may give a tuning job at most {limit} "
+            f"evaluation process{'es' if limit > 1 else ''} (its cores minus one, kept for the 1 kHz control loop): "
+            f"set it to {limit} or less, or leave it unset, and restart kneetune serve")
+
+
 def _anthropometrics_problems(height_m: float, mass_kg: float) -> list[dict]:
     out = []
     for field, value, (lo, hi), unit in (("height_m", height_m, HEIGHT_RANGE_M, "m"),
@@ -118,6 +134,18 @@ def _anthropometrics_problems(height_m: float, mass_kg: float) -> list[dict]:
                         "message": f"the subject's {field.split('_')[0]} ({value:g} {unit}) is outside the virtual "
                                    f"patient's range {lo:g}-{hi:g} {unit}: no suggestion can be computed for them"})
     return out
+
+
+def _within_budget(options: dict) -> None:
+    walking_s = (options["evaluations"] * options["seeds"] * options["seconds"]
+                 + 2 * options["heldout_seeds"] * options["heldout_seconds"])
+    if walking_s > MAX_WALKING_S:
+        message = (f"{options['evaluations']} candidates x {options['seeds']} walks x {options['seconds']:g} s "
+                   f"(and the re-scoring) is {walking_s:,.0f} s of simulated walking, more than a job may take "
+                   f"({MAX_WALKING_S:,.0f} s, about 8 default jobs): ask fewer candidates, walks or seconds")
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {"message": message, "problems": [
+            {"field": "evaluations", "value": options["evaluations"], "bound": f"walking <= {MAX_WALKING_S:g} s",
+             "message": message}]})
 
 
 def _validated(options: dict) -> None:
@@ -148,6 +176,9 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"tuning job {running.id} is running: wait for it to finish "
                                                       "or cancel it, then start again")
+    why = workers_refusal(settings.tuning_workers, settings.tuning_ray_address)
+    if why:
+        raise HTTPException(status.HTTP_409_CONFLICT, why)
     why = trial_refusal(settings.plant, records.running_trial(), body.confirm_during_trial)
     if why:
         raise HTTPException(status.HTTP_409_CONFLICT, {"message": why, "confirm": "confirm_during_trial"})
@@ -162,6 +193,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "start": cfg.schedule.model_dump(mode="json"), "storage": tuning_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)
+    _within_budget(options)
     job = runner.add(tuning, sess.id, subj.id, mode, options, user.name)
     try:   # a job that is not audited or has no process must not block the next one
         store.audit(user.name, "tuning.start", None,

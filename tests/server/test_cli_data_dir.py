@@ -109,3 +109,15 @@ def test_serve_announces_its_data_dir_and_3d_view_and_user_add_follows_it(runtim
     while instances.running() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert instances.running() == [] and not any(re.match(r"serve-\d+", p.name) for p in runtime.iterdir())
+
+
+def test_a_dashboard_that_did_not_start_on_a_full_disk_says_the_disk_not_the_port(tmp_path):
+    from server.supervisor import Supervisor
+    from tests.support.disk import fill, small_tmpfs
+
+    free = Supervisor("sim", None, "127.0.0.1", 8123, 8124, tmp_path)
+    assert "is the port in use?" in free._why_no_dashboard()
+    with small_tmpfs(tmp_path, "1m") as mnt:
+        fill(mnt / "filler")
+        why = Supervisor("sim", None, "127.0.0.1", 8123, 8124, mnt / "data")._why_no_dashboard()
+    assert "is full" in why and "Free space on it" in why and "port" not in why

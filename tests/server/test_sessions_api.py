@@ -286,3 +286,8 @@ def test_each_account_keeps_its_language(client):
     assert client.get("/api/auth/me").json()["user"]["language"] == "de"
     login(client, "viewer")
     assert client.get("/api/auth/me").json()["user"]["language"] == ""
+
+
+def test_a_negative_questionnaire_step_is_422(client):
+    r = client.get("/api/sessions/1/questionnaire/-1")
+    assert r.status_code == 422 and "step_index" in r.text

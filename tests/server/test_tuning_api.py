@@ -95,10 +95,15 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     assert len(starts) == 1 and starts[0]["new"]["job"] == job["id"] and starts[0]["user"] == "therapist"
     assert [j["id"] for j in client.get(f"/api/tuning/jobs?session_id={sid}").json()] == [job["id"]]
 
-    # the therapist applies it (the dashboard's path): audited with the job's reason, linked, in the report
+    # the therapist applies it (the dashboard's path): audited with the job's reason, linked, in the report;
+    # for the mode it was tuned in (NeurImp runs: the change switches to ViscImp with it)
     reason = f"suggested by tuning job {job['id']}"
+    r = client.put("/api/gains", headers={"If-Match": '"1"'}, json={"schedule": res["proposal"], "reason": reason,
+                                                                    "tuning_job": job["id"]})
+    assert r.status_code == 422 and "tuned viscimp, but this change runs neurimp" in r.text
     r = client.put("/api/gains", headers={"If-Match": '"1"'},
-                   json={"schedule": res["proposal"], "reason": reason, "tuning_job": job["id"]})
+                   json={"schedule": {**res["proposal"], "impedance": "viscimp"}, "reason": reason,
+                         "tuning_job": job["id"]})
     assert r.status_code == 200, r.text
     version = r.json()["version"]
     entry = next(e for e in client.get("/api/audit").json() if e["action"] == "gains")
@@ -326,3 +331,111 @@ def test_a_running_row_without_a_child_fails_and_blocks_nothing(client):
     job_id = r.json()["id"]
     assert client.get(f"/api/tuning/jobs/{job_id}").json()["state"] == "running"   # its own child: not reaped
     client.post(f"/api/tuning/jobs/{job_id}/cancel")
+
+
+def _done_job(client, sid: int, mode: str, proposal: dict) -> int:
+    tuning = TuningJobs(client.app.state.store)
+    job = tuning.add(sid, 1, mode, {}, "therapist")
+    tuning.finish(job.id, "done", {"proposal": proposal, "predicted": {}})
+    return job.id
+
+
+def _put(client, change: dict, job_id: int):
+    version = client.get("/api/gains").json()["version"]
+    return client.put("/api/gains", headers={"If-Match": str(version)},
+                      json={"schedule": change, "reason": "from the suggestion", "tuning_job": job_id})
+
+
+def test_a_change_names_only_a_proposal_of_an_open_session_for_the_running_mode_and_records_its_differences(client):
+    sid = _session(client)
+    k_i = GainSchedule().state1.k_i
+    proposal = {"state1": {"k_i": round(k_i + 0.5, 3)}}
+    as_proposed = _done_job(client, sid, "neurimp", proposal)
+    r = _put(client, proposal, as_proposed)
+    assert r.status_code == 200, r.text
+    [(_, use)] = TuningJobs(client.app.state.store).uses(sid)
+    assert use.job_id == as_proposed and use.differs == {}
+
+    otherwise = _done_job(client, sid, "neurimp", proposal)
+    r = _put(client, {"state1": {"k_i": round(k_i + 0.7, 3)}, "state2": {"K": 2.5}}, otherwise)
+    assert r.status_code == 200, r.text
+    use = TuningJobs(client.app.state.store).uses_of(otherwise)[0]
+    assert use.differs == {"state1.k_i": {"proposed": round(k_i + 0.5, 3), "applied": round(k_i + 0.7, 3)},
+                           "state2.K": {"proposed": None, "applied": 2.5}}
+    rep = build_report(Records(client.app.state.store), sid, client.data_dir)
+    tx = Texts("en")
+    [rows] = [rows for title, _, rows in _sections(rep, tx) if title == tx("sec_suggestions")]
+    assert rows[0][8] == "from the suggestion"
+    assert "applied otherwise than proposed" in rows[1][8] and "state 1 k_i" in rows[1][8] and "state 2 K" in rows[1][8]
+
+    version = client.get("/api/gains").json()["version"]
+    other_mode = _done_job(client, sid, "viscimp", proposal)
+    other = _session(client, code="S02")
+    other_session = _done_job(client, other, "neurimp", proposal)
+    closed = _session(client, code="S03")
+    of_closed = _done_job(client, closed, "neurimp", proposal)
+    assert client.post(f"/api/sessions/{closed}/close").status_code == 200
+    t = client.post(f"/api/sessions/{sid}/trials", json={"step_index": 0})
+    assert t.status_code == 201, t.text
+    for job_id, why in ((other_mode, "tuned viscimp, but this change runs neurimp"),
+                        (other_session, f"trial {t.json()['id']} of session {sid} is recording"),
+                        (of_closed, "which is closed")):
+        r = _put(client, proposal, job_id)
+        assert r.status_code == 422 and why in r.json()["detail"]["message"], r.text
+        assert r.json()["detail"]["problems"][0]["field"] == "tuning_job"
+    assert client.get("/api/gains").json()["version"] == version      # nothing was applied
+    assert [u.job_id for _, u in TuningJobs(client.app.state.store).uses(sid)] == [as_proposed, otherwise]
+
+
+def test_more_workers_than_the_cores_minus_one_refuse_every_start(client):
+    from server.routes.tuning import workers_refusal
+    from server.tuning_runner import default_workers
+
+    limit = default_workers()
+    assert workers_refusal(None, None) is None and workers_refusal(limit, None) is None
+    assert workers_refusal(limit + 1, "ray://lab:10001") is None      # the walks run on the cluster
+    assert f"KNEETUNE_TUNING_WORKERS is {limit + 1}" in workers_refusal(limit + 1, None)
+    sid = _session(client)
+    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, tuning_workers=limit + 1)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert r.status_code == 409 and "kept for the 1 kHz control loop" in r.json()["detail"], r.text
+    assert client.get("/api/tuning/jobs").json() == []
+    assert not [e for e in client.get("/api/audit").json() if e["action"].startswith("tuning")]
+
+
+def test_a_second_cancel_is_409_and_audited_once_and_a_job_too_long_is_refused(client):
+    sid = _session(client)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY, "evaluations": 5000})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    assert client.post(f"/api/tuning/jobs/{job_id}/cancel").status_code == 200
+    again = [client.post(f"/api/tuning/jobs/{job_id}/cancel") for _ in range(3)]
+    assert all(a.status_code == 409 and "being cancelled already (by therapist)" in a.json()["detail"]
+               for a in again), [a.text for a in again]
+    assert [e["action"] for e in client.get("/api/audit").json()].count("tuning.cancel") == 1
+    _wait(client, job_id, timeout_s=60)
+    days = {"session_id": sid, "evaluations": 5000, "seeds": 20, "seconds": 300, "heldout_seconds": 300}
+    r = client.post("/api/tuning/jobs", json=days)
+    assert r.status_code == 422 and r.json()["detail"]["problems"][0]["field"] == "evaluations"
+    assert "30,000,000 s of simulated walking" in r.json()["detail"]["message"] or "s of simulated" in r.text
+    assert [j["id"] for j in client.get("/api/tuning/jobs").json()] == [job_id]
+
+
+def test_a_commit_the_full_disk_refuses_is_503_saying_so_not_a_rollback_error(disk_client):
+    client = disk_client
+    sid = _session(client)
+    filler = client.data_dir / "filler"
+    fill(filler)
+    try:
+        codes = []
+        for i in range(20):      # some statements still fit a page of the WAL: write until one is refused
+            r = client.put(f"/api/sessions/{sid}/notes", json={"text": "x" * 1900 + str(i), "reason": "full"})
+            codes.append(r.status_code)
+            if r.status_code != 200:
+                break
+        assert r.status_code == 503, codes
+        assert "rollback" not in r.text and "free space" in r.text, r.text
+        r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+        assert r.status_code == 503 and "rollback" not in r.text, r.text
+    finally:
+        os.unlink(filler)

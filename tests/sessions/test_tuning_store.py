@@ -11,7 +11,7 @@ from sessions.models import SessionIn, SubjectIn
 from sessions.protocol import builtin_protocols, make_plan
 from sessions.records import Conflict, NotFound, Records
 from sessions.store import MIGRATIONS, Store
-from sessions.tuning import TuningJobs
+from sessions.tuning import TuningJobs, proposal_differences
 
 SUBJ = SubjectIn(code="S01", height_m=1.78, mass_kg=85, prosthetic_side="right", amputation_level="transfemoral")
 
@@ -91,6 +91,33 @@ def test_a_schema_5_file_migrates_and_keeps_its_data(tmp_path):
     db.commit()
     db.close()
     s = Store(path)
-    assert s.schema_version() == len(MIGRATIONS) == 6
+    assert s.schema_version() == len(MIGRATIONS) == 7
     assert [e.action for e in s.audit_entries()] == ["gains"]
     assert TuningJobs(s).jobs() == []
+
+
+def test_a_schema_6_file_keeps_its_uses_as_applied_as_proposed(tmp_path):
+    path = tmp_path / "k.sqlite3"
+    db = sqlite3.connect(path)
+    db.executescript("BEGIN;\n" + "\n".join(MIGRATIONS[:6]) + "\nPRAGMA user_version = 6;\nCOMMIT;")
+    db.close()
+    s = Store(path)
+    sid = _session(s)
+    jobs = TuningJobs(s)
+    job = jobs.add(sid, 1, "neurimp", {}, "anna")
+    jobs.finish(job.id, "done", {"proposal": {"state1": {"k_i": 2.0}}})
+    entry = s.audit("anna", "gains", None, None, applied=True).id
+    use = jobs.add_use(job.id, entry, "anna", 2)
+    assert use.differs == {} and jobs.uses_of(job.id)[0].differs == {}
+    changed = jobs.add_use(job.id, entry, "anna", 3, {"state1.k_i": {"proposed": 2.0, "applied": 2.2}})
+    assert jobs.uses_of(job.id)[1] == changed and changed.differs["state1.k_i"]["applied"] == 2.2
+
+
+def test_proposal_differences_name_each_field_set_otherwise():
+    before = {"state1": {"K": 1.0, "k_i": 1.0}, "state2": {"K": 2.0}}
+    proposal = {"state1": {"k_i": 1.5}}
+    assert proposal_differences(proposal, before, {"state1": {"K": 1.0, "k_i": 1.5}, "state2": {"K": 2.0}}) == {}
+    rounding = {"state1": {"K": 1.0, "k_i": 1.5 + 1e-12}, "state2": {"K": 2.0}}
+    assert proposal_differences(proposal, before, rounding) == {}
+    assert proposal_differences(proposal, before, {"state1": {"K": 1.2, "k_i": 1.6}, "state2": {"K": 2.0}}) == {
+        "state1.K": {"proposed": None, "applied": 1.2}, "state1.k_i": {"proposed": 1.5, "applied": 1.6}}
