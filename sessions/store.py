@@ -378,6 +378,20 @@ class Store:
         with self._lock:
             self._db.execute("UPDATE users SET password_hash = ? WHERE id = ?", (password_hash, user_id))
 
+    def set_role(self, user_id: int, role: str) -> None:
+        """Change an account's role (one of `ROLES`)."""
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
+        with self._lock:
+            self._db.execute("UPDATE users SET role = ? WHERE id = ?", (role, user_id))
+
+    def end_login_sessions(self, user_id: int, keep_token: str | None = None) -> int:
+        """End every session of an account but the one of ``keep_token``; how many ended."""
+        keep = token_digest(keep_token) if keep_token else ""
+        with self._lock:
+            return self._db.execute("DELETE FROM login_sessions WHERE user_id = ? AND token_sha256 != ?",
+                                    (user_id, keep)).rowcount
+
     def set_language(self, user_id: int, language: str) -> None:
         """Set an account's UI language (one of `LANGUAGES`)."""
         if language not in LANGUAGES:

@@ -122,6 +122,35 @@ def me(login: LoginDep) -> Me:
     return Me(user=UserPublic.of(login.user), csrf_token=login.csrf_token)
 
 
+class PasswordChange(BaseModel):
+    """The logged-in account's current password and its new one."""
+
+    model_config = ConfigDict(extra="forbid")
+    current_password: str = Field(min_length=1, max_length=auth.PASSWORD_MAX_CHARS)
+    new_password: str = Field(min_length=auth.PASSWORD_MIN_CHARS, max_length=auth.PASSWORD_MAX_CHARS)
+
+
+@router.put("/me/password", summary="change the logged-in account's password; its other sessions end",
+            responses={403: {"description": "the current password is wrong"}, 429: {"description": "too many"}})
+def change_password(body: PasswordChange, login: LoginDep, request: Request, store: StoreDep,
+                    limiter: LimiterDep) -> Me:
+    """The current password is checked (its failures count against the account's login window), the new one
+    stored, every other session of the account ended (this one stays) and the change audited."""
+    key = f"user:{login.user.name.lower()}"
+    wait = limiter.retry_after_s(key)
+    if wait > 0:
+        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, f"too many wrong passwords: try again in "
+                            f"{int(wait) + 1} s", headers={"Retry-After": str(int(wait) + 1)})
+    if auth.authenticate(store, login.user.name, body.current_password) is None:
+        limiter.failed(key)
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "the current password is wrong: nothing was changed")
+    store.audit(login.user.name, "user.password", None, {"name": login.user.name, "password": "changed"},
+                applied=True)
+    store.set_password_hash(login.user.id, auth.hash_password(body.new_password))
+    store.end_login_sessions(login.user.id, request.cookies.get(auth.COOKIE_NAME))
+    return Me(user=UserPublic.of(login.user), csrf_token=login.csrf_token)
+
+
 @router.put("/me/language", summary="set the logged-in account's UI language")
 def set_language(body: LanguageChoice, login: LoginDep, store: StoreDep) -> Me:
     store.set_language(login.user.id, body.language)

@@ -13,6 +13,7 @@ from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, 
 from sessions.recorder import read_status
 
 from ..deps import DataDirDep, RecordsDep, SettingsDep, TherapistDep, ViewerDep
+from ..notes_policy import may_read_notes, withheld
 
 router = APIRouter(tags=["sessions"])
 
@@ -23,9 +24,10 @@ def list_protocols(_: ViewerDep, data_dir: DataDirDep) -> list[Protocol]:
 
 
 @router.get("/api/sessions", summary="sessions, newest first")
-def list_sessions(_: ViewerDep, records: RecordsDep,
+def list_sessions(user: ViewerDep, records: RecordsDep,
                   subject_id: Annotated[int | None, Query(ge=1)] = None) -> list[Session]:
-    return records.sessions(subject_id)
+    return [s if may_read_notes(user.role) else s.model_copy(update={"notes": withheld(user.role, s.notes)})
+            for s in records.sessions(subject_id)]
 
 
 @router.post("/api/sessions", status_code=status.HTTP_201_CREATED, summary="open a session with a protocol")
@@ -75,8 +77,9 @@ def session_state(records, session_id: int, data_dir) -> dict:
 
 
 @router.get("/api/sessions/{session_id}", summary="a session: plan, progress, timer, trials, responses")
-def get_session(session_id: int, _: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> dict:
-    return session_state(records, session_id, data_dir)
+def get_session(session_id: int, user: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> dict:
+    state = session_state(records, session_id, data_dir)
+    return {**state, "session": withheld(user.role, state["session"]), "subject": withheld(user.role, state["subject"])}
 
 
 @router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers)")

@@ -1,4 +1,5 @@
-"""``/api/subjects``: pseudonymous subjects (code and anthropometrics; no names)."""
+"""``/api/subjects``: pseudonymous subjects (code and anthropometrics; no names; notes withheld from viewers:
+`server.notes_policy`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pydantic import BaseModel, Field
 from sessions.models import NotesIn, Subject, SubjectIn
 
 from ..deps import RecordsDep, TherapistDep, ViewerDep
+from ..notes_policy import may_read_notes, withheld
 
 router = APIRouter(prefix="/api/subjects", tags=["subjects"])
 
@@ -19,9 +21,13 @@ class SubjectUpdate(BaseModel):
     reason: str = Field(min_length=1, max_length=500, description="why the record changes")
 
 
+def _readable(role: str, subject: Subject) -> Subject:
+    return subject if may_read_notes(role) else subject.model_copy(update={"notes": withheld(role, subject.notes)})
+
+
 @router.get("", summary="all subjects, by code")
-def list_subjects(_: ViewerDep, records: RecordsDep) -> list[Subject]:
-    return records.subjects()
+def list_subjects(user: ViewerDep, records: RecordsDep) -> list[Subject]:
+    return [_readable(user.role, s) for s in records.subjects()]
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, summary="create a subject")
@@ -30,8 +36,8 @@ def create_subject(body: SubjectIn, user: TherapistDep, records: RecordsDep) -> 
 
 
 @router.get("/{subject_id}", summary="one subject")
-def get_subject(subject_id: int, _: ViewerDep, records: RecordsDep) -> Subject:
-    return records.subject(subject_id)
+def get_subject(subject_id: int, user: ViewerDep, records: RecordsDep) -> Subject:
+    return _readable(user.role, records.subject(subject_id))
 
 
 @router.put("/{subject_id}", summary="correct a subject (audited, with a reason)")

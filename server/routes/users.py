@@ -1,11 +1,15 @@
-"""``/api/users``: accounts (admin only). Passwords go in, never out."""
+"""``/api/users``: accounts (admin only). Passwords go in, never out.
+
+A new password or role set by an admin ends every session of that account (its open streams close
+within 2 s), so the change holds at once; both are audited (the password as "changed", never its text).
+"""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException, status
-from pydantic import BaseModel, Field
+from fastapi import APIRouter, HTTPException, Request, status
+from pydantic import BaseModel, ConfigDict, Field
 
 from sessions.store import UserExists
 
@@ -22,6 +26,27 @@ class UserCreate(BaseModel):
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")
     role: Literal["viewer", "therapist", "admin"]
     password: str = Field(min_length=auth.PASSWORD_MIN_CHARS, max_length=auth.PASSWORD_MAX_CHARS)
+
+
+class RoleChange(BaseModel):
+    """The role an account gets."""
+
+    model_config = ConfigDict(extra="forbid")
+    role: Literal["viewer", "therapist", "admin"]
+
+
+class PasswordReset(BaseModel):
+    """The new password an admin sets for an account."""
+
+    model_config = ConfigDict(extra="forbid")
+    password: str = Field(min_length=auth.PASSWORD_MIN_CHARS, max_length=auth.PASSWORD_MAX_CHARS)
+
+
+def _account(store, user_id: int):
+    user = store.user_by_id(user_id) if 0 < user_id < 2**62 else None
+    if user is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such account")
+    return user
 
 
 @router.get("", summary="all accounts")
@@ -45,9 +70,32 @@ def add_user(body: UserCreate, admin: AdminDep, store: StoreDep) -> UserPublic:
 def delete_user(user_id: int, admin: AdminDep, store: StoreDep) -> dict:
     if user_id == admin.id:
         raise HTTPException(status.HTTP_409_CONFLICT, "you cannot remove your own account")
-    user = store.user_by_id(user_id) if 0 < user_id < 2**62 else None
-    if user is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such account")
+    user = _account(store, user_id)
     store.delete_user(user_id)
     store.audit(admin.name, "user.delete", {"name": user.name, "role": user.role}, None, applied=True)
     return {"deleted": user.name}
+
+
+@router.put("/{user_id}/role", summary="change an account's role and end its sessions",
+            responses={404: {"description": "no such account"}, 409: {"description": "that is you"}})
+def set_role(user_id: int, body: RoleChange, admin: AdminDep, store: StoreDep) -> UserPublic:
+    if user_id == admin.id:
+        raise HTTPException(status.HTTP_409_CONFLICT, "you cannot change your own role: ask another admin")
+    user = _account(store, user_id)
+    if body.role != user.role:
+        store.audit(admin.name, "user.role", {"name": user.name, "role": user.role},
+                    {"name": user.name, "role": body.role}, applied=True)
+        store.set_role(user_id, body.role)
+        store.end_login_sessions(user_id)
+    return UserPublic.of(store.user_by_id(user_id))
+
+
+@router.put("/{user_id}/password", summary="set an account's password and end its sessions",
+            responses={404: {"description": "no such account"}})
+def reset_password(user_id: int, body: PasswordReset, admin: AdminDep, store: StoreDep,
+                   request: Request) -> UserPublic:
+    user = _account(store, user_id)
+    store.audit(admin.name, "user.password", None, {"name": user.name, "password": "changed"}, applied=True)
+    store.set_password_hash(user_id, auth.hash_password(body.password))
+    store.end_login_sessions(user_id, request.cookies.get(auth.COOKIE_NAME) if user_id == admin.id else None)
+    return UserPublic.of(store.user_by_id(user_id))

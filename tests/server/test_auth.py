@@ -149,3 +149,76 @@ def test_a_device_key_that_cannot_be_written_is_kept_in_memory(tmp_path, capfd):
         assert "device cookies last until this server stops" in capfd.readouterr().err
         assert keys.knows(keys.add(None, "anna"), "anna") and not keys.knows(auth.DeviceKeys(b"").add(None, "anna"),
                                                                                "anna")
+
+
+def _other(client) -> TestClient:
+    return TestClient(client.app, base_url="http://127.0.0.1:8000")
+
+
+def test_a_password_change_checks_the_current_one_and_ends_the_accounts_other_sessions(client, store):
+    login(client, "therapist")
+    laptop = _other(client)
+    login(laptop, "therapist")
+    r = client.put("/api/auth/me/password", json={"current_password": "wrong", "new_password": "a-new-secret"})
+    assert r.status_code == 403 and "nothing was changed" in r.json()["detail"]
+    assert laptop.get("/api/auth/me").status_code == 200
+    r = client.put("/api/auth/me/password", json={"current_password": PASSWORD, "new_password": "short"})
+    assert r.status_code == 422
+    r = client.put("/api/auth/me/password", json={"current_password": PASSWORD, "new_password": "a-new-secret"})
+    assert r.status_code == 200, r.text
+    assert laptop.get("/api/auth/me").status_code == 401 and client.get("/api/auth/me").status_code == 200
+    assert auth.authenticate(store, "therapist", PASSWORD) is None
+    assert auth.authenticate(store, "therapist", "a-new-secret").name == "therapist"
+    [entry] = [e for e in store.audit_entries(100) if e.action == "user.password"]
+    assert entry.user_name == "therapist" and entry.new == {"name": "therapist", "password": "changed"}
+    assert "a-new-secret" not in str(store.audit_entries(100))
+
+
+def test_an_admin_changes_a_role_or_a_password_and_the_account_must_log_in_again(client, store):
+    therapist = _other(client)
+    login(therapist, "therapist")
+    login(client, "admin")
+    tid = store.user_with_hash("therapist")[0].id
+    r = client.put(f"/api/users/{tid}/role", json={"role": "viewer"})
+    assert r.status_code == 200 and r.json()["role"] == "viewer"
+    assert therapist.get("/api/auth/me").status_code == 401       # the old role's session is gone
+    login(therapist, "therapist")
+    assert therapist.get("/api/auth/me").json()["user"]["role"] == "viewer"
+    assert therapist.post("/api/estop/reset").status_code == 403
+    [entry] = [e for e in store.audit_entries(100) if e.action == "user.role"]
+    assert (entry.old["role"], entry.new["role"], entry.user_name) == ("therapist", "viewer", "admin")
+    admin_id = store.user_with_hash("admin")[0].id
+    assert client.put(f"/api/users/{admin_id}/role", json={"role": "viewer"}).status_code == 409
+    assert client.put(f"/api/users/{tid}/role", json={"role": "boss"}).status_code == 422
+    assert client.put("/api/users/9999/role", json={"role": "viewer"}).status_code == 404
+    r = client.put(f"/api/users/{tid}/password", json={"password": "reset-by-admin"})
+    assert r.status_code == 200 and therapist.get("/api/auth/me").status_code == 401
+    assert auth.authenticate(store, "therapist", "reset-by-admin") is not None
+    assert client.get("/api/auth/me").status_code == 200
+    viewer = _other(client)
+    login(viewer, "viewer")
+    assert viewer.put(f"/api/users/{tid}/role", json={"role": "admin"}).status_code == 403
+
+
+def test_viewers_see_that_notes_exist_but_never_their_text(client):
+    login(client, "therapist")
+    subj = client.post("/api/subjects", json={"code": "N01", "height_m": 1.7, "mass_kg": 70,
+                                              "prosthetic_side": "left", "amputation_level": "transfemoral",
+                                              "notes": "history of falls"})
+    assert subj.status_code == 201, subj.text
+    sid = subj.json()["id"]
+    assert client.put(f"/api/subjects/{sid}/notes", json={"text": "knee pain after stairs", "reason": "x"}).is_success
+    viewer = _other(client)
+    login(viewer, "viewer")
+    from server.notes_policy import WITHHELD
+
+    assert viewer.get(f"/api/subjects/{sid}").json()["notes"] == WITHHELD
+    assert [s["notes"] for s in viewer.get("/api/subjects").json()] == [WITHHELD]
+    entries = {e["action"]: e for e in viewer.get("/api/audit").json()}
+    assert entries["subject.create"]["new"]["notes"] == WITHHELD and entries["subject.create"]["new"]["code"] == "N01"
+    assert entries["subject.notes"]["old"] == WITHHELD and entries["subject.notes"]["new"] == WITHHELD
+    body = viewer.get("/api/audit").text + viewer.get("/api/subjects").text
+    assert "falls" not in body and "stairs" not in body
+    assert client.get(f"/api/subjects/{sid}").json()["notes"] == "knee pain after stairs"     # the therapist reads it
+    assert next(e for e in client.get("/api/audit").json() if e["action"] == "subject.notes")["old"] == \
+        "history of falls"
