@@ -1,12 +1,14 @@
 """The e-stop and the status beside concurrent report builds: does the e-stop ever wait?
 
-``kneetune bench estop [--builds 6] [--notes 2000] [--trial-s 5] [--json]`` starts a private ``kneetune
-serve`` (simulator, temporary data directory, loopback ports), records one trial of ``--trial-s``
-seconds, edits the session's notes ``--notes`` times (each edit an audit entry the report lists),
-then starts ``--builds`` report builds at once and, until every build has ended, times ``POST
-/api/estop`` and ``GET /api/status`` every 50 ms. It prints the latencies' p50, p99 and maximum and
-the builds' durations. Target: e-stop p99 <= 100 ms (builds run one at a time in their own process,
-`server.report_worker`). A measurement: on a shared machine the figures are as noisy as its load.
+``kneetune bench estop [--builds 6] [--notes 2000] [--trial-s 5] [--idle-s 10] [--json]`` starts a
+private ``kneetune serve`` (simulator, temporary data directory, loopback ports), records one trial of
+``--trial-s`` seconds, edits the session's notes ``--notes`` times (each edit an audit entry the report
+lists), times ``POST /api/estop`` and ``GET /api/status`` every 50 ms for ``--idle-s`` seconds (the
+machine's own baseline: an e-stop waits for the controller's confirmation), then starts ``--builds``
+report builds at once and times both again until every build has ended. It prints the latencies'
+p50, p99 and maximum of both phases and the builds' durations (from their start, queueing included).
+Target: e-stop p99 <= 100 ms (builds run one at a time in their own process, `server.report_worker`).
+A measurement: on a shared machine the figures are as noisy as its load.
 """
 
 from __future__ import annotations
@@ -32,7 +34,16 @@ def _stats(ms: list[float]) -> dict:
             "max_ms": round(float(a.max()), 1)} if a.size else {"n": 0}
 
 
-def run(builds: int, notes: int, trial_s: float) -> dict:
+def _time_both(http, estop_ms: list[float], status_ms: list[float]) -> None:
+    a = time.perf_counter()
+    http.post("/api/estop")
+    b = time.perf_counter()
+    http.get("/api/status")
+    estop_ms.append((b - a) * 1e3)
+    status_ms.append((time.perf_counter() - b) * 1e3)
+
+
+def run(builds: int, notes: int, trial_s: float, idle_s: float = 10.0) -> dict:
     """Run the benchmark; the result as a dict (see the module docstring)."""
     import httpx
 
@@ -57,18 +68,18 @@ def run(builds: int, notes: int, trial_s: float) -> dict:
                                headers=http.headers, cookies=http.cookies, timeout=60)
                 started.append(r.json()["id"])
 
+            idle_estop, idle_status = [], []
+            t_idle = time.monotonic() + idle_s
+            while time.monotonic() < t_idle:
+                _time_both(http, idle_estop, idle_status)
+                time.sleep(0.05)
             threads = [threading.Thread(target=start) for _ in range(builds)]
             t0 = time.monotonic()
             for t in threads:
                 t.start()
             estop_ms, status_ms, jobs = [], [], []
             while True:
-                a = time.perf_counter()
-                http.post("/api/estop")
-                b = time.perf_counter()
-                http.get("/api/status")
-                estop_ms.append((b - a) * 1e3)
-                status_ms.append((time.perf_counter() - b) * 1e3)
+                _time_both(http, estop_ms, status_ms)
                 if all(not t.is_alive() for t in threads):
                     jobs = [http.get(f"/api/reports/{j}").json() for j in started]
                     if all(j["state"] != "running" for j in jobs):
@@ -83,6 +94,7 @@ def run(builds: int, notes: int, trial_s: float) -> dict:
             proc.kill()
     estop = _stats(estop_ms)
     return {"builds": builds, "notes": notes, "trial_s": trial_s, "wall_s": round(wall_s, 1),
+            "idle": {"estop": _stats(idle_estop), "status": _stats(idle_status)},
             "estop": estop, "status": _stats(status_ms),
             "build_states": [j["state"] for j in jobs], "build_took_s": [j["took_s"] for j in jobs],
             "target_estop_p99_ms": TARGET_ESTOP_P99_MS,
@@ -91,7 +103,7 @@ def run(builds: int, notes: int, trial_s: float) -> dict:
 
 def bench(args) -> int:
     """Entry point of ``kneetune bench estop``."""
-    result = run(args.builds, args.notes, args.trial_s)
+    result = run(args.builds, args.notes, args.trial_s, args.idle_s)
     print(json.dumps(result, indent=None if args.json else 2))
     return 0
 

@@ -157,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     bestop.add_argument("--builds", type=int, default=6, help="report builds started at once (default 6)")
     bestop.add_argument("--notes", type=int, default=2000, help="note edits before the builds (default 2000)")
     bestop.add_argument("--trial-s", type=float, default=5.0, help="seconds of the recorded trial (default 5)")
+    bestop.add_argument("--idle-s", type=float, default=10.0, help="seconds timed before the builds (default 10)")
     bestop.add_argument("--json", action="store_true", help="print one line of JSON")
     _target(bestop, "server.bench_estop:bench")
     brep = bsub.add_parser("report", help="time of the session report (6 simulated trials x 2 min)")
