@@ -227,7 +227,8 @@ class Recorder:
         self.finished.add(tid)
 
     def write_status(self) -> None:
-        """Publish what is open to ``recordings/recorder.json`` (atomic replace; a full disk only skips it)."""
+        """Publish what is open to ``recordings/recorder.json`` (atomic replace). A full disk keeps the last file
+        and only renews its modification time, which `read_status` reads as the recorder's heartbeat."""
         path = self.data_dir / "recordings" / STATUS_NAME
         doc = {"pid": os.getpid(), "at": time.time(), "polls": self.polls, "records": self.records,
                "lost_in_reader": self.reader.lost_total, "disk_error": self.disk_error,
@@ -243,6 +244,8 @@ class Recorder:
             self._warn(f"cannot write {path.name} ({exc})", "status")
             with contextlib.suppress(OSError):
                 tmp.unlink()
+            with contextlib.suppress(OSError):   # a full disk still takes a new time: the recorder lives
+                os.utime(path)
 
     def stop(self) -> None:
         """End `run` after the current period (safe from a signal handler)."""
@@ -279,11 +282,21 @@ def trial_complete(data_dir: str | Path, trial_id: int) -> bool:
 
 
 def read_status(data_dir: str | Path) -> dict | None:
-    """The recorder's latest status (None if it never wrote one)."""
+    """The recorder's latest status (None if it never wrote one).
+
+    ``at`` is the later of the written time and the file's modification time (renewed while a full disk
+    refuses the new content); ``content_at`` is when the content was written.
+    """
+    path = Path(data_dir) / "recordings" / STATUS_NAME
     try:
-        return json.loads((Path(data_dir) / "recordings" / STATUS_NAME).read_text())
+        doc = json.loads(path.read_text())
+        mtime = path.stat().st_mtime
     except (OSError, ValueError):
         return None
+    if isinstance(doc, dict):
+        doc["content_at"] = doc.get("at", 0)
+        doc["at"] = max(doc.get("at", 0), mtime)
+    return doc
 
 
 def main(argv: list[str] | None = None) -> int:

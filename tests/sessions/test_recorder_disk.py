@@ -235,3 +235,24 @@ def test_console_output_to_a_full_disk_never_raises(monkeypatch):
         monkeypatch.undo()
         with contextlib.suppress(OSError):
             full.close()
+
+
+def test_on_a_really_full_disk_the_status_still_says_the_recorder_lives(tmp_path, ring):
+    import time
+
+    from server.routes.status import recorder_status
+    from tests.support.disk import fill, small_tmpfs
+
+    seg, _ = ring
+    with small_tmpfs(tmp_path, "1m") as mnt:
+        rec = recorder_mod.Recorder(seg, mnt)
+        rec.write_status()
+        first = recorder_mod.read_status(mnt)
+        fill(mnt / "filler")
+        time.sleep(1.1)
+        rec.polls += 1                      # new content that cannot be written
+        rec.write_status()
+        st = recorder_mod.read_status(mnt)
+        assert st["content_at"] == first["content_at"] and st["at"] >= first["at"] + 1.0
+        assert st["polls"] == first["polls"]                   # the content is the last one written
+        assert recorder_status(mnt)["alive"] is True
