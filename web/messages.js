@@ -40,6 +40,8 @@ const en = {
   controllerAbsent: "Controller not running",
   controllerStopped: (s) => `Controller ${s}`,
   controllerStalled: (s) => `Controller stalled for ${s} s: the knee holds its last command`,
+  controllerStalledBanner: "The controller is not ticking: the knee holds its last command (on the prosthesis its board "
+    + "switches to passive damping after 10 ms). Use the stop button on the knee itself if the patient is at risk.",
   lifecycles: { starting: "starting", stopped: "stopped", failed: "failed", died: "stopped unexpectedly",
                 running: "not answering" },
   timingOk: "Timing steady",
@@ -417,6 +419,8 @@ const de = {
   controllerAbsent: "Regelung läuft nicht",
   controllerStopped: (s) => `Regelung ${s}`,
   controllerStalled: (s) => `Regelung steht seit ${s} s still: das Knie hält seinen letzten Befehl`,
+  controllerStalledBanner: "Die Regelung taktet nicht: das Knie hält seinen letzten Befehl (an der Prothese schaltet "
+    + "die Platine nach 10 ms auf passive Dämpfung). Benutzen Sie bei Gefahr den Stopp-Knopf am Knie selbst.",
   lifecycles: { starting: "startet", stopped: "gestoppt", failed: "fehlgeschlagen", died: "unerwartet beendet",
                 running: "antwortet nicht" },
   timingOk: "Takt stabil",

@@ -102,7 +102,7 @@ export class SafetyStrip {
     const c = data.controller;
     const up = c.running;
     this.dead.hidden = up;
-    if (!up) this.dead.textContent = T.controllerDown;
+    if (!up) this.dead.textContent = c.stalled ? T.controllerStalledBanner : T.controllerDown;
     this.button.disabled = !up;
     this.button.textContent = up ? T.estop : T.estopUnavailable;
     const plant = T.plantNames[c.plant] || c.plant;
