@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from controller.law.frames import SensorFrame
 from sessions.store import Store
-from tests.support.fakes import FakeController, add_users, login, make_app
+from tests.support.fakes import PASSWORD, FakeController, add_users, login, make_app
 
 # (method, path, body, extra headers): a valid request of each route.
 ROUTES = [
@@ -29,6 +29,9 @@ ROUTES = [
     ("POST", "/api/users", {"name": "newbie", "role": "viewer", "password": "long password"}, {}),
     ("GET", "/api/auth/me", None, {}),
     ("PUT", "/api/auth/me/language", {"language": "de"}, {}),
+    ("PUT", "/api/auth/me/password", {"current_password": PASSWORD, "new_password": PASSWORD}, {}),
+    ("PUT", "/api/users/1/role", {"role": "viewer"}, {}),
+    ("PUT", "/api/users/1/password", {"password": "long password"}, {}),
     ("GET", "/api/view", None, {}),
     ("GET", "/api/tuning/jobs", None, {}),
 ]
@@ -37,7 +40,8 @@ NEEDS = {"GET /api/gains": "viewer", "GET /api/gains/meta": "viewer", "GET /api/
          "PUT /api/gains": "therapist", "PUT /api/mode": "therapist", "POST /api/estop": "viewer",
          "POST /api/estop/reset": "therapist", "GET /api/users": "admin", "POST /api/users": "admin",
          "GET /api/tare": "viewer", "POST /api/tare": "therapist", "PUT /api/auth/me/language": "viewer",
-         "GET /api/tuning/jobs": "viewer"}
+         "GET /api/tuning/jobs": "viewer", "PUT /api/auth/me/password": "viewer",
+         "PUT /api/users/1/role": "admin", "PUT /api/users/1/password": "admin"}
 RANK = {"anonymous": -1, "viewer": 0, "therapist": 1, "admin": 2}
 
 
@@ -134,5 +138,6 @@ def test_every_dashboard_operation_is_in_the_matrix():
             "/api/tare")
     ops = {f"{m.upper()} {p}" for p, item in app.openapi()["paths"].items() for m in item if p.startswith(mine)}
     covered = set(NEEDS) | {"POST /api/auth/login", "POST /api/auth/logout", "GET /api/auth/setup",
-                            "POST /api/auth/setup", "DELETE /api/users/{user_id}"}
+                            "POST /api/auth/setup", "DELETE /api/users/{user_id}",
+                            "PUT /api/users/{user_id}/role", "PUT /api/users/{user_id}/password"}
     assert ops <= covered, ops - covered

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import pytest
@@ -170,5 +171,7 @@ def test_status_says_whether_the_recorder_is_alive(store):
     (data_dir / "recordings" / "recorder.json").write_text(json.dumps({"at": time.time(), "open": {"7": {}}}))
     rec = client.get("/api/status").json()["recorder"]
     assert rec["known"] and rec["alive"] and rec["recording"] == [7]
-    (data_dir / "recordings" / "recorder.json").write_text(json.dumps({"at": time.time() - 60, "open": {}}))
+    stale = data_dir / "recordings" / "recorder.json"
+    stale.write_text(json.dumps({"at": time.time() - 60, "open": {}}))
+    os.utime(stale, (time.time() - 60, time.time() - 60))   # neither written nor renewed for a minute
     assert client.get("/api/status").json()["recorder"]["alive"] is False

@@ -43,7 +43,8 @@ def required_role(method: str, path: str) -> str | None:
         return "admin"
     if method == "GET":
         return "therapist" if DOWNLOAD.search(path) else "viewer"
-    if path in ("/api/auth/logout", "/api/auth/me/language", "/api/estop"):   # anyone watching may stop the knee
+    # anyone watching may stop the knee, and change their own language and password
+    if path in ("/api/auth/logout", "/api/auth/me/language", "/api/auth/me/password", "/api/estop"):
         return "viewer"
     return "therapist"
 
