@@ -5,7 +5,8 @@ the candidates of `controller.tune.run_study` in a child process (`server.tuning
 from the running schedule, in the running mode unless another is asked. One job at a time (409
 naming the one that runs). While a trial records on the hardware the start is refused (409) unless
 the body confirms it: the search takes CPU the 1 kHz loop needs. A server whose ``tuning_workers``
-exceeds the cores minus one refuses every start (409 saying so). ``GET`` reads jobs (viewers too):
+exceeds the cores minus one refuses every start on the hardware (409 saying so) and warns on the
+simulator (the answer's ``warning``). ``GET`` reads jobs (viewers too):
 state, progress and, once done, the result (proposal, predicted metrics of the start and the
 proposal on held-out seeds, history). ``POST .../cancel`` stops a running job (therapist). Start and
 cancel are audited. A job never changes the gains: the therapist reviews the proposal and applies it
@@ -38,7 +39,7 @@ from ..deps import (
 )
 from ..settings import tuning_storage
 from ..tuning_runner import default_workers
-from .commands import applied_config, refused_422
+from .commands import applied_config, refused_422, warn
 
 router = APIRouter(prefix="/api/tuning", tags=["tuning"])
 
@@ -93,11 +94,13 @@ class TuningJobPublic(BaseModel):
                                                       "job's read, not in the list)")
     uses: list[dict[str, Any]] = Field(default_factory=list, description="gain changes made from the proposal: "
                                                                          "``{at, user_name, schedule_version}``")
+    warning: str = Field(default="", description="in a start's answer: why this job may disturb the control loop "
+                                                 "(too many evaluation processes for this machine)")
 
 
 def _public(job: TuningJob, tuning=None) -> TuningJobPublic:
     """The job; with ``tuning`` (a single job's read) its result and uses too."""
-    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k not in ("result", "uses")}
+    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k not in ("result", "uses", "warning")}
     if tuning is None:
         return TuningJobPublic(**d, result=None)
     uses = [{"at": u.at, "user_name": u.user_name, "schedule_version": u.schedule_version}
@@ -114,9 +117,10 @@ def trial_refusal(plant: str, running: Trial | None, confirmed: bool) -> str | N
 
 
 def workers_refusal(workers: int | None, ray_address: str | None) -> str | None:
-    """Why the server's ``tuning_workers`` may not run a job here, or None: more local evaluation processes than
-    the cores minus one leave the 1 kHz loop no core of its own (on 2 cores, 2 workers put 0.1 % of its ticks
-    over 1 ms late and stalled it for 130 ms; one was within noise)."""
+    """Why the server's ``tuning_workers`` is too many for this machine, or None: more local evaluation processes
+    than the cores minus one leave the 1 kHz loop no core of its own (on 2 cores, 2 workers put 0.1 % of its ticks
+    over 1 ms late and stalled it for 130 ms; one was within noise). On the hardware a start is refused; on the
+    simulator it runs with this as its ``warning``."""
     limit = default_workers()
     if ray_address or workers is None or workers <= limit:
         return None
@@ -176,9 +180,9 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"tuning job {running.id} is running: wait for it to finish "
                                                       "or cancel it, then start again")
-    why = workers_refusal(settings.tuning_workers, settings.tuning_ray_address)
-    if why:
-        raise HTTPException(status.HTTP_409_CONFLICT, why)
+    too_many = workers_refusal(settings.tuning_workers, settings.tuning_ray_address)
+    if too_many and settings.plant == "hardware":
+        raise HTTPException(status.HTTP_409_CONFLICT, too_many)
     why = trial_refusal(settings.plant, records.running_trial(), body.confirm_during_trial)
     if why:
         raise HTTPException(status.HTTP_409_CONFLICT, {"message": why, "confirm": "confirm_during_trial"})
@@ -203,12 +207,14 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                      "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
                     applied=True, detail=f"session {sess.id} tuning job {job.id}")
         runner.start(store, job.id, job.options)
+        if too_many:
+            warn(f"tuning job {job.id} started on the simulator although {too_many}")
     except BaseException as exc:
         runner.disown(job.id)
         with contextlib.suppress(sqlite3.Error):
             tuning.finish(job.id, "failed", error=f"the job could not start: {exc}")
         raise
-    return _public(tuning.job(job.id), tuning)
+    return _public(tuning.job(job.id), tuning).model_copy(update={"warning": too_many or ""})
 
 
 def _reap(runner, tuning) -> None:

@@ -387,7 +387,7 @@ def test_a_change_names_only_a_proposal_of_an_open_session_for_the_running_mode_
     assert [u.job_id for _, u in TuningJobs(client.app.state.store).uses(sid)] == [as_proposed, otherwise]
 
 
-def test_more_workers_than_the_cores_minus_one_refuse_every_start(client):
+def test_more_workers_than_the_cores_minus_one_refuse_a_start_on_the_hardware_and_warn_on_the_simulator(client):
     from server.routes.tuning import workers_refusal
     from server.tuning_runner import default_workers
 
@@ -396,11 +396,17 @@ def test_more_workers_than_the_cores_minus_one_refuse_every_start(client):
     assert workers_refusal(limit + 1, "ray://lab:10001") is None      # the walks run on the cluster
     assert f"KNEETUNE_TUNING_WORKERS is {limit + 1}" in workers_refusal(limit + 1, None)
     sid = _session(client)
-    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, tuning_workers=limit + 1)
+    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, tuning_workers=limit + 1,
+                                         plant="hardware")
     r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
     assert r.status_code == 409 and "kept for the 1 kHz control loop" in r.json()["detail"], r.text
     assert client.get("/api/tuning/jobs").json() == []
     assert not [e for e in client.get("/api/audit").json() if e["action"].startswith("tuning")]
+    # the simulator has no patient at stake: the job runs, saying why it may disturb the loop
+    client.app.state.settings = Settings(data_dir=client.data_dir, shm_name=None, tuning_workers=limit + 1)
+    r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
+    assert r.status_code == 202 and "kept for the 1 kHz control loop" in r.json()["warning"], r.text
+    assert client.post(f"/api/tuning/jobs/{r.json()['id']}/cancel").status_code == 200
 
 
 def test_a_second_cancel_is_409_and_audited_once_and_a_job_too_long_is_refused(client):
