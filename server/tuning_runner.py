@@ -168,7 +168,7 @@ class TuningRunner:
                                                          f"the tuning process ended without a result (exit code "
                                                          f"{proc.exitcode}): see the server's console"))
                 break
-            except sqlite3.Error as exc:   # a full disk: the end is written when the store takes it again
+            except sqlite3.OperationalError as exc:   # a full disk: written when the store takes it again
                 if not complained:
                     complained = True
                     with contextlib.suppress(OSError, ValueError):

@@ -112,9 +112,9 @@ export class SafetyStrip {
     this.ctl.className = `chip ${up ? "ok" : "bad"}`;
     if (up && c.loop_hz !== null) {
       const steady = Math.abs(c.loop_hz - 1000) < TIMING_OK_HZ && c.period_err_p99_us < TIMING_OK_US;
-      this.loop.textContent = c.stall_max_ms !== null ? T.timingStalled(num(c.stall_max_ms, 0))
+      this.loop.textContent = typeof c.stall_max_ms === "number" ? T.timingStalled(num(c.stall_max_ms, 0))
         : steady ? T.timingOk : T.timingBad;
-      this.loop.className = `chip ${c.stall_max_ms !== null ? "bad" : steady ? "muted" : "warn"}`;
+      this.loop.className = `chip ${typeof c.stall_max_ms === "number" ? "bad" : steady ? "muted" : "warn"}`;
       this.loop.title = T.timingTitle(num(c.loop_hz, 0), num(c.period_err_p99_us, 1));
     } else {
       this.loop.textContent = T.timingUnknown;
