@@ -39,10 +39,14 @@ const en = {
   controllerRunning: (plant) => `Controller running · ${plant}`,
   controllerAbsent: "Controller not running",
   controllerStopped: (s) => `Controller ${s}`,
+  controllerStalled: (s) => `Controller stalled for ${s} s: the knee holds its last command`,
+  controllerStalledBanner: "The controller is not ticking: the knee holds its last command (on the prosthesis its board "
+    + "switches to passive damping after 10 ms). Use the stop button on the knee itself if the patient is at risk.",
   lifecycles: { starting: "starting", stopped: "stopped", failed: "failed", died: "stopped unexpectedly",
                 running: "not answering" },
   timingOk: "Timing steady",
   timingBad: "Timing irregular: close other programs",
+  timingStalled: (ms) => `Controller stalled for ${ms} ms: recorded as a safety event of the trial`,
   timingUnknown: "Timing —",
   timingTitle: (hz, p99) => `The control loop ran ${hz} times per second; 99 % of its cycles were within `
     + `${p99} µs of the 1 ms period.`,
@@ -414,10 +418,14 @@ const de = {
   controllerRunning: (plant) => `Regelung läuft · ${plant}`,
   controllerAbsent: "Regelung läuft nicht",
   controllerStopped: (s) => `Regelung ${s}`,
+  controllerStalled: (s) => `Regelung steht seit ${s} s still: das Knie hält seinen letzten Befehl`,
+  controllerStalledBanner: "Die Regelung taktet nicht: das Knie hält seinen letzten Befehl (an der Prothese schaltet "
+    + "die Platine nach 10 ms auf passive Dämpfung). Benutzen Sie bei Gefahr den Stopp-Knopf am Knie selbst.",
   lifecycles: { starting: "startet", stopped: "gestoppt", failed: "fehlgeschlagen", died: "unerwartet beendet",
                 running: "antwortet nicht" },
   timingOk: "Takt stabil",
   timingBad: "Takt unregelmäßig: andere Programme schließen",
+  timingStalled: (ms) => `Regelung stand ${ms} ms still: als Sicherheitsereignis des Versuchs erfasst`,
   timingUnknown: "Takt —",
   timingTitle: (hz, p99) => `Der Regelkreis lief ${hz}-mal pro Sekunde; 99 % seiner Zyklen lagen innerhalb von `
     + `${p99} µs um die Periode von 1 ms.`,

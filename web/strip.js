@@ -102,17 +102,19 @@ export class SafetyStrip {
     const c = data.controller;
     const up = c.running;
     this.dead.hidden = up;
-    if (!up) this.dead.textContent = T.controllerDown;
+    if (!up) this.dead.textContent = c.stalled ? T.controllerStalledBanner : T.controllerDown;
     this.button.disabled = !up;
     this.button.textContent = up ? T.estop : T.estopUnavailable;
     const plant = T.plantNames[c.plant] || c.plant;
     this.ctl.textContent = up ? T.controllerRunning(plant)
+      : c.stalled ? T.controllerStalled(num(c.heartbeat_age_s, 1))
       : (c.lifecycle === "absent" ? T.controllerAbsent : T.controllerStopped(T.lifecycles[c.lifecycle] || c.lifecycle));
     this.ctl.className = `chip ${up ? "ok" : "bad"}`;
     if (up && c.loop_hz !== null) {
       const steady = Math.abs(c.loop_hz - 1000) < TIMING_OK_HZ && c.period_err_p99_us < TIMING_OK_US;
-      this.loop.textContent = steady ? T.timingOk : T.timingBad;
-      this.loop.className = `chip ${steady ? "muted" : "warn"}`;
+      this.loop.textContent = typeof c.stall_max_ms === "number" ? T.timingStalled(num(c.stall_max_ms, 0))
+        : steady ? T.timingOk : T.timingBad;
+      this.loop.className = `chip ${typeof c.stall_max_ms === "number" ? "bad" : steady ? "muted" : "warn"}`;
       this.loop.title = T.timingTitle(num(c.loop_hz, 0), num(c.period_err_p99_us, 1));
     } else {
       this.loop.textContent = T.timingUnknown;
