@@ -16,6 +16,7 @@ import httpx
 import numpy as np
 import pytest
 
+from sessions.recorder import read_status
 from sessions.recording import read_recording
 from tests.support.serve import Served, login, wait_controller
 
@@ -108,7 +109,12 @@ def test_simulated_session_end_to_end(tmp_path):
                 trial = r.json()
                 assert c.get("/api/mode").json()["humrac"] == ("humrac" in step["mode"])
                 if walked == 1:     # the recorder dies mid-trial; kneetune serve restarts it
-                    os.kill(_child_pid(served.proc.pid, "sessions.recorder"), signal.SIGKILL)
+                    old = _child_pid(served.proc.pid, "sessions.recorder")
+                    os.kill(old, signal.SIGKILL)
+                    # a busy machine may take longer than the walk to restart it: nothing is lost while
+                    # the ring (32 s) holds the ticks, and the stop waits for the end marker only briefly
+                    _wait(lambda old=old: (read_status(served.data_dir) or {}).get("pid") not in (None, old), 60,
+                          "the recorder came back")
                 if walked == 3:     # the server dies mid-trial; the recording goes on
                     os.kill(_child_pid(served.proc.pid, "server.process"), signal.SIGKILL)
                     time.sleep(0.5)
