@@ -34,11 +34,13 @@ from typing import Literal
 
 import numpy as np
 
-from controller.runtime.ipc import GaitEvent
+from controller.runtime.ipc import Flag, GaitEvent
 
 #: Samples of a stride-normalised curve (0, 1, ..., 100 % of the gait cycle).
 CYCLE_POINTS = 101
 BANDS = ("VerySlow", "Slow", "Free", "Fast", "VeryFast")
+#: Why a stride is left out when its reference (or knee angle) is not finite.
+REJECT_REFERENCE = "reference or angle not finite"
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,7 @@ def analyse_trial(records: np.ndarray, options: AnalysisOptions | None = None,
             phys = np.interp(100.0 * (idx - a) / (b - a), np.linspace(0, 100, CYCLE_POINTS), normative.mean_deg)
         err = phys - th
         if not np.all(np.isfinite(err)):
-            rejected["reference or angle not finite"] = rejected.get("reference or angle not finite", 0) + 1
+            rejected[REJECT_REFERENCE] = rejected.get(REJECT_REFERENCE, 0) + 1
             continue
         rmse.append(math.sqrt(float(np.mean(err * err))))   # eq. 19
         stride_s.append(dur)
@@ -225,6 +227,43 @@ def analyse_trial(records: np.ndarray, options: AnalysisOptions | None = None,
                          np.array(tc).reshape(-1, CYCLE_POINTS) if tc else np.empty(shape),
                          np.array(rc).reshape(-1, CYCLE_POINTS) if rc else np.empty(shape),
                          rejected, len(hs), n)
+
+
+#: |tau_a| below this is no adaptive moment, Nm (as the dashboard's web/humrac.js).
+TAU_A_ZERO_NM = 1e-3
+#: Kinds of `humrac_shares`, in the order the report lists them.
+HUMRAC_KINDS = ("active", "fading", "faded", "off")
+
+
+def humrac_shares(records: np.ndarray) -> dict[str, float] | None:
+    """What HuMRAC did over a trial, as shares (0-1) of its ticks; None if it was off throughout.
+
+    ``active``: switched on with a finite reference; ``fading``: the reference invalid (or the
+    switch off) while the last adaptive moment fades to zero; ``faded``: switched on, the
+    reference invalid and no adaptive moment; ``off``: switched off, no adaptive moment.
+    """
+    if not len(records):
+        return None
+    on = (records["flags"].astype(np.int64) & int(Flag.HUMRAC)) != 0
+    acting = np.abs(np.nan_to_num(records["tau_adaptive_nm"])) > TAU_A_ZERO_NM
+    valid = np.isfinite(records["reference_knee_angle_deg"])
+    if not (on.any() or acting.any()):
+        return None
+    n = len(records)
+    active = on & valid
+    fading = acting & ~active
+    faded = on & ~valid & ~acting
+    return {"active": np.count_nonzero(active) / n, "fading": np.count_nonzero(fading) / n,
+            "faded": np.count_nonzero(faded) / n, "off": np.count_nonzero(~on & ~acting) / n}
+
+
+def reference_failed(analysis: TrialAnalysis | None) -> bool:
+    """Whether a trial's strides were lost mostly to a reference that was not finite (HuMRAC's
+    CLME estimate outside its range): at least as many strides left out for it as counted."""
+    if analysis is None:
+        return False
+    lost = analysis.rejected.get(REJECT_REFERENCE, 0)
+    return lost > 0 and lost >= analysis.n_strides
 
 
 def delta_pct(rmse_1: float | None, rmse_2: float | None) -> float | None:

@@ -16,6 +16,7 @@ the data pages follow. Both renderers take ``lang`` (`sessions.report_text`: ``"
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import html
 import time
@@ -26,7 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis import AnalysisOptions, TrialAnalysis, analyse_trial, curve_stats, delta_pct, normative_band
+from .analysis import (
+    HUMRAC_KINDS,
+    AnalysisOptions,
+    TrialAnalysis,
+    analyse_trial,
+    curve_stats,
+    delta_pct,
+    humrac_shares,
+    normative_band,
+    reference_failed,
+)
 from .figures import HEIGHT as _FIG_H
 from .figures import WIDTH as _FIG_W
 from .figures import draw_pdf, fig6_primitives, to_svg
@@ -70,6 +81,8 @@ class TrialResult:
     safety: list[dict]
     marks: dict
     falls: int | None = None      # falls of the simulated patient in the trial; None: no patient
+    humrac: dict | None = None    # `sessions.analysis.humrac_shares` of the trial; None: HuMRAC off throughout
+    reference: str = "recorded"   # the reference its analysis used (normative when the recorded one failed)
 
 
 @dataclass
@@ -138,6 +151,7 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     for i, t in enumerate(trials):
         progress(0.05 + 0.75 * i / max(1, len(trials)), f"analysing trial {t.id}")
         results.append(_trial_result(t, Path(data_dir), opt, band))
+    normative_opt = dataclasses.replace(opt, reference="normative")
     progress(0.8, "tables")
     # The latest done trial of each walk step counts.
     by_step: dict[int, TrialResult] = {}
@@ -148,7 +162,19 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     for c in plan.protocol.conditions:
         pair = {s.slot: by_step[s.index] for s in plan.steps
                 if s.kind == "walk" and s.condition == c.label and s.index in by_step}
-        table_iv.append(_table_iv_row(c, pair))
+        # HuMRAC's recorded reference (the CLME estimate) can be invalid for most of each stride:
+        # then both walks of the condition are measured against the normative band instead, and the
+        # report says so (a Delta between two different references would mean nothing)
+        fallback = opt.reference == "recorded" and any(reference_failed(v.analysis) for v in pair.values())
+        if fallback:
+            for v in pair.values():
+                v.analysis = analyse_trial(v.recording.records, normative_opt, band)
+                v.reference = "normative"
+        row = _table_iv_row(c, pair)
+        row["fallback"] = fallback
+        row["invalid_pct"] = max((100 * (v.humrac["fading"] + v.humrac["faded"]) for v in pair.values() if v.humrac),
+                                 default=None)
+        table_iv.append(row)
         figures.append({"condition": c.label, "curves": _fig6_curves(c, pair)})
     instruments = load_instruments(Path(data_dir))
     table_v = []
@@ -171,17 +197,18 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
 
 def _trial_result(t, data_dir: Path, opt: AnalysisOptions, band) -> TrialResult:
     """One trial read and analysed; a missing or unreadable recording is named in ``error``."""
-    rec, err, an, flags, falls = None, "", None, [], None
+    rec, err, an, flags, falls, hum = None, "", None, [], None, None
     try:
         rec = read_recording(data_dir / t.recording)
         an = analyse_trial(rec.records, opt, band)
         flags = recorded_safety(rec.records)
         falls = patient_falls(rec.records)
+        hum = humrac_shares(rec.records)
     except FileNotFoundError:
         err = "missing"
     except RecordingError as exc:
         err = str(exc)
-    return TrialResult(t, rec, err, an, flags, {}, falls)
+    return TrialResult(t, rec, err, an, flags, {}, falls, hum, opt.reference)
 
 
 def _table_iv_row(c, pair: dict[int, TrialResult]) -> dict:
@@ -257,6 +284,13 @@ def _preferred(rep: Report, condition: str, tx: Texts) -> str:
 
 
 def _result_words(row: dict, tx: Texts) -> str:
+    words = _comparison_words(row, tx)
+    if row.get("fallback"):
+        return tx("res_fallback", pct=tx.num(row["invalid_pct"], 0)) + " " + words
+    return words
+
+
+def _comparison_words(row: dict, tx: Texts) -> str:
     m1, m2 = _mode(row["mode_1"]), _mode(row["mode_2"])
     if row["rmse_1"] is None or row["rmse_2"] is None:
         return tx("res_missing", what=", ".join(m for m, k in ((m1, 1), (m2, 2)) if row[f"rmse_{k}"] is None))
@@ -316,7 +350,8 @@ def _summary(rep: Report, tx: Texts) -> dict:
           (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title} ({p.protocol.id} v{p.protocol.version})",
                             n=len(p.protocol.conditions), min_s=tx.num(p.protocol.mode_min_s, 0),
                             speed=tx.num(p.protocol.speed_m_s), order=_order(p, tx)))]
-    results = [[r["condition"], _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]), _rmse_cell(r, 2, tx),
+    results = [[_condition_cell(r, tx), _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]),
+                _rmse_cell(r, 2, tx),
                 "-" if r["delta_pct"] is None else f"{tx.num(r['delta_pct'], 1, signed=True)} %",
                 _preferred(rep, r["condition"], tx), _result_words(r, tx)] for r in rep.table_iv]
     sched, humrac, source, ref = rep.end
@@ -345,6 +380,26 @@ def _notes_title(title: str, rec: dict, tx: Texts) -> str:
 def _result_headers(tx: Texts) -> list[str]:
     return [tx("res_condition"), tx("h_mode_1"), tx("res_rmse"), tx("h_mode_2"), tx("res_rmse"), tx("res_change"),
             tx("res_preferred"), tx("res_words")]
+
+
+def _condition_cell(row: dict, tx: Texts) -> str:
+    return f"{row['condition']} ({tx('ref_normative')})" if row.get("fallback") else row["condition"]
+
+
+def _humrac_cell(r: TrialResult, tx: Texts) -> str:
+    """What HuMRAC did in the trial, as shares of its time ("-": off throughout)."""
+    if r.humrac is None:
+        return "-"
+    return ", ".join(f"{tx(f'humrac_{k}')} {tx.num(100 * r.humrac[k], 0)} %" for k in HUMRAC_KINDS
+                     if r.humrac[k] >= 0.005)
+
+
+def _rmse_of(r: TrialResult, sm: dict, tx: Texts, reference: str) -> str:
+    """The trial's mean RMSE, with its reference named where it is not the report's."""
+    v = tx.num(sm.get("rmse_mean_deg"))
+    if r.reference == reference or sm.get("rmse_mean_deg") is None:
+        return v
+    return f"{v} ({tx(f'ref_{r.reference}')})"
 
 
 def _marks_cell(r: TrialResult, tx: Texts) -> str:
@@ -417,8 +472,8 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                 [tx("h_step"), tx("h_condition"), tx("h_what"), tx("h_min_s"), tx("h_trials")], rows))
     out.append((tx("sec_table_iv", reference=tx(f"ref_{rep.options.reference}"), rate=tx.num(rep.options.rate_hz, 0)),
                 [tx("h_condition"), tx("h_mode_1"), tx("h_rmse_1"), tx("h_mode_2"), tx("h_rmse_2"), tx("h_delta")],
-                [[r["condition"], _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]), _rmse_cell(r, 2, tx),
-                  "-" if r["delta_pct"] is None else tx.num(r["delta_pct"], 2, signed=True)]
+                [[_condition_cell(r, tx), _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]),
+                  _rmse_cell(r, 2, tx), "-" if r["delta_pct"] is None else tx.num(r["delta_pct"], 2, signed=True)]
                  for r in rep.table_iv]))
     v_rows = []
     for r in rep.table_v:
@@ -440,11 +495,11 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
         t_rows.append([t.id, t.condition, t.slot or "F", _mode(t.control_mode), tx.when(t.started_at),
                        "-" if t.ended_at is None else tx.num(t.ended_at - t.started_at, 1), tx(f"status_{t.status}"),
                        tx.count(len(r.recording.records)) if r.recording is not None else "0",
-                       sm.get("n_strides", "-"), tx.num(sm.get("rmse_mean_deg")), _marks_cell(r, tx),
-                       "-" if r.falls is None else r.falls, _recording_cell(r, tx)])
+                       sm.get("n_strides", "-"), _rmse_of(r, sm, tx, rep.options.reference), _humrac_cell(r, tx),
+                       _marks_cell(r, tx), "-" if r.falls is None else r.falls, _recording_cell(r, tx)])
     out.append((tx("sec_trials"), [tx("h_trial"), tx("h_cond"), tx("h_slot"), tx("h_control_mode"), tx("h_started"),
                                    tx("h_duration"), tx("h_status"), tx("h_samples"), tx("h_strides"), tx("h_rmse"),
-                                   tx("h_marks"), tx("h_falls"), tx("h_recording")], t_rows))
+                                   tx("h_humrac"), tx("h_marks"), tx("h_falls"), tx("h_recording")], t_rows))
     g_rows = []
     for r in rep.trials:
         sch = r.trial.schedule

@@ -4,13 +4,14 @@ import { api, ApiError, problemText, setCsrf } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStridePlot, setSchedule,
          stuckHint } from "./live.js";
+import { HumracMonitor, humracWords } from "./humrac.js";
 import { SafetyStrip } from "./strip.js";
 import { GainsTable, SYMBOLS, describeDiff } from "./tuning.js";
 import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
-                strip: null, suggest: null, suggestion: null };  // suggestion: the job whose proposal the edits hold
+                strip: null, suggest: null, suggestion: null, humrac: new HumracMonitor() };  // suggestion: the job whose proposal the edits hold
 
 function translate() {
   translatePage();
@@ -203,6 +204,7 @@ function onBatch(m) {
   const s = m.gait_state.length ? m.gait_state[m.gait_state.length - 1] : null;
   if (s) { $("gait-now").textContent = T.states[s]; $("gait-now").dataset.live = "1"; }
   const f = flagsOf(m);
+  state.humrac.ingest(m);
   if (state.strip) state.strip.show(f.estop);
   showMode(f.neurimp ? "neurimp" : "viscimp", f.humrac);
   if (state.mode && !state.busy) state.mode = { ...state.mode, impedance: f.neurimp ? "neurimp" : "viscimp", humrac: f.humrac };
@@ -216,7 +218,17 @@ function onBatch(m) {
   state.lastEvents = new Set(names);
 }
 
+// HuMRAC's status beside its switch and in the strip (twice a second: it changes within a stride).
+function showHumrac() {
+  const st = state.humrac.status();
+  const words = st && humracWords(st);
+  $("humrac-status").textContent = words ? words.now : "";
+  $("humrac-status").className = `humrac-status small ${words ? words.cls : ""}`;
+  if (state.strip) state.strip.showHumrac(words);
+}
+
 function showGait() {
+  showHumrac();
   const hint = stuckHint();
   $("stuck-hint").hidden = !hint;
   $("stuck-hint").textContent = hint || "";

@@ -54,6 +54,12 @@ const en = {
     ? `Simulated patient fell — standing up again (${falls} fall${falls === 1 ? "" : "s"})`
     : `Simulated patient · ${falls === 0 ? "no falls" : `${falls} fall${falls === 1 ? "" : "s"}`}`,
   patientTitle: "Falls of the simulated patient since the controller started",
+  humracKinds: { active: "active", fading: "fading out", faded: "faded: reference invalid", off: "off" },
+  humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (last ${strides} stride${strides === 1 ? "" : "s"})` : ""}`,
+  humracNow: (kind) => `now ${kind}`,
+  humracTitle: "What HuMRAC did over the last strides: active (the reference is valid and the adaptive moment acts), "
+    + "fading out (the reference went invalid or HuMRAC was switched off: the last moment fades to zero), "
+    + "faded (switched on, but the reference is invalid: no adaptive moment).",
   diskLow: (free, need) => `Disk almost full: ${free} free, a trial needs about ${need}. `
     + "Export and remove old data before the next trial.",
   streamLost: "Telemetry interrupted — reconnecting…",
@@ -429,6 +435,12 @@ const de = {
     ? `Simulierte Person gestürzt — steht wieder auf (${falls} ${falls === 1 ? "Sturz" : "Stürze"})`
     : `Simulierte Person · ${falls === 0 ? "keine Stürze" : `${falls} ${falls === 1 ? "Sturz" : "Stürze"}`}`,
   patientTitle: "Stürze der simulierten Person seit dem Start des Reglers",
+  humracKinds: { active: "aktiv", fading: "blendet aus", faded: "ausgeblendet: Referenz ungültig", off: "aus" },
+  humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (letzte ${strides} ${strides === 1 ? "Doppelschritt" : "Doppelschritte"})` : ""}`,
+  humracNow: (kind) => `jetzt ${kind}`,
+  humracTitle: "Was HuMRAC in den letzten Doppelschritten tat: aktiv (die Referenz ist gültig, das adaptive Moment "
+    + "wirkt), blendet aus (die Referenz wurde ungültig oder HuMRAC wurde ausgeschaltet: das letzte Moment geht auf "
+    + "null), ausgeblendet (eingeschaltet, aber die Referenz ist ungültig: kein adaptives Moment).",
   diskLow: (free, need) => `Speicher fast voll: ${free} frei, ein Versuch braucht etwa ${need}. `
     + "Exportieren und entfernen Sie alte Daten vor dem nächsten Versuch.",
   streamLost: "Telemetrie unterbrochen — verbinde neu…",

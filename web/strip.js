@@ -29,6 +29,7 @@ export class SafetyStrip {
     this.rec = el("span", { id: "chip-recorder", class: "chip muted", text: "–" });
     this.trial = el("span", { id: "chip-trial", class: "chip rec", hidden: "" });
     this.patient = el("span", { id: "chip-patient", class: "chip muted", title: T.patientTitle, hidden: "" });
+    this.humrac = el("span", { id: "chip-humrac", class: "chip muted", title: T.humracTitle, hidden: "" });
     this.button = el("button", { id: "estop", class: "estop", type: "button", title: T.estopTitle, text: T.estop });
     this.reset = el("button", { id: "estop-reset", type: "button", text: T.estopReset });
     this.reset.hidden = !therapist;
@@ -39,7 +40,7 @@ export class SafetyStrip {
     this.dead = el("div", { id: "server-banner", class: "banner danger", role: "alert", hidden: "" });
     this.disk = el("div", { id: "disk-banner", class: "banner warn", role: "alert", hidden: "" });
     host.replaceChildren(el("div", { class: "strip-bar" }, this.ctl, this.loop, this.rec, this.trial, this.patient,
-                                el("span", { class: "spacer" }), this.button), this.banner, this.dead, this.disk);
+                                this.humrac, el("span", { class: "spacer" }), this.button), this.banner, this.dead, this.disk);
     host.classList.add("safety-strip");
     this.button.addEventListener("click", () => this.latch());
     this.reset.addEventListener("click", () => this.clear());
@@ -83,6 +84,14 @@ export class SafetyStrip {
       const e = data[0];
       if (e && e.new === true && e.applied) this.by.textContent = T.estopLatchedBy(e.user, clock(e.at));
     } catch { /* the banner stands without a name */ }
+  }
+
+  /** What HuMRAC does (`web/humrac.js` humracWords; the dashboard, which has the stream), or null to hide it. */
+  showHumrac(words) {
+    this.humrac.hidden = !words;
+    if (!words) return;
+    this.humrac.textContent = words.strip;
+    this.humrac.className = `chip ${words.cls}`;
   }
 
   /** The running trial's id, or null. */

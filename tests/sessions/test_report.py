@@ -84,6 +84,62 @@ def report(tmp_path_factory):
     return rep, progress, d
 
 
+@pytest.fixture(scope="module")
+def recorded(report):
+    """The same session analysed against the recorded reference (the report's default)."""
+    rep, _, d = report
+    return build_report(Records(open_store(d)), rep.session["id"], d)
+
+
+def test_humrac_conditions_fall_back_to_the_normative_band_and_say_so(report, recorded, tmp_path):
+    """With the CLME reference invalid for most of each stride, the recorded reference leaves the HuMRAC
+    walks without strides: the condition is measured against the normative band instead (both walks, so the
+    Delta compares like with like), marked in the tables and explained in words."""
+    rep, _, _ = report
+    rows = {r["condition"]: r for r in recorded.table_iv}
+    by_id = {r.trial.id: r for r in recorded.trials}
+    fell_back = [r for r in rows.values() if r["fallback"]]
+    assert fell_back, "the virtual patient's HuMRAC walks lose their recorded reference"
+    for r in rows.values():
+        humrac_walk = any(by_id[r[f"trial_{k}"]].trial.humrac for k in (1, 2))
+        assert r["fallback"] == humrac_walk or not r["fallback"]
+        if r["fallback"]:
+            assert r["n_1"] >= 2 and r["n_2"] >= 2 and r["delta_pct"] is not None   # no "not complete"
+            # the same numbers as the whole report against the normative band
+            want = next(x for x in rep.table_iv if x["condition"] == r["condition"])
+            assert r["rmse_1"] == pytest.approx(want["rmse_1"]) and r["rmse_2"] == pytest.approx(want["rmse_2"])
+            assert {by_id[r["trial_1"]].reference, by_id[r["trial_2"]].reference} == {"normative"}
+            assert r["invalid_pct"] > 10
+        else:
+            assert {by_id[r["trial_1"]].reference, by_id[r["trial_2"]].reference} == {"recorded"}
+    flat = " ".join(_pdf_text(render_pdf(recorded), tmp_path, "-l", "1").split())
+    assert "Not complete" not in flat
+    assert "HuMRAC's recorded reference was invalid for up to" in flat and "normative band" in flat
+    assert f"{fell_back[0]['condition']} (normative)" in flat
+    de = " ".join(_pdf_text(render_pdf(recorded, lang="de"), tmp_path, "-l", "1").split())
+    assert "Referenz von HuMRAC war in bis zu" in de
+
+
+def test_each_trial_says_what_humrac_did(recorded):
+    """Per trial, the shares of its time HuMRAC was active, fading out and faded (reference invalid); off: '-'."""
+    html = render_html(recorded)
+    tables = Tables()
+    tables.feed(html)
+    trials = next(t for t in tables.tables if t and "HuMRAC (share of the trial)" in t[0])
+    col = trials[0].index("HuMRAC (share of the trial)")
+    cells = {int(row[0]): row[col] for row in trials[1:]}
+    for r in recorded.trials:
+        if not r.trial.humrac:
+            assert r.humrac is None and cells[r.trial.id] == "-"
+            continue
+        shares = dict(re.findall(r"(active|fading out|faded: reference invalid|off) (\d+) %", cells[r.trial.id]))
+        assert abs(sum(map(int, shares.values())) - 100) <= 2, cells[r.trial.id]
+        invalid = ~np.isfinite(r.recording.records["reference_knee_angle_deg"])
+        want = 100 * np.count_nonzero(invalid) / len(invalid)
+        got = int(shares.get("fading out", 0)) + int(shares.get("faded: reference invalid", 0))
+        assert abs(got - want) <= 2, (cells[r.trial.id], want)
+
+
 def _pdf_text(pdf: bytes, tmp_path, *args) -> str:
     (tmp_path / "r.pdf").write_bytes(pdf)
     return subprocess.run(["pdftotext", *args, str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,

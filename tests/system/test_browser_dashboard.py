@@ -203,6 +203,8 @@ def test_a_fivefold_change_asks_an_explicit_confirmation(page, served):
 
 def test_toggle_humrac_needs_a_reason(page, served):
     assert _api(page, served, "/api/mode")["humrac"] is False
+    page.wait_for_selector("#chip-humrac:has-text('HuMRAC off')")
+    assert page.inner_text("#humrac-status") == "off"
     page.click("label.switch")
     page.wait_for_selector("#confirm[open]")
     assert page.is_disabled("#confirm-ok")
@@ -211,6 +213,36 @@ def test_toggle_humrac_needs_a_reason(page, served):
     page.wait_for_selector("#toast:has-text('HuMRAC on')")
     assert _api(page, served, "/api/mode")["humrac"] is True
     assert page.is_checked("#humrac")
+
+
+def test_humrac_status_says_for_how_much_of_the_stride_it_acts(page, served):
+    """With HuMRAC on, the strip gives the share of the last strides it was active, fading and faded (the
+    reference invalid), and these agree with the stream's samples; beside the switch: what it does now."""
+    assert _api(page, served, "/api/mode")["humrac"] is True
+    page.wait_for_function("() => /last ([3-9]|10) strides/.test(document.querySelector('#chip-humrac').textContent)",
+                           timeout=40000, polling=250)
+    text = page.inner_text("#chip-humrac")
+    shares = {k: int(v) for v, k in [(m.group(2), m.group(1)) for m in
+                                      re.finditer(r"(active|fading out|faded: reference invalid) (\d+) %", text)]}
+    if not shares:   # one kind alone is named without a share
+        kind = re.match(r"HuMRAC (active|fading out|faded: reference invalid) \(", text)
+        assert kind, text
+        shares = {kind.group(1): 100}
+    assert abs(sum(shares.values()) - 100) <= 2, text
+    # the share with an invalid reference, from the samples of the last strides in the plot buffer
+    invalid = page.evaluate("""() => { const b = window.__kneetune.buf, h = b.heel.filter((t) => t >= b.t[0]);
+        let n = 0, bad = 0;
+        for (let i = 0; i < b.t.length; i++) {
+          if (b.t[i] >= h[0] && b.t[i] < h.at(-1)) { n++; if (b.ref[i] === null) bad++; }
+        }
+        return n ? 100 * bad / n : null; }""")
+    assert invalid is not None
+    seen = shares.get("fading out", 0) + shares.get("faded: reference invalid", 0)
+    assert abs(seen - invalid) < 20, (text, invalid)
+    assert re.fullmatch(r"now (active|fading out|faded: reference invalid)", page.inner_text("#humrac-status"))
+    want = "ok" if shares.get("active", 0) >= 90 else "warn"
+    assert want in page.get_attribute("#chip-humrac", "class"), text
+    page.screenshot(path=str(ARTIFACTS / "dashboard-humrac.png"))
 
 
 def test_estop_shows_the_alarm_and_resets(page, served):
