@@ -47,12 +47,14 @@ from .protocol import MODE_LABELS, plan_from_json
 from .recording import Recording, RecordingError, read_recording
 from .records import Records
 from .report_events import (
+    ESTOP_KINDS,
     GAIN_FIELDS,
     action_label,
     describe_change,
     end_settings,
     flags_of_detail,
     recorded_safety,
+    safety_kind,
     schedule_diff,
     table_i,
     trial_marks,
@@ -327,9 +329,10 @@ def _safety_counts(rep: Report, tx: Texts) -> str:
         for f in r.safety:
             seen.setdefault(tx(f"ev_{f['flag']}"), []).append((r.trial.id, f["episodes"]))
     for e in rep.safety:
-        if e.kind == "safety flags" or (e.kind == "estop during trial" and e.trial_id in latched):
-            continue   # the recording's flags are counted above, by name
-        name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
+        kind = safety_kind(e)
+        if kind == "safety flags" or (kind in ESTOP_KINDS and e.trial_id in latched):
+            continue   # the recording's flags (and its e-stop latch) are counted above, by name
+        name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
         seen.setdefault(name, []).append((e.trial_id, 1))
     parts = []
     for name, hits in seen.items():
@@ -423,24 +426,40 @@ def _recording_cell(r: TrialResult, tx: Texts) -> str:
     return "; ".join(out)
 
 
+def _estop_words(f: dict, tx: Texts) -> str:
+    """What an e-stop latch in a recording did: reset and walked on, or still latched at the end."""
+    first = tx.num(f["first_s"], 1)
+    if f["episodes"] == 1 and f["at_end"]:
+        return tx("estop_held", first=first)
+    if f["episodes"] == 1:
+        return tx("estop_walked_on", first=first, held=tx.num(f["first_for_s"], 1))
+    return tx("estop_many", n=tx.count(f["episodes"]), first=first,
+              end=tx("estop_end_held") if f["at_end"] else tx("estop_end_reset"))
+
+
 def _safety_rows(rep: Report, tx: Texts) -> list[list[str]]:
     """Stored safety events and each trial's recorded flags, by name, oldest first."""
     rows = []
     recorded = {r.trial.id: r for r in rep.trials if r.recording is not None}
+    latched = {r.trial.id for r in rep.trials if any(f["flag"] == "ESTOP" for f in r.safety)}
     for e in rep.safety:
-        name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
-        if e.kind == "safety flags":
+        kind = safety_kind(e)
+        name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
+        if kind in ESTOP_KINDS and e.trial_id in latched:
+            continue   # the recording's latch below says when it was set and whether it was reset
+        if kind == "safety flags":
             if e.trial_id in recorded:
                 continue   # listed flag by flag from the recording below
             rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "",
                                 ", ".join(tx(f"ev_{f}") for f in flags_of_detail(e.detail))]))
             continue
-        detail = "" if e.kind in ("estop during trial", "estop latched", "recording cut") else e.detail
+        detail = "" if kind in ("estop during trial", "estop latched", "recording cut") else e.detail
         rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "1", detail]))
     for tid, r in recorded.items():
         for f in r.safety:
             at = r.trial.started_at + f["first_s"]
             rows.append((at, [tx.when(at), tid, tx(f"ev_{f['flag']}"), tx.count(f["episodes"]),
+                              _estop_words(f, tx) if f["flag"] == "ESTOP" else
                               tx("safety_row_rec", episodes=tx.count(f["episodes"]), ms=tx.count(f["ticks"]),
                                  first=tx.num(f["first_s"], 1))]))
     rows.sort(key=lambda x: x[0])

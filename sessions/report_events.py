@@ -27,16 +27,28 @@ GAIN_FIELDS = ("K", "B", "k_i", "b_i", "k_MS", "b_MS", "k_GTO", "theta_set_deg",
                "exit_dtheta_deg_s")
 #: Audit actions that change what the controller runs during a trial.
 GAIN_ACTIONS = ("gains", "impedance", "humrac")
-_ESTOP_KINDS = ("estop", "estop latched", "estop during trial")
+#: Stored safety event kinds that are an e-stop.
+ESTOP_KINDS = ("estop", "estop latched", "estop during trial")
+
+
+def safety_kind(e) -> str:
+    """The kind a stored safety event stands for. A latch pressed during a trial was once stored as
+    ``estop latched`` (the kind of a latch still set when the trial stopped): told apart by its detail."""
+    if e.kind == "estop latched" and "during the trial" in (e.detail or ""):
+        return "estop"
+    return e.kind
 _TRIAL_RE = re.compile(r"\btrial (\d+)\b")
 _FLAGS_RE = re.compile(r"0x([0-9a-f]+) raised in (\d+) ticks")
 
 
 def recorded_safety(records: np.ndarray) -> list[dict]:
-    """Each safety flag raised in a recording: ``{"flag", "episodes", "ticks", "first_s"}``.
+    """Each safety flag raised in a recording: ``{"flag", "episodes", "ticks", "first_s", "first_for_s",
+    "at_end"}``.
 
     An episode is a run of consecutive ticks with the flag set; ``first_s`` is seconds from the
-    trial's first sample. The e-stop latch (`controller.runtime.ipc.Flag.ESTOP`) counts as ``ESTOP``.
+    trial's first sample, ``first_for_s`` how long the first episode lasted, ``at_end`` whether the
+    flag was still set on the last sample (an e-stop still latched when the trial ended). The e-stop
+    latch (`controller.runtime.ipc.Flag.ESTOP`) counts as ``ESTOP``.
     """
     if not len(records):
         return []
@@ -52,8 +64,11 @@ def recorded_safety(records: np.ndarray) -> list[dict]:
         if not ticks:
             continue
         episodes = int(on[0]) + int(np.count_nonzero(on[1:] & ~on[:-1]))
-        out.append({"flag": e.name, "episodes": episodes, "ticks": ticks,
-                    "first_s": float(t_s[int(np.argmax(on))])})
+        first = int(np.argmax(on))
+        off = np.flatnonzero(~on[first:])
+        first_end = first + int(off[0]) if len(off) else len(on) - 1
+        out.append({"flag": e.name, "episodes": episodes, "ticks": ticks, "first_s": float(t_s[first]),
+                    "first_for_s": float(t_s[first_end] - t_s[first]), "at_end": bool(on[-1])})
     return out
 
 
@@ -82,7 +97,7 @@ def trial_marks(trial, safety: list, audit: list, recorded: list[dict] | None = 
     def inside(at: float) -> bool:
         return trial.started_at < at <= end
 
-    estop = any(e.kind in _ESTOP_KINDS and (e.trial_id == trial.id or (e.trial_id is None and inside(e.at)))
+    estop = any(e.kind in ESTOP_KINDS and (e.trial_id == trial.id or (e.trial_id is None and inside(e.at)))
                 for e in safety)
     estop |= any(a.action == "estop" and a.applied and a.new is True and inside(a.at) for a in audit)
     estop |= any(r["flag"] in ("ESTOP", "BOARD_ESTOP") for r in recorded or [])

@@ -32,7 +32,7 @@ def estop(user: ViewerDep, ctl: ControllerDep, store: StoreDep, records: Records
     try:
         trial = records.mark_running_trial(estop=True)
         if trial is not None:
-            records.add_safety_event(trial.session_id, trial.id, "estop latched",
+            records.add_safety_event(trial.session_id, trial.id, "estop",
                                      f"the e-stop was latched by {user.name} ({user.role}) during the trial")
     except sqlite3.Error as exc:   # latched all the same: the recording's safety flags still show it
         warn(f"e-stop latched by {user.name}; the running trial could not be marked ({exc})")

@@ -140,6 +140,39 @@ def test_each_trial_says_what_humrac_did(recorded):
         assert abs(got - want) <= 2, (cells[r.trial.id], want)
 
 
+def test_an_estop_reset_mid_trial_is_reported_as_what_happened(recorded, tmp_path):
+    """A latch pressed and reset during a trial reads "reset ... the trial went on", never "latched at the end
+    of the trial"; a latch still set when the trial stopped reads so."""
+    import dataclasses
+
+    from controller.runtime.ipc import Flag
+    from sessions.models import SafetyEvent
+    from sessions.report_events import recorded_safety
+
+    first, second = recorded.trials[0], recorded.trials[1]
+    trials = []
+    for r, window in ((first, slice(5000, 8000)), (second, slice(9000, None))):
+        recs = r.recording.records.copy()
+        recs["flags"][window] |= int(Flag.ESTOP)
+        trials.append(dataclasses.replace(r, recording=dataclasses.replace(r.recording, records=recs),
+                                          safety=recorded_safety(recs)))
+    latch = [next(f for f in t.safety if f["flag"] == "ESTOP") for t in trials]
+    assert latch[0]["at_end"] is False and latch[1]["at_end"] is True
+    pressed = SafetyEvent(id=900, session_id=recorded.session["id"], trial_id=first.trial.id,
+                          at=first.trial.started_at + 5, kind="estop latched",   # as stored before the kind "estop"
+                          detail="the e-stop was latched by anna (therapist) during the trial")
+    held = SafetyEvent(id=901, session_id=recorded.session["id"], trial_id=second.trial.id,
+                       at=second.trial.ended_at, kind="estop latched",
+                       detail="the e-stop was latched when the trial stopped")
+    rep = dataclasses.replace(recorded, trials=trials + recorded.trials[2:], safety=[*recorded.safety, pressed, held])
+    html = html_module.unescape(render_html(rep))
+    assert "latched 5.0 s into the trial and reset 3.0 s later; the trial went on" in html
+    assert "latched 9.0 s into the trial and still latched when it ended" in html
+    assert "e-stop latched at the end of the trial" not in html   # each latch is told once, from the recording
+    de = html_module.unescape(render_html(rep, lang="de"))
+    assert "5,0 s nach Versuchsbeginn ausgelöst und 3,0 s später zurückgesetzt" in de
+
+
 def _pdf_text(pdf: bytes, tmp_path, *args) -> str:
     (tmp_path / "r.pdf").write_bytes(pdf)
     return subprocess.run(["pdftotext", *args, str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,
