@@ -330,7 +330,8 @@ def _safety_counts(rep: Report, tx: Texts) -> str:
             seen.setdefault(tx(f"ev_{f['flag']}"), []).append((r.trial.id, f["episodes"]))
     for e in rep.safety:
         kind = safety_kind(e)
-        if kind == "safety flags" or (kind in ESTOP_KINDS and e.trial_id in latched):
+        if kind == "safety flags" or (kind in ESTOP_KINDS and e.trial_id in latched) or \
+                (kind == "fall" and any(r.trial.id == e.trial_id and r.recording is not None for r in rep.trials)):
             continue   # the recording's flags (and its e-stop latch) are counted above, by name
         name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
         seen.setdefault(name, []).append((e.trial_id, 1))
@@ -445,8 +446,8 @@ def _safety_rows(rep: Report, tx: Texts) -> list[list[str]]:
     for e in rep.safety:
         kind = safety_kind(e)
         name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
-        if kind in ESTOP_KINDS and e.trial_id in latched:
-            continue   # the recording's latch below says when it was set and whether it was reset
+        if (kind in ESTOP_KINDS and e.trial_id in latched) or (kind == "fall" and e.trial_id in recorded):
+            continue   # told from the recording below: when, and whether the latch was reset
         if kind == "safety flags":
             if e.trial_id in recorded:
                 continue   # listed flag by flag from the recording below
@@ -457,6 +458,10 @@ def _safety_rows(rep: Report, tx: Texts) -> list[list[str]]:
         rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "1", detail]))
     for tid, r in recorded.items():
         for f in r.safety:
+            if f["flag"] == "FALL":   # each fall on its own row, at its time
+                rows += [(r.trial.started_at + t, [tx.when(r.trial.started_at + t), tid, tx("ev_FALL"), "1",
+                                                   tx("fall_row", at=tx.num(t, 1))]) for t in f["starts_s"]]
+                continue
             at = r.trial.started_at + f["first_s"]
             rows.append((at, [tx.when(at), tid, tx(f"ev_{f['flag']}"), tx.count(f["episodes"]),
                               _estop_words(f, tx) if f["flag"] == "ESTOP" else

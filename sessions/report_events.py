@@ -41,6 +41,19 @@ _TRIAL_RE = re.compile(r"\btrial (\d+)\b")
 _FLAGS_RE = re.compile(r"0x([0-9a-f]+) raised in (\d+) ticks")
 
 
+def fall_starts_s(records: np.ndarray) -> list[float]:
+    """When the simulated patient fell in a recording: s from its first sample, one per fall (a rise
+    of ``fallen``). Empty without a patient (the hardware senses no body: ``contacts`` -1 throughout)."""
+    names = records.dtype.names or ()
+    if "fallen" not in names or not len(records) or (records["contacts"] < 0).all():
+        return []
+    down = records["fallen"] != 0
+    starts = np.flatnonzero(down[1:] & ~down[:-1]) + 1
+    if down[0]:
+        starts = np.concatenate(([0], starts))
+    return ((records["t_ns"][starts].astype(np.int64) - int(records["t_ns"][0])) * 1e-9).tolist()
+
+
 def recorded_safety(records: np.ndarray) -> list[dict]:
     """Each safety flag raised in a recording: ``{"flag", "episodes", "ticks", "first_s", "first_for_s",
     "at_end"}``.
@@ -48,7 +61,8 @@ def recorded_safety(records: np.ndarray) -> list[dict]:
     An episode is a run of consecutive ticks with the flag set; ``first_s`` is seconds from the
     trial's first sample, ``first_for_s`` how long the first episode lasted, ``at_end`` whether the
     flag was still set on the last sample (an e-stop still latched when the trial ended). The e-stop
-    latch (`controller.runtime.ipc.Flag.ESTOP`) counts as ``ESTOP``.
+    latch (`controller.runtime.ipc.Flag.ESTOP`) counts as ``ESTOP``, a fall of the simulated patient
+    (`fall_starts_s`, the time on the ground as its ticks) as ``FALL``.
     """
     if not len(records):
         return []
@@ -69,6 +83,15 @@ def recorded_safety(records: np.ndarray) -> list[dict]:
         first_end = first + int(off[0]) if len(off) else len(on) - 1
         out.append({"flag": e.name, "episodes": episodes, "ticks": ticks, "first_s": float(t_s[first]),
                     "first_for_s": float(t_s[first_end] - t_s[first]), "at_end": bool(on[-1])})
+    falls = fall_starts_s(records)
+    if falls:
+        down = records["fallen"] != 0
+        first = int(np.argmax(down))
+        up = np.flatnonzero(~down[first:])
+        first_end = first + int(up[0]) if len(up) else len(down) - 1
+        out.append({"flag": "FALL", "episodes": len(falls), "ticks": int(np.count_nonzero(down)),
+                    "first_s": falls[0], "first_for_s": float(t_s[first_end] - t_s[first]),
+                    "at_end": bool(down[-1]), "starts_s": falls})
     return out
 
 

@@ -11,7 +11,7 @@ import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
-                strip: null, suggest: null, suggestion: null, humrac: new HumracMonitor() };  // suggestion: the job whose proposal the edits hold
+                strip: null, suggest: null, suggestion: null, humrac: new HumracMonitor(), falls: null };  // suggestion: the job whose proposal the edits hold
 
 function translate() {
   translatePage();
@@ -152,6 +152,10 @@ async function start(me) {
 
 function onStatus(data) {
   if (data === null) return;
+  // a fall of the simulated patient is a safety event with its time (the count is since the controller started)
+  const falls = data.patient ? data.patient.falls : null;
+  if (falls !== null && state.falls !== null && falls > state.falls) addAlarm("FALL", falls - state.falls);
+  state.falls = falls;
   if (data.controller.state && !$("gait-now").dataset.live) $("gait-now").textContent = T.states[data.controller.state];
 }
 
@@ -255,14 +259,15 @@ function showGait() {
 }
 
 // One line per kind of event: its last time and how often it started.
-function addAlarm(name) {
+function addAlarm(name, times = 1) {
   const list = $("alarm-list");
   let li = list.querySelector(`li[data-event="${name}"]`);
   if (!li) {
     li = document.createElement("li");
     li.dataset.event = name;
     li.dataset.count = "0";
-    li.className = ["ESTOP", "BOARD_ESTOP", "KNEE_STALE", "KNEE_NONFINITE", "OUTPUT_NONFINITE"].includes(name) ? "bad" : "";
+    li.className = ["ESTOP", "BOARD_ESTOP", "KNEE_STALE", "KNEE_NONFINITE", "OUTPUT_NONFINITE", "FALL"].includes(name)
+      ? "bad" : "";
     const text = document.createElement("span");
     text.textContent = T.events[name] || name;
     const count = document.createElement("span");
@@ -270,7 +275,7 @@ function addAlarm(name) {
     text.append(count);
     li.append(document.createElement("time"), text);
   }
-  li.dataset.count = String(Number(li.dataset.count) + 1);
+  li.dataset.count = String(Number(li.dataset.count) + times);
   li.querySelector("time").textContent = clock(Date.now() / 1000);
   li.querySelector(".count").textContent = li.dataset.count === "1" ? "" : ` ×${li.dataset.count}`;
   list.prepend(li);

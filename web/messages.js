@@ -260,6 +260,7 @@ const en = {
     REFERENCE_INVALID: "Reference invalid",
     BOARD_ESTOP: "Hardware e-stop pressed",
     IMU_NONFINITE: "IMU data invalid",
+    FALL: "Simulated patient fell",
   },
 
   users: "Accounts",
@@ -647,6 +648,7 @@ const de = {
     REFERENCE_INVALID: "Referenz ungültig",
     BOARD_ESTOP: "Hardware-Not-Halt gedrückt",
     IMU_NONFINITE: "IMU-Daten ungültig",
+    FALL: "Simulierte Person gestürzt",
   },
 
   users: "Konten",

@@ -34,6 +34,7 @@ from sessions.models import Trial
 from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
 from sessions.recording import RecordingError, read_recording
+from sessions.report_events import fall_starts_s
 
 from ..deps import (
     CommandLockDep,
@@ -235,6 +236,9 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
         records.add_safety_event(t.session_id, t.id, "recording missing",
                                  "no recording file: was the recorder running?")
         return
+    for at_s in fall_starts_s(rec.records):
+        records.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
+                                 at=t.started_at + at_s)
     estop = np.count_nonzero(rec.records["flags"] & Flag.ESTOP)
     if estop:
         records.mark_trial_estop(t.id)

@@ -183,6 +183,34 @@ def test_full_session_report_and_archive(client):
     assert client.post(f"/api/sessions/{sess_id}/report", json={}).status_code == 403
 
 
+def test_a_fall_in_a_trial_is_stored_as_a_timed_safety_event(client):
+    """On a trial's stop, each fall of the simulated patient in its recording becomes a safety event "fall"
+    at its time (the session's safety list and the report read it)."""
+    from sessions.recording import RecordingWriter, read_recording
+
+    s = _session(client)
+    st = next(x for x in s["session"]["plan"]["steps"] if x["kind"] == "walk")
+    r = client.post(f"/api/sessions/{s['session']['id']}/trials", json={"step_index": st["index"]})
+    tid = r.json()["id"]
+    path = recording_path(client.data_dir, tid)
+    write_simulated_trial(path, st["mode"], 3.0, trial_id=tid)
+    recs = read_recording(path).records.copy()
+    recs["contacts"] = 1
+    recs["fallen"] = 0
+    recs["fallen"][1200:1900] = 1                      # one fall, 1.2 s into the walk
+    path.unlink()
+    w = RecordingWriter(path, tid, {"label": "with a fall"})
+    w.append(recs)
+    w.end()
+    assert client.post(f"/api/trials/{tid}/stop", json={}).status_code == 200
+    trial = next(t for t in client.get(f"/api/sessions/{s['session']['id']}").json()["trials"] if t["id"] == tid)
+    from sessions.records import Records
+
+    falls = [e for e in Records(client.app.state.store).safety_events(s["session"]["id"]) if e.kind == "fall"]
+    assert len(falls) == 1 and falls[0].trial_id == tid and "1.2 s into the trial" in falls[0].detail
+    assert falls[0].at == pytest.approx(trial["started_at"] + 1.2, abs=0.01)
+
+
 def test_a_refused_trial_start_is_recorded_as_aborted(client):
     s = _session(client)
     client.ctl.loop.trial_id = 99   # the controller runs a trial nobody here started

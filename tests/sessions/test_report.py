@@ -203,6 +203,51 @@ def test_falls_of_the_simulated_patient_are_counted_per_trial(report):
         assert r.falls == int(np.count_nonzero(fallen[1:] & ~fallen[:-1]))   # each fall: a pause on the ground
 
 
+def test_each_fall_is_a_timed_safety_event(report):
+    """A fall of the simulated patient is listed in the safety events on its own row, at its time, and
+    counted on the first page."""
+    import dataclasses
+
+    from sessions.report_events import fall_starts_s, recorded_safety
+
+    rep, _, _ = report
+    r0 = rep.trials[0]
+    recs = r0.recording.records.copy()
+    recs["fallen"] = 0
+    recs["fallen"][4000:5500] = 1
+    recs["fallen"][12000:13000] = 1
+    starts = fall_starts_s(recs)
+    assert starts == pytest.approx([4.0, 12.0], abs=0.01)
+    fell = dataclasses.replace(r0, recording=dataclasses.replace(r0.recording, records=recs),
+                               safety=recorded_safety(recs))
+    rep = dataclasses.replace(rep, trials=[fell, *rep.trials[1:]])
+    tables = Tables()
+    tables.feed(html_module.unescape(render_html(rep)))
+    safety = next(t for t in tables.tables if t and t[0][:3] == ["when", "trial", "event"])
+    rows = [row for row in safety[1:] if row[2] == "simulated patient fell"]
+    assert [(row[1], row[4]) for row in rows] == [(str(r0.trial.id), f"{t:.1f} s into the trial") for t in starts]
+    assert f"simulated patient fell ×2 (trials {r0.trial.id})" in " ".join(_summary_text(rep))
+
+
+def _summary_text(rep):
+    from sessions.report import _summary
+    from sessions.report_text import Texts
+
+    return [str(v) for v in _summary(rep, Texts("en")).values()]
+
+
+def test_fall_times_need_a_patient():
+    from sessions.recording import FILE_DTYPE
+    from sessions.report_events import fall_starts_s
+
+    r = np.zeros(6, FILE_DTYPE)
+    r["t_ns"] = np.arange(6) * 1_000_000
+    r["fallen"] = [1, 0, 0, 1, 1, 0]
+    assert fall_starts_s(r) == pytest.approx([0.0, 0.003])
+    r["contacts"] = -1
+    assert fall_starts_s(r) == []
+
+
 def test_falls_need_a_patient_in_the_recording():
     from sessions.recording import FILE_DTYPE
     from sessions.report import patient_falls
