@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     data_dir: Path = Field(default_factory=default_data_dir, description="sessions, recordings, accounts")
     shm_name: str | None = Field(default=None, description="controller segment; none: no controller")
     plant: Literal["sim", "hardware"] = Field(default="sim", description="what the controller drives")
+    plant_detail: str = Field(default="", max_length=200, pattern=r"^[A-Za-z0-9_.:-]*$",
+                              description="which one: 'patient:S1' (the virtual patient and its body), 'replay', "
+                                          "'profile:NAME' (the hardware profile); stored with each session")
     status_window_s: float = Field(default=1.0, gt=0, le=30, description="window of the live loop statistics, s")
     view_file: Path | None = Field(default=None, description="where the server process writes the 3D view's "
                                                               "address (for the banner of `kneetune serve`)")

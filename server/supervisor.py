@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -113,6 +114,12 @@ class Supervisor:
         self._registered: Path | None = None
 
     # -- children -------------------------------------------------------------------------------
+    def plant_detail(self) -> str:
+        """Which plant runs, for the sessions (`server.settings.Settings.plant_detail`)."""
+        if self.plant != "sim":
+            return "profile:" + re.sub(r"[^A-Za-z0-9_.-]", "_", Path(self.profile).stem)[:100] if self.profile else ""
+        return f"patient:{self.subject}" if self.sim_plant == "patient" else self.sim_plant
+
     def _env(self) -> dict:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
@@ -120,7 +127,7 @@ class Supervisor:
         env.update(KNEETUNE_SHM_NAME=self.seg.name, KNEETUNE_HOST=self.host,
                    KNEETUNE_PORT=str(self.port), KNEETUNE_VISER_PORT=str(self.viser_port),
                    KNEETUNE_DATA_DIR=str(self.data_dir), KNEETUNE_PLANT=self.plant,
-                   KNEETUNE_VIEW_FILE=str(self._view_file))
+                   KNEETUNE_VIEW_FILE=str(self._view_file), KNEETUNE_PLANT_DETAIL=self.plant_detail())
         if self.viser_host:
             env["KNEETUNE_VISER_HOST"] = self.viser_host
         env.update(self.server_env)

@@ -350,7 +350,7 @@ def _summary(rep: Report, tx: Texts) -> dict:
                          side=tx(f"side_{s['prosthetic_side']}"), level=s["amputation_level"])),
           (tx("when_label"), _session_when(rep, tx)),
           (tx("therapist"), ss["therapist"]),
-          (tx("plant"), tx("plant_sim") if ss["plant"] == "sim" else tx("plant_hardware")),
+          (tx("plant"), plant_words(ss["plant"], tx)),
           (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title} ({p.protocol.id} v{p.protocol.version})",
                             n=len(p.protocol.conditions), min_s=tx.num(p.protocol.mode_min_s, 0),
                             speed=tx.num(p.protocol.speed_m_s), order=_order(p, tx)))]
@@ -384,6 +384,28 @@ def _notes_title(title: str, rec: dict, tx: Texts) -> str:
 def _result_headers(tx: Texts) -> list[str]:
     return [tx("res_condition"), tx("h_mode_1"), tx("res_rmse"), tx("h_mode_2"), tx("res_rmse"), tx("res_change"),
             tx("res_preferred"), tx("res_words")]
+
+
+def _simulated(plant: str) -> bool:
+    return plant.split(":")[0] == "sim"
+
+
+def plant_words(plant: str, tx: Texts) -> str:
+    """What a session's knee was, from its stored plant (``sim:patient:S1``, ``sim:replay``,
+    ``hardware:profile:NAME``; plain ``sim`` or ``hardware`` from before the detail was stored)."""
+    kind, _, detail = plant.partition(":")
+    what, _, name = detail.partition(":")
+    if kind == "sim" and what == "patient" and name:
+        # MuJoCo: imported only for a report that needs the body
+        from controller.sim.patient import SUBJECTS
+
+        height_m, mass_kg = SUBJECTS.get(name, (None, None))
+        body = tx("plant_body", subject=name, height=tx.num(height_m), mass=tx.num(mass_kg, 0)) if height_m \
+            else name
+        return tx("plant_patient", body=body)
+    if kind == "sim":
+        return tx("plant_replay") if what == "replay" else tx("plant_sim")
+    return tx("plant_profile", profile=name) if what == "profile" and name else tx("plant_hardware")
 
 
 def _condition_cell(row: dict, tx: Texts) -> str:
@@ -481,7 +503,7 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
     out.append((tx("sec_session"), [tx("h_session"), tx("h_started"), tx("h_closed"), tx("h_therapist"),
                                     tx("h_plant"), tx("h_protocol"), tx("h_order")],
                 [[ss["id"], tx.when(ss["started_at"]), tx.when(ss["closed_at"]), ss["therapist"],
-                  tx("plant_sim") if ss["plant"] == "sim" else tx("plant_hardware"),
+                  plant_words(ss["plant"], tx),
                   f"{p.protocol.id} v{p.protocol.version}", _order(p, tx)]]))
     rows = []
     trial_of_step = {}
@@ -594,7 +616,7 @@ def _table(headers: list[str], rows: list[list], cls: str = "") -> str:
 def _html_summary(rep: Report, tx: Texts) -> list[str]:
     sm = _summary(rep, tx)
     parts = ['<section class="summary">', f"<h2>{_esc(tx('summary'))}</h2>"]
-    if rep.session["plant"] == "sim":
+    if _simulated(rep.session["plant"]):
         parts.append(f'<p class="sim">{_esc(tx("simulated"))}: {_esc(tx("simulated_note"))}</p>')
     parts.append('<table class="kv">' + "".join(f"<tr><th>{_esc(k)}</th><td>{_esc(v)}</td></tr>"
                                                 for k, v in sm["kv"]) + "</table>")
@@ -617,7 +639,7 @@ def render_html(rep: Report, progress: Progress = _no_progress, lang: str = "en"
     """The report as one self-contained HTML document (inline CSS and SVG), in ``lang``."""
     tx = Texts(lang)
     secs = _sections(rep, tx)
-    sim = f" · {tx('simulated')}" if rep.session["plant"] == "sim" else ""
+    sim = f" · {tx('simulated')}" if _simulated(rep.session["plant"]) else ""
     parts = [f"<!doctype html><html lang={lang}><head><meta charset=utf-8><title>kneetune: {_esc(tx('title'))} "
              f"{_esc(tx('subtitle', code=rep.subject['code'], session=rep.session['id']))}{_esc(sim)}</title>"
              f"<style>{_CSS}</style></head><body>",
@@ -757,7 +779,7 @@ def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
 
 def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
     sm = _summary(rep, tx)
-    if rep.session["plant"] == "sim":
+    if _simulated(rep.session["plant"]):
         pdf.set_draw_color(180, 0, 0)
         pdf.set_text_color(180, 0, 0)
         pdf.set_line_width(0.8)

@@ -18,7 +18,7 @@ _EN = {
     "subtitle": "Subject {code}, session {session}",
     "generated": "Generated {when} by {software}.",
     "simulated": "SIMULATED",
-    "simulated_note": "The knee was the walking simulator, not a patient: these results describe software, "
+    "simulated_note": "The knee was simulated (see Knee), not worn by a patient: these results describe software, "
                       "not a person.",
     "summary": "Clinical summary",
     "who": "Subject",
@@ -32,6 +32,10 @@ _EN = {
     "plant": "Knee",
     "plant_sim": "walking simulator (SIMULATED)",
     "plant_hardware": "prosthesis hardware",
+    "plant_patient": "virtual patient on MuJoCo, body {body} (SIMULATED)",
+    "plant_body": "{subject} ({height} m, {mass} kg)",
+    "plant_replay": "replay walking simulator: recorded gait played back (SIMULATED)",
+    "plant_profile": "ANGELAA prosthesis hardware, profile {profile}",
     "tested": "Tested",
     "tested_value": "{protocol}: {n} condition(s), each two control modes walked for at least {min_s} s at "
                     "{speed} m/s; order {order}.",
@@ -274,8 +278,8 @@ _DE = {
     "subtitle": "Proband {code}, Sitzung {session}",
     "generated": "Erstellt am {when} mit {software}.",
     "simulated": "SIMULIERT",
-    "simulated_note": "Das Knie war der Gangsimulator, kein Patient: Diese Ergebnisse beschreiben Software, "
-                      "keinen Menschen.",
+    "simulated_note": "Das Knie war simuliert (siehe Knie), von keinem Patienten getragen: Diese Ergebnisse "
+                      "beschreiben Software, keinen Menschen.",
     "summary": "Klinische Zusammenfassung",
     "who": "Proband",
     "who_value": "{code} · {height} m · {mass} kg · Prothese {side} · {level}",
@@ -288,6 +292,10 @@ _DE = {
     "plant": "Knie",
     "plant_sim": "Gangsimulator (SIMULIERT)",
     "plant_hardware": "Prothesen-Hardware",
+    "plant_patient": "virtuelle Person auf MuJoCo, Körper {body} (SIMULIERT)",
+    "plant_body": "{subject} ({height} m, {mass} kg)",
+    "plant_replay": "Wiedergabe-Gangsimulator: aufgezeichneter Gang abgespielt (SIMULIERT)",
+    "plant_profile": "ANGELAA-Prothesen-Hardware, Profil {profile}",
     "tested": "Getestet",
     "tested_value": "{protocol}: {n} Bedingung(en), je zwei Regelungsmodi mindestens {min_s} s bei {speed} m/s "
                     "gegangen; Reihenfolge {order}.",

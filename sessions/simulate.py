@@ -165,7 +165,7 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
                                          amputation_level="transfemoral (virtual patient S1)"), user)
     plan = make_plan(load_protocols(Path(data_dir))[protocol_id], randomise=randomise, seed=seed if randomise else None)
     sess = records.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
-                               plan.model_dump(mode="json"), user, "sim")
+                               plan.model_dump(mode="json"), user, "sim:patient:S1")
     walks = 0
     opened = time.time() - (seconds + 60.0) * sum(1 for st in plan.steps if st.kind == "walk" and st.slot) - 60.0
     with records._lock:

@@ -45,7 +45,8 @@ def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, dat
                           "message": f"protocol {protocol.id} asks instrument {protocol.instrument!r}, which is "
                                      "neither built in nor in <data dir>/instruments: fix the protocol file"}]})
     plan = make_plan(protocol, body.randomise, body.blinded, body.seed)
-    return records.add_session(body, plan.model_dump(mode="json"), user.name, settings.plant)
+    plant = f"{settings.plant}:{settings.plant_detail}" if settings.plant_detail else settings.plant
+    return records.add_session(body, plan.model_dump(mode="json"), user.name, plant)
 
 
 def session_state(records, session_id: int, data_dir) -> dict:

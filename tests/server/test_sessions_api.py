@@ -211,6 +211,22 @@ def test_a_fall_in_a_trial_is_stored_as_a_timed_safety_event(client):
     assert falls[0].at == pytest.approx(trial["started_at"] + 1.2, abs=0.01)
 
 
+def test_a_session_stores_which_plant_ran(tmp_path):
+    """The session keeps the plant's detail the supervisor passes (the virtual patient's body, a hardware profile)."""
+    from server.supervisor import Supervisor
+
+    sup = Supervisor("sim", None, "127.0.0.1", 0, 0, tmp_path, subject="S2")
+    assert sup.plant_detail() == "patient:S2"
+    assert Supervisor("sim", None, "127.0.0.1", 0, 0, tmp_path, sim_plant="replay").plant_detail() == "replay"
+    hw = Supervisor("hardware", "/etc/kneetune/ANGELAA left.json", "127.0.0.1", 0, 0, tmp_path)
+    assert hw.plant_detail() == "profile:ANGELAA_left"
+    write_protocol(tmp_path, QUICK_PROTOCOL)
+    c, _ = make_client(tmp_path)
+    c.app.state.settings = c.app.state.settings.model_copy(update={"plant_detail": sup.plant_detail()})
+    s = _session(c)
+    assert s["session"]["plant"] == "sim:patient:S2"
+
+
 def test_a_refused_trial_start_is_recorded_as_aborted(client):
     s = _session(client)
     client.ctl.loop.trial_id = 99   # the controller runs a trial nobody here started

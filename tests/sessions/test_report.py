@@ -327,7 +327,8 @@ def test_first_page_is_a_clinical_summary(report, tmp_path):
     flat = " ".join(page1.split())
     c2 = next(r for r in rep.table_iv if r["condition"] == "2")   # in words, whichever way it went
     closer = "NeurImp + HuMRAC" if c2["delta_pct"] < 0 else "NeurImp"
-    for phrase in ("SIMULATED", "Clinical summary", rep.subject["code"], f"{rep.subject['height_m']:.2f} m",
+    for phrase in ("SIMULATED", "virtual patient on MuJoCo, body S1 (1.78 m, 85 kg)", "Clinical summary",
+                   rep.subject["code"], f"{rep.subject['height_m']:.2f} m",
                    f"{rep.subject['mass_kg']:.1f} kg", "Result per condition", f"{closer} followed the reference",
                    "Settings at the end", "Differences from Table I",
                    "Gain schedule version 3", "state 1 (early-mid stance): stiffness K (Nm/°) 3.84 → 4",
@@ -352,9 +353,15 @@ def test_real_hardware_is_not_marked_simulated(report, tmp_path):
     rep, _, _ = report
     import dataclasses
 
-    hw = dataclasses.replace(rep, session={**rep.session, "plant": "hardware"})
+    hw = dataclasses.replace(rep, session={**rep.session, "plant": "hardware:profile:angelaa-left"})
     assert "SIMULATED" not in render_html(hw) and "SIMULATED" in render_html(rep)
-    assert "SIMULATED" not in _pdf_text(render_pdf(hw), tmp_path, "-l", "1")
+    page1 = _pdf_text(render_pdf(hw), tmp_path, "-l", "1")
+    assert "SIMULATED" not in page1 and "ANGELAA prosthesis hardware, profile angelaa-left" in " ".join(page1.split())
+    # sessions stored before the plant's detail: named by kind
+    old = dataclasses.replace(rep, session={**rep.session, "plant": "sim"})
+    assert "walking simulator (SIMULATED)" in render_html(old)
+    replay = dataclasses.replace(rep, session={**rep.session, "plant": "sim:replay"})
+    assert "replay walking simulator: recorded gait played back (SIMULATED)" in render_html(replay)
 
 
 def test_pdf_table_headers_break_only_between_words(report, tmp_path):
