@@ -6,7 +6,7 @@ import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStrideP
          stuckHint } from "./live.js";
 import { HumracMonitor, humracWords } from "./humrac.js";
 import { SafetyStrip } from "./strip.js";
-import { GainsTable, SYMBOLS, describeDiff } from "./tuning.js";
+import { GainsTable, SYMBOLS, describeDiff, modelOf } from "./tuning.js";
 import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
@@ -378,12 +378,19 @@ function reviewSuggestion(proposal, jobId) {
 
 async function applyChange(change, title, reasonValue = "") {
   const t = state.table;
-  const items = t.diff().map((d) => describeDiff(d));
+  // gains of the model that does not run are kept for a later switch: the running model ignores them
+  const running = state.mode ? state.mode.impedance : null;
+  const idle = (d) => running !== null && modelOf(d.field) !== null && modelOf(d.field) !== running;
+  const diffs = t.diff();
+  const items = diffs.map((d) => describeDiff(d) + (idle(d) ? ` — ${T.notRunning(T[modelOf(d.field)])}` : ""));
+  const nIdle = diffs.filter(idle).length;
   const big = t.bigChanges(state.meta.confirm_factor || 2);
   const trial = duringTrial();
+  const warn = [nIdle ? T.idleModel(nIdle, T[running === "viscimp" ? "neurimp" : "viscimp"], T[running]) : "",
+                trial.warn].filter(Boolean).join(" ");
   const { ok, reason } = await confirmDialog({
     title, hint: big.length ? `${T.applyHint} ${T.bigChanges}` : T.applyHint, items, reason: true, reasonValue,
-    warn: trial.warn, checks: [...big.map(T.confirmIt), ...trial.checks] });
+    warn, checks: [...big.map(T.confirmIt), ...trial.checks] });
   if (!ok) return;
   $("gains-problems").hidden = true;
   try {

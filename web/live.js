@@ -171,6 +171,8 @@ function ingest(m) {
 export function setSchedule(schedule) {
   exitTheta = [1, 2, 3, 4].map((s) => schedule[`state${s}`].exit_theta_deg);
   exitRate = [1, 2, 3, 4].map((s) => schedule[`state${s}`].exit_dtheta_deg_s);
+  // a changed exit angle: whether the knee passed it is judged again on the peak since the state began
+  if (dwell.state !== null) dwell.crossed = dwell.peak > exitTheta[dwell.state - 1];
 }
 
 function track(m) {

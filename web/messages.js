@@ -57,6 +57,9 @@ const en = {
   humracKinds: { active: "active", fading: "fading out", faded: "faded: reference invalid", off: "off" },
   humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (last ${strides} stride${strides === 1 ? "" : "s"})` : ""}`,
   humracNow: (kind) => `now ${kind}`,
+  notRunning: (model) => `${model} gain, not running`,
+  idleModel: (n, model, running) => `${n === 1 ? "This change is" : `${n} of these changes are`} to ${model}, which `
+    + `does not run: ${running} runs and ignores ${n === 1 ? "it" : "them"} until you switch to ${model}.`,
   humracTitle: "What HuMRAC did over the last strides: active (the reference is valid and the adaptive moment acts), "
     + "fading out (the reference went invalid or HuMRAC was switched off: the last moment fades to zero), "
     + "faded (switched on, but the reference is invalid: no adaptive moment).",
@@ -439,6 +442,9 @@ const de = {
   humracKinds: { active: "aktiv", fading: "blendet aus", faded: "ausgeblendet: Referenz ungültig", off: "aus" },
   humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (letzte ${strides} ${strides === 1 ? "Doppelschritt" : "Doppelschritte"})` : ""}`,
   humracNow: (kind) => `jetzt ${kind}`,
+  notRunning: (model) => `${model}-Verstärkung, läuft nicht`,
+  idleModel: (n, model, running) => `${n === 1 ? "Diese Änderung betrifft" : `${n} dieser Änderungen betreffen`} `
+    + `${model}, das nicht läuft: ${running} läuft und übergeht sie, bis Sie auf ${model} umschalten.`,
   humracTitle: "Was HuMRAC in den letzten Doppelschritten tat: aktiv (die Referenz ist gültig, das adaptive Moment "
     + "wirkt), blendet aus (die Referenz wurde ungültig oder HuMRAC wurde ausgeschaltet: das letzte Moment geht auf "
     + "null), ausgeblendet (eingeschaltet, aber die Referenz ist ungültig: kein adaptives Moment).",

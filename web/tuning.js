@@ -9,6 +9,11 @@ const GROUPS = [
   { key: "neurimp", model: "neurimp", fields: ["k_i", "b_i", "k_MS", "b_MS", "k_GTO"] },
   { key: "thresholds", model: null, fields: ["theta_set_deg", "exit_theta_deg", "exit_dtheta_deg_s"] },
 ];
+/** The impedance model a field belongs to ("viscimp", "neurimp"), or null for the thresholds both use. */
+export function modelOf(field) {
+  const g = GROUPS.find((x) => x.fields.includes(field));
+  return g ? g.model : null;
+}
 export const SYMBOLS = { K: "K", B: "B", k_i: "kᵢ", b_i: "bᵢ", k_MS: "k_MS", b_MS: "b_MS", k_GTO: "k_GTO",
                          theta_set_deg: "θ_set", exit_theta_deg: "exit θ", exit_dtheta_deg_s: "exit θ̇" };
 const unitOf = (f) => (f.unit && f.unit !== "-" ? f.unit : "");

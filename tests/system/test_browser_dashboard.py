@@ -152,6 +152,27 @@ def test_switch_the_impedance_model_needs_a_reason(page, served):
     page.wait_for_selector("#audit-body :text('Impedance model ViscImp → NeurImp')")
 
 
+def test_a_change_to_the_model_that_does_not_run_says_so_before_it_is_applied(page, served):
+    """With NeurImp running, a ViscImp gain can still be edited (for a later switch), and the review says that
+    the running model ignores it."""
+    assert _api(page, served, "/api/mode")["impedance"] == "neurimp"
+    page.locator("input[data-state=state4][data-field=B]").fill("0.1")
+    page.click("#btn-review")
+    page.wait_for_selector("#confirm[open]")
+    assert "— ViscImp gain, not running" in page.inner_text("#confirm-list")
+    assert page.inner_text("#confirm-warn") == ("This change is to ViscImp, which does not run: NeurImp runs and "
+                                                "ignores it until you switch to ViscImp.")
+    page.screenshot(path=str(ARTIFACTS / "dashboard-idle-model.png"))
+    page.click("#confirm-cancel")
+    page.click("#btn-discard")
+    page.locator("input[data-state=state4][data-field=k_i]").fill("0.2")   # the running model's: no warning
+    page.click("#btn-review")
+    page.wait_for_selector("#confirm[open]")
+    assert "not running" not in page.inner_text("#confirm-list") and page.is_hidden("#confirm-warn")
+    page.click("#confirm-cancel")
+    page.click("#btn-discard")
+
+
 def test_a_bad_gain_is_named_in_plain_words_and_cannot_be_applied(page, served):
     before = _api(page, served, "/api/gains")
     page.locator("input[data-state=state3][data-field=k_i]").fill("500")
@@ -281,6 +302,15 @@ def test_stuck_state_hint_names_the_threshold_not_reached(page, served):
         assert re.search(want, m.group(3)) or f"passed {exit_deg:g}°" in m.group(3), text
         # the exit angle of the state is drawn on the knee plot
         assert page.evaluate("(x) => window.__kneetune.buf.exit.at(-1) === x", exit_deg)
+        if state == 3:   # a new exit angle is judged on the peak since the state began, in both directions
+            lower, higher = page.evaluate("""async () => {
+                const live = await import("/live.js");
+                const g = await (await fetch("/api/gains")).json();
+                const s = structuredClone(g.schedule);
+                s.state3.exit_theta_deg = 20; live.setSchedule(s); const a = live.stuckHint();
+                live.setSchedule(g.schedule); return [a, live.stuckHint()]; }""")
+            assert "passed 20°" in lower, lower
+            assert "needs θ > 120°" in higher and "passed" not in higher, higher
     finally:
         _set_exit_theta(page, served, 50, "Table I again")
 
