@@ -4,6 +4,7 @@ import { api, ApiError, problemText, setCsrf } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStridePlot, setSchedule,
          stuckHint } from "./live.js";
+import { AlarmRates } from "./alarms.js";
 import { HumracMonitor, humracWords } from "./humrac.js";
 import { SafetyStrip } from "./strip.js";
 import { GainsTable, SYMBOLS, describeDiff, modelOf } from "./tuning.js";
@@ -11,7 +12,10 @@ import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
-                strip: null, suggest: null, suggestion: null, humrac: new HumracMonitor(), falls: null };  // suggestion: the job whose proposal the edits hold
+                strip: null, suggest: null, suggestion: null, humrac: new HumracMonitor(), falls: null,
+                alarms: new AlarmRates() };
+// always a problem, whatever the schedule: never compared with a baseline
+const ALWAYS_BAD = ["ESTOP", "BOARD_ESTOP", "KNEE_STALE", "KNEE_NONFINITE", "OUTPUT_NONFINITE", "FALL"];  // suggestion: the job whose proposal the edits hold
 
 function translate() {
   translatePage();
@@ -218,7 +222,13 @@ function onBatch(m) {
     loadAudit();
   }
   const names = eventNames(m.safety_events).filter((n) => n !== "RATE_LIMITED");
-  for (const n of names) if (!state.lastEvents.has(n)) addAlarm(n);  // rising edges only
+  state.alarms.schedule(`${m.schedule_version}/${f.neurimp}/${f.humrac}`);
+  for (const n of names) {
+    if (state.lastEvents.has(n)) continue;  // rising edges only
+    state.alarms.start(n);
+    addAlarm(n);
+  }
+  for (let i = 0; i < m.heel_strike_t_s.length; i++) state.alarms.stride();
   state.lastEvents = new Set(names);
 }
 
@@ -231,8 +241,22 @@ function showHumrac() {
   if (state.strip) state.strip.showHumrac(words);
 }
 
+// Each alarm's rate per stride beside the running schedule's baseline; raised only where it departs.
+function showAlarmRates() {
+  for (const li of $("alarm-list").querySelectorAll("li[data-event]")) {
+    const name = li.dataset.event;
+    if (ALWAYS_BAD.includes(name)) continue;
+    const r = state.alarms.rate(name);
+    li.querySelector(".rate").textContent = r === null ? ""
+      : ` · ${r.baseline === null ? T.alarmRateNew(num(r.now, 1)) : T.alarmRate(num(r.now, 1), num(r.baseline, 1))}`;
+    li.classList.toggle("departs", !!r && r.departs);
+    li.classList.toggle("usual", !!r && r.baseline !== null && !r.departs);
+  }
+}
+
 function showGait() {
   showHumrac();
+  showAlarmRates();
   const hint = stuckHint();
   $("stuck-hint").hidden = !hint;
   $("stuck-hint").textContent = hint || "";
@@ -266,13 +290,14 @@ function addAlarm(name, times = 1) {
     li = document.createElement("li");
     li.dataset.event = name;
     li.dataset.count = "0";
-    li.className = ["ESTOP", "BOARD_ESTOP", "KNEE_STALE", "KNEE_NONFINITE", "OUTPUT_NONFINITE", "FALL"].includes(name)
-      ? "bad" : "";
+    li.className = ALWAYS_BAD.includes(name) ? "bad" : "";
     const text = document.createElement("span");
     text.textContent = T.events[name] || name;
     const count = document.createElement("span");
     count.className = "count";
-    text.append(count);
+    const rate = document.createElement("span");
+    rate.className = "rate";
+    text.append(count, rate);
     li.append(document.createElement("time"), text);
   }
   li.dataset.count = String(Number(li.dataset.count) + times);

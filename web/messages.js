@@ -57,6 +57,8 @@ const en = {
   humracKinds: { active: "active", fading: "fading out", faded: "faded: reference invalid", off: "off" },
   humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (last ${strides} stride${strides === 1 ? "" : "s"})` : ""}`,
   humracNow: (kind) => `now ${kind}`,
+  alarmRate: (now, base) => `${now} per stride, usual for this schedule ${base}`,
+  alarmRateNew: (now) => `${now} per stride, the schedule's usual rate still being measured`,
   notRunning: (model) => `${model} gain, not running`,
   idleModel: (n, model, running) => `${n === 1 ? "This change is" : `${n} of these changes are`} to ${model}, which `
     + `does not run: ${running} runs and ignores ${n === 1 ? "it" : "them"} until you switch to ${model}.`,
@@ -442,6 +444,8 @@ const de = {
   humracKinds: { active: "aktiv", fading: "blendet aus", faded: "ausgeblendet: Referenz ungültig", off: "aus" },
   humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (letzte ${strides} ${strides === 1 ? "Doppelschritt" : "Doppelschritte"})` : ""}`,
   humracNow: (kind) => `jetzt ${kind}`,
+  alarmRate: (now, base) => `${now} pro Doppelschritt, üblich für diesen Plan ${base}`,
+  alarmRateNew: (now) => `${now} pro Doppelschritt, die übliche Rate des Plans wird noch gemessen`,
   notRunning: (model) => `${model}-Verstärkung, läuft nicht`,
   idleModel: (n, model, running) => `${n === 1 ? "Diese Änderung betrifft" : `${n} dieser Änderungen betreffen`} `
     + `${model}, das nicht läuft: ${running} läuft und übergeht sie, bis Sie auf ${model} umschalten.`,

@@ -266,6 +266,28 @@ def test_humrac_status_says_for_how_much_of_the_stride_it_acts(page, served):
     page.screenshot(path=str(ARTIFACTS / "dashboard-humrac.png"))
 
 
+def test_alarms_give_their_rate_per_stride_beside_the_schedules_baseline(page, served):
+    """Range-wall and torque-limit events of the running schedule: each line gives its rate per stride and the
+    schedule's usual rate, and is raised (not greyed) only where the rate departs from it."""
+    page.wait_for_function("""() => [...document.querySelectorAll('#alarm-list li[data-event]')]
+        .some((li) => /usual for this schedule/.test(li.textContent))""", timeout=60000, polling=500)
+    for li in page.locator("#alarm-list li[data-event]").all():
+        text, cls = li.text_content(), li.get_attribute("class") or ""
+        if "bad" in cls.split():
+            continue
+        m = re.search(r"([\d.]+) per stride, usual for this schedule ([\d.]+)", text)
+        if not m:
+            assert "still being measured" in text or "per stride" not in text, text
+            continue
+        now, base = float(m.group(1)), float(m.group(2))
+        departs = now > 1.5 * base + 0.2 + 0.05   # the shown numbers are rounded to 0.1
+        if departs:
+            assert "departs" in cls.split(), (text, cls)
+        elif now < 1.5 * base + 0.2 - 0.05:
+            assert "usual" in cls.split() and "departs" not in cls.split(), (text, cls)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-alarm-rates.png"))
+
+
 def test_estop_shows_the_alarm_and_resets(page, served):
     page.click("#estop")
     page.wait_for_selector("#estop-banner:not([hidden])")
