@@ -851,7 +851,8 @@ def render_pdf(rep: Report, progress: Progress = _no_progress, lang: str = "en")
                 progress(0.5 + 0.5 * k / max(1, len(rep.figures)), f"figure {fig['condition']}")
                 if not fig["curves"]:
                     continue
-                width_mm = 150.0
+                # the page's width, or as wide as a whole page's height allows
+                width_mm = min(pdf.epw, (pdf.page_break_trigger - pdf.t_margin - 2) / FIG_ASPECT)
                 if pdf.get_y() + width_mm * FIG_ASPECT > pdf.page_break_trigger:
                     pdf.add_page()
                 y = pdf.get_y()

@@ -433,6 +433,20 @@ def test_catalogue_has_every_key_in_german_with_the_same_placeholders():
 
 @pytest.mark.skipif(shutil.which("pdftoppm") is None and not os.environ.get("CI"),
                     reason="pdftoppm (poppler-utils) is not installed (CI installs it and runs this test)")
+def test_pdf_figures_use_the_page_width(report, tmp_path):
+    """Each Fig. 6 analogue spans the page: its x-axis label sits in the middle of the page, not of its left half."""
+    rep, _, _ = report
+    (tmp_path / "r.pdf").write_bytes(render_pdf(rep))
+    box = subprocess.run(["pdftotext", "-bbox", str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,
+                         check=True).stdout
+    page_w = float(re.search(r'<page width="([\d.]+)"', box).group(1))
+    labels = [(float(a), float(b)) for a, b in re.findall(r'<word xMin="([\d.]+)" yMin="[\d.]+" xMax="([\d.]+)" '
+                                                       r'yMax="[\d.]+">cycle</word>', box)]
+    assert len(labels) >= len(rep.figures)
+    for x0, x1 in labels:
+        assert 0.4 < (x0 + x1) / 2 / page_w < 0.6, (x0, x1, page_w)
+
+
 def test_pdf_renders_to_pages(report, tmp_path):
     rep, _, _ = report
     pdf = render_pdf(rep)
