@@ -144,13 +144,17 @@ class Records:
                          detail=f"session {session_id}")
         return self.session(session_id)
 
-    def close_session(self, session_id: int, user: str) -> Session:
-        """Mark the session closed (no more trials or responses)."""
-        self.session(session_id)
+    def close_session(self, session_id: int, user: str, reason: str = "", steps_left: list[int] = ()) -> Session:
+        """Mark the session closed (no more trials or responses); ``steps_left`` (1-based step numbers)
+        not done when it ends early, with the ``reason`` (both audited)."""
+        if self.session(session_id).closed_at is not None:
+            return self.session(session_id)
         with self._lock:
             self._db.execute("UPDATE sessions SET closed_at = ? WHERE id = ? AND closed_at IS NULL",
                              (time.time(), session_id))
-        self.store.audit(user, "session.close", None, None, applied=True, detail=f"session {session_id}")
+        early = f" ended early; steps not done: {', '.join(map(str, steps_left))}" if steps_left else ""
+        self.store.audit(user, "session.close", None, None, reason=reason, applied=True,
+                         detail=f"session {session_id}{early}")
         return self.session(session_id)
 
     # -- trials --------------------------------------------------------------------------
@@ -336,7 +340,7 @@ class Records:
         """The audit entries of a session (its own, its trials', its subject's corrections), oldest first, plus
         gain changes meanwhile."""
         sess = self.session(session_id)
-        end = sess.closed_at or time.time() + 1
+        end = (sess.closed_at or time.time()) + 1   # the close's own entry is written just after closed_at
         entries = [e for e in self.store.audit_entries(limit=100000) if sess.started_at - 1 <= e.at <= end
                    and (e.detail.startswith(f"session {session_id} ") or e.detail == f"session {session_id}"
                         or (e.detail == f"subject {sess.subject_id}" and e.action != "subject.create")

@@ -316,6 +316,16 @@ def _session_when(rep: Report, tx: Texts) -> str:
               end=tx.clock(ss["closed_at"])[:5], minutes=round((ss["closed_at"] - ss["started_at"]) / 60))
 
 
+def _ended_early(rep: Report, tx: Texts) -> list[tuple[str, str]]:
+    """The summary line of a session closed before every step was done: why, and the steps left."""
+    e = next((a for a in rep.audit if a.action == "session.close" and "ended early" in (a.detail or "")), None)
+    if e is None:
+        return []
+    steps = e.detail.partition("steps not done: ")[2]
+    return [(tx("ended_early"), tx("ended_early_value", reason=e.reason or tx("na"), steps=steps,
+                                   who=e.user_name, when=tx.when(e.at)))]
+
+
 def _order(p, tx: Texts) -> str:
     return (tx("order_random", seed=p.seed) if p.randomised else tx("order_listed")) + "; " + \
         (tx("blinded") if p.blinded else tx("not_blinded"))
@@ -349,6 +359,7 @@ def _summary(rep: Report, tx: Texts) -> dict:
     kv = [(tx("who"), tx("who_value", code=s["code"], height=tx.num(s["height_m"]), mass=tx.num(s["mass_kg"], 1),
                          side=tx(f"side_{s['prosthetic_side']}"), level=s["amputation_level"])),
           (tx("when_label"), _session_when(rep, tx)),
+          *_ended_early(rep, tx),
           (tx("therapist"), ss["therapist"]),
           (tx("plant"), plant_words(ss["plant"], tx)),
           (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title} ({p.protocol.id} v{p.protocol.version})",

@@ -355,6 +355,11 @@ const en = {
   protocolComplete: "Protocol complete.",
   closedAt: (w) => `Closed ${w}.`,
   buildThenClose: "Build the report below; close the session when nothing more is to be recorded.",
+  endEarly: "End session early…",
+  endEarlyConfirm: (steps) => `End the session now? Steps ${steps} are not done: they stay in the report as not done.`,
+  endedEarly: (steps) => `Session ended early: steps ${steps} not done.`,
+  modeStays: (mode) => `After closing, the knee keeps running ${mode}, the mode it runs now; switch it on the `
+    + "dashboard if the patient walks on.",
   closeSession: "Close session",
   closeConfirm: "Close this session? No more trials or answers can be added to it.",
   next: (s) => `Next: ${s}`,
@@ -748,6 +753,12 @@ const de = {
   protocolComplete: "Protokoll abgeschlossen.",
   closedAt: (w) => `Abgeschlossen ${w}.`,
   buildThenClose: "Erstellen Sie unten den Bericht; schließen Sie die Sitzung, wenn nichts mehr aufzuzeichnen ist.",
+  endEarly: "Sitzung vorzeitig beenden…",
+  endEarlyConfirm: (steps) => `Sitzung jetzt beenden? Die Schritte ${steps} sind nicht erledigt: Der Bericht führt sie `
+    + "als nicht erledigt.",
+  endedEarly: (steps) => `Sitzung vorzeitig beendet: Schritte ${steps} nicht erledigt.`,
+  modeStays: (mode) => `Nach dem Abschließen läuft das Knie weiter mit ${mode}, dem jetzigen Modus; schalten Sie ihn `
+    + "im Dashboard um, falls die Person weitergeht.",
   closeSession: "Sitzung abschließen",
   closeConfirm: "Diese Sitzung abschließen? Danach können keine Versuche oder Antworten mehr hinzukommen.",
   next: (s) => `Als Nächstes: ${s}`,

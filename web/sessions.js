@@ -217,7 +217,8 @@ function renderNow(data) {
     if (therapist && !data.session.closed_at) {
       const b = el("button", { text: T.closeSession });
       b.addEventListener("click", async () => {
-        const { ok } = await confirmDialog({ title: T.closeSession, hint: T.closeConfirm, ok: T.closeSession });
+        const { ok } = await confirmDialog({ title: T.closeSession, hint: `${T.closeConfirm} ${await modeAfterClose()}`,
+                                             ok: T.closeSession });
         if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`));
       });
       box.append(b);
@@ -225,6 +226,12 @@ function renderNow(data) {
     return;
   }
   const st = data.current_step;
+  if (data.session.closed_at) {   // ended early: what was left
+    const left = plan.steps.filter((x) => !data.progress.done.includes(x.index)).map((x) => x.index + 1);
+    box.append(el("p", { class: "now-what", text: T.endedEarly(left.join(", ")) }),
+      el("p", { class: "muted", text: T.closedAt(when(data.session.closed_at)) }));
+    return;
+  }
   box.append(el("p", { class: "now-what", text: T.next(stepText(st, data.mode_labels, plan.blinded)) }));
   if (data.next_step) box.append(el("p", { class: "muted", text: T.then(stepText(data.next_step, data.mode_labels, plan.blinded)) }));
   if (!therapist) return;
@@ -240,6 +247,22 @@ function renderNow(data) {
     });
     box.append(b);
   }
+  const left = plan.steps.filter((x) => !data.progress.done.includes(x.index)).map((x) => x.index + 1);
+  const early = el("button", { id: "end-early", text: T.endEarly });
+  early.addEventListener("click", async () => {
+    const { ok, reason } = await confirmDialog({ title: T.endEarly, reason: true, ok: T.endEarly,
+      hint: `${T.endEarlyConfirm(left.join(", "))} ${await modeAfterClose()}` });
+    if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`, { reason }));
+  });
+  box.append(el("div", { class: "row" }, early));
+}
+
+/** What the controller runs after the session closes: the mode of its last condition stays. */
+async function modeAfterClose() {
+  try {
+    const m = (await api("GET", "/api/mode")).data;
+    return T.modeStays(T.modeNames[`${m.impedance}${m.humrac ? "+humrac" : ""}`] || m.impedance);
+  } catch { return ""; }
 }
 
 /** Start the walk of step `index`; beside a running tuning job on the hardware, only after a confirmation. */

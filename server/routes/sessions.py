@@ -6,6 +6,7 @@ import time
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, status
+from pydantic import BaseModel, Field
 
 from sessions.instruments import load_instruments
 from sessions.models import NotesIn, Session, SessionIn
@@ -80,11 +81,26 @@ def get_session(session_id: int, _: ViewerDep, records: RecordsDep, data_dir: Da
     return session_state(records, session_id, data_dir)
 
 
-@router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers)")
-def close_session(session_id: int, user: TherapistDep, records: RecordsDep) -> Session:
+class CloseIn(BaseModel):
+    """Why a session ends before every step is done (required then; e.g. "the patient is tired")."""
+
+    reason: str = Field(default="", max_length=500)
+
+
+@router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers); "
+             "early, with a reason, while steps are left")
+def close_session(session_id: int, user: TherapistDep, records: RecordsDep, body: CloseIn | None = None) -> Session:
     if records.running_trial() is not None and records.running_trial().session_id == session_id:
         raise HTTPException(status.HTTP_409_CONFLICT, "a trial of this session is running: stop it first")
-    return records.close_session(session_id, user.name)
+    sess = records.session(session_id)
+    prog = progress(plan_from_json(sess.plan), records.trials(session_id), records.responses(session_id))
+    left = [s.index + 1 for s in plan_from_json(sess.plan).steps if s.index not in prog["done"]]
+    reason = (body.reason if body else "").strip()
+    if left and sess.closed_at is None and not reason:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                            f"steps {', '.join(map(str, left))} are not done: give the reason for ending the session "
+                            "early (e.g. the patient is tired)")
+    return records.close_session(session_id, user.name, reason, left)
 
 
 @router.put("/api/sessions/{session_id}/notes", summary="replace a session's notes (audited; also once closed)")

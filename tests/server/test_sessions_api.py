@@ -227,6 +227,27 @@ def test_a_session_stores_which_plant_ran(tmp_path):
     assert s["session"]["plant"] == "sim:patient:S2"
 
 
+def test_a_session_ends_early_with_a_reason_and_the_steps_left_are_reported_not_done(client):
+    s = _session(client)
+    sid = s["session"]["id"]
+    first = s["session"]["plan"]["steps"][0]
+    _walk(client, sid, first["index"], first["mode"], seconds=4.0)
+    n_steps = len(s["session"]["plan"]["steps"])
+    left = ", ".join(str(i) for i in range(2, n_steps + 1))
+    r = client.post(f"/api/sessions/{sid}/close", json={})
+    assert r.status_code == 422 and f"steps {left} are not done" in r.text and "reason" in r.text
+    assert client.get(f"/api/sessions/{sid}").json()["session"]["closed_at"] is None   # nothing changed
+    r = client.post(f"/api/sessions/{sid}/close", json={"reason": "the patient is tired"})
+    assert r.status_code == 200 and r.json()["closed_at"] is not None
+    entry = client.get("/api/audit", params={"action": "session.close"}).json()[0]
+    assert entry["reason"] == "the patient is tired" and f"steps not done: {left}" in entry["detail"]
+    from sessions.records import Records
+    from sessions.report import build_report, render_html
+
+    html = render_html(build_report(Records(client.app.state.store), sid, client.data_dir))
+    assert f"the patient is tired; steps {left} not done" in html and "Ended early" in html
+
+
 def test_a_refused_trial_start_is_recorded_as_aborted(client):
     s = _session(client)
     client.ctl.loop.trial_id = 99   # the controller runs a trial nobody here started
