@@ -126,6 +126,23 @@ def test_sessions_page_runs_a_blinded_session(page, context):
     assert context.errors == [] and context.outside == []
 
 
+def test_a_session_ends_early_with_a_reason_and_says_what_stays_not_done(page, context):
+    """For a tired patient: end the session before its steps are done, with a reason; the dialog names the
+    steps left and the mode the knee keeps running; the page then says the session ended early."""
+    _new_session(page, "browser")
+    page.click("#end-early")
+    page.wait_for_selector("#confirm[open]")
+    text = page.inner_text("#confirm")
+    assert "Steps 1, 2, 3 are not done" in text and "the knee keeps running" in text, text
+    assert page.is_disabled("#confirm-ok")          # a reason first
+    page.fill("#confirm-reason", "the patient is tired")
+    page.screenshot(path=str(ARTIFACTS / "sessions-end-early.png"))
+    page.click("#confirm-ok")
+    page.wait_for_selector("#now-card :text('Session ended early: steps 1, 2, 3 not done.')")
+    assert page.query_selector("#end-early") is None
+    assert context.errors == []
+
+
 def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, served):
     _new_session(page, "long")
     page.click("#now-card button:has-text('Start trial')")
