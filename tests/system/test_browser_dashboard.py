@@ -240,8 +240,9 @@ def test_humrac_status_says_for_how_much_of_the_stride_it_acts(page, served):
     """With HuMRAC on, the strip gives the share of the last strides it was active, fading and faded (the
     reference invalid), and these agree with the stream's samples; beside the switch: what it does now."""
     assert _api(page, served, "/api/mode")["humrac"] is True
-    page.wait_for_function("() => /last ([3-9]|10) strides/.test(document.querySelector('#chip-humrac').textContent)",
-                           timeout=40000, polling=250)
+    # ten strides since the switch went on (none of them "off")
+    page.wait_for_function("""() => { const t = document.querySelector('#chip-humrac').textContent;
+        return /last 10 strides/.test(t) && !/ off /.test(t); }""", timeout=60000, polling=250)
     text = page.inner_text("#chip-humrac")
     shares = {k: int(v) for v, k in [(m.group(2), m.group(1)) for m in
                                       re.finditer(r"(active|fading out|faded: reference invalid) (\d+) %", text)]}
