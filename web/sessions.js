@@ -390,6 +390,10 @@ async function main() {
     try { await api("PUT", "/api/auth/me/language", { language: ev.target.value }); location.reload(); }
     catch (err) { toast(err.message); }
   });
+  $("logout").addEventListener("click", async () => {
+    try { await api("POST", "/api/auth/logout"); } catch { /* the session is gone either way */ }
+    location.href = "./";   // the dashboard page signs in
+  });
   S.strip = new SafetyStrip($("safety-strip"), S.me, { onFailed: (err) => toast(err.message),
                                                        onEstop: () => refresh().catch(() => {}) });
   $("who-name").textContent = S.me.name;

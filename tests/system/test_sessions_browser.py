@@ -143,6 +143,27 @@ def test_a_session_ends_early_with_a_reason_and_says_what_stays_not_done(page, c
     assert context.errors == []
 
 
+def test_the_sessions_page_fits_the_window_and_signs_out(context, served):
+    """At 1440 px the page is no wider than the window (the language menu stayed inside), and it has a sign-out."""
+    own = context.browser.new_context(viewport={"width": 1440, "height": 900})   # its own login, signed out below
+    own.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
+    pg = own.new_page()
+    pg.goto(served.url + "/")
+    pg.fill("#login-form [name=username]", "therapist")
+    pg.fill("#login-form [name=password]", PASSWORD)
+    pg.click("#login-form button[type=submit]")
+    pg.wait_for_selector("#dash:not([hidden])")
+    pg.goto(served.url + "/sessions.html")
+    pg.wait_for_selector("#who-name:not(:empty)")
+    assert pg.evaluate("() => document.documentElement.scrollWidth") <= pg.viewport_size["width"]
+    box = pg.locator("#language").bounding_box()
+    assert box["x"] + box["width"] <= pg.viewport_size["width"] and box["width"] < 200, box
+    pg.click("#logout")
+    pg.wait_for_selector("#login-form:not([hidden])")
+    assert pg.request.get(served.url + "/api/auth/me").status == 401
+    own.close()
+
+
 def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, served):
     _new_session(page, "long")
     page.click("#now-card button:has-text('Start trial')")
