@@ -335,6 +335,9 @@ const en = {
   markShort: "shorter than the minimum",
   markAccepted: (by) => `accepted by ${by}`,
   stepStaysDue: "its step stays due",
+  stepRedone: (id) => `its step walked again in trial #${id}`,
+  estopWasReset: "An e-stop was latched during this trial and has been reset: the knee gives torque again. Stop "
+    + "the trial; its step stays due unless you accept it.",
   acceptTrial: "Accept anyway",
   acceptTitle: (id) => `Accept trial ${id} as walked?`,
   acceptHint: "The step then counts as done although the trial was short or saw an e-stop. Say why.",
@@ -732,6 +735,9 @@ const de = {
   markShort: "kürzer als das Minimum",
   markAccepted: (by) => `akzeptiert von ${by}`,
   stepStaysDue: "sein Schritt bleibt offen",
+  stepRedone: (id) => `sein Schritt wurde in Versuch #${id} erneut gegangen`,
+  estopWasReset: "Während dieses Versuchs wurde ein Not-Halt ausgelöst und zurückgesetzt: das Knie gibt wieder "
+    + "Drehmoment. Beenden Sie den Versuch; sein Schritt bleibt offen, außer Sie akzeptieren ihn.",
   acceptTrial: "Trotzdem akzeptieren",
   acceptTitle: (id) => `Versuch ${id} als gegangen akzeptieren?`,
   acceptHint: "Der Schritt gilt dann als erledigt, obwohl der Versuch kurz war oder einen Not-Halt hatte. "

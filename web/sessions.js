@@ -126,15 +126,20 @@ function stepText(st, labels, blinded) {
 }
 
 /** What a finished trial's analysis must know, and whether it leaves its step due. */
-function trialMarks(t, plan) {
+function trialMarks(t, plan, trials) {
   const st = plan.steps[t.step_index];
   const short = t.status === "done" && t.ended_at && st.min_duration_s && t.ended_at - t.started_at < st.min_duration_s;
   const out = [];
   if (t.marks.estop) out.push(T.markEstop);
   if (short) out.push(T.markShort);
   if (t.marks.gain_changes) out.push(T.markGains(t.marks.gain_changes));
-  const due = t.status === "done" && (t.marks.estop || short) && !t.accepted_by;
+  const left = t.status === "done" && (t.marks.estop || short) && !t.accepted_by;
+  // the step walked again: a later trial of it counts
+  const redone = left && trials.find((x) => x.id > t.id && x.step_index === t.step_index && x.status === "done"
+    && !trialMarks(x, plan, []).due);
+  const due = left && !redone;
   if (t.accepted_by) out.push(T.markAccepted(t.accepted_by));
+  else if (redone) out.push(T.stepRedone(redone.id));
   else if (due) out.push(T.stepStaysDue);
   return { text: out.join(" · "), due, bad: t.marks.estop };
 }
@@ -168,7 +173,7 @@ async function refresh() {
                                                    H.exports].map((h) => el("th", { text: h }))));
   const therapist = S.me.role !== "viewer";
   $("trial-body").replaceChildren(...data.trials.map((t) => {
-    const m = trialMarks(t, plan);
+    const m = trialMarks(t, plan, data.trials);
     const marks = el("td", { class: m.bad ? "marks bad" : "marks", text: m.text });
     if (m.due && therapist && !data.session.closed_at) {
       const b = el("button", { type: "button", class: "link accept", text: T.acceptTrial });
@@ -196,7 +201,8 @@ function renderNow(data) {
     const ok = t.remaining_s <= 0;
     const estop = trial.marks.estop || (S.strip && S.strip.latched);
     box.append(el("p", { class: "now-what", text: T.walking(stepText(st, data.mode_labels, plan.blinded)) }));
-    if (estop) box.append(el("p", { class: "estop-note", role: "alert", text: T.estopInTrial }));
+    const latched = S.strip && S.strip.latched;   // latched now, or latched earlier and reset
+    if (estop) box.append(el("p", { class: "estop-note", role: "alert", text: latched ? T.estopInTrial : T.estopWasReset }));
     box.append(el("p", { class: `timer ${ok && !estop ? "ok" : ""} ${estop ? "stopped" : ""}`, text: fmtS(t.elapsed_s) }),
       el("p", { class: "muted", text: ok ? T.minReached : T.toMinimum(fmtS(t.remaining_s), fmtS(t.min_duration_s)) }));
     if (trial.marks.gain_changes) box.append(el("p", { class: "muted small", text: T.markGains(trial.marks.gain_changes) }));

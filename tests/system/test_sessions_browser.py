@@ -195,6 +195,12 @@ def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, 
     page.screenshot(path=str(ARTIFACTS / "sessions-mid-trial.png"), full_page=True)
     trial = page.request.get(f"{served.url}/api/trials/{trial_id}").json()["trial"]
     assert trial["marks"] == {"estop": True, "gain_changes": 1}
+    # reset mid-trial: the card no longer says the knee is passive
+    page.click("#estop-reset")
+    page.click("#confirm-ok")
+    page.wait_for_selector("#estop-banner", state="hidden")
+    page.wait_for_selector("#now-card .estop-note:has-text('has been reset: the knee gives torque again')")
+    assert "the knee is passive" not in page.inner_text("#now-card")
     # an early stop asks; walking again later leaves the step due
     page.click("#now-card button:has-text('Stop trial')")
     page.wait_for_selector("#confirm[open]")
@@ -208,9 +214,6 @@ def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, 
     page.click("#confirm-ok")
     page.wait_for_selector(f"#trial-body tr[data-trial='{trial_id}'] :text('accepted by therapist')")
     page.wait_for_selector("#now-card :text('Condition 1, mode 2')")
-    page.click("#estop-reset")
-    page.click("#confirm-ok")
-    page.wait_for_selector("#estop-banner", state="hidden")
     assert context.errors == [] and context.outside == []
 
 
