@@ -309,13 +309,13 @@ _DE = {
     "not_blinded": "der Proband kannte den Modus",
     "results": "Ergebnis je Bedingung",
     "res_condition": "Bedingung",
-    "res_rmse": "RMSE Standphase (Grad): Mittel (SD), Schritte",
+    "res_rmse": "RMSE Standphase (Grad): Mittel (SD), Doppelschritte",
     "res_change": "Änderung",
     "res_preferred": "vom Probanden bevorzugt",
     "res_words": "in Worten",
     "res_closer": "{better} folgte der Referenz um {pct} % genauer als {worse}.",
     "res_same": "{m1} und {m2} folgten der Referenz gleich genau (innerhalb 1 %).",
-    "res_missing": "Unvollständig: noch keine ausgewerteten Schritte für {what}.",
+    "res_missing": "Unvollständig: noch keine ausgewerteten Doppelschritte für {what}.",
     "res_fallback": "Die aufgezeichnete Referenz von HuMRAC war in bis zu {pct} % eines Versuchs ungültig; "
                     "beide Gänge sind deshalb am Normbereich gemessen.",
     "res_no_pref": "keine Präferenz",
@@ -366,7 +366,7 @@ _DE = {
     "walk_fam": "gehen mit {mode} (Eingewöhnung)",
     "questionnaire": "Fragebogen",
     "sec_table_iv": "Analog zu Tabelle IV: RMSE zwischen Kniewinkel und Referenz in der Standphase, Mittelwert "
-                    "(SD) über Schritte, Grad (Referenz: {reference}; {rate} Hz)",
+                    "(SD) über Doppelschritte, Grad (Referenz: {reference}; {rate} Hz)",
     "ref_recorded": "aufgezeichnet",
     "ref_normative": "normativ",
     "h_mode_1": "Regelungsmodus 1",
@@ -374,16 +374,16 @@ _DE = {
     "h_mode_2": "Regelungsmodus 2",
     "h_rmse_2": "RMSE 2",
     "h_delta": "Δ %",
-    "method": "Schritte aus den aufgezeichneten Fersenkontakten der Prothesenseite; Standphase vom "
-              "Fersenkontakt bis zur Zehenablösung. RMSE je Schritt = √(Mittelwert über die Standphase von "
+    "method": "Doppelschritte aus den aufgezeichneten Fersenkontakten der Prothesenseite; Standphase vom "
+              "Fersenkontakt bis zur Zehenablösung. RMSE je Doppelschritt = √(Mittelwert über die Standphase von "
               "(θ* − θ)²), θ der Kniewinkel der Prothese und θ* seine Referenz (Gl. 19, Druckfehler "
               "korrigiert), bei {rate} Hz; Referenz: {reference_words}. Δ % = 100 (RMSE₂ − RMSE₁)/RMSE₁. "
               "Normbereich: Kniebeugung nach Schwartz et al. 2008, Bereich {band} (v* = {v_star} bei {speed} m/s; "
               "normal entwickelte Kinder: eine Referenz der Kurvenform).",
     "ref_words_recorded": "der Referenzkanal, mit dem der Regler lief",
-    "ref_words_normative": "der normative Mittelwert, auf jeden Schritt gelegt",
+    "ref_words_normative": "der normative Mittelwert, auf jeden Doppelschritt gelegt",
     "sec_fig6": "Analog zu Abb. 6: Kniewinkel über den Gangzyklus",
-    "no_strides": "Bedingung {condition}: noch keine ausgewerteten Schritte.",
+    "no_strides": "Bedingung {condition}: noch keine ausgewerteten Doppelschritte.",
     "sec_table_v": "Analog zu Tabelle V: Fragebogen (A: Übergang Stand- zu Schwungphase, 1 zu leicht bis 5 zu "
                    "schwer; B: durch HuMRAC eingeschränkt, 1 gar nicht bis 5 völlig; C: natürliches Empfinden von "
                    "Modus 2 gegenüber Modus 1, 1 viel schlechter bis 5 viel besser; D: bevorzugter Modus). * C "
@@ -400,7 +400,7 @@ _DE = {
     "h_duration": "Dauer (s)",
     "h_status": "Status",
     "h_samples": "Abtastwerte",
-    "h_strides": "Schritte",
+    "h_strides": "Doppelschritte",
     "h_rmse": "RMSE (Grad)",
     "h_marks": "Markierungen",
     "h_humrac": "HuMRAC (Anteil am Versuch)",
@@ -435,7 +435,7 @@ _DE = {
     "g_exit_dtheta_deg_s": "Übergangsrate (°/s)",
     "state_1": "frühe bis mittlere Standphase",
     "state_2": "späte Standphase",
-    "state_3": "Schwungbeugung",
+    "state_3": "Schwungflexion",
     "state_4": "späte Schwungphase",
     "sec_safety": "Sicherheitsereignisse",
     "h_at": "wann",

@@ -615,7 +615,7 @@ const de = {
   suggestReview: "Prüfen und anwenden…",
   suggestLoaded: (id) => `Der Vorschlag von Auftrag ${id} steht als Änderungen in der Tabelle: prüfen Sie sie, `
     + "ändern Sie, was Sie möchten, dann „Prüfen & anwenden“.",
-  suggestReason: (id) => `vorgeschlagen von Abstimmungsauftrag ${id}`,
+  suggestReason: (id) => `vorgeschlagen von Vorschlagsauftrag ${id}`,
   suggestConfirmTrial: "Ich bestätige: die Suche starten, während der Versuch aufzeichnet",
   trialBesideTuningConfirm: "Ich bestätige: den Versuch starten, während die Suche läuft",
   modeNames: { neurimp: "NeurImp", viscimp: "ViscImp", "neurimp+humrac": "NeurImp + HuMRAC",

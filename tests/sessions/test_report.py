@@ -395,8 +395,11 @@ def test_german_report_has_every_text_and_german_numbers(report):
     for phrase in ("Klinische Zusammenfassung", "SIMULIERT", "Ergebnis je Bedingung", "Änderungsprotokoll",
                    "Sicherheitsereignisse", "Spindel-Steifigkeit (Nm/°)",
                    f"{rep.subject['height_m']:.2f} m".replace(".", ","), "Versuch gestartet",
-                   "Zustand 3 (Schwungbeugung): intrinsische Steifigkeit (Nm/°) 1,4 → 0,5"):
+                   "Zustand 3 (Schwungflexion): intrinsische Steifigkeit (Nm/°) 1,4 → 0,5",
+                   "Mittel (SD), Doppelschritte"):
         assert phrase in html, phrase
+    # one glossary with the dashboard: a stride is a "Doppelschritt", state 3 the "Schwungflexion"
+    assert "Schwungbeugung" not in html and "über Schritte" not in html
     for english in ("Clinical summary", "Result per condition", "Safety events", "Audit log", "trial started",
                     "followed the reference", "spindle stiffness", "1.80 m", "Subject notes"):
         assert english not in html, english
