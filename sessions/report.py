@@ -16,6 +16,7 @@ the data pages follow. Both renderers take ``lang`` (`sessions.report_text`: ``"
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import html
 import time
@@ -26,7 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis import AnalysisOptions, TrialAnalysis, analyse_trial, curve_stats, delta_pct, normative_band
+from .analysis import (
+    HUMRAC_KINDS,
+    AnalysisOptions,
+    TrialAnalysis,
+    analyse_trial,
+    curve_stats,
+    delta_pct,
+    humrac_shares,
+    normative_band,
+    reference_failed,
+)
 from .figures import HEIGHT as _FIG_H
 from .figures import WIDTH as _FIG_W
 from .figures import draw_pdf, fig6_primitives, to_svg
@@ -36,12 +47,14 @@ from .protocol import MODE_LABELS, plan_from_json
 from .recording import Recording, RecordingError, read_recording
 from .records import Records
 from .report_events import (
+    ESTOP_KINDS,
     GAIN_FIELDS,
     action_label,
     describe_change,
     end_settings,
     flags_of_detail,
     recorded_safety,
+    safety_kind,
     schedule_diff,
     table_i,
     trial_marks,
@@ -70,6 +83,8 @@ class TrialResult:
     safety: list[dict]
     marks: dict
     falls: int | None = None      # falls of the simulated patient in the trial; None: no patient
+    humrac: dict | None = None    # `sessions.analysis.humrac_shares` of the trial; None: HuMRAC off throughout
+    reference: str = "recorded"   # the reference its analysis used (normative when the recorded one failed)
 
 
 @dataclass
@@ -138,6 +153,7 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     for i, t in enumerate(trials):
         progress(0.05 + 0.75 * i / max(1, len(trials)), f"analysing trial {t.id}")
         results.append(_trial_result(t, Path(data_dir), opt, band))
+    normative_opt = dataclasses.replace(opt, reference="normative")
     progress(0.8, "tables")
     # The latest done trial of each walk step counts.
     by_step: dict[int, TrialResult] = {}
@@ -148,7 +164,19 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
     for c in plan.protocol.conditions:
         pair = {s.slot: by_step[s.index] for s in plan.steps
                 if s.kind == "walk" and s.condition == c.label and s.index in by_step}
-        table_iv.append(_table_iv_row(c, pair))
+        # HuMRAC's recorded reference (the CLME estimate) can be invalid for most of each stride:
+        # then both walks of the condition are measured against the normative band instead, and the
+        # report says so (a Delta between two different references would mean nothing)
+        fallback = opt.reference == "recorded" and any(reference_failed(v.analysis) for v in pair.values())
+        if fallback:
+            for v in pair.values():
+                v.analysis = analyse_trial(v.recording.records, normative_opt, band)
+                v.reference = "normative"
+        row = _table_iv_row(c, pair)
+        row["fallback"] = fallback
+        row["invalid_pct"] = max((100 * (v.humrac["fading"] + v.humrac["faded"]) for v in pair.values() if v.humrac),
+                                 default=None)
+        table_iv.append(row)
         figures.append({"condition": c.label, "curves": _fig6_curves(c, pair)})
     instruments = load_instruments(Path(data_dir))
     table_v = []
@@ -171,17 +199,18 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
 
 def _trial_result(t, data_dir: Path, opt: AnalysisOptions, band) -> TrialResult:
     """One trial read and analysed; a missing or unreadable recording is named in ``error``."""
-    rec, err, an, flags, falls = None, "", None, [], None
+    rec, err, an, flags, falls, hum = None, "", None, [], None, None
     try:
         rec = read_recording(data_dir / t.recording)
         an = analyse_trial(rec.records, opt, band)
         flags = recorded_safety(rec.records)
         falls = patient_falls(rec.records)
+        hum = humrac_shares(rec.records)
     except FileNotFoundError:
         err = "missing"
     except RecordingError as exc:
         err = str(exc)
-    return TrialResult(t, rec, err, an, flags, {}, falls)
+    return TrialResult(t, rec, err, an, flags, {}, falls, hum, opt.reference)
 
 
 def _table_iv_row(c, pair: dict[int, TrialResult]) -> dict:
@@ -257,6 +286,13 @@ def _preferred(rep: Report, condition: str, tx: Texts) -> str:
 
 
 def _result_words(row: dict, tx: Texts) -> str:
+    words = _comparison_words(row, tx)
+    if row.get("fallback"):
+        return tx("res_fallback", pct=tx.num(row["invalid_pct"], 0)) + " " + words
+    return words
+
+
+def _comparison_words(row: dict, tx: Texts) -> str:
     m1, m2 = _mode(row["mode_1"]), _mode(row["mode_2"])
     if row["rmse_1"] is None or row["rmse_2"] is None:
         return tx("res_missing", what=", ".join(m for m, k in ((m1, 1), (m2, 2)) if row[f"rmse_{k}"] is None))
@@ -280,6 +316,16 @@ def _session_when(rep: Report, tx: Texts) -> str:
               end=tx.clock(ss["closed_at"])[:5], minutes=round((ss["closed_at"] - ss["started_at"]) / 60))
 
 
+def _ended_early(rep: Report, tx: Texts) -> list[tuple[str, str]]:
+    """The summary line of a session closed before every step was done: why, and the steps left."""
+    e = next((a for a in rep.audit if a.action == "session.close" and "ended early" in (a.detail or "")), None)
+    if e is None:
+        return []
+    steps = e.detail.partition("steps not done: ")[2]
+    return [(tx("ended_early"), tx("ended_early_value", reason=e.reason or tx("na"), steps=steps,
+                                   who=e.user_name, when=tx.when(e.at)))]
+
+
 def _order(p, tx: Texts) -> str:
     return (tx("order_random", seed=p.seed) if p.randomised else tx("order_listed")) + "; " + \
         (tx("blinded") if p.blinded else tx("not_blinded"))
@@ -293,9 +339,11 @@ def _safety_counts(rep: Report, tx: Texts) -> str:
         for f in r.safety:
             seen.setdefault(tx(f"ev_{f['flag']}"), []).append((r.trial.id, f["episodes"]))
     for e in rep.safety:
-        if e.kind == "safety flags" or (e.kind == "estop during trial" and e.trial_id in latched):
-            continue   # the recording's flags are counted above, by name
-        name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
+        kind = safety_kind(e)
+        if kind == "safety flags" or (kind in ESTOP_KINDS and e.trial_id in latched) or \
+                (kind == "fall" and any(r.trial.id == e.trial_id and r.recording is not None for r in rep.trials)):
+            continue   # the recording's flags (and its e-stop latch) are counted above, by name
+        name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
         seen.setdefault(name, []).append((e.trial_id, 1))
     parts = []
     for name, hits in seen.items():
@@ -311,12 +359,14 @@ def _summary(rep: Report, tx: Texts) -> dict:
     kv = [(tx("who"), tx("who_value", code=s["code"], height=tx.num(s["height_m"]), mass=tx.num(s["mass_kg"], 1),
                          side=tx(f"side_{s['prosthetic_side']}"), level=s["amputation_level"])),
           (tx("when_label"), _session_when(rep, tx)),
+          *_ended_early(rep, tx),
           (tx("therapist"), ss["therapist"]),
-          (tx("plant"), tx("plant_sim") if ss["plant"] == "sim" else tx("plant_hardware")),
+          (tx("plant"), plant_words(ss["plant"], tx)),
           (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title} ({p.protocol.id} v{p.protocol.version})",
                             n=len(p.protocol.conditions), min_s=tx.num(p.protocol.mode_min_s, 0),
                             speed=tx.num(p.protocol.speed_m_s), order=_order(p, tx)))]
-    results = [[r["condition"], _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]), _rmse_cell(r, 2, tx),
+    results = [[_condition_cell(r, tx), _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]),
+                _rmse_cell(r, 2, tx),
                 "-" if r["delta_pct"] is None else f"{tx.num(r['delta_pct'], 1, signed=True)} %",
                 _preferred(rep, r["condition"], tx), _result_words(r, tx)] for r in rep.table_iv]
     sched, humrac, source, ref = rep.end
@@ -347,6 +397,48 @@ def _result_headers(tx: Texts) -> list[str]:
             tx("res_preferred"), tx("res_words")]
 
 
+def _simulated(plant: str) -> bool:
+    return plant.split(":")[0] == "sim"
+
+
+def plant_words(plant: str, tx: Texts) -> str:
+    """What a session's knee was, from its stored plant (``sim:patient:S1``, ``sim:replay``,
+    ``hardware:profile:NAME``; plain ``sim`` or ``hardware`` from before the detail was stored)."""
+    kind, _, detail = plant.partition(":")
+    what, _, name = detail.partition(":")
+    if kind == "sim" and what == "patient" and name:
+        # MuJoCo: imported only for a report that needs the body
+        from controller.sim.patient import SUBJECTS
+
+        height_m, mass_kg = SUBJECTS.get(name, (None, None))
+        body = tx("plant_body", subject=name, height=tx.num(height_m), mass=tx.num(mass_kg, 0)) if height_m \
+            else name
+        return tx("plant_patient", body=body)
+    if kind == "sim":
+        return tx("plant_replay") if what == "replay" else tx("plant_sim")
+    return tx("plant_profile", profile=name) if what == "profile" and name else tx("plant_hardware")
+
+
+def _condition_cell(row: dict, tx: Texts) -> str:
+    return f"{row['condition']} ({tx('ref_normative')})" if row.get("fallback") else row["condition"]
+
+
+def _humrac_cell(r: TrialResult, tx: Texts) -> str:
+    """What HuMRAC did in the trial, as shares of its time ("-": off throughout)."""
+    if r.humrac is None:
+        return "-"
+    return ", ".join(f"{tx(f'humrac_{k}')} {tx.num(100 * r.humrac[k], 0)} %" for k in HUMRAC_KINDS
+                     if r.humrac[k] >= 0.005)
+
+
+def _rmse_of(r: TrialResult, sm: dict, tx: Texts, reference: str) -> str:
+    """The trial's mean RMSE, with its reference named where it is not the report's."""
+    v = tx.num(sm.get("rmse_mean_deg"))
+    if r.reference == reference or sm.get("rmse_mean_deg") is None:
+        return v
+    return f"{v} ({tx(f'ref_{r.reference}')})"
+
+
 def _marks_cell(r: TrialResult, tx: Texts) -> str:
     out = []
     if r.marks.get("estop"):
@@ -368,24 +460,44 @@ def _recording_cell(r: TrialResult, tx: Texts) -> str:
     return "; ".join(out)
 
 
+def _estop_words(f: dict, tx: Texts) -> str:
+    """What an e-stop latch in a recording did: reset and walked on, or still latched at the end."""
+    first = tx.num(f["first_s"], 1)
+    if f["episodes"] == 1 and f["at_end"]:
+        return tx("estop_held", first=first)
+    if f["episodes"] == 1:
+        return tx("estop_walked_on", first=first, held=tx.num(f["first_for_s"], 1))
+    return tx("estop_many", n=tx.count(f["episodes"]), first=first,
+              end=tx("estop_end_held") if f["at_end"] else tx("estop_end_reset"))
+
+
 def _safety_rows(rep: Report, tx: Texts) -> list[list[str]]:
     """Stored safety events and each trial's recorded flags, by name, oldest first."""
     rows = []
     recorded = {r.trial.id: r for r in rep.trials if r.recording is not None}
+    latched = {r.trial.id for r in rep.trials if any(f["flag"] == "ESTOP" for f in r.safety)}
     for e in rep.safety:
-        name = tx(f"kind_{e.kind}") if tx.has(f"kind_{e.kind}") else e.kind
-        if e.kind == "safety flags":
+        kind = safety_kind(e)
+        name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
+        if (kind in ESTOP_KINDS and e.trial_id in latched) or (kind == "fall" and e.trial_id in recorded):
+            continue   # told from the recording below: when, and whether the latch was reset
+        if kind == "safety flags":
             if e.trial_id in recorded:
                 continue   # listed flag by flag from the recording below
             rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "",
                                 ", ".join(tx(f"ev_{f}") for f in flags_of_detail(e.detail))]))
             continue
-        detail = "" if e.kind in ("estop during trial", "estop latched", "recording cut") else e.detail
+        detail = "" if kind in ("estop during trial", "estop latched", "recording cut") else e.detail
         rows.append((e.at, [tx.when(e.at), e.trial_id or "-", name, "1", detail]))
     for tid, r in recorded.items():
         for f in r.safety:
+            if f["flag"] == "FALL":   # each fall on its own row, at its time
+                rows += [(r.trial.started_at + t, [tx.when(r.trial.started_at + t), tid, tx("ev_FALL"), "1",
+                                                   tx("fall_row", at=tx.num(t, 1))]) for t in f["starts_s"]]
+                continue
             at = r.trial.started_at + f["first_s"]
             rows.append((at, [tx.when(at), tid, tx(f"ev_{f['flag']}"), tx.count(f["episodes"]),
+                              _estop_words(f, tx) if f["flag"] == "ESTOP" else
                               tx("safety_row_rec", episodes=tx.count(f["episodes"]), ms=tx.count(f["ticks"]),
                                  first=tx.num(f["first_s"], 1))]))
     rows.sort(key=lambda x: x[0])
@@ -402,7 +514,7 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
     out.append((tx("sec_session"), [tx("h_session"), tx("h_started"), tx("h_closed"), tx("h_therapist"),
                                     tx("h_plant"), tx("h_protocol"), tx("h_order")],
                 [[ss["id"], tx.when(ss["started_at"]), tx.when(ss["closed_at"]), ss["therapist"],
-                  tx("plant_sim") if ss["plant"] == "sim" else tx("plant_hardware"),
+                  plant_words(ss["plant"], tx),
                   f"{p.protocol.id} v{p.protocol.version}", _order(p, tx)]]))
     rows = []
     trial_of_step = {}
@@ -417,8 +529,8 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                 [tx("h_step"), tx("h_condition"), tx("h_what"), tx("h_min_s"), tx("h_trials")], rows))
     out.append((tx("sec_table_iv", reference=tx(f"ref_{rep.options.reference}"), rate=tx.num(rep.options.rate_hz, 0)),
                 [tx("h_condition"), tx("h_mode_1"), tx("h_rmse_1"), tx("h_mode_2"), tx("h_rmse_2"), tx("h_delta")],
-                [[r["condition"], _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]), _rmse_cell(r, 2, tx),
-                  "-" if r["delta_pct"] is None else tx.num(r["delta_pct"], 2, signed=True)]
+                [[_condition_cell(r, tx), _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]),
+                  _rmse_cell(r, 2, tx), "-" if r["delta_pct"] is None else tx.num(r["delta_pct"], 2, signed=True)]
                  for r in rep.table_iv]))
     v_rows = []
     for r in rep.table_v:
@@ -440,11 +552,11 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
         t_rows.append([t.id, t.condition, t.slot or "F", _mode(t.control_mode), tx.when(t.started_at),
                        "-" if t.ended_at is None else tx.num(t.ended_at - t.started_at, 1), tx(f"status_{t.status}"),
                        tx.count(len(r.recording.records)) if r.recording is not None else "0",
-                       sm.get("n_strides", "-"), tx.num(sm.get("rmse_mean_deg")), _marks_cell(r, tx),
-                       "-" if r.falls is None else r.falls, _recording_cell(r, tx)])
+                       sm.get("n_strides", "-"), _rmse_of(r, sm, tx, rep.options.reference), _humrac_cell(r, tx),
+                       _marks_cell(r, tx), "-" if r.falls is None else r.falls, _recording_cell(r, tx)])
     out.append((tx("sec_trials"), [tx("h_trial"), tx("h_cond"), tx("h_slot"), tx("h_control_mode"), tx("h_started"),
                                    tx("h_duration"), tx("h_status"), tx("h_samples"), tx("h_strides"), tx("h_rmse"),
-                                   tx("h_marks"), tx("h_falls"), tx("h_recording")], t_rows))
+                                   tx("h_humrac"), tx("h_marks"), tx("h_falls"), tx("h_recording")], t_rows))
     g_rows = []
     for r in rep.trials:
         sch = r.trial.schedule
@@ -515,7 +627,7 @@ def _table(headers: list[str], rows: list[list], cls: str = "") -> str:
 def _html_summary(rep: Report, tx: Texts) -> list[str]:
     sm = _summary(rep, tx)
     parts = ['<section class="summary">', f"<h2>{_esc(tx('summary'))}</h2>"]
-    if rep.session["plant"] == "sim":
+    if _simulated(rep.session["plant"]):
         parts.append(f'<p class="sim">{_esc(tx("simulated"))}: {_esc(tx("simulated_note"))}</p>')
     parts.append('<table class="kv">' + "".join(f"<tr><th>{_esc(k)}</th><td>{_esc(v)}</td></tr>"
                                                 for k, v in sm["kv"]) + "</table>")
@@ -538,7 +650,7 @@ def render_html(rep: Report, progress: Progress = _no_progress, lang: str = "en"
     """The report as one self-contained HTML document (inline CSS and SVG), in ``lang``."""
     tx = Texts(lang)
     secs = _sections(rep, tx)
-    sim = f" · {tx('simulated')}" if rep.session["plant"] == "sim" else ""
+    sim = f" · {tx('simulated')}" if _simulated(rep.session["plant"]) else ""
     parts = [f"<!doctype html><html lang={lang}><head><meta charset=utf-8><title>kneetune: {_esc(tx('title'))} "
              f"{_esc(tx('subtitle', code=rep.subject['code'], session=rep.session['id']))}{_esc(sim)}</title>"
              f"<style>{_CSS}</style></head><body>",
@@ -678,7 +790,7 @@ def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
 
 def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
     sm = _summary(rep, tx)
-    if rep.session["plant"] == "sim":
+    if _simulated(rep.session["plant"]):
         pdf.set_draw_color(180, 0, 0)
         pdf.set_text_color(180, 0, 0)
         pdf.set_line_width(0.8)
@@ -750,7 +862,8 @@ def render_pdf(rep: Report, progress: Progress = _no_progress, lang: str = "en")
                 progress(0.5 + 0.5 * k / max(1, len(rep.figures)), f"figure {fig['condition']}")
                 if not fig["curves"]:
                     continue
-                width_mm = 150.0
+                # the page's width, or as wide as a whole page's height allows
+                width_mm = min(pdf.epw, (pdf.page_break_trigger - pdf.t_margin - 2) / FIG_ASPECT)
                 if pdf.get_y() + width_mm * FIG_ASPECT > pdf.page_break_trigger:
                     pdf.add_page()
                 y = pdf.get_y()

@@ -183,6 +183,71 @@ def test_full_session_report_and_archive(client):
     assert client.post(f"/api/sessions/{sess_id}/report", json={}).status_code == 403
 
 
+def test_a_fall_in_a_trial_is_stored_as_a_timed_safety_event(client):
+    """On a trial's stop, each fall of the simulated patient in its recording becomes a safety event "fall"
+    at its time (the session's safety list and the report read it)."""
+    from sessions.recording import RecordingWriter, read_recording
+
+    s = _session(client)
+    st = next(x for x in s["session"]["plan"]["steps"] if x["kind"] == "walk")
+    r = client.post(f"/api/sessions/{s['session']['id']}/trials", json={"step_index": st["index"]})
+    tid = r.json()["id"]
+    path = recording_path(client.data_dir, tid)
+    write_simulated_trial(path, st["mode"], 3.0, trial_id=tid)
+    recs = read_recording(path).records.copy()
+    recs["contacts"] = 1
+    recs["fallen"] = 0
+    recs["fallen"][1200:1900] = 1                      # one fall, 1.2 s into the walk
+    path.unlink()
+    w = RecordingWriter(path, tid, {"label": "with a fall"})
+    w.append(recs)
+    w.end()
+    assert client.post(f"/api/trials/{tid}/stop", json={}).status_code == 200
+    trial = next(t for t in client.get(f"/api/sessions/{s['session']['id']}").json()["trials"] if t["id"] == tid)
+    from sessions.records import Records
+
+    falls = [e for e in Records(client.app.state.store).safety_events(s["session"]["id"]) if e.kind == "fall"]
+    assert len(falls) == 1 and falls[0].trial_id == tid and "1.2 s into the trial" in falls[0].detail
+    assert falls[0].at == pytest.approx(trial["started_at"] + 1.2, abs=0.01)
+
+
+def test_a_session_stores_which_plant_ran(tmp_path):
+    """The session keeps the plant's detail the supervisor passes (the virtual patient's body, a hardware profile)."""
+    from server.supervisor import Supervisor
+
+    sup = Supervisor("sim", None, "127.0.0.1", 0, 0, tmp_path, subject="S2")
+    assert sup.plant_detail() == "patient:S2"
+    assert Supervisor("sim", None, "127.0.0.1", 0, 0, tmp_path, sim_plant="replay").plant_detail() == "replay"
+    hw = Supervisor("hardware", "/etc/kneetune/ANGELAA left.json", "127.0.0.1", 0, 0, tmp_path)
+    assert hw.plant_detail() == "profile:ANGELAA_left"
+    write_protocol(tmp_path, QUICK_PROTOCOL)
+    c, _ = make_client(tmp_path)
+    c.app.state.settings = c.app.state.settings.model_copy(update={"plant_detail": sup.plant_detail()})
+    s = _session(c)
+    assert s["session"]["plant"] == "sim:patient:S2"
+
+
+def test_a_session_ends_early_with_a_reason_and_the_steps_left_are_reported_not_done(client):
+    s = _session(client)
+    sid = s["session"]["id"]
+    first = s["session"]["plan"]["steps"][0]
+    _walk(client, sid, first["index"], first["mode"], seconds=4.0)
+    n_steps = len(s["session"]["plan"]["steps"])
+    left = ", ".join(str(i) for i in range(2, n_steps + 1))
+    r = client.post(f"/api/sessions/{sid}/close", json={})
+    assert r.status_code == 422 and f"steps {left} are not done" in r.text and "reason" in r.text
+    assert client.get(f"/api/sessions/{sid}").json()["session"]["closed_at"] is None   # nothing changed
+    r = client.post(f"/api/sessions/{sid}/close", json={"reason": "the patient is tired"})
+    assert r.status_code == 200 and r.json()["closed_at"] is not None
+    entry = client.get("/api/audit", params={"action": "session.close"}).json()[0]
+    assert entry["reason"] == "the patient is tired" and f"steps not done: {left}" in entry["detail"]
+    from sessions.records import Records
+    from sessions.report import build_report, render_html
+
+    html = render_html(build_report(Records(client.app.state.store), sid, client.data_dir))
+    assert f"the patient is tired; steps {left} not done" in html and "Ended early" in html
+
+
 def test_a_refused_trial_start_is_recorded_as_aborted(client):
     s = _session(client)
     client.ctl.loop.trial_id = 99   # the controller runs a trial nobody here started
