@@ -236,9 +236,7 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold
         records.add_safety_event(t.session_id, t.id, "recording missing",
                                  "no recording file: was the recorder running?")
         return
-    for at_s in fall_starts_s(rec.records):
-        records.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
-                                 at=t.started_at + at_s)
+    _note_timed_events(records, t, rec.records, stall_threshold_s)
     estop = np.count_nonzero(rec.records["flags"] & Flag.ESTOP)
     if estop:
         records.mark_trial_estop(t.id)
@@ -248,14 +246,6 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold
         bits = int(np.bitwise_or.reduce(flags))
         records.add_safety_event(t.session_id, t.id, "safety flags",
                                  f"safety flags 0x{bits:x} raised in {int(np.count_nonzero(flags))} ticks")
-    stalls = controller_stalls(rec.records, stall_threshold_s)
-    if stalls:
-        at_s, longest_s = max(stalls, key=lambda st: st[1])
-        records.add_safety_event(t.session_id, t.id, "controller stall",
-                                 f"the 1 kHz loop stalled {len(stalls)} time{'s' if len(stalls) > 1 else ''} for more "
-                                 f"than {stall_threshold_s * 1e3:g} ms, the longest {longest_s * 1e3:.0f} ms at "
-                                 f"{at_s:.1f} s into the trial: the knee held its last command meanwhile",
-                                 at=t.started_at + at_s)
     if not rec.complete:
         records.add_safety_event(t.session_id, t.id, "recording cut", "no end marker: the recorder did not finish")
     if rec.lost_total or rec.torn_tail_bytes:
@@ -263,6 +253,21 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold
         records.add_safety_event(t.session_id, t.id, "recording gap",
                                  f"{rec.lost_total} samples lost ({why or 'none'}), torn tail {rec.torn_tail_bytes} B; "
                                  f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
+
+
+def _note_timed_events(records, t: Trial, r: np.ndarray, stall_threshold_s: float) -> None:
+    """The trial's falls (each at its time) and its controller stalls (the longest's time)."""
+    for at_s in fall_starts_s(r):
+        records.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
+                                 at=t.started_at + at_s)
+    stalls = controller_stalls(r, stall_threshold_s)
+    if stalls:
+        at_s, longest_s = max(stalls, key=lambda st: st[1])
+        records.add_safety_event(t.session_id, t.id, "controller stall",
+                                 f"the 1 kHz loop stalled {len(stalls)} time{'s' if len(stalls) > 1 else ''} for more "
+                                 f"than {stall_threshold_s * 1e3:g} ms, the longest {longest_s * 1e3:.0f} ms at "
+                                 f"{at_s:.1f} s into the trial: the knee held its last command meanwhile",
+                                 at=t.started_at + at_s)
 
 
 def _public(t: Trial, data_dir) -> TrialPublic:

@@ -40,7 +40,8 @@ def test_session_and_subject_notes_round_trip_and_are_audited(client):
     assert e["old"] == "" and e["new"] == text and e["reason"] == "after trial 2" and e["user"] == "therapist"
     [e] = _notes_audit(client, "subject.notes")
     assert e["old"] == SUBJECT["notes"] and e["new"] == "uses a cane outdoors"
-    client.post(f"/api/sessions/{client.session_id}/close")
+    r = client.post(f"/api/sessions/{client.session_id}/close", json={"reason": "the patient is tired"})
+    assert r.status_code == 200
     assert client.put(f"/api/sessions/{client.session_id}/notes", json={"text": "seen by Dr B"}).status_code == 200
 
 

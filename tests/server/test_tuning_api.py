@@ -187,7 +187,7 @@ def test_bad_input_is_4xx_and_starts_nothing(client):
         assert r.status_code == 422, (body, r.text)
     assert client.post("/api/tuning/jobs", json={"session_id": 12345}).status_code == 404
     assert client.get("/api/tuning/jobs/12345").status_code == 404
-    client.post(f"/api/sessions/{sid}/close")
+    assert client.post(f"/api/sessions/{sid}/close", json={"reason": "the patient is tired"}).status_code == 200
     r = client.post("/api/tuning/jobs", json={"session_id": sid, **TINY})
     assert r.status_code == 409 and "closed" in r.json()["detail"]
     assert client.get("/api/tuning/jobs").json() == []
@@ -374,7 +374,7 @@ def test_a_change_names_only_a_proposal_of_an_open_session_for_the_running_mode_
     other_session = _done_job(client, other, "neurimp", proposal)
     closed = _session(client, code="S03")
     of_closed = _done_job(client, closed, "neurimp", proposal)
-    assert client.post(f"/api/sessions/{closed}/close").status_code == 200
+    assert client.post(f"/api/sessions/{closed}/close", json={"reason": "the patient is tired"}).status_code == 200
     t = client.post(f"/api/sessions/{sid}/trials", json={"step_index": 0})
     assert t.status_code == 201, t.text
     for job_id, why in ((other_mode, "tuned viscimp, but this change runs neurimp"),

@@ -220,7 +220,13 @@ def test_each_fall_is_a_timed_safety_event(report):
     assert starts == pytest.approx([4.0, 12.0], abs=0.01)
     fell = dataclasses.replace(r0, recording=dataclasses.replace(r0.recording, records=recs),
                                safety=recorded_safety(recs))
-    rep = dataclasses.replace(rep, trials=[fell, *rep.trials[1:]])
+    others = []
+    for r in rep.trials[1:]:   # the virtual patient of the other trials may fall too: not here
+        upright = r.recording.records.copy()
+        upright["fallen"] = 0
+        others.append(dataclasses.replace(r, recording=dataclasses.replace(r.recording, records=upright),
+                                          safety=recorded_safety(upright)))
+    rep = dataclasses.replace(rep, trials=[fell, *others])
     tables = Tables()
     tables.feed(html_module.unescape(render_html(rep)))
     safety = next(t for t in tables.tables if t and t[0][:3] == ["when", "trial", "event"])

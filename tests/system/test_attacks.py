@@ -73,7 +73,7 @@ def test_tuning_job_names_only_a_proposal_of_an_open_session_for_the_running_mod
     finally:
         store.close()
     assert use.differs == {"state1.k_i": {"proposed": round(k_i + 0.2, 3), "applied": round(k_i + 0.4, 3)}}
-    assert c.post(f"/api/sessions/{other}/close").status_code == 200
+    assert c.post(f"/api/sessions/{other}/close", json={"reason": "the patient is tired"}).status_code == 200
     closed = _finished_job(served, other, running, proposal)
     version = c.get("/api/gains").json()["version"]
     r = c.put("/api/gains", headers={"If-Match": str(version)},
