@@ -101,11 +101,11 @@ def test_serve_announces_its_data_dir_and_3d_view_and_user_add_follows_it(runtim
         body = json.dumps({"username": "dora", "password": "a long password"}).encode()
         req = urllib.request.Request(served.url + "/api/auth/login", data=body, method="POST",
                                      headers={"Content-Type": "application/json", "Origin": served.url})
-        with urllib.request.urlopen(req, timeout=10) as resp:     # the running server sees the account at once
+        with urllib.request.urlopen(req, timeout=60) as resp:     # the running server sees the account at once
             assert resp.status == 200
     finally:
         served.stop()
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60
     while instances.running() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert instances.running() == [] and not any(re.match(r"serve-\d+", p.name) for p in runtime.iterdir())

@@ -98,7 +98,7 @@ def test_the_simulated_patient_shows_its_falls_body_and_strides(page, served):
     assert page.locator("#chip-patient").text_content().startswith("Simulated patient")
     frame = next(f for f in page.frames if f"127.0.0.1:{served.viser_port}" in f.url)
     trunk = "() => window.__viserMutable?.nodeRefFromName?.['/body/pelvis/trunk']?.quaternion?.toArray()"
-    frame.wait_for_function(trunk, timeout=30000, polling=250)
+    frame.wait_for_function(trunk, timeout=90000, polling=250)   # software WebGL on a busy machine is slow
     # two heel strides 0.4-3 s apart: what the gait-cycle plot draws against the normative band
     page.wait_for_function("""() => { const h = window.__kneetune.buf.heel;
         return h.some((t, i) => i > 0 && t - h[i - 1] > 0.4 && t - h[i - 1] < 3); }""", timeout=30000, polling=250)

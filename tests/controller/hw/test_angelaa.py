@@ -166,6 +166,9 @@ def test_corrupt_board_frames_dropped_and_counted(locked):
     for kind, count in (("bad_checksum", 7), ("wrong_length", 4), ("drop", 5), ("garbage", 300)):
         rig.inject("board", kind, count=count)
         assert wait_for(sent, plant, 10.0)  # one fault at a time, even if the emulator lags
+    # sent is not yet read: the host's reader may lag on a busy machine
+    assert wait_for(lambda: plant.stats()["board_bad_length"] - s0["board_bad_length"] >= 4
+                    and plant.stats()["board_corrupt"] - s0["board_corrupt"] >= 12, plant, 10.0)
     run(plant, 20)
     s1 = plant.stats()
     # a flipped byte fails the CRC, or the COBS structure if it hit a code byte
@@ -173,8 +176,7 @@ def test_corrupt_board_frames_dropped_and_counted(locked):
     assert s1["board_bad_length"] - s0["board_bad_length"] == 4
     assert s1["board_seq_gaps"] - s0["board_seq_gaps"] >= 3  # crc burst, length burst, drop
     assert s1["board_corrupt"] - s0["board_corrupt"] >= 12
-    run(plant, 100)
-    assert plant.stats()["samples"] - s1["samples"] >= 50  # the stream goes on
+    assert wait_for(lambda: plant.stats()["samples"] - s1["samples"] >= 50, plant, 10.0)  # the stream goes on
 
 
 def test_stuck_board_values_go_stale(locked):
