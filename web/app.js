@@ -389,8 +389,9 @@ function showProblems(title, lines, kind = "refused") {
 }
 
 /** Load a job's proposal into the table as edits; the normal apply path sends it, naming the job. */
-function reviewSuggestion(proposal, jobId) {
+function reviewSuggestion(proposal, jobId, mode) {
   const t = state.table;
+  state.suggestionImpedance = mode ? mode.split("+")[0] : null;   // the model the job tuned
   const target = {};
   for (const s of ["state1", "state2", "state3", "state4"]) target[s] = { ...t.running[s], ...(proposal[s] || {}) };
   t.loadTarget(target);
@@ -420,7 +421,13 @@ async function applyChange(change, title, reasonValue = "") {
   $("gains-problems").hidden = true;
   try {
     const body = { schedule: change, reason };
-    if (state.suggestion !== null) body.tuning_job = state.suggestion;
+    if (state.suggestion !== null) {
+      body.tuning_job = state.suggestion;
+      // a proposal for the other model runs that model: the change says so (the server refuses it otherwise)
+      if (state.suggestionImpedance && state.suggestionImpedance !== running) {
+        body.schedule = { ...change, impedance: state.suggestionImpedance };
+      }
+    }
     const { data } = await api("PUT", "/api/gains", body, { "If-Match": `"${t.version}"` });
     if (state.suggestion !== null) state.suggest.follow(state.suggestion).catch(failed);  // shows it applied
     state.suggestion = null;

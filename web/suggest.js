@@ -26,7 +26,7 @@ export class SuggestPanel {
    * @param {boolean} o.canTune therapist or admin
    * @param {import("./tuning.js").GainsTable} o.table the gains table (what runs, fields and units)
    * @param {() => string} o.runningMode e.g. "neurimp+humrac"
-   * @param {(proposal: object, jobId: number) => void} o.onReview load a proposal into the table as edits
+   * @param {(proposal: object, jobId: number, mode: string) => void} o.onReview load a proposal into the table as edits
    * @param {(err: Error) => void} o.onFailed
    * @param {() => void} [o.onAudit] the change log changed
    */
@@ -40,7 +40,7 @@ export class SuggestPanel {
     $("suggest-form").addEventListener("submit", (ev) => { ev.preventDefault(); this.start(false); });
     $("suggest-cancel").addEventListener("click", () => this.cancel());
     $("suggest-apply").addEventListener("click", () => {
-      if (this.job && this.job.result && this.job.result.proposal) this.onReview(this.job.result.proposal, this.job.id);
+      if (this.job && this.job.result && this.job.result.proposal) this.onReview(this.job.result.proposal, this.job.id, this.job.mode);
     });
   }
 
