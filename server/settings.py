@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     data_dir: Path = Field(default_factory=default_data_dir, description="sessions, recordings, accounts")
     shm_name: str | None = Field(default=None, description="controller segment; none: no controller")
     plant: Literal["sim", "hardware"] = Field(default="sim", description="what the controller drives")
+    plant_detail: str = Field(default="", max_length=200, pattern=r"^[A-Za-z0-9_.:-]*$",
+                              description="which one: 'patient:S1' (the virtual patient and its body), 'replay', "
+                                          "'profile:NAME' (the hardware profile); stored with each session")
     status_window_s: float = Field(default=1.0, gt=0, le=30, description="window of the live loop statistics, s")
     view_file: Path | None = Field(default=None, description="where the server process writes the 3D view's "
                                                               "address (for the banner of `kneetune serve`)")
@@ -70,5 +73,8 @@ class Settings(BaseSettings):
     tuning_ray_address: str | None = Field(default=None, max_length=300, description="run the jobs' walks on this "
                                                                                      "Ray cluster instead (needs "
                                                                                      "kneetune[cluster])")
+    stall_threshold_s: float = Field(
+        default=0.05, gt=0.002, le=10, description="a controller tick later than this after the previous one is a "
+                                                   "stall: a safety event of the running trial, s")
     heartbeat_timeout_s: float = Field(
         default=0.5, gt=0, le=10, description="a controller whose last tick is older is reported not running, s")

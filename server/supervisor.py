@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -37,6 +38,7 @@ from pathlib import Path
 from controller.runtime.ipc import H, Lifecycle, Segment
 
 from . import instances
+from .disk import free_bytes
 from .settings import default_data_dir
 
 #: How long the controller may take to start (plant start-up, JIT warm-up), s.
@@ -48,6 +50,8 @@ STOP_GRACE_S = 5.0
 POLL_S = 0.1
 #: A running controller whose last tick is older than this is reported as stalled, s.
 STALL_S = 1.0
+#: A data disk with less free than this is named as why the dashboard did not start, bytes.
+FULL_DISK_BYTES = 1_000_000
 
 
 def _describe_exit(code: int) -> str:
@@ -113,6 +117,12 @@ class Supervisor:
         self._registered: Path | None = None
 
     # -- children -------------------------------------------------------------------------------
+    def plant_detail(self) -> str:
+        """Which plant runs, for the sessions (`server.settings.Settings.plant_detail`)."""
+        if self.plant != "sim":
+            return "profile:" + re.sub(r"[^A-Za-z0-9_.-]", "_", Path(self.profile).stem)[:100] if self.profile else ""
+        return f"patient:{self.subject}" if self.sim_plant == "patient" else self.sim_plant
+
     def _env(self) -> dict:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
@@ -120,7 +130,7 @@ class Supervisor:
         env.update(KNEETUNE_SHM_NAME=self.seg.name, KNEETUNE_HOST=self.host,
                    KNEETUNE_PORT=str(self.port), KNEETUNE_VISER_PORT=str(self.viser_port),
                    KNEETUNE_DATA_DIR=str(self.data_dir), KNEETUNE_PLANT=self.plant,
-                   KNEETUNE_VIEW_FILE=str(self._view_file))
+                   KNEETUNE_VIEW_FILE=str(self._view_file), KNEETUNE_PLANT_DETAIL=self.plant_detail())
         if self.viser_host:
             env["KNEETUNE_VISER_HOST"] = self.viser_host
         env.update(self.server_env)
@@ -302,6 +312,15 @@ class Supervisor:
             self.seg.unlink()
             self.seg = None
 
+    def _why_no_dashboard(self) -> str:
+        """The likely reason the server process did not come up: a full data disk, else the port."""
+        free = free_bytes(self.data_dir)
+        if 0 <= free < FULL_DISK_BYTES:
+            return (f"the dashboard could not start: the data disk of {self.data_dir} is full ({free} bytes free; "
+                    "the store cannot be opened). Free space on it and start again")
+        return (f"the dashboard could not start on {self.host}:{self.port} (is the port in use? "
+                "choose another with --port)")
+
     def run(self) -> int:
         """Run until Ctrl-C or SIGTERM; returns the exit status of ``kneetune serve``."""
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -316,8 +335,7 @@ class Supervisor:
             if not self.wait_server_ready():
                 if self._stop_signal is not None:
                     return 0
-                _say(f"the dashboard could not start on {self.host}:{self.port} (is the port in use? "
-                     "choose another with --port)")
+                _say(self._why_no_dashboard())
                 return 1
             self._banner()
             while self._stop_signal is None:

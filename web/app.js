@@ -4,13 +4,18 @@ import { api, ApiError, problemText, setCsrf } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStridePlot, setSchedule,
          stuckHint } from "./live.js";
+import { AlarmRates } from "./alarms.js";
+import { HumracMonitor, humracWords } from "./humrac.js";
 import { SafetyStrip } from "./strip.js";
-import { GainsTable, SYMBOLS, describeDiff } from "./tuning.js";
+import { GainsTable, SYMBOLS, describeDiff, modelOf } from "./tuning.js";
 import { SuggestPanel } from "./suggest.js";
 
 const $ = (id) => document.getElementById(id);
 const state = { me: null, meta: null, mode: null, table: null, canTune: false, busy: false, lastEvents: new Set(),
-                strip: null, suggest: null, suggestion: null };  // suggestion: the job whose proposal the edits hold
+                strip: null, suggest: null, suggestion: null, humrac: new HumracMonitor(), falls: null,
+                alarms: new AlarmRates() };
+// always a problem, whatever the schedule: never compared with a baseline
+const ALWAYS_BAD = ["ESTOP", "BOARD_ESTOP", "KNEE_STALE", "KNEE_NONFINITE", "OUTPUT_NONFINITE", "FALL"];  // suggestion: the job whose proposal the edits hold
 
 function translate() {
   translatePage();
@@ -151,6 +156,10 @@ async function start(me) {
 
 function onStatus(data) {
   if (data === null) return;
+  // a fall of the simulated patient is a safety event with its time (the count is since the controller started)
+  const falls = data.patient ? data.patient.falls : null;
+  if (falls !== null && state.falls !== null && falls > state.falls) addAlarm("FALL", falls - state.falls);
+  state.falls = falls;
   if (data.controller.state && !$("gait-now").dataset.live) $("gait-now").textContent = T.states[data.controller.state];
 }
 
@@ -203,6 +212,7 @@ function onBatch(m) {
   const s = m.gait_state.length ? m.gait_state[m.gait_state.length - 1] : null;
   if (s) { $("gait-now").textContent = T.states[s]; $("gait-now").dataset.live = "1"; }
   const f = flagsOf(m);
+  state.humrac.ingest(m);
   if (state.strip) state.strip.show(f.estop);
   showMode(f.neurimp ? "neurimp" : "viscimp", f.humrac);
   if (state.mode && !state.busy) state.mode = { ...state.mode, impedance: f.neurimp ? "neurimp" : "viscimp", humrac: f.humrac };
@@ -212,11 +222,41 @@ function onBatch(m) {
     loadAudit();
   }
   const names = eventNames(m.safety_events).filter((n) => n !== "RATE_LIMITED");
-  for (const n of names) if (!state.lastEvents.has(n)) addAlarm(n);  // rising edges only
+  state.alarms.schedule(`${m.schedule_version}/${f.neurimp}/${f.humrac}`);
+  for (const n of names) {
+    if (state.lastEvents.has(n)) continue;  // rising edges only
+    state.alarms.start(n);
+    addAlarm(n);
+  }
+  for (let i = 0; i < m.heel_strike_t_s.length; i++) state.alarms.stride();
   state.lastEvents = new Set(names);
 }
 
+// HuMRAC's status beside its switch and in the strip (twice a second: it changes within a stride).
+function showHumrac() {
+  const st = state.humrac.status();
+  const words = st && humracWords(st);
+  $("humrac-status").textContent = words ? words.now : "";
+  $("humrac-status").className = `humrac-status small ${words ? words.cls : ""}`;
+  if (state.strip) state.strip.showHumrac(words);
+}
+
+// Each alarm's rate per stride beside the running schedule's baseline; raised only where it departs.
+function showAlarmRates() {
+  for (const li of $("alarm-list").querySelectorAll("li[data-event]")) {
+    const name = li.dataset.event;
+    if (ALWAYS_BAD.includes(name)) continue;
+    const r = state.alarms.rate(name);
+    li.querySelector(".rate").textContent = r === null ? ""
+      : ` · ${r.baseline === null ? T.alarmRateNew(num(r.now, 1)) : T.alarmRate(num(r.now, 1), num(r.baseline, 1))}`;
+    li.classList.toggle("departs", !!r && r.departs);
+    li.classList.toggle("usual", !!r && r.baseline !== null && !r.departs);
+  }
+}
+
 function showGait() {
+  showHumrac();
+  showAlarmRates();
   const hint = stuckHint();
   $("stuck-hint").hidden = !hint;
   $("stuck-hint").textContent = hint || "";
@@ -243,22 +283,24 @@ function showGait() {
 }
 
 // One line per kind of event: its last time and how often it started.
-function addAlarm(name) {
+function addAlarm(name, times = 1) {
   const list = $("alarm-list");
   let li = list.querySelector(`li[data-event="${name}"]`);
   if (!li) {
     li = document.createElement("li");
     li.dataset.event = name;
     li.dataset.count = "0";
-    li.className = ["ESTOP", "BOARD_ESTOP", "KNEE_STALE", "KNEE_NONFINITE", "OUTPUT_NONFINITE"].includes(name) ? "bad" : "";
+    li.className = ALWAYS_BAD.includes(name) ? "bad" : "";
     const text = document.createElement("span");
     text.textContent = T.events[name] || name;
     const count = document.createElement("span");
     count.className = "count";
-    text.append(count);
+    const rate = document.createElement("span");
+    rate.className = "rate";
+    text.append(count, rate);
     li.append(document.createElement("time"), text);
   }
-  li.dataset.count = String(Number(li.dataset.count) + 1);
+  li.dataset.count = String(Number(li.dataset.count) + times);
   li.querySelector("time").textContent = clock(Date.now() / 1000);
   li.querySelector(".count").textContent = li.dataset.count === "1" ? "" : ` ×${li.dataset.count}`;
   list.prepend(li);
@@ -347,8 +389,9 @@ function showProblems(title, lines, kind = "refused") {
 }
 
 /** Load a job's proposal into the table as edits; the normal apply path sends it, naming the job. */
-function reviewSuggestion(proposal, jobId) {
+function reviewSuggestion(proposal, jobId, mode) {
   const t = state.table;
+  state.suggestionImpedance = mode ? mode.split("+")[0] : null;   // the model the job tuned
   const target = {};
   for (const s of ["state1", "state2", "state3", "state4"]) target[s] = { ...t.running[s], ...(proposal[s] || {}) };
   t.loadTarget(target);
@@ -361,17 +404,30 @@ function reviewSuggestion(proposal, jobId) {
 
 async function applyChange(change, title, reasonValue = "") {
   const t = state.table;
-  const items = t.diff().map((d) => describeDiff(d));
+  // gains of the model that does not run are kept for a later switch: the running model ignores them
+  const running = state.mode ? state.mode.impedance : null;
+  const idle = (d) => running !== null && modelOf(d.field) !== null && modelOf(d.field) !== running;
+  const diffs = t.diff();
+  const items = diffs.map((d) => describeDiff(d) + (idle(d) ? ` — ${T.notRunning(T[modelOf(d.field)])}` : ""));
+  const nIdle = diffs.filter(idle).length;
   const big = t.bigChanges(state.meta.confirm_factor || 2);
   const trial = duringTrial();
+  const warn = [nIdle ? T.idleModel(nIdle, T[running === "viscimp" ? "neurimp" : "viscimp"], T[running]) : "",
+                trial.warn].filter(Boolean).join(" ");
   const { ok, reason } = await confirmDialog({
     title, hint: big.length ? `${T.applyHint} ${T.bigChanges}` : T.applyHint, items, reason: true, reasonValue,
-    warn: trial.warn, checks: [...big.map(T.confirmIt), ...trial.checks] });
+    warn, checks: [...big.map(T.confirmIt), ...trial.checks] });
   if (!ok) return;
   $("gains-problems").hidden = true;
   try {
     const body = { schedule: change, reason };
-    if (state.suggestion !== null) body.tuning_job = state.suggestion;
+    if (state.suggestion !== null) {
+      body.tuning_job = state.suggestion;
+      // a proposal for the other model runs that model: the change says so (the server refuses it otherwise)
+      if (state.suggestionImpedance && state.suggestionImpedance !== running) {
+        body.schedule = { ...change, impedance: state.suggestionImpedance };
+      }
+    }
     const { data } = await api("PUT", "/api/gains", body, { "If-Match": `"${t.version}"` });
     if (state.suggestion !== null) state.suggest.follow(state.suggestion).catch(failed);  // shows it applied
     state.suggestion = null;

@@ -39,10 +39,14 @@ const en = {
   controllerRunning: (plant) => `Controller running · ${plant}`,
   controllerAbsent: "Controller not running",
   controllerStopped: (s) => `Controller ${s}`,
+  controllerStalled: (s) => `Controller stalled for ${s} s: the knee holds its last command`,
+  controllerStalledBanner: "The controller is not ticking: the knee holds its last command (on the prosthesis its board "
+    + "switches to passive damping after 10 ms). Use the stop button on the knee itself if the patient is at risk.",
   lifecycles: { starting: "starting", stopped: "stopped", failed: "failed", died: "stopped unexpectedly",
                 running: "not answering" },
   timingOk: "Timing steady",
   timingBad: "Timing irregular: close other programs",
+  timingStalled: (ms) => `Controller stalled for ${ms} ms: recorded as a safety event of the trial`,
   timingUnknown: "Timing —",
   timingTitle: (hz, p99) => `The control loop ran ${hz} times per second; 99 % of its cycles were within `
     + `${p99} µs of the 1 ms period.`,
@@ -54,6 +58,17 @@ const en = {
     ? `Simulated patient fell — standing up again (${falls} fall${falls === 1 ? "" : "s"})`
     : `Simulated patient · ${falls === 0 ? "no falls" : `${falls} fall${falls === 1 ? "" : "s"}`}`,
   patientTitle: "Falls of the simulated patient since the controller started",
+  humracKinds: { active: "active", fading: "fading out", faded: "faded: reference invalid", off: "off" },
+  humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (last ${strides} stride${strides === 1 ? "" : "s"})` : ""}`,
+  humracNow: (kind) => `now ${kind}`,
+  alarmRate: (now, base) => `${now} per stride, usual for this schedule ${base}`,
+  alarmRateNew: (now) => `${now} per stride, the schedule's usual rate still being measured`,
+  notRunning: (model) => `${model} gain, not running`,
+  idleModel: (n, model, running) => `${n === 1 ? "This change is" : `${n} of these changes are`} to ${model}, which `
+    + `does not run: ${running} runs and ignores ${n === 1 ? "it" : "them"} until you switch to ${model}.`,
+  humracTitle: "What HuMRAC did over the last strides: active (the reference is valid and the adaptive moment acts), "
+    + "fading out (the reference went invalid or HuMRAC was switched off: the last moment fades to zero), "
+    + "faded (switched on, but the reference is invalid: no adaptive moment).",
   diskLow: (free, need) => `Disk almost full: ${free} free, a trial needs about ${need}. `
     + "Export and remove old data before the next trial.",
   streamLost: "Telemetry interrupted — reconnecting…",
@@ -254,6 +269,7 @@ const en = {
     REFERENCE_INVALID: "Reference invalid",
     BOARD_ESTOP: "Hardware e-stop pressed",
     IMU_NONFINITE: "IMU data invalid",
+    FALL: "Simulated patient fell",
   },
 
   users: "Accounts",
@@ -323,6 +339,9 @@ const en = {
   markShort: "shorter than the minimum",
   markAccepted: (by) => `accepted by ${by}`,
   stepStaysDue: "its step stays due",
+  stepRedone: (id) => `its step walked again in trial #${id}`,
+  estopWasReset: "An e-stop was latched during this trial and has been reset: the knee gives torque again. Stop "
+    + "the trial; its step stays due unless you accept it.",
   acceptTrial: "Accept anyway",
   acceptTitle: (id) => `Accept trial ${id} as walked?`,
   acceptHint: "The step then counts as done although the trial was short or saw an e-stop. Say why.",
@@ -343,6 +362,11 @@ const en = {
   protocolComplete: "Protocol complete.",
   closedAt: (w) => `Closed ${w}.`,
   buildThenClose: "Build the report below; close the session when nothing more is to be recorded.",
+  endEarly: "End session early…",
+  endEarlyConfirm: (steps) => `End the session now? Steps ${steps} are not done: they stay in the report as not done.`,
+  endedEarly: (steps) => `Session ended early: steps ${steps} not done.`,
+  modeStays: (mode) => `After closing, the knee keeps running ${mode}, the mode it runs now; switch it on the `
+    + "dashboard if the patient walks on.",
   closeSession: "Close session",
   closeConfirm: "Close this session? No more trials or answers can be added to it.",
   next: (s) => `Next: ${s}`,
@@ -414,10 +438,14 @@ const de = {
   controllerRunning: (plant) => `Regelung läuft · ${plant}`,
   controllerAbsent: "Regelung läuft nicht",
   controllerStopped: (s) => `Regelung ${s}`,
+  controllerStalled: (s) => `Regelung steht seit ${s} s still: das Knie hält seinen letzten Befehl`,
+  controllerStalledBanner: "Die Regelung taktet nicht: das Knie hält seinen letzten Befehl (an der Prothese schaltet "
+    + "die Platine nach 10 ms auf passive Dämpfung). Benutzen Sie bei Gefahr den Stopp-Knopf am Knie selbst.",
   lifecycles: { starting: "startet", stopped: "gestoppt", failed: "fehlgeschlagen", died: "unerwartet beendet",
                 running: "antwortet nicht" },
   timingOk: "Takt stabil",
   timingBad: "Takt unregelmäßig: andere Programme schließen",
+  timingStalled: (ms) => `Regelung stand ${ms} ms still: als Sicherheitsereignis des Versuchs erfasst`,
   timingUnknown: "Takt —",
   timingTitle: (hz, p99) => `Der Regelkreis lief ${hz}-mal pro Sekunde; 99 % seiner Zyklen lagen innerhalb von `
     + `${p99} µs um die Periode von 1 ms.`,
@@ -429,6 +457,17 @@ const de = {
     ? `Simulierte Person gestürzt — steht wieder auf (${falls} ${falls === 1 ? "Sturz" : "Stürze"})`
     : `Simulierte Person · ${falls === 0 ? "keine Stürze" : `${falls} ${falls === 1 ? "Sturz" : "Stürze"}`}`,
   patientTitle: "Stürze der simulierten Person seit dem Start des Reglers",
+  humracKinds: { active: "aktiv", fading: "blendet aus", faded: "ausgeblendet: Referenz ungültig", off: "aus" },
+  humracShares: (parts, strides) => `HuMRAC ${parts}${strides ? ` (letzte ${strides} ${strides === 1 ? "Doppelschritt" : "Doppelschritte"})` : ""}`,
+  humracNow: (kind) => `jetzt ${kind}`,
+  alarmRate: (now, base) => `${now} pro Doppelschritt, üblich für diesen Plan ${base}`,
+  alarmRateNew: (now) => `${now} pro Doppelschritt, die übliche Rate des Plans wird noch gemessen`,
+  notRunning: (model) => `${model}-Verstärkung, läuft nicht`,
+  idleModel: (n, model, running) => `${n === 1 ? "Diese Änderung betrifft" : `${n} dieser Änderungen betreffen`} `
+    + `${model}, das nicht läuft: ${running} läuft und übergeht sie, bis Sie auf ${model} umschalten.`,
+  humracTitle: "Was HuMRAC in den letzten Doppelschritten tat: aktiv (die Referenz ist gültig, das adaptive Moment "
+    + "wirkt), blendet aus (die Referenz wurde ungültig oder HuMRAC wurde ausgeschaltet: das letzte Moment geht auf "
+    + "null), ausgeblendet (eingeschaltet, aber die Referenz ist ungültig: kein adaptives Moment).",
   diskLow: (free, need) => `Speicher fast voll: ${free} frei, ein Versuch braucht etwa ${need}. `
     + "Exportieren und entfernen Sie alte Daten vor dem nächsten Versuch.",
   streamLost: "Telemetrie unterbrochen — verbinde neu…",
@@ -584,7 +623,7 @@ const de = {
   suggestReview: "Prüfen und anwenden…",
   suggestLoaded: (id) => `Der Vorschlag von Auftrag ${id} steht als Änderungen in der Tabelle: prüfen Sie sie, `
     + "ändern Sie, was Sie möchten, dann „Prüfen & anwenden“.",
-  suggestReason: (id) => `vorgeschlagen von Abstimmungsauftrag ${id}`,
+  suggestReason: (id) => `vorgeschlagen von Vorschlagsauftrag ${id}`,
   suggestConfirmTrial: "Ich bestätige: die Suche starten, während der Versuch aufzeichnet",
   trialBesideTuningConfirm: "Ich bestätige: den Versuch starten, während die Suche läuft",
   modeNames: { neurimp: "NeurImp", viscimp: "ViscImp", "neurimp+humrac": "NeurImp + HuMRAC",
@@ -635,6 +674,7 @@ const de = {
     REFERENCE_INVALID: "Referenz ungültig",
     BOARD_ESTOP: "Hardware-Not-Halt gedrückt",
     IMU_NONFINITE: "IMU-Daten ungültig",
+    FALL: "Simulierte Person gestürzt",
   },
 
   users: "Konten",
@@ -703,6 +743,9 @@ const de = {
   markShort: "kürzer als das Minimum",
   markAccepted: (by) => `akzeptiert von ${by}`,
   stepStaysDue: "sein Schritt bleibt offen",
+  stepRedone: (id) => `sein Schritt wurde in Versuch #${id} erneut gegangen`,
+  estopWasReset: "Während dieses Versuchs wurde ein Not-Halt ausgelöst und zurückgesetzt: das Knie gibt wieder "
+    + "Drehmoment. Beenden Sie den Versuch; sein Schritt bleibt offen, außer Sie akzeptieren ihn.",
   acceptTrial: "Trotzdem akzeptieren",
   acceptTitle: (id) => `Versuch ${id} als gegangen akzeptieren?`,
   acceptHint: "Der Schritt gilt dann als erledigt, obwohl der Versuch kurz war oder einen Not-Halt hatte. "
@@ -724,6 +767,12 @@ const de = {
   protocolComplete: "Protokoll abgeschlossen.",
   closedAt: (w) => `Abgeschlossen ${w}.`,
   buildThenClose: "Erstellen Sie unten den Bericht; schließen Sie die Sitzung, wenn nichts mehr aufzuzeichnen ist.",
+  endEarly: "Sitzung vorzeitig beenden…",
+  endEarlyConfirm: (steps) => `Sitzung jetzt beenden? Die Schritte ${steps} sind nicht erledigt: Der Bericht führt sie `
+    + "als nicht erledigt.",
+  endedEarly: (steps) => `Sitzung vorzeitig beendet: Schritte ${steps} nicht erledigt.`,
+  modeStays: (mode) => `Nach dem Abschließen läuft das Knie weiter mit ${mode}, dem jetzigen Modus; schalten Sie ihn `
+    + "im Dashboard um, falls die Person weitergeht.",
   closeSession: "Sitzung abschließen",
   closeConfirm: "Diese Sitzung abschließen? Danach können keine Versuche oder Antworten mehr hinzukommen.",
   next: (s) => `Als Nächstes: ${s}`,

@@ -29,6 +29,7 @@ export class SafetyStrip {
     this.rec = el("span", { id: "chip-recorder", class: "chip muted", text: "–" });
     this.trial = el("span", { id: "chip-trial", class: "chip rec", hidden: "" });
     this.patient = el("span", { id: "chip-patient", class: "chip muted", title: T.patientTitle, hidden: "" });
+    this.humrac = el("span", { id: "chip-humrac", class: "chip muted", title: T.humracTitle, hidden: "" });
     this.button = el("button", { id: "estop", class: "estop", type: "button", title: T.estopTitle, text: T.estop });
     this.reset = el("button", { id: "estop-reset", type: "button", text: T.estopReset });
     this.reset.hidden = !therapist;
@@ -39,7 +40,7 @@ export class SafetyStrip {
     this.dead = el("div", { id: "server-banner", class: "banner danger", role: "alert", hidden: "" });
     this.disk = el("div", { id: "disk-banner", class: "banner warn", role: "alert", hidden: "" });
     host.replaceChildren(el("div", { class: "strip-bar" }, this.ctl, this.loop, this.rec, this.trial, this.patient,
-                                el("span", { class: "spacer" }), this.button), this.banner, this.dead, this.disk);
+                                this.humrac, el("span", { class: "spacer" }), this.button), this.banner, this.dead, this.disk);
     host.classList.add("safety-strip");
     this.button.addEventListener("click", () => this.latch());
     this.reset.addEventListener("click", () => this.clear());
@@ -85,6 +86,14 @@ export class SafetyStrip {
     } catch { /* the banner stands without a name */ }
   }
 
+  /** What HuMRAC does (`web/humrac.js` humracWords; the dashboard, which has the stream), or null to hide it. */
+  showHumrac(words) {
+    this.humrac.hidden = !words;
+    if (!words) return;
+    this.humrac.textContent = words.strip;
+    this.humrac.className = `chip ${words.cls}`;
+  }
+
   /** The running trial's id, or null. */
   get trialId() { return this.status && this.status.controller.trial_id ? this.status.controller.trial_id : null; }
 
@@ -102,17 +111,19 @@ export class SafetyStrip {
     const c = data.controller;
     const up = c.running;
     this.dead.hidden = up;
-    if (!up) this.dead.textContent = T.controllerDown;
+    if (!up) this.dead.textContent = c.stalled ? T.controllerStalledBanner : T.controllerDown;
     this.button.disabled = !up;
     this.button.textContent = up ? T.estop : T.estopUnavailable;
     const plant = T.plantNames[c.plant] || c.plant;
     this.ctl.textContent = up ? T.controllerRunning(plant)
+      : c.stalled ? T.controllerStalled(num(c.heartbeat_age_s, 1))
       : (c.lifecycle === "absent" ? T.controllerAbsent : T.controllerStopped(T.lifecycles[c.lifecycle] || c.lifecycle));
     this.ctl.className = `chip ${up ? "ok" : "bad"}`;
     if (up && c.loop_hz !== null) {
       const steady = Math.abs(c.loop_hz - 1000) < TIMING_OK_HZ && c.period_err_p99_us < TIMING_OK_US;
-      this.loop.textContent = steady ? T.timingOk : T.timingBad;
-      this.loop.className = `chip ${steady ? "muted" : "warn"}`;
+      this.loop.textContent = typeof c.stall_max_ms === "number" ? T.timingStalled(num(c.stall_max_ms, 0))
+        : steady ? T.timingOk : T.timingBad;
+      this.loop.className = `chip ${typeof c.stall_max_ms === "number" ? "bad" : steady ? "muted" : "warn"}`;
       this.loop.title = T.timingTitle(num(c.loop_hz, 0), num(c.period_err_p99_us, 1));
     } else {
       this.loop.textContent = T.timingUnknown;

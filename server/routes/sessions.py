@@ -6,6 +6,7 @@ import time
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, status
+from pydantic import BaseModel, Field
 
 from sessions.instruments import load_instruments
 from sessions.models import NotesIn, Session, SessionIn
@@ -13,6 +14,7 @@ from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, 
 from sessions.recorder import read_status
 
 from ..deps import DataDirDep, RecordsDep, SettingsDep, TherapistDep, ViewerDep
+from ..notes_policy import may_read_notes, withheld
 
 router = APIRouter(tags=["sessions"])
 
@@ -23,9 +25,10 @@ def list_protocols(_: ViewerDep, data_dir: DataDirDep) -> list[Protocol]:
 
 
 @router.get("/api/sessions", summary="sessions, newest first")
-def list_sessions(_: ViewerDep, records: RecordsDep,
+def list_sessions(user: ViewerDep, records: RecordsDep,
                   subject_id: Annotated[int | None, Query(ge=1)] = None) -> list[Session]:
-    return records.sessions(subject_id)
+    return [s if may_read_notes(user.role) else s.model_copy(update={"notes": withheld(user.role, s.notes)})
+            for s in records.sessions(subject_id)]
 
 
 @router.post("/api/sessions", status_code=status.HTTP_201_CREATED, summary="open a session with a protocol")
@@ -45,7 +48,8 @@ def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, dat
                           "message": f"protocol {protocol.id} asks instrument {protocol.instrument!r}, which is "
                                      "neither built in nor in <data dir>/instruments: fix the protocol file"}]})
     plan = make_plan(protocol, body.randomise, body.blinded, body.seed)
-    return records.add_session(body, plan.model_dump(mode="json"), user.name, settings.plant)
+    plant = f"{settings.plant}:{settings.plant_detail}" if settings.plant_detail else settings.plant
+    return records.add_session(body, plan.model_dump(mode="json"), user.name, plant)
 
 
 def session_state(records, session_id: int, data_dir) -> dict:
@@ -75,15 +79,31 @@ def session_state(records, session_id: int, data_dir) -> dict:
 
 
 @router.get("/api/sessions/{session_id}", summary="a session: plan, progress, timer, trials, responses")
-def get_session(session_id: int, _: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> dict:
-    return session_state(records, session_id, data_dir)
+def get_session(session_id: int, user: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> dict:
+    state = session_state(records, session_id, data_dir)
+    return {**state, "session": withheld(user.role, state["session"]), "subject": withheld(user.role, state["subject"])}
 
 
-@router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers)")
-def close_session(session_id: int, user: TherapistDep, records: RecordsDep) -> Session:
+class CloseIn(BaseModel):
+    """Why a session ends before every step is done (required then; e.g. "the patient is tired")."""
+
+    reason: str = Field(default="", max_length=500)
+
+
+@router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers); "
+             "early, with a reason, while steps are left")
+def close_session(session_id: int, user: TherapistDep, records: RecordsDep, body: CloseIn | None = None) -> Session:
     if records.running_trial() is not None and records.running_trial().session_id == session_id:
         raise HTTPException(status.HTTP_409_CONFLICT, "a trial of this session is running: stop it first")
-    return records.close_session(session_id, user.name)
+    sess = records.session(session_id)
+    prog = progress(plan_from_json(sess.plan), records.trials(session_id), records.responses(session_id))
+    left = [s.index + 1 for s in plan_from_json(sess.plan).steps if s.index not in prog["done"]]
+    reason = (body.reason if body else "").strip()
+    if left and sess.closed_at is None and not reason:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY,
+                            f"steps {', '.join(map(str, left))} are not done: give the reason for ending the session "
+                            "early (e.g. the patient is tired)")
+    return records.close_session(session_id, user.name, reason, left)
 
 
 @router.put("/api/sessions/{session_id}/notes", summary="replace a session's notes (audited; also once closed)")

@@ -33,7 +33,8 @@ from sessions.export import trial_c3d, trial_csv
 from sessions.models import Trial
 from sessions.protocol import MODES, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
-from sessions.recording import RecordingError, read_recording
+from sessions.recording import RecordingError, controller_stalls, read_recording
+from sessions.report_events import fall_starts_s
 
 from ..deps import (
     CommandLockDep,
@@ -177,7 +178,7 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
 
 @router.post("/api/trials/{trial_id}/stop", summary="stop the running trial")
 def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
-               lock: CommandLockDep, data_dir: DataDirDep) -> TrialPublic:
+               lock: CommandLockDep, data_dir: DataDirDep, settings: SettingsDep) -> TrialPublic:
     t = records.trial(trial_id)
     if t.status != "running":
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {trial_id} is not running (it is {t.status})")
@@ -202,7 +203,7 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     while time.monotonic() < end and not trial_complete(data_dir, trial_id):
         time.sleep(0.02)
     try:
-        _note_safety(records, t, data_dir, ctl, reply)
+        _note_safety(records, t, data_dir, ctl, reply, settings.stall_threshold_s)
     except sqlite3.Error as exc:   # the trial is stopped and stored; only its notes could not be
         warn(f"trial {trial_id}: safety events not stored ({exc})")
     if body.accept and not body.abort:
@@ -218,8 +219,8 @@ def accept_trial(trial_id: int, body: TrialAccept, user: TherapistDep, records: 
                    data_dir)
 
 
-def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
-    """Safety events of a trial: e-stop, safety flags in the recording, recording problems."""
+def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold_s: float) -> None:
+    """Safety events of a trial: e-stop, safety flags in the recording, controller stalls, recording problems."""
     try:
         doc = ctl.config() or {}
     except Exception:
@@ -235,6 +236,7 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
         records.add_safety_event(t.session_id, t.id, "recording missing",
                                  "no recording file: was the recorder running?")
         return
+    _note_timed_events(records, t, rec.records, stall_threshold_s)
     estop = np.count_nonzero(rec.records["flags"] & Flag.ESTOP)
     if estop:
         records.mark_trial_estop(t.id)
@@ -251,6 +253,21 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply) -> None:
         records.add_safety_event(t.session_id, t.id, "recording gap",
                                  f"{rec.lost_total} samples lost ({why or 'none'}), torn tail {rec.torn_tail_bytes} B; "
                                  f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
+
+
+def _note_timed_events(records, t: Trial, r: np.ndarray, stall_threshold_s: float) -> None:
+    """The trial's falls (each at its time) and its controller stalls (the longest's time)."""
+    for at_s in fall_starts_s(r):
+        records.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
+                                 at=t.started_at + at_s)
+    stalls = controller_stalls(r, stall_threshold_s)
+    if stalls:
+        at_s, longest_s = max(stalls, key=lambda st: st[1])
+        records.add_safety_event(t.session_id, t.id, "controller stall",
+                                 f"the 1 kHz loop stalled {len(stalls)} time{'s' if len(stalls) > 1 else ''} for more "
+                                 f"than {stall_threshold_s * 1e3:g} ms, the longest {longest_s * 1e3:.0f} ms at "
+                                 f"{at_s:.1f} s into the trial: the knee held its last command meanwhile",
+                                 at=t.started_at + at_s)
 
 
 def _public(t: Trial, data_dir) -> TrialPublic:

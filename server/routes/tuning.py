@@ -4,7 +4,9 @@
 the candidates of `controller.tune.run_study` in a child process (`server.tuning_runner`), starting
 from the running schedule, in the running mode unless another is asked. One job at a time (409
 naming the one that runs). While a trial records on the hardware the start is refused (409) unless
-the body confirms it: the search takes CPU the 1 kHz loop needs. ``GET`` reads jobs (viewers too):
+the body confirms it: the search takes CPU the 1 kHz loop needs. A server whose ``tuning_workers``
+exceeds the cores minus one refuses every start on the hardware (409 saying so) and warns on the
+simulator (the answer's ``warning``). ``GET`` reads jobs (viewers too):
 state, progress and, once done, the result (proposal, predicted metrics of the start and the
 proposal on held-out seeds, history). ``POST .../cancel`` stops a running job (therapist). Start and
 cancel are audited. A job never changes the gains: the therapist reviews the proposal and applies it
@@ -37,7 +39,7 @@ from ..deps import (
 )
 from ..settings import tuning_storage
 from ..tuning_runner import default_workers
-from .commands import applied_config, refused_422
+from .commands import applied_config, refused_422, warn
 
 router = APIRouter(prefix="/api/tuning", tags=["tuning"])
 
@@ -45,6 +47,9 @@ Mode = Literal["neurimp", "viscimp", "neurimp+humrac", "viscimp+humrac"]
 #: The virtual patient's anthropometric range (`PatientOptions`; spelled out so the server does not import MuJoCo).
 HEIGHT_RANGE_M = (1.4, 2.1)
 MASS_RANGE_KG = (40.0, 150.0)
+#: Simulated walking one job may ask for (candidates x tuning walks x their seconds, plus the re-scoring), s: about
+#: 8 jobs of the defaults (200 x 2 x 30 s + 2 x 3 x 60 s); 5,000 x 20 x 300 s would take days.
+MAX_WALKING_S = 100_000.0
 
 
 class TuningStart(BaseModel):
@@ -89,11 +94,13 @@ class TuningJobPublic(BaseModel):
                                                       "job's read, not in the list)")
     uses: list[dict[str, Any]] = Field(default_factory=list, description="gain changes made from the proposal: "
                                                                          "``{at, user_name, schedule_version}``")
+    warning: str = Field(default="", description="in a start's answer: why this job may disturb the control loop "
+                                                 "(too many evaluation processes for this machine)")
 
 
 def _public(job: TuningJob, tuning=None) -> TuningJobPublic:
     """The job; with ``tuning`` (a single job's read) its result and uses too."""
-    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k not in ("result", "uses")}
+    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k not in ("result", "uses", "warning")}
     if tuning is None:
         return TuningJobPublic(**d, result=None)
     uses = [{"at": u.at, "user_name": u.user_name, "schedule_version": u.schedule_version}
@@ -109,6 +116,19 @@ def trial_refusal(plant: str, running: Trial | None, confirmed: bool) -> str | N
             "loop needs. Start it after the trial, or confirm to start it anyway")
 
 
+def workers_refusal(workers: int | None, ray_address: str | None) -> str | None:
+    """Why the server's ``tuning_workers`` is too many for this machine, or None: more local evaluation processes
+    than the cores minus one leave the 1 kHz loop no core of its own (on 2 cores, 2 workers put 0.1 % of its ticks
+    over 1 ms late and stalled it for 130 ms; one was within noise). On the hardware a start is refused; on the
+    simulator it runs with this as its ``warning``."""
+    limit = default_workers()
+    if ray_address or workers is None or workers <= limit:
+        return None
+    return (f"KNEETUNE_TUNING_WORKERS is {workers}, but this machine may give a tuning job at most {limit} "
+            f"evaluation process{'es' if limit > 1 else ''} (its cores minus one, kept for the 1 kHz control loop): "
+            f"set it to {limit} or less, or leave it unset, and restart kneetune serve")
+
+
 def _anthropometrics_problems(height_m: float, mass_kg: float) -> list[dict]:
     out = []
     for field, value, (lo, hi), unit in (("height_m", height_m, HEIGHT_RANGE_M, "m"),
@@ -118,6 +138,18 @@ def _anthropometrics_problems(height_m: float, mass_kg: float) -> list[dict]:
                         "message": f"the subject's {field.split('_')[0]} ({value:g} {unit}) is outside the virtual "
                                    f"patient's range {lo:g}-{hi:g} {unit}: no suggestion can be computed for them"})
     return out
+
+
+def _within_budget(options: dict) -> None:
+    walking_s = (options["evaluations"] * options["seeds"] * options["seconds"]
+                 + 2 * options["heldout_seeds"] * options["heldout_seconds"])
+    if walking_s > MAX_WALKING_S:
+        message = (f"{options['evaluations']} candidates x {options['seeds']} walks x {options['seconds']:g} s "
+                   f"(and the re-scoring) is {walking_s:,.0f} s of simulated walking, more than a job may take "
+                   f"({MAX_WALKING_S:,.0f} s, about 8 default jobs): ask fewer candidates, walks or seconds")
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {"message": message, "problems": [
+            {"field": "evaluations", "value": options["evaluations"], "bound": f"walking <= {MAX_WALKING_S:g} s",
+             "message": message}]})
 
 
 def _validated(options: dict) -> None:
@@ -143,10 +175,14 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     if problems:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                             {"message": "; ".join(p["message"] for p in problems), "problems": problems})
+    runner.reap(tuning)
     running = tuning.running()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"tuning job {running.id} is running: wait for it to finish "
                                                       "or cancel it, then start again")
+    too_many = workers_refusal(settings.tuning_workers, settings.tuning_ray_address)
+    if too_many and settings.plant == "hardware":
+        raise HTTPException(status.HTTP_409_CONFLICT, too_many)
     why = trial_refusal(settings.plant, records.running_trial(), body.confirm_during_trial)
     if why:
         raise HTTPException(status.HTTP_409_CONFLICT, {"message": why, "confirm": "confirm_during_trial"})
@@ -161,7 +197,8 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                "start": cfg.schedule.model_dump(mode="json"), "storage": tuning_storage(data_dir),
                "study_name": None, "sampler_seed": 0}
     _validated(options)
-    job = tuning.add(sess.id, subj.id, mode, options, user.name)
+    _within_budget(options)
+    job = runner.add(tuning, sess.id, subj.id, mode, options, user.name)
     try:   # a job that is not audited or has no process must not block the next one
         store.audit(user.name, "tuning.start", None,
                     {"job": job.id, "mode": mode, "evaluations": body.evaluations, "seeds": options["seeds"],
@@ -170,21 +207,32 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
                      "start_version": cfg.schedule.version, "during_trial": body.confirm_during_trial},
                     applied=True, detail=f"session {sess.id} tuning job {job.id}")
         runner.start(store, job.id, job.options)
+        if too_many:
+            warn(f"tuning job {job.id} started on the simulator although {too_many}")
     except BaseException as exc:
+        runner.disown(job.id)
         with contextlib.suppress(sqlite3.Error):
             tuning.finish(job.id, "failed", error=f"the job could not start: {exc}")
         raise
-    return _public(tuning.job(job.id), tuning)
+    return _public(tuning.job(job.id), tuning).model_copy(update={"warning": too_many or ""})
+
+
+def _reap(runner, tuning) -> None:
+    """A read shows a dead job as failed; on a full disk it shows the row as it is (the watcher retries)."""
+    with contextlib.suppress(sqlite3.Error):
+        runner.reap(tuning)
 
 
 @router.get("/jobs", summary="suggested-gains jobs, newest first (without their results)")
-def list_jobs(_: ViewerDep, tuning: TuningJobsDep,
+def list_jobs(_: ViewerDep, tuning: TuningJobsDep, runner: TuningRunnerDep,
               session_id: Annotated[int | None, Query(ge=1, le=2**62)] = None) -> list[TuningJobPublic]:
+    _reap(runner, tuning)
     return [_public(j) for j in tuning.jobs(session_id)]
 
 
 @router.get("/jobs/{job_id}", summary="a job: state, progress and, once ended, its result")
-def get_job(job_id: int, _: ViewerDep, tuning: TuningJobsDep) -> TuningJobPublic:
+def get_job(job_id: int, _: ViewerDep, tuning: TuningJobsDep, runner: TuningRunnerDep) -> TuningJobPublic:
+    _reap(runner, tuning)
     return _public(tuning.job(job_id), tuning)
 
 

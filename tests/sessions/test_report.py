@@ -84,6 +84,95 @@ def report(tmp_path_factory):
     return rep, progress, d
 
 
+@pytest.fixture(scope="module")
+def recorded(report):
+    """The same session analysed against the recorded reference (the report's default)."""
+    rep, _, d = report
+    return build_report(Records(open_store(d)), rep.session["id"], d)
+
+
+def test_humrac_conditions_fall_back_to_the_normative_band_and_say_so(report, recorded, tmp_path):
+    """With the CLME reference invalid for most of each stride, the recorded reference leaves the HuMRAC
+    walks without strides: the condition is measured against the normative band instead (both walks, so the
+    Delta compares like with like), marked in the tables and explained in words."""
+    rep, _, _ = report
+    rows = {r["condition"]: r for r in recorded.table_iv}
+    by_id = {r.trial.id: r for r in recorded.trials}
+    fell_back = [r for r in rows.values() if r["fallback"]]
+    assert fell_back, "the virtual patient's HuMRAC walks lose their recorded reference"
+    for r in rows.values():
+        humrac_walk = any(by_id[r[f"trial_{k}"]].trial.humrac for k in (1, 2))
+        assert r["fallback"] == humrac_walk or not r["fallback"]
+        if r["fallback"]:
+            assert r["n_1"] >= 2 and r["n_2"] >= 2 and r["delta_pct"] is not None   # no "not complete"
+            # the same numbers as the whole report against the normative band
+            want = next(x for x in rep.table_iv if x["condition"] == r["condition"])
+            assert r["rmse_1"] == pytest.approx(want["rmse_1"]) and r["rmse_2"] == pytest.approx(want["rmse_2"])
+            assert {by_id[r["trial_1"]].reference, by_id[r["trial_2"]].reference} == {"normative"}
+            assert r["invalid_pct"] > 10
+        else:
+            assert {by_id[r["trial_1"]].reference, by_id[r["trial_2"]].reference} == {"recorded"}
+    flat = " ".join(_pdf_text(render_pdf(recorded), tmp_path, "-l", "1").split())
+    assert "Not complete" not in flat
+    assert "HuMRAC's recorded reference was invalid for up to" in flat and "normative band" in flat
+    assert f"{fell_back[0]['condition']} (normative)" in flat
+    de = " ".join(_pdf_text(render_pdf(recorded, lang="de"), tmp_path, "-l", "1").split())
+    assert "Referenz von HuMRAC war in bis zu" in de
+
+
+def test_each_trial_says_what_humrac_did(recorded):
+    """Per trial, the shares of its time HuMRAC was active, fading out and faded (reference invalid); off: '-'."""
+    html = render_html(recorded)
+    tables = Tables()
+    tables.feed(html)
+    trials = next(t for t in tables.tables if t and "HuMRAC (share of the trial)" in t[0])
+    col = trials[0].index("HuMRAC (share of the trial)")
+    cells = {int(row[0]): row[col] for row in trials[1:]}
+    for r in recorded.trials:
+        if not r.trial.humrac:
+            assert r.humrac is None and cells[r.trial.id] == "-"
+            continue
+        shares = dict(re.findall(r"(active|fading out|faded: reference invalid|off) (\d+) %", cells[r.trial.id]))
+        assert abs(sum(map(int, shares.values())) - 100) <= 2, cells[r.trial.id]
+        invalid = ~np.isfinite(r.recording.records["reference_knee_angle_deg"])
+        want = 100 * np.count_nonzero(invalid) / len(invalid)
+        got = int(shares.get("fading out", 0)) + int(shares.get("faded: reference invalid", 0))
+        assert abs(got - want) <= 2, (cells[r.trial.id], want)
+
+
+def test_an_estop_reset_mid_trial_is_reported_as_what_happened(recorded, tmp_path):
+    """A latch pressed and reset during a trial reads "reset ... the trial went on", never "latched at the end
+    of the trial"; a latch still set when the trial stopped reads so."""
+    import dataclasses
+
+    from controller.runtime.ipc import Flag
+    from sessions.models import SafetyEvent
+    from sessions.report_events import recorded_safety
+
+    first, second = recorded.trials[0], recorded.trials[1]
+    trials = []
+    for r, window in ((first, slice(5000, 8000)), (second, slice(9000, None))):
+        recs = r.recording.records.copy()
+        recs["flags"][window] |= int(Flag.ESTOP)
+        trials.append(dataclasses.replace(r, recording=dataclasses.replace(r.recording, records=recs),
+                                          safety=recorded_safety(recs)))
+    latch = [next(f for f in t.safety if f["flag"] == "ESTOP") for t in trials]
+    assert latch[0]["at_end"] is False and latch[1]["at_end"] is True
+    pressed = SafetyEvent(id=900, session_id=recorded.session["id"], trial_id=first.trial.id,
+                          at=first.trial.started_at + 5, kind="estop latched",   # as stored before the kind "estop"
+                          detail="the e-stop was latched by anna (therapist) during the trial")
+    held = SafetyEvent(id=901, session_id=recorded.session["id"], trial_id=second.trial.id,
+                       at=second.trial.ended_at, kind="estop latched",
+                       detail="the e-stop was latched when the trial stopped")
+    rep = dataclasses.replace(recorded, trials=trials + recorded.trials[2:], safety=[*recorded.safety, pressed, held])
+    html = html_module.unescape(render_html(rep))
+    assert "latched 5.0 s into the trial and reset 3.0 s later; the trial went on" in html
+    assert "latched 9.0 s into the trial and still latched when it ended" in html
+    assert "e-stop latched at the end of the trial" not in html   # each latch is told once, from the recording
+    de = html_module.unescape(render_html(rep, lang="de"))
+    assert "5,0 s nach Versuchsbeginn ausgelöst und 3,0 s später zurückgesetzt" in de
+
+
 def _pdf_text(pdf: bytes, tmp_path, *args) -> str:
     (tmp_path / "r.pdf").write_bytes(pdf)
     return subprocess.run(["pdftotext", *args, str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,
@@ -112,6 +201,57 @@ def test_falls_of_the_simulated_patient_are_counted_per_trial(report):
     for r in rep.trials:
         fallen = r.recording.records["fallen"].astype(bool)
         assert r.falls == int(np.count_nonzero(fallen[1:] & ~fallen[:-1]))   # each fall: a pause on the ground
+
+
+def test_each_fall_is_a_timed_safety_event(report):
+    """A fall of the simulated patient is listed in the safety events on its own row, at its time, and
+    counted on the first page."""
+    import dataclasses
+
+    from sessions.report_events import fall_starts_s, recorded_safety
+
+    rep, _, _ = report
+    r0 = rep.trials[0]
+    recs = r0.recording.records.copy()
+    recs["fallen"] = 0
+    recs["fallen"][4000:5500] = 1
+    recs["fallen"][12000:13000] = 1
+    starts = fall_starts_s(recs)
+    assert starts == pytest.approx([4.0, 12.0], abs=0.01)
+    fell = dataclasses.replace(r0, recording=dataclasses.replace(r0.recording, records=recs),
+                               safety=recorded_safety(recs))
+    others = []
+    for r in rep.trials[1:]:   # the virtual patient of the other trials may fall too: not here
+        upright = r.recording.records.copy()
+        upright["fallen"] = 0
+        others.append(dataclasses.replace(r, recording=dataclasses.replace(r.recording, records=upright),
+                                          safety=recorded_safety(upright)))
+    rep = dataclasses.replace(rep, trials=[fell, *others])
+    tables = Tables()
+    tables.feed(html_module.unescape(render_html(rep)))
+    safety = next(t for t in tables.tables if t and t[0][:3] == ["when", "trial", "event"])
+    rows = [row for row in safety[1:] if row[2] == "simulated patient fell"]
+    assert [(row[1], row[4]) for row in rows] == [(str(r0.trial.id), f"{t:.1f} s into the trial") for t in starts]
+    assert f"simulated patient fell ×2 (trials {r0.trial.id})" in " ".join(_summary_text(rep))
+
+
+def _summary_text(rep):
+    from sessions.report import _summary
+    from sessions.report_text import Texts
+
+    return [str(v) for v in _summary(rep, Texts("en")).values()]
+
+
+def test_fall_times_need_a_patient():
+    from sessions.recording import FILE_DTYPE
+    from sessions.report_events import fall_starts_s
+
+    r = np.zeros(6, FILE_DTYPE)
+    r["t_ns"] = np.arange(6) * 1_000_000
+    r["fallen"] = [1, 0, 0, 1, 1, 0]
+    assert fall_starts_s(r) == pytest.approx([0.0, 0.003])
+    r["contacts"] = -1
+    assert fall_starts_s(r) == []
 
 
 def test_falls_need_a_patient_in_the_recording():
@@ -193,7 +333,8 @@ def test_first_page_is_a_clinical_summary(report, tmp_path):
     flat = " ".join(page1.split())
     c2 = next(r for r in rep.table_iv if r["condition"] == "2")   # in words, whichever way it went
     closer = "NeurImp + HuMRAC" if c2["delta_pct"] < 0 else "NeurImp"
-    for phrase in ("SIMULATED", "Clinical summary", rep.subject["code"], f"{rep.subject['height_m']:.2f} m",
+    for phrase in ("SIMULATED", "virtual patient on MuJoCo, body S1 (1.78 m, 85 kg)", "Clinical summary",
+                   rep.subject["code"], f"{rep.subject['height_m']:.2f} m",
                    f"{rep.subject['mass_kg']:.1f} kg", "Result per condition", f"{closer} followed the reference",
                    "Settings at the end", "Differences from Table I",
                    "Gain schedule version 3", "state 1 (early-mid stance): stiffness K (Nm/°) 3.84 → 4",
@@ -218,9 +359,15 @@ def test_real_hardware_is_not_marked_simulated(report, tmp_path):
     rep, _, _ = report
     import dataclasses
 
-    hw = dataclasses.replace(rep, session={**rep.session, "plant": "hardware"})
+    hw = dataclasses.replace(rep, session={**rep.session, "plant": "hardware:profile:angelaa-left"})
     assert "SIMULATED" not in render_html(hw) and "SIMULATED" in render_html(rep)
-    assert "SIMULATED" not in _pdf_text(render_pdf(hw), tmp_path, "-l", "1")
+    page1 = _pdf_text(render_pdf(hw), tmp_path, "-l", "1")
+    assert "SIMULATED" not in page1 and "ANGELAA prosthesis hardware, profile angelaa-left" in " ".join(page1.split())
+    # sessions stored before the plant's detail: named by kind
+    old = dataclasses.replace(rep, session={**rep.session, "plant": "sim"})
+    assert "walking simulator (SIMULATED)" in render_html(old)
+    replay = dataclasses.replace(rep, session={**rep.session, "plant": "sim:replay"})
+    assert "replay walking simulator: recorded gait played back (SIMULATED)" in render_html(replay)
 
 
 def test_pdf_table_headers_break_only_between_words(report, tmp_path):
@@ -254,8 +401,11 @@ def test_german_report_has_every_text_and_german_numbers(report):
     for phrase in ("Klinische Zusammenfassung", "SIMULIERT", "Ergebnis je Bedingung", "Änderungsprotokoll",
                    "Sicherheitsereignisse", "Spindel-Steifigkeit (Nm/°)",
                    f"{rep.subject['height_m']:.2f} m".replace(".", ","), "Versuch gestartet",
-                   "Zustand 3 (Schwungbeugung): intrinsische Steifigkeit (Nm/°) 1,4 → 0,5"):
+                   "Zustand 3 (Schwungflexion): intrinsische Steifigkeit (Nm/°) 1,4 → 0,5",
+                   "Mittel (SD), Doppelschritte"):
         assert phrase in html, phrase
+    # one glossary with the dashboard: a stride is a "Doppelschritt", state 3 the "Schwungflexion"
+    assert "Schwungbeugung" not in html and "über Schritte" not in html
     for english in ("Clinical summary", "Result per condition", "Safety events", "Audit log", "trial started",
                     "followed the reference", "spindle stiffness", "1.80 m", "Subject notes"):
         assert english not in html, english
@@ -292,6 +442,20 @@ def test_catalogue_has_every_key_in_german_with_the_same_placeholders():
 
 @pytest.mark.skipif(shutil.which("pdftoppm") is None and not os.environ.get("CI"),
                     reason="pdftoppm (poppler-utils) is not installed (CI installs it and runs this test)")
+def test_pdf_figures_use_the_page_width(report, tmp_path):
+    """Each Fig. 6 analogue spans the page: its x-axis label sits in the middle of the page, not of its left half."""
+    rep, _, _ = report
+    (tmp_path / "r.pdf").write_bytes(render_pdf(rep))
+    box = subprocess.run(["pdftotext", "-bbox", str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,
+                         check=True).stdout
+    page_w = float(re.search(r'<page width="([\d.]+)"', box).group(1))
+    labels = [(float(a), float(b)) for a, b in re.findall(r'<word xMin="([\d.]+)" yMin="[\d.]+" xMax="([\d.]+)" '
+                                                       r'yMax="[\d.]+">cycle</word>', box)]
+    assert len(labels) >= len(rep.figures)
+    for x0, x1 in labels:
+        assert 0.4 < (x0 + x1) / 2 / page_w < 0.6, (x0, x1, page_w)
+
+
 def test_pdf_renders_to_pages(report, tmp_path):
     rep, _, _ = report
     pdf = render_pdf(rep)

@@ -152,6 +152,27 @@ def test_switch_the_impedance_model_needs_a_reason(page, served):
     page.wait_for_selector("#audit-body :text('Impedance model ViscImp → NeurImp')")
 
 
+def test_a_change_to_the_model_that_does_not_run_says_so_before_it_is_applied(page, served):
+    """With NeurImp running, a ViscImp gain can still be edited (for a later switch), and the review says that
+    the running model ignores it."""
+    assert _api(page, served, "/api/mode")["impedance"] == "neurimp"
+    page.locator("input[data-state=state4][data-field=B]").fill("0.1")
+    page.click("#btn-review")
+    page.wait_for_selector("#confirm[open]")
+    assert "— ViscImp gain, not running" in page.inner_text("#confirm-list")
+    assert page.inner_text("#confirm-warn") == ("This change is to ViscImp, which does not run: NeurImp runs and "
+                                                "ignores it until you switch to ViscImp.")
+    page.screenshot(path=str(ARTIFACTS / "dashboard-idle-model.png"))
+    page.click("#confirm-cancel")
+    page.click("#btn-discard")
+    page.locator("input[data-state=state4][data-field=k_i]").fill("0.2")   # the running model's: no warning
+    page.click("#btn-review")
+    page.wait_for_selector("#confirm[open]")
+    assert "not running" not in page.inner_text("#confirm-list") and page.is_hidden("#confirm-warn")
+    page.click("#confirm-cancel")
+    page.click("#btn-discard")
+
+
 def test_a_bad_gain_is_named_in_plain_words_and_cannot_be_applied(page, served):
     before = _api(page, served, "/api/gains")
     page.locator("input[data-state=state3][data-field=k_i]").fill("500")
@@ -203,6 +224,8 @@ def test_a_fivefold_change_asks_an_explicit_confirmation(page, served):
 
 def test_toggle_humrac_needs_a_reason(page, served):
     assert _api(page, served, "/api/mode")["humrac"] is False
+    page.wait_for_selector("#chip-humrac:has-text('HuMRAC off')")
+    assert page.inner_text("#humrac-status") == "off"
     page.click("label.switch")
     page.wait_for_selector("#confirm[open]")
     assert page.is_disabled("#confirm-ok")
@@ -211,6 +234,59 @@ def test_toggle_humrac_needs_a_reason(page, served):
     page.wait_for_selector("#toast:has-text('HuMRAC on')")
     assert _api(page, served, "/api/mode")["humrac"] is True
     assert page.is_checked("#humrac")
+
+
+def test_humrac_status_says_for_how_much_of_the_stride_it_acts(page, served):
+    """With HuMRAC on, the strip gives the share of the last strides it was active, fading and faded (the
+    reference invalid), and these agree with the stream's samples; beside the switch: what it does now."""
+    assert _api(page, served, "/api/mode")["humrac"] is True
+    # ten strides since the switch went on (none of them "off")
+    page.wait_for_function("""() => { const t = document.querySelector('#chip-humrac').textContent;
+        return /last 10 strides/.test(t) && !/ off /.test(t); }""", timeout=60000, polling=250)
+    text = page.inner_text("#chip-humrac")
+    shares = {k: int(v) for v, k in [(m.group(2), m.group(1)) for m in
+                                      re.finditer(r"(active|fading out|faded: reference invalid) (\d+) %", text)]}
+    if not shares:   # one kind alone is named without a share
+        kind = re.match(r"HuMRAC (active|fading out|faded: reference invalid) \(", text)
+        assert kind, text
+        shares = {kind.group(1): 100}
+    assert abs(sum(shares.values()) - 100) <= 2, text
+    # the share with an invalid reference, from the samples of the last strides in the plot buffer
+    invalid = page.evaluate("""() => { const b = window.__kneetune.buf, h = b.heel.filter((t) => t >= b.t[0]);
+        let n = 0, bad = 0;
+        for (let i = 0; i < b.t.length; i++) {
+          if (b.t[i] >= h[0] && b.t[i] < h.at(-1)) { n++; if (b.ref[i] === null) bad++; }
+        }
+        return n ? 100 * bad / n : null; }""")
+    assert invalid is not None
+    seen = shares.get("fading out", 0) + shares.get("faded: reference invalid", 0)
+    assert abs(seen - invalid) < 20, (text, invalid)
+    assert re.fullmatch(r"now (active|fading out|faded: reference invalid)", page.inner_text("#humrac-status"))
+    want = "ok" if shares.get("active", 0) >= 90 else "warn"
+    assert want in page.get_attribute("#chip-humrac", "class"), text
+    page.screenshot(path=str(ARTIFACTS / "dashboard-humrac.png"))
+
+
+def test_alarms_give_their_rate_per_stride_beside_the_schedules_baseline(page, served):
+    """Range-wall and torque-limit events of the running schedule: each line gives its rate per stride and the
+    schedule's usual rate, and is raised (not greyed) only where the rate departs from it."""
+    page.wait_for_function("""() => [...document.querySelectorAll('#alarm-list li[data-event]')]
+        .some((li) => /usual for this schedule/.test(li.textContent))""", timeout=60000, polling=500)
+    for li in page.locator("#alarm-list li[data-event]").all():
+        text, cls = li.text_content(), li.get_attribute("class") or ""
+        if "bad" in cls.split():
+            continue
+        m = re.search(r"([\d.]+) per stride, usual for this schedule ([\d.]+)", text)
+        if not m:
+            assert "still being measured" in text or "per stride" not in text, text
+            continue
+        now, base = float(m.group(1)), float(m.group(2))
+        departs = now > 1.5 * base + 0.2 + 0.05   # the shown numbers are rounded to 0.1
+        if departs:
+            assert "departs" in cls.split(), (text, cls)
+        elif now < 1.5 * base + 0.2 - 0.05:
+            assert "usual" in cls.split() and "departs" not in cls.split(), (text, cls)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-alarm-rates.png"))
 
 
 def test_estop_shows_the_alarm_and_resets(page, served):
@@ -249,6 +325,15 @@ def test_stuck_state_hint_names_the_threshold_not_reached(page, served):
         assert re.search(want, m.group(3)) or f"passed {exit_deg:g}°" in m.group(3), text
         # the exit angle of the state is drawn on the knee plot
         assert page.evaluate("(x) => window.__kneetune.buf.exit.at(-1) === x", exit_deg)
+        if state == 3:   # a new exit angle is judged on the peak since the state began, in both directions
+            lower, higher = page.evaluate("""async () => {
+                const live = await import("/live.js");
+                const g = await (await fetch("/api/gains")).json();
+                const s = structuredClone(g.schedule);
+                s.state3.exit_theta_deg = 20; live.setSchedule(s); const a = live.stuckHint();
+                live.setSchedule(g.schedule); return [a, live.stuckHint()]; }""")
+            assert "passed 20°" in lower, lower
+            assert "needs θ > 120°" in higher and "passed" not in higher, higher
     finally:
         _set_exit_theta(page, served, 50, "Table I again")
 

@@ -126,6 +126,44 @@ def test_sessions_page_runs_a_blinded_session(page, context):
     assert context.errors == [] and context.outside == []
 
 
+def test_a_session_ends_early_with_a_reason_and_says_what_stays_not_done(page, context):
+    """For a tired patient: end the session before its steps are done, with a reason; the dialog names the
+    steps left and the mode the knee keeps running; the page then says the session ended early."""
+    _new_session(page, "browser")
+    page.click("#end-early")
+    page.wait_for_selector("#confirm[open]")
+    text = page.inner_text("#confirm")
+    assert "Steps 1, 2, 3 are not done" in text and "the knee keeps running" in text, text
+    assert page.is_disabled("#confirm-ok")          # a reason first
+    page.fill("#confirm-reason", "the patient is tired")
+    page.screenshot(path=str(ARTIFACTS / "sessions-end-early.png"))
+    page.click("#confirm-ok")
+    page.wait_for_selector("#now-card :text('Session ended early: steps 1, 2, 3 not done.')")
+    assert page.query_selector("#end-early") is None
+    assert context.errors == []
+
+
+def test_the_sessions_page_fits_the_window_and_signs_out(context, served):
+    """At 1440 px the page is no wider than the window (the language menu stayed inside), and it has a sign-out."""
+    own = context.browser.new_context(viewport={"width": 1440, "height": 900})   # its own login, signed out below
+    own.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
+    pg = own.new_page()
+    pg.goto(served.url + "/")
+    pg.fill("#login-form [name=username]", "therapist")
+    pg.fill("#login-form [name=password]", PASSWORD)
+    pg.click("#login-form button[type=submit]")
+    pg.wait_for_selector("#dash:not([hidden])")
+    pg.goto(served.url + "/sessions.html")
+    pg.wait_for_selector("#who-name:not(:empty)")
+    assert pg.evaluate("() => document.documentElement.scrollWidth") <= pg.viewport_size["width"]
+    box = pg.locator("#language").bounding_box()
+    assert box["x"] + box["width"] <= pg.viewport_size["width"] and box["width"] < 200, box
+    pg.click("#logout")
+    pg.wait_for_selector("#login-form:not([hidden])")
+    assert pg.request.get(served.url + "/api/auth/me").status == 401
+    own.close()
+
+
 def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, served):
     _new_session(page, "long")
     page.click("#now-card button:has-text('Start trial')")
@@ -157,6 +195,12 @@ def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, 
     page.screenshot(path=str(ARTIFACTS / "sessions-mid-trial.png"), full_page=True)
     trial = page.request.get(f"{served.url}/api/trials/{trial_id}").json()["trial"]
     assert trial["marks"] == {"estop": True, "gain_changes": 1}
+    # reset mid-trial: the card no longer says the knee is passive
+    page.click("#estop-reset")
+    page.click("#confirm-ok")
+    page.wait_for_selector("#estop-banner", state="hidden")
+    page.wait_for_selector("#now-card .estop-note:has-text('has been reset: the knee gives torque again')")
+    assert "the knee is passive" not in page.inner_text("#now-card")
     # an early stop asks; walking again later leaves the step due
     page.click("#now-card button:has-text('Stop trial')")
     page.wait_for_selector("#confirm[open]")
@@ -170,9 +214,6 @@ def test_estop_mid_trial_is_shown_marked_and_leaves_the_step_due(page, context, 
     page.click("#confirm-ok")
     page.wait_for_selector(f"#trial-body tr[data-trial='{trial_id}'] :text('accepted by therapist')")
     page.wait_for_selector("#now-card :text('Condition 1, mode 2')")
-    page.click("#estop-reset")
-    page.click("#confirm-ok")
-    page.wait_for_selector("#estop-banner", state="hidden")
     assert context.errors == [] and context.outside == []
 
 
