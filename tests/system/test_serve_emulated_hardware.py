@@ -105,6 +105,29 @@ def _serve(tmp: Path, walk: bool, mounting: dict[str, float] | None = None):
         rig.stop()
 
 
+# First, before the walking instance of this module starts: two rigs and two real-time loops at
+# once would leave a 2-core machine's servers too little CPU to start.
+def test_the_dashboards_tare_zeroes_the_imu_offsets_on_the_standing_emulated_knee(tmp_path):
+    # the prosthetic thigh IMU strapped on 6 deg off the segment axis, the sound shank's -4 deg
+    with _serve(tmp_path, walk=False, mounting={"thigh_right": 6.0, "shank_left": -4.0}) as ctx:
+        before = ctx["reader"].latest(300)
+        r = ctx["http"].post("/api/tare")
+        assert r.status_code == 200, r.text
+        segs = r.json()["segments"]
+        assert ctx["http"].get("/api/tare").json()["seq"] == r.json()["seq"]
+        n0 = ctx["reader"].counters()["ticks"]
+        _wait(lambda: ctx["reader"].counters()["ticks"] > n0 + 500, 30, "half a second after the tare")
+        after = ctx["reader"].latest(300)
+        audit = ctx["http"].get("/api/audit?action=tare").json()
+    assert segs["thigh_right"]["angle_offset_deg"] == pytest.approx(-6.0, abs=0.3)
+    assert segs["shank_left"]["angle_offset_deg"] == pytest.approx(4.0, abs=0.3)
+    assert before["thigh_angle_deg"].mean() == pytest.approx(96.0, abs=0.5)
+    assert after["thigh_angle_deg"].mean() == pytest.approx(90.0, abs=0.3)
+    assert after["sound_shank_angle_deg"].mean() == pytest.approx(90.0, abs=0.3)
+    entries = audit["entries"] if isinstance(audit, dict) else audit
+    assert entries[0]["action"] == "tare" and entries[0]["applied"] is True
+
+
 @pytest.fixture(scope="module")
 def hardware_served(tmp_path_factory):
     with _serve(tmp_path_factory.mktemp("serve-hw"), walk=True) as ctx:
@@ -143,24 +166,3 @@ def test_a_tare_while_walking_is_refused_with_the_reason(hardware_served):
     r = hardware_served["http"].post("/api/tare")
     assert r.status_code == 409, r.text
     assert "mov" in r.json()["detail"] or "flexed" in r.json()["detail"]
-
-
-def test_the_dashboards_tare_zeroes_the_imu_offsets_on_the_standing_emulated_knee(tmp_path):
-    # the prosthetic thigh IMU strapped on 6 deg off the segment axis, the sound shank's -4 deg
-    with _serve(tmp_path, walk=False, mounting={"thigh_right": 6.0, "shank_left": -4.0}) as ctx:
-        before = ctx["reader"].latest(300)
-        r = ctx["http"].post("/api/tare")
-        assert r.status_code == 200, r.text
-        segs = r.json()["segments"]
-        assert ctx["http"].get("/api/tare").json()["seq"] == r.json()["seq"]
-        n0 = ctx["reader"].counters()["ticks"]
-        _wait(lambda: ctx["reader"].counters()["ticks"] > n0 + 500, 30, "half a second after the tare")
-        after = ctx["reader"].latest(300)
-        audit = ctx["http"].get("/api/audit?action=tare").json()
-    assert segs["thigh_right"]["angle_offset_deg"] == pytest.approx(-6.0, abs=0.3)
-    assert segs["shank_left"]["angle_offset_deg"] == pytest.approx(4.0, abs=0.3)
-    assert before["thigh_angle_deg"].mean() == pytest.approx(96.0, abs=0.5)
-    assert after["thigh_angle_deg"].mean() == pytest.approx(90.0, abs=0.3)
-    assert after["sound_shank_angle_deg"].mean() == pytest.approx(90.0, abs=0.3)
-    entries = audit["entries"] if isinstance(audit, dict) else audit
-    assert entries[0]["action"] == "tare" and entries[0]["applied"] is True

@@ -19,8 +19,10 @@ class _CoupledPhysics:
     walk = True
     DT_S = 0.001
     SUB_STEPS = 4
-    #: most 1 ms steps one call catches up; a longer pause of the rig slows simulated time
-    MAX_CATCH_UP = 5
+    #: most 1 ms steps one call catches up; a longer pause of the rig slows simulated time. A
+    #: busy real-time rig is paused by the kernel's RT throttling (50 ms of every second at the
+    #: default sched_rt_runtime_us), which this catches up so the stride keeps the host's clock.
+    MAX_CATCH_UP = 100
     t_next_s = 0.0
 
     def due(self, now_s: float) -> int:

@@ -88,9 +88,11 @@ def _rig_loop(profile_json: str, directory: str, walk: bool, knee_locked_deg, co
         d.boot(0.0)
     conn.send(("ready", {name: os.ttyname(p.slave) for name, p in rig.ptys.items()}))
     next_t = clock()
+    cycle = 0
     try:
         while True:
-            while conn.poll():
+            cycle += 1
+            while cycle % 8 == 0 and conn.poll():   # a poll is ~0.1 ms of select(): not every cycle
                 msg = conn.recv()
                 if msg[0] == "stop":
                     return
