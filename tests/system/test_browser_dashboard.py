@@ -32,9 +32,13 @@ def browser():
         b.close()
 
 
-@pytest.fixture(scope="module")
-def page(browser, served):
+def _watched_page(browser, served, view_3d: bool):
+    """A 1440x900 page that collects its errors and any request leaving this machine; without
+    ``view_3d`` the embedded viser view is left out (its software WebGL would take most of a
+    2-core machine and slow every other test of the module several-fold)."""
     ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+    if not view_3d:
+        ctx.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
     pg = ctx.new_page()
     pg.errors = []
     pg.on("pageerror", lambda e: pg.errors.append(str(e)))
@@ -43,6 +47,13 @@ def page(browser, served):
     pg.on("request", lambda r: outside.append(r.url) if not re.match(r"^(https?|wss?)://127\.0\.0\.1[:/]", r.url)
           and not r.url.startswith(("data:", "blob:")) else None)
     pg.outside = outside
+    return ctx, pg
+
+
+@pytest.fixture(scope="module")
+def page(browser, served):
+    """The therapist's page for the forms (signed in by `test_login`), without the 3D view."""
+    ctx, pg = _watched_page(browser, served, view_3d=False)
     yield pg
     ctx.close()
 
@@ -59,6 +70,68 @@ def _set_exit_theta(page, served, deg, reason):
     assert r.status == 200, r.text()
 
 
+class TestThe3dView:
+    """What needs the embedded 3D view, on a page of its own that is closed after these tests.
+
+    First in the module: beside the forms' page a software-WebGL page starves on 2 cores.
+    """
+
+    @pytest.fixture(scope="class")
+    def page_3d(self, browser, served):
+        ctx, pg = _watched_page(browser, served, view_3d=True)
+        pg.set_default_timeout(90_000)   # software WebGL slows the whole page on a busy 2-core machine
+        pg.goto(served.url + "/")
+        pg.fill("#login-form [name=username]", "therapist")
+        pg.fill("#login-form [name=password]", PASSWORD)
+        pg.click("#login-form button[type=submit]")
+        pg.wait_for_selector("#dash:not([hidden])")
+        yield pg
+        ctx.close()
+
+    def test_plots_and_3d_leg_move(self, page_3d, served):
+        page_3d.wait_for_function("() => window.__kneetune.stats.batches > 50", timeout=60000, polling=200)
+        assert page_3d.evaluate("() => window.__kneetune.buf.knee.length") > 200
+        page_3d.wait_for_function("() => document.querySelector('#chip-controller').textContent.includes('running')",
+                               polling=200)
+        frame = next(f for f in page_3d.frames if f"127.0.0.1:{served.viser_port}" in f.url)
+        knee = "() => window.__viserMutable?.nodeRefFromName?.['/body/pelvis/prosthetic/knee']?.quaternion?.toArray()"
+        frame.wait_for_function(knee, timeout=60000, polling=250)
+        with contextlib.suppress(playwright_api.Error):  # viser's "software WebGL" toast, only without a GPU
+            frame.locator("button.mantine-Notification-closeButton").first.dispatch_event("click", timeout=2000)
+        seen = {json.dumps(frame.evaluate(knee))}
+        deadline = time.monotonic() + 30
+        while len(seen) < 3 and time.monotonic() < deadline:  # the prosthetic knee turns
+            page_3d.wait_for_timeout(250)
+            seen.add(json.dumps(frame.evaluate(knee)))
+        assert len(seen) >= 3, seen
+
+    def test_the_simulated_patient_shows_its_falls_body_and_strides(self, page_3d, served):
+        """The header's patient chip, the trunk in the 3D view, heel strikes for the gait-cycle plot."""
+        page_3d.wait_for_function("() => !document.querySelector('#chip-patient').hidden", timeout=60000, polling=200)
+        assert page_3d.locator("#chip-patient").text_content().startswith("Simulated patient")
+        frame = next(f for f in page_3d.frames if f"127.0.0.1:{served.viser_port}" in f.url)
+        trunk = "() => window.__viserMutable?.nodeRefFromName?.['/body/pelvis/trunk']?.quaternion?.toArray()"
+        frame.wait_for_function(trunk, timeout=90000, polling=250)   # software WebGL on a busy machine is slow
+        # two heel strides 0.4-3 s apart: what the gait-cycle plot draws against the normative band
+        page_3d.wait_for_function("""() => { const h = window.__kneetune.buf.heel;
+            return h.some((t, i) => i > 0 && t - h[i - 1] > 0.4 && t - h[i - 1] < 3); }""", timeout=60000, polling=250)
+
+    def test_screenshot_and_offline(self, page_3d, served):
+        page_3d.wait_for_function("() => window.__kneetune.buf.heel.length >= 3", timeout=60000, polling=250)
+        page_3d.wait_for_timeout(1500)  # let the plots fill the window
+        page_3d.screenshot(path=str(ARTIFACTS / "dashboard.png"))
+        assert (ARTIFACTS / "dashboard.png").stat().st_size > 20_000
+        assert "Cadence" in page_3d.inner_text("#gait-numbers") and "steps/min" in page_3d.inner_text("#gait-numbers")
+        small = page_3d.locator("#view3d").bounding_box()
+        page_3d.click("#view3d-full")                                   # the 3D view full screen, and back
+        full = page_3d.locator("#view3d").bounding_box()
+        assert full["width"] >= 1400 and full["height"] >= 850 and small["width"] < 500, (small, full)
+        page_3d.keyboard.press("Escape")
+        page_3d.wait_for_selector("#view3d-full:has-text('Full screen')")
+        assert page_3d.outside == [], "the dashboard must not load anything from outside"
+        assert page_3d.errors == []
+
+
 def test_login(page, served):
     page.goto(served.url + "/")
     page.fill("#login-form [name=username]", "therapist")
@@ -72,36 +145,6 @@ def test_login(page, served):
     assert page.inner_text("#who-name") == "therapist"
     page.wait_for_timeout(300)
     assert page.errors == []
-
-
-def test_plots_and_3d_leg_move(page, served):
-    page.wait_for_function("() => window.__kneetune.stats.batches > 50", timeout=15000, polling=200)
-    assert page.evaluate("() => window.__kneetune.buf.knee.length") > 200
-    page.wait_for_function("() => document.querySelector('#chip-controller').textContent.includes('running')",
-                           polling=200)
-    frame = next(f for f in page.frames if f"127.0.0.1:{served.viser_port}" in f.url)
-    knee = "() => window.__viserMutable?.nodeRefFromName?.['/body/pelvis/prosthetic/knee']?.quaternion?.toArray()"
-    frame.wait_for_function(knee, timeout=30000, polling=250)
-    with contextlib.suppress(playwright_api.Error):  # viser's "software WebGL" toast, only without a GPU
-        frame.locator("button.mantine-Notification-closeButton").first.dispatch_event("click", timeout=2000)
-    seen = {json.dumps(frame.evaluate(knee))}
-    deadline = time.monotonic() + 30
-    while len(seen) < 3 and time.monotonic() < deadline:  # the prosthetic knee turns
-        page.wait_for_timeout(250)
-        seen.add(json.dumps(frame.evaluate(knee)))
-    assert len(seen) >= 3, seen
-
-
-def test_the_simulated_patient_shows_its_falls_body_and_strides(page, served):
-    """The header's patient chip, the trunk in the 3D view, heel strikes for the gait-cycle plot."""
-    page.wait_for_function("() => !document.querySelector('#chip-patient').hidden", timeout=15000, polling=200)
-    assert page.locator("#chip-patient").text_content().startswith("Simulated patient")
-    frame = next(f for f in page.frames if f"127.0.0.1:{served.viser_port}" in f.url)
-    trunk = "() => window.__viserMutable?.nodeRefFromName?.['/body/pelvis/trunk']?.quaternion?.toArray()"
-    frame.wait_for_function(trunk, timeout=90000, polling=250)   # software WebGL on a busy machine is slow
-    # two heel strides 0.4-3 s apart: what the gait-cycle plot draws against the normative band
-    page.wait_for_function("""() => { const h = window.__kneetune.buf.heel;
-        return h.some((t, i) => i > 0 && t - h[i - 1] > 0.4 && t - h[i - 1] < 3); }""", timeout=30000, polling=250)
 
 
 def test_change_a_gain(page, served):
@@ -336,22 +379,6 @@ def test_stuck_state_hint_names_the_threshold_not_reached(page, served):
             assert "needs θ > 120°" in higher and "passed" not in higher, higher
     finally:
         _set_exit_theta(page, served, 50, "Table I again")
-
-
-def test_screenshot_and_offline(page, served):
-    page.wait_for_function("() => window.__kneetune.buf.heel.length >= 3", timeout=15000, polling=250)
-    page.wait_for_timeout(1500)  # let the plots fill the window
-    page.screenshot(path=str(ARTIFACTS / "dashboard.png"))
-    assert (ARTIFACTS / "dashboard.png").stat().st_size > 20_000
-    assert "Cadence" in page.inner_text("#gait-numbers") and "steps/min" in page.inner_text("#gait-numbers")
-    small = page.locator("#view3d").bounding_box()
-    page.click("#view3d-full")                                   # the 3D view full screen, and back
-    full = page.locator("#view3d").bounding_box()
-    assert full["width"] >= 1400 and full["height"] >= 850 and small["width"] < 500, (small, full)
-    page.keyboard.press("Escape")
-    page.wait_for_selector("#view3d-full:has-text('Full screen')")
-    assert page.outside == [], "the dashboard must not load anything from outside"
-    assert page.errors == []
 
 
 def test_api_docs_work_offline(page, served):
