@@ -203,7 +203,7 @@ const en = {
   suggestCaption: "A starting point computed on a model of this patient, not a prescription: review each change, "
     + "watch the patient walk, and keep only what helps.",
   suggestPredicted: "Predicted on walks it was not tuned on",
-  suggestRunningCol: (v) => `running (version ${v})`,
+  suggestStartCol: (v) => `at the job's start (version ${v})`,
   suggestProposalCol: "proposal",
   suggestRmse: "stance RMSE",
   suggestCycles: "full gait cycles",
@@ -607,7 +607,7 @@ const de = {
   suggestCaption: "Ein Ausgangspunkt, berechnet an einem Modell dieses Patienten, keine Verordnung: prüfen Sie "
     + "jede Änderung, beobachten Sie den Patienten beim Gehen und behalten Sie nur, was hilft.",
   suggestPredicted: "Vorhergesagt auf Gängen, die nicht zur Abstimmung dienten",
-  suggestRunningCol: (v) => `laufend (Version ${v})`,
+  suggestStartCol: (v) => `beim Start des Auftrags (Version ${v})`,
   suggestProposalCol: "Vorschlag",
   suggestRmse: "Stand-RMSE",
   suggestCycles: "vollständige Gangzyklen",

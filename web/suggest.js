@@ -127,7 +127,9 @@ export class SuggestPanel {
     $("suggest-result").hidden = true;
     const what = $("suggest-what");
     if (running) {
-      $("suggest-bar").value = job.total ? job.done / job.total : 0;
+      // indeterminate until the first batch is scored: an empty bar would read as "stuck"
+      if (job.total && job.done) $("suggest-bar").value = job.done / job.total;
+      else $("suggest-bar").removeAttribute("value");
       const line = job.phase === "cancelling" ? T.suggestCancelling(job.id)
         : job.phase === "held-out" ? T.suggestHeldout(job.id)
         : job.total ? T.suggestSearching(job.id, job.done, job.total, job.best_cost === null ? null : num(job.best_cost, 2))
@@ -155,7 +157,7 @@ export class SuggestPanel {
       [T.suggestHip, (q) => ms(q.hip_effort_nm_kg, 2, " Nm/kg")],
     ];
     $("suggest-metrics-head").replaceChildren(el("tr", {}, el("th", { text: "" }),
-      el("th", { scope: "col", text: T.suggestRunningCol(r.start ? r.start.version : "?") }),
+      el("th", { scope: "col", text: T.suggestStartCol(r.start ? r.start.version : "?") }),
       el("th", { scope: "col", text: T.suggestProposalCol })));
     $("suggest-metrics").replaceChildren(...rows.map(([label, f]) => el("tr", {},
       el("th", { scope: "row", text: label }), el("td", { text: p.start ? f(p.start) : "–" }),
@@ -163,7 +165,7 @@ export class SuggestPanel {
     const diffs = this.diff(r.proposal || {});
     $("suggest-diff").replaceChildren(...diffs.map((d) => el("li", { text: describeDiff(d) })));
     const notes = (job.uses || []).map((u) => T.suggestApplied(u.user_name, clock(u.at), u.schedule_version));
-    if (!diffs.length) notes.push(T.suggestNoChange);
+    if (!diffs.length && !notes.length) notes.push(T.suggestNoChange);   // once applied, nothing differs: not "no change"
     if (r.improved === false) notes.push(T.suggestNotImproved);
     const impedance = job.mode.split("+")[0];
     if (this.table.impedance && impedance !== this.table.impedance) {

@@ -235,7 +235,8 @@ def test_a_session_ends_early_with_a_reason_and_the_steps_left_are_reported_not_
     n_steps = len(s["session"]["plan"]["steps"])
     left = ", ".join(str(i) for i in range(2, n_steps + 1))
     r = client.post(f"/api/sessions/{sid}/close", json={})
-    assert r.status_code == 422 and f"steps {left} are not done" in r.text and "reason" in r.text
+    assert r.status_code == 422 and f"steps {left} are not done" in r.json()["detail"]["message"], r.text
+    assert r.json()["detail"]["problems"][0]["field"] == "reason"        # the form every 422 has
     assert client.get(f"/api/sessions/{sid}").json()["session"]["closed_at"] is None   # nothing changed
     r = client.post(f"/api/sessions/{sid}/close", json={"reason": "the patient is tired"})
     assert r.status_code == 200 and r.json()["closed_at"] is not None

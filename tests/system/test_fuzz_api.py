@@ -27,6 +27,7 @@ import schemathesis
 from hypothesis import HealthCheck, Phase, settings
 from schemathesis.checks import content_type_conformance, not_a_server_error, response_schema_conformance
 
+from server.routes.reports import WAIT_ARCHIVE_S
 from tests.support.serve import PASSWORD
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
@@ -59,7 +60,8 @@ _fuzz = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, databas
 @schema.exclude(path="/api/auth/logout").exclude(path_regex="^/api/auth/(login|setup)$").parametrize()
 @_fuzz
 def test_every_route_with_a_session(case, admin, served):
-    case.call_and_validate(base_url=served.url, session=admin, checks=CHECKS)
+    # the archive is built while the request waits (up to server.routes.reports.WAIT_ARCHIVE_S)
+    case.call_and_validate(base_url=served.url, session=admin, checks=CHECKS, timeout=WAIT_ARCHIVE_S + 30)
 
 
 @schema.include(path_regex="^/api/auth/(login|setup)$").parametrize()

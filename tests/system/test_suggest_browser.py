@@ -77,12 +77,15 @@ def test_suggest_review_and_apply(served, session_id):
         page.click("#suggest-form button[type=submit]")
         page.wait_for_selector("#suggest-progress:not([hidden])", timeout=10000)
         assert re.search(r"Job \d+", page.inner_text("#suggest-what"))
+        # before the first batch is scored the bar is indeterminate, not an empty bar
+        assert page.evaluate("""() => { const b = document.querySelector('#suggest-bar');
+            return !b.hasAttribute('value') || b.value > 0; }""")
         page.wait_for_selector("#suggest-result:not([hidden])", timeout=240000)
         assert "not a prescription" in page.inner_text("#suggest-result")
         metrics = page.inner_text("#suggest-metrics")
         for label in ("stance RMSE", "full gait cycles", "falls", "hip effort"):
             assert label in metrics
-        assert f"running (version {version})" in page.inner_text("#suggest-metrics-head")
+        assert f"at the job's start (version {version})" in page.inner_text("#suggest-metrics-head")
         diff = page.locator("#suggest-diff li").all_inner_texts()
         assert diff and all("→" in d for d in diff)
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
@@ -107,6 +110,7 @@ def test_suggest_review_and_apply(served, session_id):
         assert page.locator(".gains td.changed").count() == 0
         page.wait_for_function("() => document.querySelector('#suggest-note').textContent"
                                f".includes('as version {version + 1}')", timeout=10000)
+        assert "no change" not in page.inner_text("#suggest-note")   # applied, not "nothing found"
         # a viewer sees the job and its result, and can neither start, cancel nor apply
         vctx = browser.new_context()
         vctx.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())  # spare the CPU
