@@ -88,11 +88,9 @@ def _rig_loop(profile_json: str, directory: str, walk: bool, knee_locked_deg, co
         d.boot(0.0)
     conn.send(("ready", {name: os.ttyname(p.slave) for name, p in rig.ptys.items()}))
     next_t = clock()
-    cycle = 0
     try:
         while True:
-            cycle += 1
-            while cycle % 8 == 0 and conn.poll():   # a poll is ~0.1 ms of select(): not every cycle
+            while conn.poll():
                 msg = conn.recv()
                 if msg[0] == "stop":
                     return
