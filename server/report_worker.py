@@ -4,7 +4,7 @@ A build (`sessions.report.build_report` and its HTML and PDF, or `sessions.expor
 takes seconds of CPU; in the server's threads it held the interpreter lock that the e-stop and status
 routes need, and six at once made an e-stop wait 5.6 s. Here the API process only queues a build and
 collects its progress and result over a pipe: a thread feeds the builds, oldest first, to one
-spawned child at a lower priority (`NICE`) that reads the store file itself (SQLite WAL: its reads
+spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the store file itself (SQLite WAL: its reads
 never block a writer). A child that dies fails the build it had (build it again) and is replaced at
 the next build; an idle child exits after `IDLE_EXIT_S`.
 """
@@ -58,6 +58,9 @@ def serve(conn) -> None:
     """The child: build each request received on ``conn`` and answer on it; ends at ``None`` or EOF."""
     with contextlib.suppress(OSError):
         os.nice(NICE)
+    with contextlib.suppress(OSError, AttributeError):
+        # only the CPU nobody else wants: an e-stop's answer must not wait behind a build's time slice
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     while True:
         try:
             req = conn.recv()
