@@ -4,6 +4,7 @@ while the e-stop answers at once."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import time
@@ -100,21 +101,25 @@ def test_viewers_cannot_build_or_fetch_archives(client):
 def test_six_builds_at_once_run_one_at_a_time_in_their_own_process_and_the_estop_never_waits(client):
     jobs = client.app.state.report_jobs
     ids = [client.post(f"/api/sessions/{client.session_id}/report", json={}).json()["id"] for _ in range(6)]
-    latency_s, builders, overlap = [], set(), 0
+    latency_s, builders, policies, overlap = [], set(), set(), 0
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
         states = [client.get(f"/api/reports/{i}").json() for i in ids]
         if all(s["state"] != "running" for s in states):
             break
         overlap = max(overlap, sum(1 for s in states if s["state"] == "running" and s["progress"] > 0))
-        builders.add(jobs.worker.pid())
+        if (pid := jobs.worker.pid()) is not None:
+            builders.add(pid)
+            with contextlib.suppress(OSError):   # the child may just have exited
+                policies.add(os.sched_getscheduler(pid))
         t0 = time.perf_counter()
         assert client.post("/api/estop").status_code == 200
         latency_s.append(time.perf_counter() - t0)
         time.sleep(0.05)
     assert [s["state"] for s in states] == ["done"] * 6, states
     assert overlap == 1                                   # one build at a time, the others queued
-    assert os.getpid() not in builders and builders - {None}
+    assert os.getpid() not in builders and builders
+    assert policies == {os.SCHED_IDLE}                    # only the CPU the API and the loop leave
     latency_s.sort()
     # generous for a loaded 2-core machine: in-process builds made it seconds (`kneetune bench estop` measures)
     assert len(latency_s) >= 5 and latency_s[int(0.99 * (len(latency_s) - 1))] < 1.0, latency_s
