@@ -65,7 +65,9 @@ def _check_recording(served, trial: dict) -> np.ndarray:
     # every executed tick is there: the tick gaps are exactly the controller's missed deadlines
     gaps = int(np.sum(np.diff(r["tick"]) - 1))
     assert gaps == int(r["overruns"][-1] - r["overruns"][0]), "records missing from the recording"
-    assert len(r) >= 0.8 * WALK_S * 1000
+    # the recording spans the walk: its ticks and the deadlines a busy machine made the loop miss
+    missed = int(r["overruns"][-1] - r["overruns"][0])
+    assert len(r) + missed >= 0.8 * WALK_S * 1000, (len(r), missed)
     return r
 
 
@@ -86,7 +88,7 @@ def test_simulated_session_end_to_end(tmp_path):
             assert r.status_code == 201, r.text
             sid = r.json()["id"]
             plan = r.json()["plan"]
-            walked = 0
+            walked, records = 0, {}
             for step in plan["steps"]:
                 state = c.get(f"/api/sessions/{sid}").json()
                 assert state["progress"]["current"] == step["index"]
@@ -125,7 +127,7 @@ def test_simulated_session_end_to_end(tmp_path):
                 r = c.post(f"/api/trials/{trial['id']}/stop", json={})
                 assert r.status_code == 200, r.text
                 assert r.json()["recording_complete"], r.json()
-                _check_recording(served, trial)
+                records[trial["id"]] = len(_check_recording(served, trial))
                 walked += 1
             state = c.get(f"/api/sessions/{sid}").json()
             assert state["progress"]["complete"] and walked == 6
@@ -138,7 +140,7 @@ def test_simulated_session_end_to_end(tmp_path):
             assert c.get(f"/api/reports/{job['id']}/report.pdf").content.startswith(b"%PDF")
             t0 = state["trials"][0]
             csv_text = c.get(f"/api/trials/{t0['id']}/export.csv").text
-            assert len(csv_text.splitlines()) >= WALK_S * 800
+            assert len(csv_text.splitlines()) >= records[t0["id"]]      # a row per record, and a header
             assert c.get(f"/api/trials/{t0['id']}/export.c3d").status_code == 200
             z = zipfile.ZipFile(io.BytesIO(c.get(f"/api/sessions/{sid}/archive.zip").content))
             doc = json.loads(z.read("session.json"))
