@@ -4,9 +4,9 @@ A build (`sessions.report.build_report` and its HTML and PDF, or `sessions.expor
 takes seconds of CPU; in the server's threads it held the interpreter lock that the e-stop and status
 routes need, and six at once made an e-stop wait 5.6 s. Here the API process only queues a build and
 collects its progress and result over a pipe: a thread feeds the builds, oldest first, to one
-spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the store file itself (SQLite WAL: its reads
-never block a writer). A child that dies fails the build it had (build it again) and is replaced at
-the next build; an idle child exits after `IDLE_EXIT_S`.
+spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the store file itself
+(SQLite WAL: its reads never block a writer). A child that dies fails the build it had (build it
+again) and is replaced at the next build; an idle child exits after `IDLE_EXIT_S`.
 """
 
 from __future__ import annotations

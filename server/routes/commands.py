@@ -108,14 +108,17 @@ def refused_422(exc: ParameterError, words=None) -> HTTPException:
                           "problems": problems})
 
 
+def reason_missing(message: str) -> HTTPException:
+    """The 422 for an empty ``reason`` field, in the form of every 422."""
+    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
+        "message": message, "problems": [{"field": "reason", "value": "", "bound": "not empty", "message": message}]})
+
+
 def require_reason(reason: str, what: str) -> str:
     """``reason`` stripped; a 422 saying so if it is empty (every gain or mode change needs one)."""
     reason = reason.strip()
     if not reason:
-        message = f"say why: every {what} needs a reason, kept in the change log; nothing was applied"
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
-            "message": message, "problems": [{"field": "reason", "value": "", "bound": "not empty",
-                                              "message": message}]})
+        raise reason_missing(f"say why: every {what} needs a reason, kept in the change log; nothing was applied")
     return reason
 
 

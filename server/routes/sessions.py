@@ -15,6 +15,7 @@ from sessions.recorder import read_status
 
 from ..deps import DataDirDep, RecordsDep, SettingsDep, TherapistDep, ViewerDep
 from ..notes_policy import may_read_notes, withheld
+from .commands import reason_missing
 
 router = APIRouter(tags=["sessions"])
 
@@ -100,11 +101,8 @@ def close_session(session_id: int, user: TherapistDep, records: RecordsDep, body
     left = [s.index + 1 for s in plan_from_json(sess.plan).steps if s.index not in prog["done"]]
     reason = (body.reason if body else "").strip()
     if left and sess.closed_at is None and not reason:
-        message = (f"steps {', '.join(map(str, left))} are not done: give the reason for ending the session "
-                   "early (e.g. the patient is tired)")
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
-            "message": message,
-            "problems": [{"field": "reason", "value": "", "bound": "not empty", "message": message}]})
+        raise reason_missing(f"steps {', '.join(map(str, left))} are not done: give the reason for ending the "
+                             "session early (e.g. the patient is tired)")
     return records.close_session(session_id, user.name, reason, left)
 
 
