@@ -31,3 +31,9 @@ def children(pid: int) -> dict[int, str]:
             with contextlib.suppress(OSError):
                 out[int(d[6:])] = Path(d, "cmdline").read_bytes().replace(b"\0", b" ").decode()
     return out
+
+
+def session_members(sid: int) -> list[int]:
+    """The living processes of session ``sid`` (``start_new_session`` children and all they started)."""
+    return [int(d[6:]) for d in glob.glob("/proc/[0-9]*")
+            if (st := proc_stat(int(d[6:]))) is not None and int(st[3]) == sid and st[0] != "Z"]

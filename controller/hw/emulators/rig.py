@@ -60,6 +60,20 @@ def build_devices(profile: HardwareProfile, walk: bool, knee_locked_deg: float |
     return devs
 
 
+def warm() -> None:
+    """Build the devices of every physics once in this process: imports, compiled kernels, models."""
+    with tempfile.TemporaryDirectory(prefix="kneetune-emu-") as d:
+        profile = emulated_profile(d)
+        for physics in PHYSICS:
+            build_devices(profile, True, None, physics)
+
+
+#: Child-process rigs fork from one server process that ran `warm` (``emulators/warm.py``): a
+#: rig then starts in about 0.1 s, against about 2 s for a freshly spawned interpreter.
+_MP = mp.get_context("forkserver")
+_MP.set_forkserver_preload(["controller.hw.emulators.warm"])
+
+
 def _raise_priority(realtime: bool) -> None:
     # devices are hardware: they should not stall because the host machine is busy
     if realtime:
@@ -238,7 +252,7 @@ class EmulatorRig:
         parent, child = mp.Pipe()
         args = (self.profile.model_dump_json(), self.directory, self.walk, self.knee_locked_deg, child)
         if self.process:
-            self._worker = mp.get_context("spawn").Process(
+            self._worker = _MP.Process(
                 target=_rig_loop, args=(*args, True, self.realtime, self.physics),
                 daemon=True, name="kneetune-emulators")
         else:

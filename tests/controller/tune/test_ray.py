@@ -1,5 +1,6 @@
 """The same study on a local Ray head: the walks run as Ray tasks, the trials come out identical."""
 
+import contextlib
 import os
 import secrets
 import shutil
@@ -13,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from controller.tune import TuneOptions, run_study
+from tests.support.procs import session_members
 from tests.support.serve import free_port
 
 pytestmark = pytest.mark.slow
@@ -53,12 +55,17 @@ def ray_head():
             os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
         else:
             os.environ["RAY_AUTH_TOKEN_PATH"] = old
-        os.killpg(head.pid, signal.SIGTERM)
-        try:
-            head.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
+        # Ray's own SIGTERM shutdown takes ~30 s; a throwaway head is killed with all it started
+        # (its workers have process groups of their own, but stay in the head's session)
+        for pid in session_members(head.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        head.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while (left := session_members(head.pid)) and time.monotonic() < deadline:
+            time.sleep(0.1)
         shutil.rmtree(tmp, ignore_errors=True)
+        assert not left, f"Ray processes outlived their head: {left}"
 
 
 def test_a_study_on_a_ray_cluster_equals_the_local_run(ray_head):
