@@ -151,13 +151,15 @@ class Supervisor:
             argv += ["--plant-factory", os.environ["KNEETUNE_PLANT_FACTORY"]]
         return argv
 
-    def start_controller(self) -> bool:
-        """Start the controller and wait until it runs; False (with a message) if it did not."""
-        argv = self.controller_argv(self.seg.name)
+    def start_controller(self) -> None:
+        """Start the controller process (`wait_controller_running` waits for its loop)."""
         what = ("hardware" if self.plant != "sim" else f"virtual patient {self.subject}"
                 if self.sim_plant == "patient" else "replay walking simulator")
         _say(f"starting the controller ({what})")
-        self.controller = self._spawn(argv)
+        self.controller = self._spawn(self.controller_argv(self.seg.name))
+
+    def wait_controller_running(self) -> bool:
+        """Wait until the controller's loop runs; False (with a message) if it did not."""
         deadline = time.monotonic() + CONTROLLER_START_S
         while time.monotonic() < deadline and self._stop_signal is None:
             state = self.seg.state()
@@ -328,10 +330,13 @@ class Supervisor:
             self.data_dir.mkdir(parents=True, exist_ok=True)
             instances.make_runtime_dir()
             self.seg = Segment.create()
-            if not self.start_controller():
-                return 0 if self._stop_signal is not None else 1
+            self.start_controller()
+            # the recorder and the server start while the controller warms up (about 1.4 s of a
+            # 7 s start); they attach to the segment, which exists already
             self.start_recorder()
             self.start_server()
+            if not self.wait_controller_running():
+                return 0 if self._stop_signal is not None else 1
             if not self.wait_server_ready():
                 if self._stop_signal is not None:
                     return 0
