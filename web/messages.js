@@ -213,6 +213,14 @@ const en = {
   suggestNotImproved: "The proposal did not score better than the running schedule on those walks: consider "
     + "keeping what runs.",
   suggestNoChange: "The search found no change to propose.",
+  suggestMinimum: (n, g) => `At least ${n} for this mode: fewer cannot move the search from the running schedule `
+    + `(it needs ${g} rounds of candidates after it).`,
+  suggestEffect: (x) => `without it the tuning cost rises by ${x}`,
+  suggestEffectUnknown: "its effect alone was not measured",
+  suggestLeftOut: (list) => `Left out, worth nothing on the tuning walks: ${list}.`,
+  suggestNoProposal: (n, rounds, size, min, short) => `None of the ${n} candidates scored better than the running `
+    + `schedule (${rounds} ${plural(rounds, "round", "rounds")} of ${size}). `
+    + (short ? `A search needs at least ${min} candidates before it can move from it.` : "More candidates may still find one."),
   suggestApplied: (who, when, v) => `Applied by ${who} at ${when} as version ${v}.`,
   suggestOtherMode: (tuned, runs) => `Tuned for ${tuned} while ${runs} runs: these gains act once ${tuned} runs.`,
   suggestReview: "Review and apply…",
@@ -617,6 +625,15 @@ const de = {
   suggestNotImproved: "Der Vorschlag schnitt auf diesen Gängen nicht besser ab als der laufende Plan: behalten Sie "
     + "eher, was läuft.",
   suggestNoChange: "Die Suche fand keine Änderung zum Vorschlagen.",
+  suggestMinimum: (n, g) => `Mindestens ${n} für diesen Modus: weniger bewegen die Suche nicht vom laufenden Plan weg `
+    + `(sie braucht danach ${g} Runden von Kandidaten).`,
+  suggestEffect: (x) => `ohne sie steigen die Abstimmungskosten um ${x}`,
+  suggestEffectUnknown: "ihre Wirkung allein wurde nicht gemessen",
+  suggestLeftOut: (list) => `Weggelassen, auf den Abstimmungsgängen ohne Wirkung: ${list}.`,
+  suggestNoProposal: (n, rounds, size, min, short) => `Keiner der ${n} Kandidaten schnitt besser ab als der laufende `
+    + `Plan (${rounds} ${plural(rounds, "Runde", "Runden")} zu je ${size}). `
+    + (short ? `Eine Suche braucht mindestens ${min} Kandidaten, um sich von ihm wegzubewegen.`
+      : "Mehr Kandidaten finden vielleicht noch einen."),
   suggestApplied: (who, when, v) => `Angewendet von ${who} um ${when} als Version ${v}.`,
   suggestOtherMode: (tuned, runs) => `Abgestimmt für ${tuned}, während ${runs} läuft: diese Verstärkungen wirken, `
     + `sobald ${tuned} läuft.`,

@@ -35,8 +35,10 @@ export class SuggestPanel {
     this.session = null;
     this.job = null;
     this.timer = null;
+    this.minimums = null;
     $("suggest-open").addEventListener("click", () => this.openForm());
     $("suggest-close").addEventListener("click", () => { $("suggest-form").hidden = true; });
+    $("suggest-mode").addEventListener("change", () => this.showMinimum());
     $("suggest-form").addEventListener("submit", (ev) => { ev.preventDefault(); this.start(false); });
     $("suggest-cancel").addEventListener("click", () => this.cancel());
     $("suggest-apply").addEventListener("click", () => {
@@ -56,6 +58,7 @@ export class SuggestPanel {
       $("suggest-for").textContent = T.suggestNoSession;
     }
     this.enable();
+    this.minimums = (await api("GET", "/api/tuning/minimums")).data;
     const jobs = (await api("GET", "/api/tuning/jobs")).data;
     const running = jobs.find((j) => j.state === "running");
     const mine = this.session && jobs.find((j) => j.session_id === this.session.id);
@@ -73,8 +76,17 @@ export class SuggestPanel {
     const current = this.runningMode();
     sel.replaceChildren(...MODES.map((m) => el("option", { value: m, text: modeName(m) })));
     sel.value = MODES.includes(current) ? current : "neurimp";
+    this.showMinimum();
     $("suggest-form").hidden = false;
     sel.focus();
+  }
+
+  /** The form's minimum for the chosen mode: fewer evaluations cannot move the search from its start. */
+  showMinimum() {
+    const m = this.minimums;
+    const n = m && m.evaluations[$("suggest-mode").value];
+    $("suggest-evaluations").min = String(n || 2);
+    $("suggest-minimum").textContent = n ? T.suggestMinimum(n, m.generations) : "";
   }
 
   async start(confirmed) {
@@ -162,10 +174,24 @@ export class SuggestPanel {
     $("suggest-metrics").replaceChildren(...rows.map(([label, f]) => el("tr", {},
       el("th", { scope: "row", text: label }), el("td", { text: p.start ? f(p.start) : "–" }),
       el("td", { text: p.proposal ? f(p.proposal) : "–" }))));
-    const diffs = this.diff(r.proposal || {});
-    $("suggest-diff").replaceChildren(...diffs.map((d) => el("li", { text: describeDiff(d) })));
+    const changes = r.changes || [];
+    const rank = (d) => changes.findIndex((c) => c.state === d.state && c.name === d.field);
+    const diffs = this.diff(r.proposal || {}).sort((a, b) => rank(a) - rank(b));   // the one worth most first
+    const effect = (d) => {
+      const c = changes.find((x) => x.state === d.state && x.name === d.field);
+      if (!c) return "";
+      return ` — ${c.effect_cost === null ? T.suggestEffectUnknown : T.suggestEffect(num(c.effect_cost, 2, true))}`;
+    };
+    $("suggest-diff").replaceChildren(...diffs.map((d) => el("li", { text: describeDiff(d) + effect(d) })));
     const notes = (job.uses || []).map((u) => T.suggestApplied(u.user_name, clock(u.at), u.schedule_version));
-    if (!diffs.length && !notes.length) notes.push(T.suggestNoChange);   // once applied, nothing differs: not "no change"
+    const left = changes.filter((c) => !c.in_proposal).map((c) => describeDiff({ state: c.state, field: c.name,
+      from: c.from, to: c.to, unit: this.unit(c.name) }));
+    if (left.length) notes.push(T.suggestLeftOut(left.join("; ")));
+    const none = r.no_proposal;
+    if (none) {
+      notes.push(T.suggestNoProposal(none.candidates, none.generations, none.popsize, none.minimum_evaluations,
+                                     job.total < none.minimum_evaluations));
+    } else if (!diffs.length && !notes.length) notes.push(T.suggestNoChange);   // once applied, nothing differs
     if (r.improved === false) notes.push(T.suggestNotImproved);
     const impedance = job.mode.split("+")[0];
     if (this.table.impedance && impedance !== this.table.impedance) {
@@ -178,6 +204,12 @@ export class SuggestPanel {
     $("suggest-result").hidden = false;
   }
 
+  /** The unit of a gains field for the diff's text ("" for a dimensionless one). */
+  unit(field) {
+    const f = this.table.fieldMeta ? this.table.fieldMeta[field] : null;
+    return f && f.unit && f.unit !== "-" ? f.unit : "";
+  }
+
   /** The proposal against what runs now: [{state, field, from, to, unit}] of the values that differ. */
   diff(proposal) {
     const out = [];
@@ -186,8 +218,7 @@ export class SuggestPanel {
       for (const [field, to] of Object.entries(fields || {})) {
         const from = running[state] ? running[state][field] : null;
         if (from === to) continue;
-        const f = this.table.fieldMeta ? this.table.fieldMeta[field] : null;
-        out.push({ state, field, from, to, unit: f && f.unit && f.unit !== "-" ? f.unit : "" });
+        out.push({ state, field, from, to, unit: this.unit(field) });
       }
     }
     return out;

@@ -61,10 +61,13 @@ def format_result(r: dict) -> str:
         return "\n".join([*lines, "cancelled: no proposal (the study can resume with --study)"])
     lines.append("")
     if not r["proposal"]:
-        lines.append("no candidate scored better than the start: keep the running schedule")
-    for state, fields in r["proposal"].items():
-        old = r["start"][state]
-        lines.append(f"{state}: " + ", ".join(f"{f} {old[f]:g} -> {v:g}" for f, v in fields.items()))
+        lines.append(f"no proposal: {r['no_proposal']['reason']}; keep the running schedule")
+    else:
+        lines.append("changes, the one worth most first (effect: the tuning cost without it minus the best's):")
+    for c in r["changes"]:
+        effect = "effect not measured" if c["effect_cost"] is None else f"effect {c['effect_cost']:+.2f}"
+        left = "" if c["in_proposal"] else "   left out: worth nothing on the tuning walks"
+        lines.append(f"  {c['field']:24} {c['from']:g} -> {c['to']:g}   ({effect}){left}")
     p = r["predicted"]
     seeds = ", ".join(str(x) for x in p["start"]["seeds"])
     lines += ["", f"predicted on held-out seeds {seeds} (mean +- sd):",

@@ -5,7 +5,9 @@ Each tuned field ``state<s>.<name>`` maps to a coordinate u in [0, 1] by
 dampings and reflex gains lie). The window [lo, hi] lies inside the field's safe bounds
 (`controller.law.params.StateGains`) and always contains the start value; set-points and exit
 thresholds are varied, when asked, within +-`THRESHOLD_SPAN_DEG` of the start. A candidate is
-validated whole by `GainSchedule` before it is scored (`SearchSpace.schedule`).
+validated whole by `GainSchedule` before it is scored (`SearchSpace.schedule`). Every candidate
+differs from the start by whole steps of its field's `RESOLUTION`, so what is walked is what
+would be proposed (docs/tuning.md, "Resolution").
 """
 
 from __future__ import annotations
@@ -33,6 +35,25 @@ THRESHOLD_FIELDS = ("theta_set_deg", "exit_theta_deg", "exit_dtheta_deg_s")
 #: Nms/deg; a window wider than a clinician would try wastes the evaluations
 WINDOW_HI = {"K": 8.0, "k_i": 8.0, "k_MS": 8.0, "B": 0.3, "b_i": 0.3, "b_MS": 0.3}
 THRESHOLD_SPAN_DEG = {"theta_set_deg": 10.0, "exit_theta_deg": 10.0, "exit_dtheta_deg_s": 20.0}
+#: the smallest change of each field a study proposes: stiffness Nm/deg, damping Nms/deg, k_GTO -,
+#: angles deg, rates deg/s. One step moves the knee moment by at most about 0.5 Nm at a 20 deg
+#: excursion and 250 deg/s, the same step Table I is given in for stiffness
+RESOLUTION = {"K": 0.01, "k_i": 0.01, "k_MS": 0.01, "B": 0.002, "b_i": 0.002, "b_MS": 0.002, "k_GTO": 0.005,
+              "theta_set_deg": 0.5, "exit_theta_deg": 0.5, "exit_dtheta_deg_s": 0.5}
+
+
+#: CMA-ES generations after the start a study needs before it can move from it (docs/tuning.md)
+MIN_GENERATIONS = 3
+
+
+def default_popsize(coordinates: int) -> int:
+    """CMA-ES's default number of candidates per generation for ``coordinates`` tuned fields."""
+    return 4 + int(3 * math.log(coordinates))
+
+
+def minimum_evaluations(model: str, thresholds: bool = False) -> int:
+    """The fewest evaluations that give CMA-ES `MIN_GENERATIONS` generations after the start (``model``'s gains)."""
+    return 1 + MIN_GENERATIONS * default_popsize(len(SearchSpace(GainSchedule(), model, thresholds).coords))
 
 
 def safe_bounds(name: str) -> tuple[float, float]:
@@ -59,8 +80,16 @@ class Coordinate:
         return f"{self.state}.{self.name}"
 
     def value(self, u: float) -> float:
+        """The field's value at u: the start plus whole `RESOLUTION` steps, inside [lo, hi]."""
         u = min(1.0, max(0.0, u))
-        return self.lo + (self.hi - self.lo) * (u * u if self.squared else u)
+        v = self.lo + (self.hi - self.lo) * (u * u if self.squared else u)
+        res = RESOLUTION[self.name]
+        k = round((v - self.start) / res)
+        while k > 0 and self.start + k * res > self.hi:
+            k -= 1
+        while k < 0 and self.start + k * res < self.lo:
+            k += 1
+        return round(self.start + k * res, 6)
 
     def unit(self, value: float) -> float:
         x = (value - self.lo) / (self.hi - self.lo)
@@ -95,11 +124,11 @@ class SearchSpace:
         """The start schedule in unit coordinates."""
         return {c.key: c.unit(c.start) for c in self.coords}
 
-    def change(self, u: dict[str, float], digits: int = 4) -> dict[str, dict[str, float]]:
+    def change(self, u: dict[str, float]) -> dict[str, dict[str, float]]:
         """The schedule change (the ``schedule`` of ``PUT /api/gains``) at unit coordinates ``u``."""
         out: dict[str, dict[str, float]] = {}
         for c in self.coords:
-            out.setdefault(c.state, {})[c.name] = round(c.value(u[c.key]), digits)
+            out.setdefault(c.state, {})[c.name] = c.value(u[c.key])
         return out
 
     def schedule(self, change: dict[str, Any]) -> GainSchedule:

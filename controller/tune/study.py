@@ -3,13 +3,16 @@
 `run_study` scores the start schedule, then asks optuna's CMA-ES sampler for one generation of
 candidates at a time, scores each candidate on ``seeds`` walks (the patient scaled across the
 +-5 % band of height and mass, `controller.tune.objective.body_factors`), and tells the mean
-cost back. The best candidate and the start are then re-scored on held-out seeds; that is the
-prediction a therapist sees. Candidates are asked and told in this process in a fixed order,
+cost back. The best candidate's changes are then ranked by what each one alone is worth (the
+best candidate without it, on the tuning seeds), those worth nothing are left out when the rest
+keep most of the gain, and the proposal and the start are re-scored on held-out seeds; that is
+the prediction a therapist sees. Candidates are asked and told in this process in a fixed order,
 so a study's trials are the same whichever engine ran the walks.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import warnings
@@ -25,10 +28,14 @@ from ..sim.patient.plant import SUBJECTS, PatientOptions
 from ..sim.patient.walk import config_for
 from .engines import engine
 from .objective import HELDOUT_SEED0, add_hip_excess, walk_task
-from .space import SearchSpace, check_within_bounds
+from .space import MIN_GENERATIONS, SearchSpace, check_within_bounds, default_popsize
 
 #: the cost of a candidate the schedule's validation refused (never scored)
 REFUSED_COST = 1e3
+#: a change is left out of the proposal when dropping it costs less than this share of the gain
+#: and the changes kept still give `SPARSE_KEEP` of the best candidate's gain on the tuning seeds
+NEGLIGIBLE_SHARE = 0.05
+SPARSE_KEEP = 0.75
 Progress = Callable[[int, int, float | None], None]
 
 
@@ -81,8 +88,8 @@ def tune_options(**kw) -> TuneOptions:
 
 
 def _start_schedule(opts: TuneOptions) -> GainSchedule:
-    base = GainSchedule()
-    sched = parse(GainSchedule, merge_schedule(base, opts.start or {}, base.version))
+    base, start = GainSchedule(), opts.start or {}
+    sched = parse(GainSchedule, merge_schedule(base, start, start.get("version", base.version)))  # as it ran
     config_for(opts.mode, sched.model_dump(mode="json"))  # the start must run in this mode
     return sched
 
@@ -143,8 +150,7 @@ def _open_study(opts: TuneOptions, space: SearchSpace):
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    n = len(space.coords)
-    popsize = opts.popsize or 4 + int(3 * math.log(n))
+    popsize = opts.popsize or default_popsize(len(space.coords))
     with warnings.catch_warnings():
         # x0 and sigma0 are deprecated in optuna 4.9 (kept until 6.0, the pin's upper end): the
         # search must start at the running schedule, not at the centre of the window
@@ -220,9 +226,12 @@ def run_study(opts: TuneOptions, progress: Progress | None = None,
     Returns
     -------
     dict
-        ``proposal`` (the schedule change ``PUT /api/gains`` takes: the tuned fields that
-        changed), ``put_body``, ``start``, ``predicted`` (held-out summaries of the start and the
-        proposal), ``improved``, ``history``, ``study``, ``options``, ``cancelled``.
+        ``proposal`` (the schedule change ``PUT /api/gains`` takes: the changes that matter),
+        ``changes`` (every change of the best candidate, ranked: ``field``, ``from``, ``to``,
+        ``effect_cost`` in deg, ``in_proposal``), ``no_proposal`` (when the proposal is empty: the
+        candidates, generations, ``minimum_evaluations`` and the ``reason`` in words),
+        ``put_body``, ``start``, ``predicted`` (held-out summaries of the start and the proposal),
+        ``improved``, ``history``, ``study``, ``options``, ``cancelled``.
 
     Raises
     ------
@@ -251,9 +260,10 @@ def run_study(opts: TuneOptions, progress: Progress | None = None,
             if progress is not None:
                 progress(done(), opts.evaluations, study.best_value)
         result: dict[str, Any] = {"start": start.model_dump(mode="json"), "cancelled": cancelled,
-                                  "proposal": None, "put_body": None, "predicted": None, "improved": False}
+                                  "proposal": None, "changes": [], "no_proposal": None, "put_body": None,
+                                  "predicted": None, "improved": False}
         if not cancelled:
-            result.update(_propose(study, space, scorer, opts, start))
+            result.update(_propose(study, space, scorer, opts, start, popsize))
             if progress is not None:
                 progress(opts.evaluations, opts.evaluations, study.best_value)
         workers, engine_name = eng.workers, eng.name
@@ -270,25 +280,98 @@ def run_study(opts: TuneOptions, progress: Progress | None = None,
     return result
 
 
-def _propose(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, start: GainSchedule) -> dict[str, Any]:
+def _keys(change: dict[str, dict[str, float]]) -> list[tuple[str, str]]:
+    return [(st, f) for st, fields in change.items() for f in fields]
+
+
+def _subset(change: dict[str, dict[str, float]], keep) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for st, f in keep:
+        out.setdefault(st, {})[f] = change[st][f]
+    return out
+
+
+def _rank(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, start: GainSchedule,
+          diff: dict[str, dict[str, float]]) -> tuple[dict[str, dict[str, float]], list[dict[str, Any]]]:
+    """The changes of ``diff`` ranked by their effect, and the (possibly sparser) proposal.
+
+    The effect of a change is the tuning cost of the best candidate without it minus the best
+    cost (deg; positive: the change helps), on the tuning seeds. A change whose removal the
+    schedule refuses (a threshold order) is kept, its effect unknown.
+    """
+    best = study.best_trial
+    first = _start_trial(study)
+    gain = (first.value - best.value) if first is not None and first.value is not None else 0.0
+    keys = _keys(diff)
+    seeds = list(range(opts.seeds))
+    start_hip = {int(k): v for k, v in (first.user_attrs.get("hip_by_seed", {}) if first else {}).items()}
+    effect: dict[tuple[str, str], float | None] = dict.fromkeys(keys)
+    if len(keys) == 1:   # without it, the candidate is the start
+        effect[keys[0]] = round(gain, 4)
+    else:
+        items = []
+        for k in keys:
+            try:
+                items.append((k, space.schedule(_subset(diff, [j for j in keys if j != k])).model_dump(mode="json")))
+            except ParameterError:
+                continue
+        for k, walks in scorer.score(items, seeds, opts.seconds).items():
+            add_hip_excess(walks, start_hip)
+            effect[k] = round(_mean_cost(walks) - best.value, 4)
+    order = sorted(keys, key=lambda k: -math.inf if effect[k] is None else -effect[k])
+    keep = [k for k in order if effect[k] is None or effect[k] > NEGLIGIBLE_SHARE * gain]
+    proposal = _subset(diff, order)   # the one worth most first
+    if keep and len(keep) < len(keys):
+        sparse = _subset(diff, keep)
+        with contextlib.suppress(ParameterError):   # a threshold order the sparse change breaks: keep them all
+            walks = scorer.score([("sparse", space.schedule(sparse).model_dump(mode="json"))], seeds,
+                                 opts.seconds)["sparse"]
+            add_hip_excess(walks, start_hip)
+            if gain > 0 and first.value - _mean_cost(walks) >= SPARSE_KEEP * gain:
+                proposal = sparse
+    changes = [{"field": f"{st}.{f}", "state": st, "name": f, "from": getattr(getattr(start, st), f),
+                "to": diff[st][f], "effect_cost": effect[(st, f)], "in_proposal": f in proposal.get(st, {})}
+               for st, f in order]
+    return proposal, changes
+
+
+def _no_proposal(study, opts: TuneOptions, popsize: int) -> dict[str, Any]:
+    """Why the proposal is empty: the candidates, their CMA-ES generations, and the minimum, with words."""
+    candidates = sum(1 for t in study.trials if t.value is not None) - 1
+    generations = math.ceil(max(0, candidates) / popsize)
+    minimum = 1 + MIN_GENERATIONS * popsize
+    text = (f"none of the {candidates} candidates scored below the start schedule ({generations} CMA-ES "
+            f"generation{'s' if generations != 1 else ''} of {popsize})")
+    text += (f"; a search needs at least {minimum} evaluations ({MIN_GENERATIONS} generations) before it can move "
+             f"from the start" if opts.evaluations < minimum else "; more evaluations may still find one")
+    return {"candidates": candidates, "generations": generations, "popsize": popsize,
+            "minimum_evaluations": minimum, "reason": text}
+
+
+def _propose(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, start: GainSchedule,
+             popsize: int) -> dict[str, Any]:
     best = study.best_trial
     change = space.change(best.params)
-    sched = space.schedule(change)
     check_within_bounds(change)
     diff: dict[str, dict[str, float]] = {}
     for s, fields in change.items():
         for f, v in fields.items():
             if v != getattr(getattr(start, s), f):
                 diff.setdefault(s, {})[f] = v
+    proposal, changes = _rank(study, space, scorer, opts, start, diff) if diff else ({}, [])
+    sched = space.schedule(proposal)
     heldout = list(range(HELDOUT_SEED0, HELDOUT_SEED0 + opts.heldout_seeds))
-    items = [("start", start.model_dump(mode="json"))] + ([("proposal", sched.model_dump(mode="json"))] if diff else [])
+    items = [("start", start.model_dump(mode="json"))]
+    if proposal:
+        items.append(("proposal", sched.model_dump(mode="json")))
     walks = scorer.score(items, heldout, opts.heldout_seconds)
-    if diff:
+    if proposal:
         add_hip_excess(walks["proposal"], {w["key"][1]: w["hip_effort_nm_kg"] for w in walks["start"]})
     pred = {k: summary(v) for k, v in walks.items()}
     pred.setdefault("proposal", pred["start"])  # the start was the best candidate
     who = opts.subject or f"{opts.height_m:g} m / {opts.mass_kg:g} kg"
-    return {"proposal": diff, "predicted": pred,
+    return {"proposal": proposal, "changes": changes, "predicted": pred,
+            "no_proposal": None if proposal else _no_proposal(study, opts, popsize),
             "improved": pred["proposal"]["cost"]["mean"] < pred["start"]["cost"]["mean"],
-            "put_body": {"schedule": diff, "reason": f"suggested by kneetune tune ({opts.mode}, {who}, study "
-                                                     f"{study.study_name}, trial {best.number})"}}
+            "put_body": {"schedule": proposal, "reason": f"suggested by kneetune tune ({opts.mode}, {who}, study "
+                                                         f"{study.study_name}, trial {best.number})"}}

@@ -7,8 +7,10 @@ naming the one that runs). While a trial records on the hardware the start is re
 the body confirms it: the search takes CPU the 1 kHz loop needs. A server whose ``tuning_workers``
 exceeds the cores minus one refuses every start on the hardware (409 saying so) and warns on the
 simulator (the answer's ``warning``). ``GET`` reads jobs (viewers too):
-state, progress and, once done, the result (proposal, predicted metrics of the start and the
-proposal on held-out seeds, history). ``POST .../cancel`` stops a running job (therapist). Start and
+state, progress and, once done, the result (proposal, its changes ranked by effect, predicted
+metrics of the start and the proposal on held-out seeds, history). ``GET /api/tuning/minimums``
+gives the fewest evaluations per mode that can move the search from its start (the dashboard's
+form minimum). ``POST .../cancel`` stops a running job (therapist). Start and
 cancel are audited. A job never changes the gains: the therapist reviews the proposal and applies it
 through ``PUT /api/gains`` with ``tuning_job`` (see `server.routes.gains`).
 """
@@ -23,6 +25,8 @@ from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
+from controller.law.params import CONTROL_MODES
+from controller.tune.space import MIN_GENERATIONS, minimum_evaluations
 from sessions.models import Trial
 from sessions.tuning import TuningJob
 
@@ -221,6 +225,19 @@ def _reap(runner, tuning) -> None:
     """A read shows a dead job as failed; on a full disk it shows the row as it is (the watcher retries)."""
     with contextlib.suppress(sqlite3.Error):
         runner.reap(tuning)
+
+
+class Minimums(BaseModel):
+    """The fewest evaluations per mode that give CMA-ES its first generations after the start."""
+
+    generations: int = Field(description="CMA-ES generations after the start that number buys")
+    evaluations: dict[str, int] = Field(description="mode -> evaluations (the start included)")
+
+
+@router.get("/minimums", summary="the fewest evaluations per mode that can find a proposal")
+def minimums(_: ViewerDep) -> Minimums:
+    return Minimums(generations=MIN_GENERATIONS,
+                    evaluations={m: minimum_evaluations(CONTROL_MODES[m][0]) for m in Mode.__args__})
 
 
 @router.get("/jobs", summary="suggested-gains jobs, newest first (without their results)")

@@ -25,8 +25,11 @@ from tests.support.fakes import login
 
 #: A search of a few seconds of CPU.
 TINY = {"evaluations": 2, "seeds": 1, "heldout_seeds": 1, "seconds": 3.0, "heldout_seconds": 3.0}
-#: ViscImp from Table I on this subject: one CMA-ES generation after the start finds a better candidate.
+#: ViscImp with a late swing damped so hard the knee hardly extends (`HEAVY_SWING`): on this subject the
+#: start costs about 170 and one CMA-ES generation after it finds candidates near 50, so a proposal comes
+#: out on any machine (from Table I's ViscImp the best of 13 is within the walks' noise of the start).
 PROPOSING = {**TINY, "mode": "viscimp", "evaluations": 13}
+HEAVY_SWING = {"state4": {"B": 0.6}}
 JOB_TIMEOUT_S = 180.0
 
 
@@ -72,25 +75,33 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_nothing(client):
     sid = _session(client)
+    r = client.put("/api/gains", headers={"If-Match": '"1"'}, json={"schedule": HEAVY_SWING, "reason": "a test"})
+    assert r.status_code == 200, r.text
     r = client.post("/api/tuning/jobs", json={"session_id": sid, **PROPOSING})
     assert r.status_code == 202, r.text
     job = r.json()
     assert job["state"] == "running" and job["mode"] == "viscimp" and job["options"]["workers"] == 1
-    assert job["options"]["height_m"] == SUBJECT["height_m"] and job["options"]["start"]["version"] == 1
+    assert job["options"]["height_m"] == SUBJECT["height_m"] and job["options"]["start"]["version"] == 2
     job, seen = _wait(client, job["id"])
     assert job["state"] == "done", job["error"]
     assert job["done"] == job["total"] == 13 and all(s["done"] <= 13 for s in seen)
     res = job["result"]
-    assert res["cancelled"] is False and res["proposal"]
+    assert res["cancelled"] is False and res["proposal"] and res["no_proposal"] is None
+    assert res["start"]["version"] == 2 and res["start"]["state4"]["B"] == 0.6   # what ran when it started
+    # the changes ranked by their effect; the proposal holds those that matter
+    effects = [c["effect_cost"] for c in res["changes"]]
+    assert effects == sorted(effects, reverse=True)
+    assert {(c["state"], c["name"]) for c in res["changes"] if c["in_proposal"]} == \
+        {(s, f) for s, fs in res["proposal"].items() for f in fs}
     assert res["study"]["name"] == job["options"]["study_name"] and (client.data_dir / "tuning.db").exists()
     for which in ("start", "proposal"):
         p = res["predicted"][which]
         assert p["walks"] >= 1 and p["stance_rmse_deg"]["mean"] > 0
     # inside the bounds: the running schedule with the proposal merged is a valid schedule
     parse(GainSchedule, merge_schedule(GainSchedule(), res["proposal"], 2))
-    # the job changed nothing: the controller still runs version 1, nothing was sent
-    assert client.get("/api/gains").json()["version"] == 1
-    assert not any(c["op"] == "set_schedule" for c in client.ctl.sent)
+    # the job changed nothing: the controller still runs version 2, nothing more was sent
+    assert client.get("/api/gains").json()["version"] == 2
+    assert sum(c["op"] == "set_schedule" for c in client.ctl.sent) == 1
     starts = [e for e in client.get("/api/audit").json() if e["action"] == "tuning.start"]
     assert len(starts) == 1 and starts[0]["new"]["job"] == job["id"] and starts[0]["user"] == "therapist"
     assert [j["id"] for j in client.get(f"/api/tuning/jobs?session_id={sid}").json()] == [job["id"]]
@@ -98,23 +109,23 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     # the therapist applies it (the dashboard's path): audited with the job's reason, linked, in the report;
     # for the mode it was tuned in (NeurImp runs: the change switches to ViscImp with it)
     reason = f"suggested by tuning job {job['id']}"
-    r = client.put("/api/gains", headers={"If-Match": '"1"'}, json={"schedule": res["proposal"], "reason": reason,
+    r = client.put("/api/gains", headers={"If-Match": '"2"'}, json={"schedule": res["proposal"], "reason": reason,
                                                                     "tuning_job": job["id"]})
     assert r.status_code == 422 and "tuned viscimp, but this change runs neurimp" in r.text
-    r = client.put("/api/gains", headers={"If-Match": '"1"'},
+    r = client.put("/api/gains", headers={"If-Match": '"2"'},
                    json={"schedule": {**res["proposal"], "impedance": "viscimp"}, "reason": reason,
                          "tuning_job": job["id"]})
     assert r.status_code == 200, r.text
     version = r.json()["version"]
     entry = next(e for e in client.get("/api/audit").json() if e["action"] == "gains")
     assert entry["reason"] == reason and entry["applied"] and entry["user"] == "therapist"
-    assert client.get(f"/api/tuning/jobs/{job['id']}").json()["uses"][0]["schedule_version"] == 2
+    assert client.get(f"/api/tuning/jobs/{job['id']}").json()["uses"][0]["schedule_version"] == 3
     [(used, use)] = TuningJobs(client.app.state.store).uses(sid)
-    assert used.id == job["id"] and use.audit_id == entry["id"] and use.schedule_version == version == 2
+    assert used.id == job["id"] and use.audit_id == entry["id"] and use.schedule_version == version == 3
     rep = build_report(Records(client.app.state.store), sid, client.data_dir)
     tx = Texts("en")
     [rows] = [rows for title, _, rows in _sections(rep, tx) if title == tx("sec_suggestions")]
-    assert rows[0][0] == str(job["id"]) and rows[0][6] == "therapist" and rows[0][7] == "v2" and rows[0][8] == reason
+    assert rows[0][0] == str(job["id"]) and rows[0][6] == "therapist" and rows[0][7] == "v3" and rows[0][8] == reason
     html = render_html(rep, lang="de")
     assert reason in html and f"Auftrag {job['id']} (ViscImp) angewendet von therapist" in html
     assert render_pdf(rep).startswith(b"%PDF")
@@ -445,3 +456,12 @@ def test_a_commit_the_full_disk_refuses_is_503_saying_so_not_a_rollback_error(di
         assert r.status_code == 503 and "rollback" not in r.text, r.text
     finally:
         os.unlink(filler)
+
+
+def test_the_minimums_are_the_evaluations_that_give_the_search_three_generations(client):
+    r = client.get("/api/tuning/minimums")
+    assert r.status_code == 200, r.text
+    assert r.json() == {"generations": 3, "evaluations": {"neurimp": 37, "viscimp": 31, "neurimp+humrac": 37,
+                                                          "viscimp+humrac": 31}}
+    client.post("/api/auth/logout")
+    assert client.get("/api/tuning/minimums").status_code == 401

@@ -51,6 +51,12 @@ def session_id(served):
         assert subj.status_code == 201, subj.text
         sess = c.post("/api/sessions", json={"subject_id": subj.json()["id"], "protocol_id": "pagel2017-short"})
         assert sess.status_code == 201, sess.text
+        # ViscImp's late swing damped so hard the knee hardly extends (NeurImp runs, so the patient walks on):
+        # a ViscImp search from there finds a better schedule on any machine, not only within the walks' noise
+        v = c.get("/api/gains").json()["version"]
+        r = c.put("/api/gains", headers={"If-Match": f'"{v}"'},
+                  json={"schedule": {"state4": {"B": 0.6}}, "reason": "a swing for the search to improve"})
+        assert r.status_code == 200, r.text
         return sess.json()["id"]
 
 
@@ -72,8 +78,14 @@ def test_suggest_review_and_apply(served, session_id):
 
         page.click("#suggest-open")
         assert page.input_value("#suggest-mode") == "neurimp"          # the running mode
-        page.select_option("#suggest-mode", "viscimp")    # Table I's ViscImp: 13 candidates find a better one
-        page.fill("#suggest-evaluations", "13")
+        assert "At least 37 for this mode" in page.inner_text("#suggest-minimum")
+        page.select_option("#suggest-mode", "viscimp")
+        assert "At least 31 for this mode" in page.inner_text("#suggest-minimum")
+        page.fill("#suggest-evaluations", "13")          # too few to move the search: the form refuses it
+        page.click("#suggest-form button[type=submit]")
+        assert page.evaluate("() => !document.querySelector('#suggest-evaluations').validity.valid")
+        assert page.request.get(served.url + "/api/tuning/jobs").json() == []
+        page.fill("#suggest-evaluations", "31")
         page.click("#suggest-form button[type=submit]")
         page.wait_for_selector("#suggest-progress:not([hidden])", timeout=10000)
         assert re.search(r"Job \d+", page.inner_text("#suggest-what"))
@@ -88,6 +100,14 @@ def test_suggest_review_and_apply(served, session_id):
         assert f"at the job's start (version {version})" in page.inner_text("#suggest-metrics-head")
         diff = page.locator("#suggest-diff li").all_inner_texts()
         assert diff and all("→" in d for d in diff)
+        result = page.request.get(served.url + "/api/tuning/jobs").json()[0]
+        result = page.request.get(served.url + f"/api/tuning/jobs/{result['id']}").json()["result"]
+        ranked = [c for c in result["changes"] if c["in_proposal"]]
+        assert len(diff) == len(ranked)                  # the one worth most first, each with its effect
+        for text, c in zip(diff, ranked, strict=True):
+            assert text.startswith(c["state"][-1] + " ·") and "without it the tuning cost rises by" in text
+        left = [c for c in result["changes"] if not c["in_proposal"]]
+        assert ("Left out" in page.inner_text("#suggest-note")) == bool(left)
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.locator("#suggest").screenshot(path=str(ARTIFACTS / "suggest-gains.png"))
         # the job applied nothing

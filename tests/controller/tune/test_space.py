@@ -6,7 +6,14 @@ import pytest
 
 from controller.errors import ParameterError
 from controller.law.params import GTO_LOOP_GAIN_MAX, GainSchedule, activation_peak_gain
-from controller.tune.space import MODEL_FIELDS, SearchSpace, check_within_bounds, safe_bounds
+from controller.tune.space import (
+    MODEL_FIELDS,
+    RESOLUTION,
+    SearchSpace,
+    check_within_bounds,
+    minimum_evaluations,
+    safe_bounds,
+)
 
 
 @pytest.mark.parametrize("model", ["neurimp", "viscimp"])
@@ -48,3 +55,22 @@ def test_check_within_bounds_names_the_field():
     with pytest.raises(ParameterError) as e:
         check_within_bounds({"state2": {"K": 11.0, "B": 0.1}})
     assert e.value.problems[0]["field"] == "state2.K"
+
+
+@pytest.mark.parametrize("model", ["neurimp", "viscimp"])
+def test_every_candidate_differs_from_the_start_by_whole_resolution_steps(model):
+    start = GainSchedule()
+    space = SearchSpace(start, model, thresholds=True)
+    rng = random.Random(2)
+    for _ in range(100):
+        change = space.change({c.key: rng.uniform(-0.2, 1.2) for c in space.coords})
+        for c in space.coords:
+            steps = (change[c.state][c.name] - c.start) / RESOLUTION[c.name]
+            assert abs(steps - round(steps)) < 1e-6, (c.key, change[c.state][c.name])
+            assert c.lo - 1e-9 <= change[c.state][c.name] <= c.hi + 1e-9
+
+
+def test_the_minimum_evaluations_buy_three_generations_after_the_start():
+    assert minimum_evaluations("viscimp") == 1 + 3 * 10      # 8 coordinates: CMA-ES's 4 + 3 ln 8 -> 10
+    assert minimum_evaluations("neurimp") == 1 + 3 * 12      # 20 coordinates -> 12
+    assert minimum_evaluations("neurimp", thresholds=True) > minimum_evaluations("neurimp")
