@@ -5,8 +5,12 @@ takes seconds of CPU; in the server's threads it held the interpreter lock that 
 routes need, and six at once made an e-stop wait 5.6 s. Here the API process only queues a build and
 collects its progress and result over a pipe: a thread feeds the builds, oldest first, to one
 spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the store file itself
-(SQLite WAL: its reads never block a writer). A child that dies fails the build it had (build it
-again) and is replaced at the next build; an idle child exits after `IDLE_EXIT_S`.
+(SQLite WAL: its reads never block a writer). SCHED_IDLE gets only CPU nobody else wants, so on a
+machine whose every core is busy a build would never end: a build that got less than
+`STARVED_SHARE` of a core over `STARVED_S` is started again in a child at `NICE` (no privilege
+needed to start lower), and the next build is back at SCHED_IDLE. A child that dies fails the
+build it had (build it again) and is replaced at the next build; an idle child exits after
+`IDLE_EXIT_S`.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import multiprocessing
 import os
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import asdict
 
@@ -27,6 +32,10 @@ NICE = 10
 IDLE_EXIT_S = 60.0
 #: How often the feeding thread checks that a building child is still alive, s.
 POLL_S = 0.5
+#: A SCHED_IDLE build with less than this share of one core over `STARVED_S` is starved.
+STARVED_SHARE = 0.1
+STARVED_S = 3.0
+_CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 #: ``(kind, store path, session id, data dir, AnalysisOptions fields or None, lang)``.
 Request = tuple[str, str, int, str, dict | None, str]
@@ -54,13 +63,27 @@ def _build(req: Request, progress) -> dict:
         store.close()
 
 
-def serve(conn) -> None:
-    """The child: build each request received on ``conn`` and answer on it; ends at ``None`` or EOF."""
+def cpu_s(pid: int) -> float | None:
+    """CPU time (user + system) process ``pid`` has used, s; None if it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _CLK_TCK   # utime, stime: fields 14 and 15 of proc(5)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def serve(conn, idle: bool = True) -> None:
+    """The child: build each request received on ``conn`` and answer on it; ends at ``None`` or EOF.
+
+    ``idle``: at SCHED_IDLE (an e-stop's answer must not wait behind a build's time slice), else
+    only at niceness `NICE`.
+    """
     with contextlib.suppress(OSError):
         os.nice(NICE)
-    with contextlib.suppress(OSError, AttributeError):
-        # only the CPU nobody else wants: an e-stop's answer must not wait behind a build's time slice
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    if idle:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     while True:
         try:
             req = conn.recv()
@@ -89,8 +112,10 @@ class ReportWorker:
         self._ctx = multiprocessing.get_context("spawn")
         self._proc = None
         self._conn = None
+        self._idle = True
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self.lifted = 0
 
     def submit(self, req: Request, report: Report) -> int:
         """Queue a build; returns how many builds are ahead of it."""
@@ -107,12 +132,16 @@ class ReportWorker:
         proc = self._proc
         return proc.pid if proc is not None and proc.is_alive() else None
 
-    def _spawn(self) -> None:
+    def _spawn(self, idle: bool = True) -> None:
         parent, child = self._ctx.Pipe()
-        proc = self._ctx.Process(target=serve, args=(child,), name="kneetune-reports", daemon=True)
+        proc = self._ctx.Process(target=serve, args=(child, idle), name="kneetune-reports", daemon=True)
         proc.start()
+        if idle:   # idle from its first instruction, not only once `serve` runs (start-up is CPU too)
+            with contextlib.suppress(OSError, AttributeError):
+                os.setpriority(os.PRIO_PROCESS, proc.pid, NICE)
+                os.sched_setscheduler(proc.pid, os.SCHED_IDLE, os.sched_param(0))
         child.close()
-        self._proc, self._conn = proc, parent
+        self._proc, self._conn, self._idle = proc, parent, idle
 
     def _retire(self) -> None:
         proc, conn = self._proc, self._conn
@@ -145,11 +174,13 @@ class ReportWorker:
                 report("failed", f"the report process ended while building ({type(exc).__name__}): build it again")
 
     def _run(self, req: Request, report: Report) -> None:
-        if self._proc is None or not self._proc.is_alive():
+        if self._proc is None or not self._proc.is_alive() or not self._idle:
             self._retire()
             self._spawn()
         conn = self._conn
         conn.send(req)
+        t0, cpu0 = time.monotonic(), cpu_s(self._proc.pid)
+        shown = 0.0   # progress never goes back, not even for a build started again
         while True:
             if not conn.poll(POLL_S):
                 if not self._proc.is_alive():
@@ -157,11 +188,26 @@ class ReportWorker:
                     self._retire()
                     report("failed", f"the report process ended while building (exit code {code}): build it again")
                     return
+                now = time.monotonic()
+                if self._idle and now - t0 >= STARVED_S:
+                    cpu = cpu_s(self._proc.pid)
+                    if cpu is not None and cpu0 is not None and cpu - cpu0 < STARVED_SHARE * (now - t0):
+                        self._retire()   # every core is busy: SCHED_IDLE would never finish it
+                        self._spawn(idle=False)
+                        self.lifted += 1
+                        report("progress", shown, "every core is busy: building again at a higher priority")
+                        conn = self._conn
+                        conn.send(req)
+                        cpu = cpu_s(self._proc.pid)
+                    t0, cpu0 = now, cpu
                 continue
             msg = conn.recv()
+            if msg[0] == "progress":
+                shown = max(shown, msg[1])
+                report("progress", shown, msg[2])
+                continue
             report(*msg)
-            if msg[0] != "progress":
-                return
+            return
 
     def stop(self, grace_s: float = 2.0) -> None:
         """At server shutdown: end the feeding thread and the child (queued builds are dropped)."""

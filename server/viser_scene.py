@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 import sys
 import threading
-import time
 from pathlib import Path
 
 import viser
@@ -44,7 +43,6 @@ HEEL_X_M, TOE_X_M, SOLE_Z_M = -0.05, 0.19, -0.07
 #: Torque at which the knee sphere is fully coloured, Nm.
 TORQUE_FULL_NM = 40.0
 UPDATE_HZ = 30.0
-LABEL_HZ = 5.0
 STATE_NAMES = {1: "early-mid stance", 2: "late stance", 3: "swing flexion", 4: "late swing"}
 
 _SOUND = (196, 178, 160)
@@ -144,18 +142,19 @@ class LegScene:
         # Prosthetic side nearest the camera (camera on -y).
         self.prosthetic = _Leg(scene, "prosthetic", -HIP_HALF_WIDTH_M, _PROSTHETIC, prosthetic=True)
         self.sound = _Leg(scene, "sound", HIP_HALF_WIDTH_M, _SOUND, prosthetic=False)
-        self.label = scene.add_label("/body/pelvis/label", "waiting for the controller", position=(-0.15, -0.3, 0.3),
+        self._label_text = "waiting for the controller"
+        self.label = scene.add_label("/body/pelvis/label", self._label_text, position=(-0.15, -0.3, 0.3),
                                      anchor="bottom-center", font_size_mode="screen", font_screen_scale=1.0)
+        # 38 deg vertical field from 3.6 m at the body's mid-height: -0.4 .. 2.1 m in view, head to heel
         self.server.initial_camera.fov = math.radians(38.0)
-        self.server.initial_camera.position = (0.6, -3.4, 1.0)
-        self.server.initial_camera.look_at = (0.1, 0.0, 0.5)
+        self.server.initial_camera.position = (0.6, -3.6, 1.05)
+        self.server.initial_camera.look_at = (0.1, 0.0, 0.85)
         # Some panel content, so that the panel shows a legend rather than the connection settings.
         self.server.gui.add_markdown("Blue: prosthesis · knee red/blue: flexion/extension torque · "
                                      "green dots: heel/toe on the ground")
         self.server.gui.main_panel.minimize()  # the legs need the room; one click opens it
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._last_label_s = 0.0
         self.updates = 0
 
     @property
@@ -170,7 +169,7 @@ class LegScene:
     def show(self, thigh_deg, knee_deg, sound_thigh_deg, sound_shank_deg, gait_state: int, torque_nm: float,
              hip_height_m: float = math.nan, trunk_deg: float = math.nan, foot_deg: float = math.nan,
              sound_foot_deg: float = math.nan, contacts: int = -1, fallen: bool = False) -> None:
-        """Pose the body, colour the knee by torque; the label text changes at most `LABEL_HZ` times/s.
+        """Pose the body, colour the knee by torque, and write the label of the same tick (sent when it changes).
 
         The whole-body arguments (deg, m; ``contacts``: `controller.law.frames.Contact` bits) are
         optional: NaN / -1 (not measured) hides the trunk and the contacts, keeps a foot level
@@ -190,14 +189,15 @@ class LegScene:
             self.sound.set(sound_thigh_deg, sound_thigh_deg - sound_shank_deg, sound_foot_deg,
                            bool(c & Contact.SOUND_HEEL), bool(c & Contact.SOUND_TOE))
             self.prosthetic.joint.color = torque_colour(torque_nm)
-        now = time.monotonic()
-        if now - self._last_label_s >= 1.0 / LABEL_HZ:
-            self._last_label_s = now
+            # in the same message as the pose: a label a frame behind the body says "knee 41°" over a straight knee
             knee = f"{knee_deg:.0f}°" if math.isfinite(knee_deg) else "–"
             tau = f"{torque_nm:+.0f} Nm" if math.isfinite(torque_nm) else "–"
             state = f"{gait_state} · {STATE_NAMES.get(gait_state, '?')}"
             head = "FALLEN · being set back standing" if fallen else state
-            self.label.text = f"{head}\nknee {knee}   {tau}"
+            text = f"{head}\nknee {knee}   {tau}"
+            if text != self._label_text:
+                self._label_text = text
+                self.label.text = text
         self.updates += 1
 
     def show_record(self, r) -> None:

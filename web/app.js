@@ -63,9 +63,17 @@ function showGate() {
   const setup = location.hash.startsWith("#setup=");
   $("setup-form").hidden = !setup;
   $("login-form").hidden = setup;
-  if (!setup) {
-    api("GET", "/api/auth/setup").then(({ data }) => { $("setup-needed").hidden = !data.needed; }).catch(() => {});
-  }
+  $("setup-used").hidden = true;
+  api("GET", "/api/auth/setup").then(({ data }) => {
+    $("setup-needed").hidden = setup || !data.needed;
+    if (setup && !data.needed) {   // a used link: its form could only fail
+      history.replaceState(null, "", location.pathname);
+      $("setup-form").hidden = true;
+      $("login-form").hidden = false;
+      $("setup-used").hidden = false;
+      $("login-form").querySelector("input").focus();
+    }
+  }).catch(() => {});
   (setup ? $("setup-form") : $("login-form")).querySelector("input").focus();
 }
 

@@ -11,6 +11,7 @@ const en = {
   setupTitle: "Create the first administrator",
   setupHint: "This one-time link was printed by `kneetune serve` on the clinic computer.",
   setupButton: "Create account and sign in",
+  setupUsed: "This setup link was used: the dashboard is set up. Sign in with your account.",
   setupNeeded: "No account exists yet. Open the one-time setup link printed by `kneetune serve`, "
     + "or create one with `kneetune user add NAME --role admin`.",
   nameLabel: "Name",
@@ -418,6 +419,7 @@ const de = {
   setupTitle: "Ersten Administrator anlegen",
   setupHint: "Diesen einmaligen Link hat `kneetune serve` auf dem Klinikrechner ausgegeben.",
   setupButton: "Konto anlegen und anmelden",
+  setupUsed: "Dieser Einrichtungslink wurde schon benutzt: das Dashboard ist eingerichtet. Melden Sie sich mit Ihrem Konto an.",
   setupNeeded: "Es gibt noch kein Konto. Öffnen Sie den einmaligen Einrichtungslink von `kneetune serve` "
     + "oder legen Sie eines an mit `kneetune user add NAME --role admin`.",
   nameLabel: "Name",

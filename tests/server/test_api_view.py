@@ -66,6 +66,14 @@ def test_updates_reuse_the_scene_handles(scene):
     assert "knee" in scene.label.text
 
 
+def test_the_label_names_the_knee_angle_the_body_shows(scene):
+    """Label and pose of one update agree (a label kept at a slower rate said "knee 41°" over a straight knee)."""
+    for knee in (41.0, 2.0, 17.4, 63.0, 0.0):
+        scene.show(95.0, knee, 90, 85, 3, 12.0)
+        assert f"knee {knee:.0f}°" in scene.label.text
+        assert scene.prosthetic.knee.wxyz == pytest.approx(viser_scene.leg_rotations(95.0, knee)[1])
+
+
 def test_view_route_builds_the_url_from_the_real_port(scene):
     s = Store(":memory:")
     add_users(s)

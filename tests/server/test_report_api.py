@@ -7,6 +7,8 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import subprocess
+import sys
 import time
 import zipfile
 
@@ -107,7 +109,10 @@ def test_six_builds_at_once_run_one_at_a_time_in_their_own_process_and_the_estop
         states = [client.get(f"/api/reports/{i}").json() for i in ids]
         if all(s["state"] != "running" for s in states):
             break
-        overlap = max(overlap, sum(1 for s in states if s["state"] == "running" and s["progress"] > 0))
+        # in-process, microseconds apart: a sweep over HTTP could read one build before it ended and the next after
+        # it began; mid-build means neither queued (0) nor finishing (1)
+        snap = [jobs.get(i) for i in ids]
+        overlap = max(overlap, sum(1 for j in snap if j.state == "running" and 0 < j.progress < 1))
         if (pid := jobs.worker.pid()) is not None:
             builders.add(pid)
             with contextlib.suppress(OSError):   # the child may just have exited
@@ -119,7 +124,32 @@ def test_six_builds_at_once_run_one_at_a_time_in_their_own_process_and_the_estop
     assert [s["state"] for s in states] == ["done"] * 6, states
     assert overlap == 1                                   # one build at a time, the others queued
     assert os.getpid() not in builders and builders
-    assert policies == {os.SCHED_IDLE}                    # only the CPU the API and the loop leave
+    # only the CPU the API and the loop leave, unless every core was busy (then at niceness 10: see below)
+    assert os.SCHED_IDLE in policies and (policies == {os.SCHED_IDLE} or jobs.worker.lifted)
     latency_s.sort()
     # generous for a loaded 2-core machine: in-process builds made it seconds (`kneetune bench estop` measures)
     assert len(latency_s) >= 5 and latency_s[int(0.99 * (len(latency_s) - 1))] < 1.0, latency_s
+
+
+def test_a_build_starved_by_busy_cores_is_built_again_at_a_higher_priority_and_ends(client):
+    """SCHED_IDLE gets only CPU nobody else wants: with every core busy it would never finish."""
+    jobs = client.app.state.report_jobs
+    lifted = jobs.worker.lifted
+    busy = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        r = client.post(f"/api/sessions/{client.session_id}/report", json={})
+        assert r.status_code == 202
+        url, whats = f"/api/reports/{r.json()['id']}", set()
+        deadline, job, seen = time.monotonic() + 240, r.json(), []
+        while job["state"] == "running" and time.monotonic() < deadline:
+            seen.append(job["progress"])
+            whats.add(job["what"])
+            time.sleep(0.2)
+            job = client.get(url).json()
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert job["state"] == "done", job
+    assert jobs.worker.lifted > lifted and "every core is busy: building again at a higher priority" in whats
+    assert seen == sorted(seen)                           # the build started again, its progress did not go back

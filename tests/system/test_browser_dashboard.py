@@ -550,5 +550,12 @@ def test_setup_link_leads_a_newcomer_into_the_dashboard(browser, tmp_path):
         assert [u["role"] for u in pg.request.get(s.url + "/api/users").json() if u["name"] == "bert"] == ["therapist"]
         pg.close()
         assert httpx.get(s.url + "/api/auth/setup").json() == {"needed": False}
+        # the used link, opened again: the sign-in form and why, not a setup form that can only fail
+        again = browser.new_page()
+        again.goto(link)
+        again.wait_for_selector("#setup-used:not([hidden])")
+        assert "was used" in again.inner_text("#setup-used") and again.is_hidden("#setup-form")
+        assert again.is_visible("#login-form") and "#setup" not in again.url
+        again.close()
     finally:
         s.stop()
