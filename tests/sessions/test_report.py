@@ -174,6 +174,11 @@ def test_an_estop_reset_mid_trial_is_reported_as_what_happened(recorded, tmp_pat
 
 
 def _pdf_text(pdf: bytes, tmp_path, *args) -> str:
+    if shutil.which("pdftotext") is None:   # as the browser tests: skipped with the reason, except where CI runs
+        why = "pdftotext (Debian's poppler-utils: apt-get install poppler-utils) is needed to read the PDF"
+        if os.environ.get("CI"):
+            pytest.fail(why)
+        pytest.skip(why)
     (tmp_path / "r.pdf").write_bytes(pdf)
     return subprocess.run(["pdftotext", *args, str(tmp_path / "r.pdf"), "-"], capture_output=True, text=True,
                           check=True).stdout
