@@ -8,7 +8,8 @@ spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the st
 (SQLite WAL: its reads never block a writer). SCHED_IDLE gets only CPU nobody else wants, so on a
 machine whose every core is busy a build would never end: a build that got less than
 `STARVED_SHARE` of a core over `STARVED_S` is started again in a child at `NICE` (no privilege
-needed to start lower), and the next build is back at SCHED_IDLE. A child that dies fails the
+needed to start lower), which builds what is queued behind it too; once the queue is empty the
+next build is back at SCHED_IDLE. A child that dies fails the
 build it had (build it again) and is replaced at the next build; an idle child exits after
 `IDLE_EXIT_S`.
 """
@@ -172,9 +173,11 @@ class ReportWorker:
             except Exception as exc:   # the pipe broke (the child died): this build fails, the next respawns
                 self._retire()
                 report("failed", f"the report process ended while building ({type(exc).__name__}): build it again")
+            if not self._idle and self._queue.empty():   # the queue drained: the next build starts idle again
+                self._retire()
 
     def _run(self, req: Request, report: Report) -> None:
-        if self._proc is None or not self._proc.is_alive() or not self._idle:
+        if self._proc is None or not self._proc.is_alive():
             self._retire()
             self._spawn()
         conn = self._conn

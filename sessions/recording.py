@@ -347,7 +347,8 @@ def count_missing(records: np.ndarray) -> tuple[int, int]:
     ticks = records["tick"].astype(np.int64)
     absent = int(ticks[-1] - ticks[0] + 1 - len(ticks))
     names = records.dtype.names or ()
-    missed = int(records["overruns"][-1] - records["overruns"][0]) if "overruns" in names else 0
+    # as Python ints: the unsigned counter restarts with a restarted controller (then it went down)
+    missed = int(records["overruns"][-1]) - int(records["overruns"][0]) if "overruns" in names else 0
     missed = max(0, min(missed, absent))
     return missed, absent - missed
 
