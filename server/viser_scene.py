@@ -152,7 +152,10 @@ class LegScene:
         # Some panel content, so that the panel shows a legend rather than the connection settings.
         self.server.gui.add_markdown("Blue: prosthesis · knee red/blue: flexion/extension torque · "
                                      "green dots: heel/toe on the ground")
-        self.server.gui.main_panel.minimize()  # the legs need the room; one click opens it
+        # docked, the panel insets the canvas instead of floating over the body; minimised to its rail,
+        # the legs keep the room, and one click opens the legend
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.main_panel.minimize()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.updates = 0

@@ -105,6 +105,20 @@ class TestThe3dView:
             seen.add(json.dumps(frame.evaluate(knee)))
         assert len(seen) >= 3, seen
 
+    def test_the_view_frames_the_whole_body_beside_the_panel(self, page_3d, served):
+        """The head is inside the picture (it was cut off at the top) and viser's panel sits beside the
+        body's canvas, not over it."""
+        frame = next(f for f in page_3d.frames if f"127.0.0.1:{served.viser_port}" in f.url)
+        head = """() => { const m = window.__viserMutable, h = m?.nodeRefFromName?.['/body/pelvis/trunk/head'];
+            if (!h || !m.camera || !m.nodeRefFromName['/body/pelvis/trunk'].visible) return null;
+            const v = new h.position.constructor(); h.getWorldPosition(v); v.y += 0.1; v.project(m.camera);
+            const c = m.canvas.getBoundingClientRect();
+            return { x: v.x, y: v.y, right: c.right, width: window.innerWidth }; }"""
+        frame.wait_for_function(head, timeout=90000, polling=250)
+        at = frame.evaluate(head)
+        assert -0.9 < at["x"] < 0.9 and -0.9 < at["y"] < 0.9, at     # the top of the head, inside the view
+        assert at["right"] < at["width"] - 8, at                       # the docked panel insets the canvas
+
     def test_the_simulated_patient_shows_its_falls_body_and_strides(self, page_3d, served):
         """The header's patient chip, the trunk in the 3D view, heel strikes for the gait-cycle plot."""
         page_3d.wait_for_function("() => !document.querySelector('#chip-patient').hidden", timeout=60000, polling=200)
