@@ -9,9 +9,8 @@ spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the st
 machine whose every core is busy a build would never end: a build that got less than
 `STARVED_SHARE` of a core over `STARVED_S` is started again in a child at `NICE` (no privilege
 needed to start lower), which builds what is queued behind it too; once the queue is empty the
-next build is back at SCHED_IDLE. A child that dies fails the
-build it had (build it again) and is replaced at the next build; an idle child exits after
-`IDLE_EXIT_S`.
+next build is back at SCHED_IDLE. A child that dies fails the build it had (build it again) and
+is replaced at the next build; an idle child exits after `IDLE_EXIT_S`.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ dampings and reflex gains lie). The window [lo, hi] lies inside the field's safe
 thresholds are varied, when asked, within +-`THRESHOLD_SPAN_DEG` of the start. A candidate is
 validated whole by `GainSchedule` before it is scored (`SearchSpace.schedule`). Every candidate
 differs from the start by whole steps of its field's `RESOLUTION`, so what is walked is what
-would be proposed (docs/tuning.md, "Resolution").
+would be proposed (docs/tuning.md, "The search").
 """
 
 from __future__ import annotations
