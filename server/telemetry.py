@@ -117,6 +117,10 @@ class Telemetry:
         if rec.size:
             last = rec[-1]
             ctl["state"] = int(last["gait_state"])
+            since = int(last["tick"]) - c["gait_since_tick"]
+            if since >= 0:   # how long the state lasts, whenever a page opened
+                ctl["state_since_s"] = round(since * PERIOD_NS / 1e9, 3)
+                ctl["state_knee_peak_deg"], ctl["state_knee_low_deg"] = c["gait_peak_deg"], c["gait_low_deg"]
             ctl["schedule_version"] = int(last["schedule_version"])
             ctl["trial_id"] = int(last["trial_id"]) or None
             ctl["humrac_enabled"] = bool(last["flags"] & Flag.HUMRAC)

@@ -3,7 +3,7 @@ import { T, clock, language, LANGUAGES, num, setLanguage, translatePage } from "
 import { api, ApiError, problemText, setCsrf } from "./api.js";
 import { confirmDialog } from "./dialog.js";
 import { connectStream, eventNames, flagsOf, gaitNumbers, initPlots, initStridePlot, setSchedule,
-         stuckHint } from "./live.js";
+         seedDwell, stuckHint } from "./live.js";
 import { AlarmRates } from "./alarms.js";
 import { HumracMonitor, humracWords } from "./humrac.js";
 import { SafetyStrip } from "./strip.js";
@@ -164,6 +164,8 @@ async function start(me) {
 
 function onStatus(data) {
   if (data === null) return;
+  const c = data.controller;
+  seedDwell(c.state, c.state_since_s, c.state_knee_peak_deg, c.state_knee_low_deg);
   // a fall of the simulated patient is a safety event with its time (the count is since the controller started)
   const falls = data.patient ? data.patient.falls : null;
   if (falls !== null && state.falls !== null && falls > state.falls) addAlarm("FALL", falls - state.falls);

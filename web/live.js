@@ -188,6 +188,18 @@ function track(m) {
   }
 }
 
+/**
+ * What the controller says of the current state (GET /api/status): lasting `sinceS` s with the knee
+ * between `low` and `peak` deg. A page opened while the state lasts counts from its real start.
+ */
+export function seedDwell(state, sinceS, peak, low) {
+  if (state !== dwell.state || dwell.prevT === null || typeof sinceS !== "number") return;
+  dwell.t0 = Math.min(dwell.t0, dwell.prevT - sinceS);
+  if (typeof peak === "number") dwell.peak = Math.max(dwell.peak, peak);
+  if (typeof low === "number") dwell.low = Math.min(dwell.low, low);
+  if (exitTheta && dwell.peak > exitTheta[state - 1]) dwell.crossed = true;
+}
+
 /** Why the current state has not exited (null while it is short or the exit has no angle part). */
 export function stuckHint() {
   if (dwell.state === null || !exitTheta || dwell.prevT - dwell.t0 < STUCK_S) return null;

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import math
 import mmap
 import os
 import secrets
@@ -157,6 +158,9 @@ class H:
     PERIOD_NS = 18
     HEARTBEAT_NS = 19   # wake-up time of the latest tick
     CMD_MAX_NS = 20     # longest command handling (idle phase), ns
+    GAIT_SINCE_TICK = 21  # tick of the first record of the current gait state
+    GAIT_PEAK_MDEG = 22   # highest knee angle since, millidegrees
+    GAIT_LOW_MDEG = 23    # lowest knee angle since, millidegrees
     REQ_SEQ = 32
     REQ_LEN = 33
     REP_SEQ = 34
@@ -177,6 +181,8 @@ class RtFlag(IntFlag):
 
 _HEEL_STRIKE = int(GaitEvent.HEEL_STRIKE)
 _TOE_OFF = int(GaitEvent.TOE_OFF)
+#: `H.GAIT_PEAK_MDEG` / `H.GAIT_LOW_MDEG` before the state saw a finite knee angle
+_NO_MDEG = -(2**62)
 
 PLANT_CODES = {"sim": 0, "hardware": 1}
 PLANT_NAMES = {v: k for k, v in PLANT_CODES.items()}
@@ -333,6 +339,7 @@ class RingWriter:
                                strides=(SLOT_BYTES,))
         self._pack = struct.Struct(_PAYLOAD_FMT).pack_into
         self._n = int(self._hdr[H.WRITE_COUNT])   # continue after a previous writer
+        self._gait, self._peak, self._low = -1, -math.inf, math.inf
 
     @property
     def count(self) -> int:
@@ -359,8 +366,22 @@ class RingWriter:
             frame.trunk_angle_deg, frame.foot_angle_deg, frame.sound_foot_angle_deg)
         self._seq[slot] = n + n + 2
         n += 1
-        self._hdr[5] = n  # H.WRITE_COUNT
+        h = self._hdr
+        h[5] = n  # H.WRITE_COUNT
         self._n = n
+        # how long the gait state has lasted and the knee's range in it: a page opened later still sees it
+        k = frame.knee_angle_deg
+        if cmd.gait_state != self._gait:
+            self._gait, self._peak, self._low = cmd.gait_state, -math.inf, math.inf
+            h[21] = tick  # H.GAIT_SINCE_TICK
+            h[22] = h[23] = _NO_MDEG
+        if -1e6 < k < 1e6:   # a bad frame's NaN or inf is no extreme
+            if k > self._peak:
+                self._peak = k
+                h[22] = int(k * 1000.0)  # H.GAIT_PEAK_MDEG
+            if k < self._low:
+                self._low = k
+                h[23] = int(k * 1000.0)  # H.GAIT_LOW_MDEG
 
     def publish_counters(self, ticks, overruns, late_250us, late_1ms, max_lateness_ns,
                          max_compute_ns, heartbeat_ns) -> None:
@@ -486,6 +507,9 @@ class RingReader:
             "heartbeat_ns": int(h[H.HEARTBEAT_NS]),
             "cmd_max_ns": int(h[H.CMD_MAX_NS]),
             "records": int(h[H.WRITE_COUNT]),
+            "gait_since_tick": int(h[H.GAIT_SINCE_TICK]),
+            "gait_peak_deg": None if h[H.GAIT_PEAK_MDEG] == _NO_MDEG else int(h[H.GAIT_PEAK_MDEG]) / 1000.0,
+            "gait_low_deg": None if h[H.GAIT_LOW_MDEG] == _NO_MDEG else int(h[H.GAIT_LOW_MDEG]) / 1000.0,
         }
 
     def config(self, retries: int = 100) -> dict | None:

@@ -38,6 +38,8 @@ def _frames(served, client, seconds: float) -> list[dict]:
 def test_status_shows_a_running_loop(therapist):
     c = therapist.get("/api/status").json()["controller"]
     assert c["running"] and c["plant"] == "sim" and 900 < c["loop_hz"] < 1100
+    # the walking patient's state began under a few seconds ago, the knee within its range in it
+    assert 0 <= c["state_since_s"] < 10 and -10 < c["state_knee_low_deg"] <= c["state_knee_peak_deg"] < 120, c
 
 
 def test_anonymous_is_refused_everywhere(served):

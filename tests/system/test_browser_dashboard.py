@@ -391,6 +391,16 @@ def test_stuck_state_hint_names_the_threshold_not_reached(page, served):
                 live.setSchedule(g.schedule); return [a, live.stuckHint()]; }""")
             assert "passed 20°" in lower, lower
             assert "needs θ > 120°" in higher and "passed" not in higher, higher
+        # a reload counts from the state's real start (the controller says since when), not from the page's
+        page.wait_for_function("""() => {
+            const m = /for (\\d+) s/.exec(document.querySelector('#stuck-hint').textContent);
+            return m && Number(m[1]) >= 10; }""", timeout=30000, polling=250)
+        before = int(re.search(r"for (\d+) s", page.inner_text("#stuck-hint")).group(1))
+        page.reload()
+        page.wait_for_selector("#dash:not([hidden])")
+        page.wait_for_selector("#stuck-hint:not([hidden])", timeout=20000)
+        after = re.match(r"State (\d) has not exited for (\d+) s", page.inner_text("#stuck-hint"))
+        assert after and int(after.group(1)) == state and int(after.group(2)) >= before, (before, after)
     finally:
         _set_exit_theta(page, served, 50, "Table I again")
 

@@ -148,6 +148,24 @@ def test_late_attach_and_reader_overrun(segment):
     assert list(RingReader(segment).latest(5)["tick"]) == [1505, 1506, 1507, 1508, 1509]
 
 
+def test_the_header_says_since_when_the_gait_state_lasts_and_the_knee_range_in_it(segment):
+    """A dashboard opened while a state lasts reads its start and the knee's extremes, not only what it saw."""
+    from controller.law.frames import Command, SensorFrame
+
+    w, r = RingWriter(segment), RingReader(segment)
+    f, c = SensorFrame(), Command()
+    for n, (state, knee) in enumerate([(1, 5.0), (1, 9.0), (3, 20.0), (3, float("nan")), (3, 61.5), (3, float("inf")),
+                                       (3, 40.25)]):
+        c.gait_state, f.knee_angle_deg = state, knee
+        w.publish(n, f, c, 0, 1, 0, 0, 0, 0, 0)
+    got = r.counters()
+    assert (got["gait_since_tick"], got["gait_peak_deg"], got["gait_low_deg"]) == (2, 61.5, 20.0)
+    c.gait_state, f.knee_angle_deg = 4, float("nan")     # a new state without a finite angle yet
+    w.publish(7, f, c, 0, 1, 0, 0, 0, 0, 0)
+    got = r.counters()
+    assert (got["gait_since_tick"], got["gait_peak_deg"], got["gait_low_deg"]) == (7, None, None)
+
+
 def test_attach_refuses_foreign_or_missing_segment(tmp_path):
     with pytest.raises(IpcError, match="kneetune serve"):
         Segment.attach("kneetune-does-not-exist")
