@@ -327,7 +327,8 @@ class RingWriter:
     """The controller's side: publishes one record per tick, counters, config, replies.
 
     Real-time: `publish` and `publish_counters` allocate nothing but the ints and floats they
-    are given, take no lock and never wait.
+    are given (and one int when the knee reaches a new extreme of its gait state), take no lock
+    and never wait.
     """
 
     def __init__(self, seg: Segment):
