@@ -13,6 +13,8 @@ core, loop period error p99 <= 100 us.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import io
 import json
 import os
 import secrets
@@ -102,11 +104,32 @@ def private_serve(role: str) -> tuple[subprocess.Popen, int, str]:
     store = open_store(data_dir)
     store.add_user("bench", role, hash_password(password))
     store.close()
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port",
-                             str(_free_port()), "--data-dir", str(data_dir)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    for _ in range(3):   # a free port another process took before the server bound it: new ports
+        port = _free_port()
+        proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port",
+                                 str(_free_port()), "--data-dir", str(data_dir)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        if not _lost_its_port(proc, port):
+            break
     return proc, port, password
+
+
+def _lost_its_port(proc: subprocess.Popen, port: int, timeout_s: float = 120.0) -> bool:
+    """Whether ``proc`` exited because another process took ``port`` before it bound it (then start again);
+    False once the port answers, the process ends otherwise (its caller reports that) or ``timeout_s`` passes."""
+    import httpx
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            err = proc.stderr.read()
+            proc.stderr = io.BytesIO(err)   # still readable for the caller's message
+            return b"is the port in use" in err
+        with contextlib.suppress(httpx.TransportError):
+            if httpx.get(f"http://127.0.0.1:{port}/api/auth/setup", timeout=1).is_success:
+                return False
+        time.sleep(0.3)
+    return False
 
 
 def run(clients: int, seconds: float) -> dict:

@@ -121,3 +121,25 @@ def test_a_dashboard_that_did_not_start_on_a_full_disk_says_the_disk_not_the_por
         fill(mnt / "filler")
         why = Supervisor("sim", None, "127.0.0.1", 8123, 8124, mnt / "data")._why_no_dashboard()
     assert "is full" in why and "Free space on it" in why and "port" not in why
+
+
+def test_a_port_taken_before_the_test_server_bound_it_is_replaced(tmp_path, monkeypatch):
+    """Two test workers each ask for a free port; one may take the other's before it binds: start again."""
+    import socket
+
+    from tests.support import serve
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    ports = iter([taken.getsockname()[1]])
+    real = serve.free_port
+    monkeypatch.setattr(serve, "free_port", lambda: next(ports, None) or real())
+    s = serve.ServerOnly(tmp_path)
+    try:
+        s.wait_ready()
+        assert s.port != taken.getsockname()[1]
+        assert urllib.request.urlopen(s.url + "/api/auth/setup", timeout=5).status == 200
+    finally:
+        s.stop()
+        taken.close()

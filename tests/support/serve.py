@@ -22,6 +22,11 @@ PASSWORD = "correct horse battery"
 ROLES = ("viewer", "therapist", "admin")
 
 
+#: What a server prints when the free port it was given was taken before it bound it (another test
+#: worker's server can take it between `free_port` and the bind)
+PORT_TAKEN = ("is the port in use", "address already in use")
+
+
 def free_port() -> int:
     """A TCP port nobody listens on right now (loopback)."""
     with socket.socket() as s:
@@ -50,33 +55,49 @@ class Served:
 
     def __init__(self, data_dir: Path, users: bool = True, args: tuple[str, ...] = ()):
         self.data_dir = data_dir
-        self.port = free_port()
-        self.viser_port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
         if users:
             store = open_store(data_dir)
             h = hash_password(PASSWORD)
             for role in ROLES:
                 store.add_user(role, role, h)
             store.close()
+        self.args = args
+        self.log_path = data_dir / "serve.log"
+        self._start()
+
+    def _start(self) -> None:
+        self.port = free_port()
+        self.viser_port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         env.pop("KNEETUNE_PLANT_FACTORY", None)  # the default `--sim` plant
-        self.log_path = data_dir / "serve.log"
         self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in stop)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--viser-port",
-             str(self.viser_port), "--data-dir", str(data_dir), *args],
+             str(self.viser_port), "--data-dir", str(self.data_dir), *self.args],
             cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
     def log(self) -> str:
         """What the server printed so far."""
         return self.log_path.read_text(errors="replace")
 
+    def _restarted_on_a_taken_port(self, retries: list[int]) -> bool:
+        """Start again on new ports if another process took the free port before the server bound it."""
+        if not retries or not any(m in self.log() for m in PORT_TAKEN):
+            return False
+        retries.pop()
+        self._log.close()
+        self._start()
+        return True
+
     def wait_ready(self, timeout_s: float = 90.0) -> None:
         """Wait until the dashboard answers and the controller runs."""
         deadline = time.monotonic() + timeout_s
+        retries = [1, 2]
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
+                if self._restarted_on_a_taken_port(retries):
+                    continue
                 raise RuntimeError(f"kneetune serve exited ({self.proc.returncode}):\n{self.log()}")
             with contextlib.suppress(urllib.error.URLError, OSError), \
                     urllib.request.urlopen(self.url + "/api/auth/setup", timeout=1) as r:
@@ -120,18 +141,21 @@ class ServerOnly(Served):
 
     def __init__(self, data_dir: Path, users: bool = True):
         self.data_dir = data_dir
-        self.port = free_port()
-        self.viser_port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
         if users:
             store = open_store(data_dir)
             for role in ROLES:
                 store.add_user(role, role, hash_password(PASSWORD))
             store.close()
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "KNEETUNE_PORT": str(self.port), "KNEETUNE_HOST": "127.0.0.1",
-               "KNEETUNE_DATA_DIR": str(data_dir), "KNEETUNE_VIEW_3D": "false"}
-        env.pop("KNEETUNE_SHM_NAME", None)
         self.log_path = data_dir / "server.log"
+        self._start()
+
+    def _start(self) -> None:
+        self.port = free_port()
+        self.viser_port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "KNEETUNE_PORT": str(self.port), "KNEETUNE_HOST": "127.0.0.1",
+               "KNEETUNE_DATA_DIR": str(self.data_dir), "KNEETUNE_VIEW_3D": "false"}
+        env.pop("KNEETUNE_SHM_NAME", None)
         self._log = open(self.log_path, "wb")  # noqa: SIM115 (closed in stop)
         self.proc = subprocess.Popen([sys.executable, "-m", "server.process"], cwd=ROOT, env=env,
                                      stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
@@ -139,8 +163,11 @@ class ServerOnly(Served):
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         """Wait until the server answers."""
         deadline = time.monotonic() + timeout_s
+        retries = [1, 2]
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
+                if self._restarted_on_a_taken_port(retries):
+                    continue
                 raise RuntimeError(f"the server exited ({self.proc.returncode}):\n{self.log()}")
             with contextlib.suppress(urllib.error.URLError, OSError), \
                     urllib.request.urlopen(self.url + "/api/auth/setup", timeout=1) as r:
