@@ -178,7 +178,7 @@ export class SuggestPanel {
     const rank = (d) => changes.findIndex((c) => c.state === d.state && c.name === d.field);
     const diffs = this.diff(r.proposal || {}).sort((a, b) => rank(a) - rank(b));   // the one worth most first
     const effect = (d) => {
-      const c = changes.find((x) => x.state === d.state && x.name === d.field);
+      const c = changes[rank(d)];
       if (!c) return "";
       return ` — ${c.effect_cost === null ? T.suggestEffectUnknown : T.suggestEffect(num(c.effect_cost, 2, true))}`;
     };

@@ -337,7 +337,7 @@ def _rank(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, start: 
 
 def _no_proposal(study, opts: TuneOptions, popsize: int) -> dict[str, Any]:
     """Why the proposal is empty: the candidates, their CMA-ES generations, and the minimum, with words."""
-    candidates = sum(1 for t in study.trials if t.value is not None) - 1
+    candidates = sum(1 for t in study.get_trials(deepcopy=False) if t.value is not None) - 1
     generations = math.ceil(max(0, candidates) / popsize)
     minimum = 1 + MIN_GENERATIONS * popsize
     text = (f"none of the {candidates} candidates scored below the start schedule ({generations} CMA-ES "

@@ -53,6 +53,8 @@ class Served:
     of ``kneetune serve`` (e.g. ``("--sim-plant", "replay")``).
     """
 
+    LOG_NAME = "serve.log"
+
     def __init__(self, data_dir: Path, users: bool = True, args: tuple[str, ...] = ()):
         self.data_dir = data_dir
         if users:
@@ -62,7 +64,8 @@ class Served:
                 store.add_user(role, role, h)
             store.close()
         self.args = args
-        self.log_path = data_dir / "serve.log"
+        self.log_path = data_dir / self.LOG_NAME
+        self._retries = 2
         self._start()
 
     def _start(self) -> None:
@@ -81,11 +84,11 @@ class Served:
         """What the server printed so far."""
         return self.log_path.read_text(errors="replace")
 
-    def _restarted_on_a_taken_port(self, retries: list[int]) -> bool:
+    def _restarted_on_a_taken_port(self) -> bool:
         """Start again on new ports if another process took the free port before the server bound it."""
-        if not retries or not any(m in self.log() for m in PORT_TAKEN):
+        if not self._retries or not any(m in self.log() for m in PORT_TAKEN):
             return False
-        retries.pop()
+        self._retries -= 1
         self._log.close()
         self._start()
         return True
@@ -93,10 +96,9 @@ class Served:
     def wait_ready(self, timeout_s: float = 90.0) -> None:
         """Wait until the dashboard answers and the controller runs."""
         deadline = time.monotonic() + timeout_s
-        retries = [1, 2]
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                if self._restarted_on_a_taken_port(retries):
+                if self._restarted_on_a_taken_port():
                     continue
                 raise RuntimeError(f"kneetune serve exited ({self.proc.returncode}):\n{self.log()}")
             with contextlib.suppress(urllib.error.URLError, OSError), \
@@ -139,15 +141,7 @@ def wait_controller(client, timeout_s: float = 60.0) -> dict:
 class ServerOnly(Served):
     """Only the server process (``python -m server.process``): no controller, no 3D view; quick to start."""
 
-    def __init__(self, data_dir: Path, users: bool = True):
-        self.data_dir = data_dir
-        if users:
-            store = open_store(data_dir)
-            for role in ROLES:
-                store.add_user(role, role, hash_password(PASSWORD))
-            store.close()
-        self.log_path = data_dir / "server.log"
-        self._start()
+    LOG_NAME = "server.log"
 
     def _start(self) -> None:
         self.port = free_port()
@@ -163,10 +157,9 @@ class ServerOnly(Served):
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         """Wait until the server answers."""
         deadline = time.monotonic() + timeout_s
-        retries = [1, 2]
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                if self._restarted_on_a_taken_port(retries):
+                if self._restarted_on_a_taken_port():
                     continue
                 raise RuntimeError(f"the server exited ({self.proc.returncode}):\n{self.log()}")
             with contextlib.suppress(urllib.error.URLError, OSError), \
