@@ -109,6 +109,9 @@ class Session(_Frozen):
     plan: dict[str, Any]
     notes_updated_at: float | None = None
     notes_updated_by: str = ""
+    start_impedance: Literal["viscimp", "neurimp"] | None = Field(
+        default=None, description="the impedance model that ran when the session opened (None: unknown)")
+    start_humrac: bool | None = Field(default=None, description="HuMRAC on when the session opened (None: unknown)")
 
 
 class TrialMarks(_Frozen):

@@ -99,16 +99,22 @@ class Records:
     def _session(r: sqlite3.Row) -> Session:
         d = dict(r)
         d["plan"] = json.loads(d["plan"])
+        if d["start_humrac"] is not None:
+            d["start_humrac"] = bool(d["start_humrac"])
         return Session(**d)
 
-    def add_session(self, s: SessionIn, plan: dict, therapist: str, plant: str) -> Session:
-        """Open a session for ``s.subject_id`` with the expanded ``plan`` (`sessions.protocol.Plan` JSON)."""
+    def add_session(self, s: SessionIn, plan: dict, therapist: str, plant: str,
+                    start_mode: tuple[str, bool] | None = None) -> Session:
+        """Open a session for ``s.subject_id`` with the expanded ``plan`` (`sessions.protocol.Plan` JSON);
+        ``start_mode`` is the (impedance, humrac) running then, if known."""
         self.subject(s.subject_id)
+        imp, humrac = start_mode if start_mode is not None else (None, None)
         with self._lock:
             cur = self._db.execute(
-                "INSERT INTO sessions (subject_id, started_at, therapist, plant, notes, plan) "
-                "VALUES (?, ?, ?, ?, ?, ?)",
-                (s.subject_id, time.time(), therapist, plant, s.notes, json.dumps(plan)))
+                "INSERT INTO sessions (subject_id, started_at, therapist, plant, notes, plan, start_impedance, "
+                "start_humrac) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (s.subject_id, time.time(), therapist, plant, s.notes, json.dumps(plan), imp,
+                 None if humrac is None else int(humrac)))
         sess = self.session(cur.lastrowid)
         self.store.audit(therapist, "session.create", None,
                          {"subject_id": s.subject_id, "protocol": plan["protocol"]["id"],

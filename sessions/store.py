@@ -218,6 +218,11 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE tuning_uses ADD COLUMN differs TEXT NOT NULL DEFAULT '{}';
     """,
+    # 8: the mode a session started with, so that closing it may return there (NULL: unknown).
+    """
+    ALTER TABLE sessions ADD COLUMN start_impedance TEXT CHECK (start_impedance IN ('viscimp', 'neurimp'));
+    ALTER TABLE sessions ADD COLUMN start_humrac INTEGER CHECK (start_humrac IN (0, 1));
+    """,
 )
 
 #: Languages of the browser UI (`web/messages.js`); "" follows the browser.

@@ -376,6 +376,10 @@ const en = {
   endedEarly: (steps) => `Session ended early: steps ${steps} not done.`,
   modeStays: (mode) => `After closing, the knee keeps running ${mode}, the mode it runs now; switch it on the `
     + "dashboard if the patient walks on.",
+  modeChoice: (now, start) => `The knee runs ${now} now; the session started with ${start}. Keep ${now}, or `
+    + `return to ${start} as the session closes?`,
+  closeReturn: (mode) => `Close, return to ${mode}`,
+  closeKeep: (mode) => `Close, keep ${mode}`,
   closeSession: "Close session",
   closeConfirm: "Close this session? No more trials or answers can be added to it.",
   next: (s) => `Next: ${s}`,
@@ -792,6 +796,10 @@ const de = {
   endedEarly: (steps) => `Sitzung vorzeitig beendet: Schritte ${steps} nicht erledigt.`,
   modeStays: (mode) => `Nach dem Abschließen läuft das Knie weiter mit ${mode}, dem jetzigen Modus; schalten Sie ihn `
     + "im Dashboard um, falls die Person weitergeht.",
+  modeChoice: (now, start) => `Das Knie läuft jetzt mit ${now}; die Sitzung begann mit ${start}. Beim Abschließen `
+    + `${now} beibehalten oder zu ${start} zurückkehren?`,
+  closeReturn: (mode) => `Abschließen, zurück zu ${mode}`,
+  closeKeep: (mode) => `Abschließen, ${mode} beibehalten`,
   closeSession: "Sitzung abschließen",
   closeConfirm: "Diese Sitzung abschließen? Danach können keine Versuche oder Antworten mehr hinzukommen.",
   next: (s) => `Als Nächstes: ${s}`,

@@ -223,9 +223,11 @@ function renderNow(data) {
     if (therapist && !data.session.closed_at) {
       const b = el("button", { text: T.closeSession });
       b.addEventListener("click", async () => {
-        const { ok } = await confirmDialog({ title: T.closeSession, hint: `${T.closeConfirm} ${await modeAfterClose()}`,
-                                             ok: T.closeSession });
-        if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`));
+        const after = await modeAfterClose(data.session);
+        const { ok, value } = await confirmDialog({ title: T.closeSession, hint: `${T.closeConfirm} ${after.hint}`,
+                                                    ok: T.closeSession, buttons: after.buttons });
+        if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`,
+                                    { return_to_start_mode: value === "return" }));
       });
       box.append(b);
     }
@@ -256,19 +258,28 @@ function renderNow(data) {
   const left = plan.steps.filter((x) => !data.progress.done.includes(x.index)).map((x) => x.index + 1);
   const early = el("button", { id: "end-early", text: T.endEarly });
   early.addEventListener("click", async () => {
-    const { ok, reason } = await confirmDialog({ title: T.endEarly, reason: true, ok: T.endEarly,
-      hint: `${T.endEarlyConfirm(left.join(", "))} ${await modeAfterClose()}` });
-    if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`, { reason }));
+    const after = await modeAfterClose(data.session);
+    const { ok, reason, value } = await confirmDialog({ title: T.endEarly, reason: true, ok: T.endEarly,
+      hint: `${T.endEarlyConfirm(left.join(", "))} ${after.hint}`, buttons: after.buttons });
+    if (ok) await act(() => api("POST", `/api/sessions/${S.sessionId}/close`,
+                                { reason, return_to_start_mode: value === "return" }));
   });
   box.append(el("div", { class: "row" }, early));
 }
 
-/** What the controller runs after the session closes: the mode of its last condition stays. */
-async function modeAfterClose() {
+/** What the controller runs after the session closes: the last condition's mode stays, or, where the
+ *  session started with another and the therapist chooses it, that one returns (the dialog's buttons). */
+async function modeAfterClose(sess) {
+  const name = (imp, humrac) => T.modeNames[`${imp}${humrac ? "+humrac" : ""}`] || imp;
+  let now;
   try {
     const m = (await api("GET", "/api/mode")).data;
-    return T.modeStays(T.modeNames[`${m.impedance}${m.humrac ? "+humrac" : ""}`] || m.impedance);
-  } catch { return ""; }
+    now = name(m.impedance, m.humrac);
+  } catch { return { hint: "", buttons: null }; }
+  const start = sess.start_impedance ? name(sess.start_impedance, sess.start_humrac) : null;
+  if (!start || start === now) return { hint: T.modeStays(now), buttons: null };
+  return { hint: T.modeChoice(now, start),
+           buttons: [{ value: "return", text: T.closeReturn(start) }, { value: "ok", text: T.closeKeep(now), primary: true }] };
 }
 
 /** Start the walk of step `index`; beside a running tuning job on the hardware, only after a confirmation. */

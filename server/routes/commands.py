@@ -181,3 +181,22 @@ def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict,
         except sqlite3.Error as exc:   # the change went out and is audited; only the link is missing
             warn(f"{action}: audit entry {entry.id} applied, its link could not be written: {exc}")
     return reply
+
+
+def switch_mode(ctl: ControllerLink, store: Store, user: User, impedance: str | None, humrac: bool | None,
+                reason: str, on_switched: Callable[[], None] | None = None) -> None:
+    """Switch the impedance model and/or HuMRAC where they differ from what runs, each audited (409 if
+    refused); None leaves one as it is; ``on_switched()`` after each applied switch. The caller holds the
+    command lock."""
+    cfg = applied_config(ctl)
+    if impedance is not None and impedance != cfg.schedule.impedance:
+        send_and_audit(ctl, store, user, {"op": "set_impedance", "model": impedance,
+                                          "expected_version": cfg.schedule.version},
+                       action="impedance", old=cfg.schedule.impedance, new=impedance, reason=reason)
+        if on_switched:
+            on_switched()
+    if humrac is not None and humrac != cfg.humrac_enabled:
+        send_and_audit(ctl, store, user, {"op": "set_humrac", "enabled": humrac},
+                       action="humrac", old=cfg.humrac_enabled, new=humrac, reason=reason)
+        if on_switched:
+            on_switched()

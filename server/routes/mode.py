@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller.law.params import ImpedanceModel
 
 from ..deps import CommandLockDep, ControllerDep, RecordsDep, StoreDep, TherapistDep, ViewerDep
-from .commands import applied_config, require_reason, send_and_audit
+from .commands import applied_config, require_reason, switch_mode
 
 router = APIRouter(prefix="/api/mode", tags=["mode"])
 
@@ -56,14 +56,6 @@ def put_mode(body: ModeUpdate, user: TherapistDep, ctl: ControllerDep, store: St
                                  "message": "give impedance and/or humrac"}]})
     reason = require_reason(body.reason, "switch of the impedance model or HuMRAC")
     with lock:
-        cfg = applied_config(ctl)
-        if body.impedance is not None and body.impedance != cfg.schedule.impedance:
-            send_and_audit(ctl, store, user, {"op": "set_impedance", "model": body.impedance,
-                                              "expected_version": cfg.schedule.version},
-                           action="impedance", old=cfg.schedule.impedance, new=body.impedance, reason=reason)
-            records.mark_running_trial(gain_change=True)
-        if body.humrac is not None and body.humrac != cfg.humrac_enabled:
-            send_and_audit(ctl, store, user, {"op": "set_humrac", "enabled": body.humrac},
-                           action="humrac", old=cfg.humrac_enabled, new=body.humrac, reason=reason)
-            records.mark_running_trial(gain_change=True)
+        switch_mode(ctl, store, user, body.impedance, body.humrac, reason,
+                    on_switched=lambda: records.mark_running_trial(gain_change=True))
     return _public(ctl)

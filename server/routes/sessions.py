@@ -6,16 +6,17 @@ import time
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from sessions.instruments import load_instruments
 from sessions.models import NotesIn, Session, SessionIn
 from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, plan_from_json, progress
 from sessions.recorder import read_status
 
-from ..deps import DataDirDep, RecordsDep, SettingsDep, TherapistDep, ViewerDep
+from ..deps import (CommandLockDep, ControllerDep, DataDirDep, RecordsDep, SettingsDep, StoreDep, TherapistDep,
+                    ViewerDep)
 from ..notes_policy import may_read_notes, withheld
-from .commands import reason_missing
+from .commands import applied_config, reason_missing, switch_mode
 
 router = APIRouter(tags=["sessions"])
 
@@ -34,7 +35,7 @@ def list_sessions(user: ViewerDep, records: RecordsDep,
 
 @router.post("/api/sessions", status_code=status.HTTP_201_CREATED, summary="open a session with a protocol")
 def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, data_dir: DataDirDep,
-                   settings: SettingsDep) -> Session:
+                   settings: SettingsDep, ctl: ControllerDep) -> Session:
     protocols = load_protocols(data_dir)
     if body.protocol_id not in protocols:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, {
@@ -50,7 +51,16 @@ def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, dat
                                      "neither built in nor in <data dir>/instruments: fix the protocol file"}]})
     plan = make_plan(protocol, body.randomise, body.blinded, body.seed)
     plant = f"{settings.plant}:{settings.plant_detail}" if settings.plant_detail else settings.plant
-    return records.add_session(body, plan.model_dump(mode="json"), user.name, plant)
+    return records.add_session(body, plan.model_dump(mode="json"), user.name, plant, _running_mode(ctl))
+
+
+def _running_mode(ctl) -> tuple[str, bool] | None:
+    """(impedance, humrac) the controller runs; None while it has published no configuration."""
+    try:
+        cfg = applied_config(ctl)
+    except HTTPException:
+        return None
+    return cfg.schedule.impedance, cfg.humrac_enabled
 
 
 def session_state(records, session_id: int, data_dir) -> dict:
@@ -86,14 +96,19 @@ def get_session(session_id: int, user: ViewerDep, records: RecordsDep, data_dir:
 
 
 class CloseIn(BaseModel):
-    """Why a session ends before every step is done (required then; e.g. "the patient is tired")."""
+    """Why a session ends before every step is done (required then; e.g. "the patient is tired"), and
+    whether the controller returns to the mode the session started with (else the last one stays)."""
 
+    model_config = ConfigDict(extra="forbid")
     reason: str = Field(default="", max_length=500)
+    return_to_start_mode: bool = Field(
+        default=False, description="switch back to the impedance model and HuMRAC state of the session's start")
 
 
 @router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers); "
              "early, with a reason, while steps are left")
-def close_session(session_id: int, user: TherapistDep, records: RecordsDep, body: CloseIn | None = None) -> Session:
+def close_session(session_id: int, user: TherapistDep, records: RecordsDep, ctl: ControllerDep, store: StoreDep,
+                  lock: CommandLockDep, body: CloseIn | None = None) -> Session:
     if records.running_trial() is not None and records.running_trial().session_id == session_id:
         raise HTTPException(status.HTTP_409_CONFLICT, "a trial of this session is running: stop it first")
     sess = records.session(session_id)
@@ -103,6 +118,13 @@ def close_session(session_id: int, user: TherapistDep, records: RecordsDep, body
     if left and sess.closed_at is None and not reason:
         raise reason_missing(f"steps {', '.join(map(str, left))} are not done: give the reason for ending the "
                              "session early (e.g. the patient is tired)")
+    if body is not None and body.return_to_start_mode and sess.closed_at is None:
+        if sess.start_impedance is None:
+            raise HTTPException(status.HTTP_409_CONFLICT, "the mode this session started with was not recorded "
+                                "(the controller had not started): close without returning, then set the mode")
+        with lock:
+            switch_mode(ctl, store, user, sess.start_impedance, sess.start_humrac,
+                        f"session {session_id} closed: back to the mode it started with")
     return records.close_session(session_id, user.name, reason, left)
 
 

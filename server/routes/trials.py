@@ -48,7 +48,7 @@ from ..deps import (
     ViewerDep,
 )
 from ..disk import too_full_for_a_trial
-from .commands import REPLY_TIMEOUT_S, applied_config, send_and_audit, warn
+from .commands import REPLY_TIMEOUT_S, applied_config, switch_mode, warn
 
 router = APIRouter(tags=["trials"])
 
@@ -146,17 +146,10 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
     imp, humrac = MODES[step.mode]
     reason = f"session {session_id} step {step.index + 1}: {step.mode}"
     with lock:
-        cfg = applied_config(ctl)
         if (ctl.config() or {}).get("estop"):
             raise HTTPException(status.HTTP_409_CONFLICT, "the e-stop is latched: make the patient safe, reset "
                                 "the e-stop (at the top of the page), then start the trial")
-        if cfg.schedule.impedance != imp:
-            send_and_audit(ctl, store, user, {"op": "set_impedance", "model": imp,
-                                              "expected_version": cfg.schedule.version},
-                           action="impedance", old=cfg.schedule.impedance, new=imp, reason=reason)
-        if cfg.humrac_enabled != humrac:
-            send_and_audit(ctl, store, user, {"op": "set_humrac", "enabled": humrac},
-                           action="humrac", old=cfg.humrac_enabled, new=humrac, reason=reason)
+        switch_mode(ctl, store, user, imp, humrac, reason)
         cfg = applied_config(ctl)
         trial = records.add_trial(session_id, step.index, step.condition, step.slot, step.mode, imp, humrac,
                                   plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user.name,

@@ -249,6 +249,44 @@ def test_a_session_ends_early_with_a_reason_and_the_steps_left_are_reported_not_
     assert f"the patient is tired; steps {left} not done" in html and "Ended early" in html
 
 
+def test_closing_returns_to_the_mode_the_session_started_with_only_when_asked(client):
+    client.put("/api/mode", json={"impedance": "viscimp", "humrac": False, "reason": "start"})
+    s = _session(client)
+    sid = s["session"]["id"]
+    assert (s["session"]["start_impedance"], s["session"]["start_humrac"]) == ("viscimp", False)
+    steps = s["session"]["plan"]["steps"]
+    _walk(client, sid, 0, steps[0]["mode"])                           # neurimp
+    assert client.get("/api/mode").json()["impedance"] == "neurimp"
+    r = client.post(f"/api/sessions/{sid}/close", json={"reason": "tired", "return_to_start_mode": True})
+    assert r.status_code == 200 and r.json()["closed_at"] is not None, r.text
+    assert client.get("/api/mode").json()["impedance"] == "viscimp"
+    entry = client.get("/api/audit", params={"action": "impedance"}).json()[0]
+    assert (entry["old"], entry["new"]) == ("neurimp", "viscimp")
+    assert entry["reason"] == f"session {sid} closed: back to the mode it started with"
+    # without asking, the last condition's mode stays
+    sid2 = client.post("/api/sessions", json={"subject_id": s["session"]["subject_id"],
+                                              "protocol_id": "quick"}).json()["id"]
+    _walk(client, sid2, 0, "neurimp")
+    assert client.post(f"/api/sessions/{sid2}/close", json={"reason": "tired"}).status_code == 200
+    assert client.get("/api/mode").json()["impedance"] == "neurimp"
+
+
+def test_returning_to_an_unrecorded_start_mode_is_refused_and_leaves_the_session_open(client):
+    from sessions.models import SessionIn
+    from sessions.protocol import load_protocols, make_plan
+    from sessions.records import Records
+
+    sid = client.post("/api/subjects", json=SUBJECT).json()["id"]
+    plan = make_plan(load_protocols(client.data_dir)["quick"], False, False, 0)
+    sess = Records(client.app.state.store).add_session(SessionIn(subject_id=sid, protocol_id="quick"),
+                                                       plan.model_dump(mode="json"), "therapist", "sim")
+    assert sess.start_impedance is None                              # a session from before the mode was kept
+    r = client.post(f"/api/sessions/{sess.id}/close", json={"reason": "tired", "return_to_start_mode": True})
+    assert r.status_code == 409 and "was not recorded" in r.json()["detail"]
+    assert client.get(f"/api/sessions/{sess.id}").json()["session"]["closed_at"] is None
+    assert client.post(f"/api/sessions/{sess.id}/close", json={"reason": "tired", "bogus": 1}).status_code == 422
+
+
 def test_a_refused_trial_start_is_recorded_as_aborted(client):
     s = _session(client)
     client.ctl.loop.trial_id = 99   # the controller runs a trial nobody here started

@@ -143,6 +143,35 @@ def test_a_session_ends_early_with_a_reason_and_says_what_stays_not_done(page, c
     assert context.errors == []
 
 
+def test_closing_offers_to_return_to_the_mode_the_session_started_with(page, context, served):
+    """After the last condition's mode the therapist chooses: keep it, or return to the session's first mode."""
+    csrf = page.request.get(served.url + "/api/auth/me").json()["csrf_token"]
+    r = page.request.put(served.url + "/api/mode", headers={"X-CSRF-Token": csrf},
+                         data={"impedance": "viscimp", "humrac": False, "reason": "browser test: a known start"})
+    assert r.ok, r.text()
+    _new_session(page, "browser")
+    page.click("#now-card button:has-text('Start trial')")            # step 1 runs NeurImp
+    page.wait_for_selector("#now-card :text('Minimum time reached')", timeout=15000)
+    page.click("#now-card button:has-text('Stop trial')")
+    page.wait_for_selector("#now-card :text('Next:')", timeout=15000)
+    assert page.request.get(served.url + "/api/mode").json()["impedance"] == "neurimp"
+    page.click("#end-early")
+    page.wait_for_selector("#confirm[open]")
+    text = page.inner_text("#confirm")
+    assert "The knee runs NeurImp now; the session started with ViscImp" in text, text
+    assert page.inner_text("#confirm-return") == "Close, return to ViscImp"
+    assert page.inner_text("#confirm-ok") == "Close, keep NeurImp"
+    page.fill("#confirm-reason", "the patient is tired")
+    page.screenshot(path=str(ARTIFACTS / "sessions-close-return.png"))
+    page.click("#confirm-return")
+    page.wait_for_selector("#now-card :text('Session ended early')")
+    mode = page.request.get(served.url + "/api/mode").json()
+    assert (mode["impedance"], mode["humrac"]) == ("viscimp", False)
+    entry = page.request.get(served.url + "/api/audit?action=impedance").json()[0]
+    assert entry["new"] == "viscimp" and "closed: back to the mode it started with" in entry["reason"], entry
+    assert context.errors == []
+
+
 def test_the_sessions_page_fits_the_window_and_signs_out(context, served):
     """At 1440 px the page is no wider than the window (the language menu stayed inside), and it has a sign-out."""
     own = context.browser.new_context(viewport={"width": 1440, "height": 900})   # its own login, signed out below
