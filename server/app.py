@@ -11,12 +11,14 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 import web as web_pkg
+from sessions.records import Records
 from sessions.store import open_store
 from sessions.tuning import TuningJobs
 
 from . import errors, viser_scene
 from .auth import announce_setup
 from .deps import attach_state
+from .fall_log import FallLog
 from .headers import security_headers
 from .limits import RequestLimits
 from .routes import ROUTERS
@@ -67,7 +69,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         announce_setup(app.state.store, app.state.setup_token, settings.host, settings.port)
         scene = viser_scene.start_for(app)
         viser_scene.write_view_file(settings, scene)
+        falls = FallLog(app.state.telemetry, Records(app.state.store)).start()
         yield
+        falls.stop()
         if scene is not None:
             scene.stop()
         app.state.tuning_runner.stop_all()

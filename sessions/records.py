@@ -335,6 +335,13 @@ class Records:
             r = self._db.execute("SELECT * FROM safety_events WHERE id = ?", (cur.lastrowid,)).fetchone()
         return SafetyEvent(**dict(r))
 
+    def recent_safety_events(self, limit: int = 100) -> list[SafetyEvent]:
+        """Safety events of every session and of none, newest first."""
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM safety_events ORDER BY at DESC, id DESC LIMIT ?",
+                                    (limit,)).fetchall()
+        return [SafetyEvent(**dict(r)) for r in rows]
+
     def safety_events(self, session_id: int) -> list[SafetyEvent]:
         """Safety events of a session, oldest first."""
         with self._lock:

@@ -168,7 +168,10 @@ function onStatus(data) {
   seedDwell(c.state, c.state_since_s, c.state_knee_peak_deg, c.state_knee_low_deg);
   // a fall of the simulated patient is a safety event with its time (the count is since the controller started)
   const falls = data.patient ? data.patient.falls : null;
-  if (falls !== null && state.falls !== null && falls > state.falls) addAlarm("FALL", falls - state.falls);
+  if (falls !== null && state.falls !== null && falls > state.falls) {
+    addAlarm("FALL", falls - state.falls);
+    setTimeout(loadAudit, 1000);   // the server stores a fall outside a trial within 0.25 s (server/fall_log.py)
+  }
   state.falls = falls;
   if (data.controller.state && !$("gait-now").dataset.live) $("gait-now").textContent = T.states[data.controller.state];
 }
@@ -520,39 +523,55 @@ function summarise(e) {
   return L.other(e.action);
 }
 
+/** The change log's timeline: every change, with the safety events (falls, stalls, what a trial's recording
+ *  showed) between them at their times; an e-stop's latch is a change of its own, so its event is left out. */
 async function loadAudit() {
   try {
-    const { data } = await api("GET", "/api/audit?limit=100");
+    const [changes, events] = await Promise.all([api("GET", "/api/audit?limit=100"),
+                                                 api("GET", "/api/safety-events?limit=100")]);
+    const rows = [...changes.data.map((e) => ({ at: e.at, change: e })),
+                  ...events.data.filter((e) => e.kind !== "estop").map((e) => ({ at: e.at, event: e }))];
+    rows.sort((a, b) => b.at - a.at);
     const body = $("audit-body");
     body.innerHTML = "";
-    if (!data.length) {
+    if (!rows.length) {
       body.innerHTML = `<tr><td class="muted">${T.auditEmpty}</td></tr>`;
       return;
     }
-    for (const e of data) {
-      const tr = document.createElement("tr");
-      const when = document.createElement("td");
-      when.className = "when";
-      when.textContent = clock(e.at);
-      const who = document.createElement("td");
-      who.textContent = e.user;
-      const what = document.createElement("td");
-      what.className = "what";
-      what.textContent = summarise(e);
-      if (e.reason) {
-        const r = document.createElement("div");
-        r.className = "reason";
-        r.textContent = e.reason;
-        what.append(r);
-      }
-      const ok = document.createElement("td");
-      ok.className = e.applied ? "yes" : "no";
-      ok.textContent = e.applied ? `✓ ${T.auditApplied}` : `✗ ${T.auditNotApplied}`;
-      if (e.detail) ok.title = e.detail;
-      tr.append(when, who, what, ok);
-      body.append(tr);
-    }
+    for (const row of rows.slice(0, 100)) body.append(row.change ? changeRow(row.change) : safetyRow(row.event));
   } catch (err) { failed(err); }
+}
+
+function cell(className, text) {
+  const td = document.createElement("td");
+  if (className) td.className = className;
+  td.textContent = text;
+  return td;
+}
+
+function changeRow(e) {
+  const tr = document.createElement("tr");
+  const what = cell("what", summarise(e));
+  if (e.reason) {
+    const r = document.createElement("div");
+    r.className = "reason";
+    r.textContent = e.reason;
+    what.append(r);
+  }
+  const ok = cell(e.applied ? "yes" : "no", e.applied ? `✓ ${T.auditApplied}` : `✗ ${T.auditNotApplied}`);
+  if (e.detail) ok.title = e.detail;
+  tr.append(cell("when", clock(e.at)), cell("", e.user), what, ok);
+  return tr;
+}
+
+function safetyRow(e) {
+  const tr = document.createElement("tr");
+  tr.className = "safety-event";
+  tr.dataset.kind = e.kind;
+  const what = cell("what", T.log.safetyIn(T.log.safety[e.kind] || e.kind, e.trial_id));
+  what.title = e.detail;
+  tr.append(cell("when", clock(e.at)), cell("muted", T.log.safetyWho), what, cell("no", "⚠"));
+  return tr;
 }
 
 // ---------------------------------------------------------------- accounts (admin)

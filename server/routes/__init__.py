@@ -17,6 +17,7 @@ from . import (
     normative,
     questionnaires,
     reports,
+    safety,
     sessions,
     status,
     subjects,
@@ -35,4 +36,4 @@ from . import (
 ROUTERS = (status.router,
            subjects.router, sessions.router, trials.router, questionnaires.router, reports.router,
            auth.router, users.router, gains.router, tuning.router, mode.router, estop.router, tare.router, audit.router,
-           stream.router, view.router, normative.router, docs.router)
+           safety.router, stream.router, view.router, normative.router, docs.router)

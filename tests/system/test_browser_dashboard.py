@@ -358,6 +358,40 @@ def test_estop_shows_the_alarm_and_resets(page, served):
     page.wait_for_selector("#estop-banner", state="hidden")
 
 
+def test_a_fall_is_in_the_change_logs_timeline_at_its_time(page, served):
+    """A fall outside a trial, as the server stores it, sits in the change log between the changes around it."""
+    from sessions.records import Records
+    from sessions.store import open_store
+
+    _switch_humrac_and_back(page, served)          # changes before the fall
+    store = open_store(served.data_dir)
+    try:
+        Records(store).add_safety_event(None, None, "fall", "the simulated patient fell outside a trial "
+                                        "(fall 1 since the controller started)", at=time.time())
+    finally:
+        store.close()
+    _switch_humrac_and_back(page, served)          # changes after the fall
+    page.reload()
+    page.wait_for_selector("#dash:not([hidden])")
+    page.wait_for_selector("#audit-body tr.safety-event[data-kind=fall]")
+    rows = page.locator("#audit-body tr")
+    texts = [rows.nth(i).inner_text() for i in range(rows.count())]
+    at = next(i for i, t in enumerate(texts) if "Simulated patient fell (no trial running)" in t)
+    assert "HuMRAC" in texts[at - 1] and "HuMRAC" in texts[at + 1], texts[:at + 2]   # newer above, older below
+    assert "fall 1 since the controller started" in page.locator("#audit-body tr.safety-event td.what").first \
+        .get_attribute("title")
+    page.locator("#audit-body").scroll_into_view_if_needed()
+    page.screenshot(path=str(ARTIFACTS / "dashboard-timeline-fall.png"))
+
+
+def _switch_humrac_and_back(page, served):
+    csrf = _api(page, served, "/api/auth/me")["csrf_token"]
+    for on in (True, False):
+        r = page.request.put(served.url + "/api/mode", headers={"X-CSRF-Token": csrf},
+                             data={"humrac": on, "reason": "timeline test"})
+        assert r.ok, r.text()
+
+
 def test_tare_button_confirms_and_shows_the_controllers_answer(page, served):
     page.click("#tare")
     page.click("#confirm-ok")
