@@ -4,7 +4,9 @@ The whole body in the sagittal plane (x walking direction, z up, a treadmill's f
 pelvis stays above the origin): trunk, pelvis and both legs (thigh, shank, foot), the
 prosthetic side in its own colour, its knee sphere coloured by the commanded torque (blue
 extension, grey none, red flexion), a marker under each heel and toe while it touches the
-ground, and a label with gait state, knee angle and torque (and a fall). Every handle is made
+ground, and a label with gait state, knee angle and torque (and a fall) in symbols any reader
+of the dashboard knows whatever its language ("3 · θ 41° · τ +12 Nm"; the dashboard beside it
+names the state and keys the colours in the user's language). Every handle is made
 once and only its pose, visibility or text is assigned afterwards, so the scene (replayed to
 each new browser) does not grow over hours.
 
@@ -43,8 +45,6 @@ HEEL_X_M, TOE_X_M, SOLE_Z_M = -0.05, 0.19, -0.07
 #: Torque at which the knee sphere is fully coloured, Nm.
 TORQUE_FULL_NM = 40.0
 UPDATE_HZ = 30.0
-STATE_NAMES = {1: "early-mid stance", 2: "late stance", 3: "swing flexion", 4: "late swing"}
-
 _SOUND = (196, 178, 160)
 _PROSTHETIC = (70, 110, 150)
 _PELVIS = (150, 150, 158)
@@ -142,16 +142,18 @@ class LegScene:
         # Prosthetic side nearest the camera (camera on -y).
         self.prosthetic = _Leg(scene, "prosthetic", -HIP_HALF_WIDTH_M, _PROSTHETIC, prosthetic=True)
         self.sound = _Leg(scene, "sound", HIP_HALF_WIDTH_M, _SOUND, prosthetic=False)
-        self._label_text = "waiting for the controller"
+        self._label_text = "…"
         self.label = scene.add_label("/body/pelvis/label", self._label_text, position=(-0.15, -0.3, 0.3),
                                      anchor="bottom-center", font_size_mode="screen", font_screen_scale=1.0)
         # 38 deg vertical field from 3.6 m at the body's mid-height: -0.4 .. 2.1 m in view, head to heel
         self.server.initial_camera.fov = math.radians(38.0)
         self.server.initial_camera.position = (0.6, -3.6, 1.05)
         self.server.initial_camera.look_at = (0.1, 0.0, 0.85)
-        # Some panel content, so that the panel shows a legend rather than the connection settings.
-        self.server.gui.add_markdown("Blue: prosthesis · knee red/blue: flexion/extension torque · "
-                                     "green dots: heel/toe on the ground")
+        # Some panel content, so that the panel shows a legend rather than the connection settings; the
+        # dashboard keys the colours in the user's language, this one serves the view opened on its own.
+        self.server.gui.add_markdown("Blue: prosthesis · knee red/blue: flexion/extension torque · green dots: "
+                                     "heel/toe on the ground\n\nBlau: Prothese · Knie rot/blau: Beuge-/Streckmoment · "
+                                     "grüne Punkte: Ferse/Zehen am Boden")
         # docked, the panel insets the canvas instead of floating over the body; minimised to its rail,
         # the legs keep the room, and one click opens the legend
         self.server.gui.main_panel.dock_right()
@@ -192,12 +194,11 @@ class LegScene:
             self.sound.set(sound_thigh_deg, sound_thigh_deg - sound_shank_deg, sound_foot_deg,
                            bool(c & Contact.SOUND_HEEL), bool(c & Contact.SOUND_TOE))
             self.prosthetic.joint.color = torque_colour(torque_nm)
-            # in the same message as the pose: a label a frame behind the body says "knee 41°" over a straight knee
+            # in the same message as the pose: a label a frame behind the body says "θ 41°" over a straight knee
             knee = f"{knee_deg:.0f}°" if math.isfinite(knee_deg) else "–"
             tau = f"{torque_nm:+.0f} Nm" if math.isfinite(torque_nm) else "–"
-            state = f"{gait_state} · {STATE_NAMES.get(gait_state, '?')}"
-            head = "FALLEN · being set back standing" if fallen else state
-            text = f"{head}\nknee {knee}   {tau}"
+            state = f"{gait_state}" if 1 <= gait_state <= 4 else "–"
+            text = f"{'⚠ ' if fallen else ''}{state} · θ {knee} · τ {tau}"
             if text != self._label_text:
                 self._label_text = text
                 self.label.text = text

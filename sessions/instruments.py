@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from controller.errors import KneetuneError
 
-from .models import load_data_file
+from .models import Translations, load_data_file, translated, unknown_translation_keys
 
 
 class InstrumentError(KneetuneError, ValueError):
@@ -89,13 +89,37 @@ class Instrument(_Frozen):
     title: str = Field(min_length=1, max_length=200)
     source: str = Field(default="", max_length=1000)
     items: tuple[Item, ...] = Field(min_length=1)
+    translations: Translations = Field(default_factory=dict, description="texts in other languages (`text_keys`)")
 
     @model_validator(mode="after")
     def _unique(self) -> Instrument:
         ids = [i.id for i in self.items]
         if len(set(ids)) != len(ids):
             raise ValueError("item ids must be unique")
+        unknown = unknown_translation_keys(self.translations, self.text_keys())
+        if unknown:
+            raise ValueError(f"translations name texts the instrument does not have: {', '.join(unknown)}")
         return self
+
+    def text_keys(self) -> set[str]:
+        """Keys of the texts a translation may replace: the title, each item's text, anchors and choices."""
+        keys = {"title"}
+        for i in self.items:
+            keys |= {f"{i.id}.text", *(f"{i.id}.anchors.{a}" for a in i.anchors),
+                     *(f"{i.id}.choices.{c.value}" for c in i.choices)}
+        return keys
+
+    def in_language(self, lang: str) -> Instrument:
+        """This instrument with its texts in ``lang`` where it has them (English elsewhere)."""
+        if lang not in self.translations:
+            return self
+        t = lambda key, default: translated(self.translations, lang, key, default)  # noqa: E731
+        items = tuple(i.model_copy(update={
+            "text": t(f"{i.id}.text", i.text),
+            "anchors": {a: t(f"{i.id}.anchors.{a}", v) for a, v in i.anchors.items()},
+            "choices": tuple(c.model_copy(update={"label": t(f"{i.id}.choices.{c.value}", c.label)})
+                             for c in i.choices)}) for i in self.items)
+        return self.model_copy(update={"title": t("title", self.title), "items": items})
 
     def item(self, item_id: str) -> Item:
         """The item of this id (KeyError if none)."""

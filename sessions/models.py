@@ -12,6 +12,24 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 
+#: Languages a data file (protocol, instrument) may carry texts in besides English, its own.
+TranslationLanguage = Literal["de"]
+
+#: Texts of a data file in another language, by language and then by the key of the text they replace
+#: (``title``, ``description``; an instrument's ``A1.text``, ``A1.anchors.5``, ``D.choices.none``).
+Translations = dict[TranslationLanguage, dict[str, Annotated[str, Field(min_length=1, max_length=4000)]]]
+
+
+def translated(translations: Translations, lang: str, key: str, default: str) -> str:
+    """The text of ``key`` in ``lang`` (``default``, the English, where the file has none)."""
+    return translations.get(lang, {}).get(key, default)  # type: ignore[call-overload]
+
+
+def unknown_translation_keys(translations: Translations, keys: set[str]) -> list[str]:
+    """``lang: key`` of every translated text that replaces nothing (a typo would never be shown)."""
+    return [f"{lang}: {k}" for lang, texts in translations.items() for k in texts if k not in keys]
+
+
 def load_data_file(model: type[BaseModel], text: str, where: str, error: type[Exception]) -> Any:
     """Validate a JSON data file (instrument, protocol) into ``model``; ``error`` names file and field."""
     try:

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from controller.errors import KneetuneError
 from controller.law.params import CONTROL_MODES
 
-from .models import load_data_file
+from .models import Translations, load_data_file, translated, unknown_translation_keys
 
 #: Control mode name -> (impedance model, HuMRAC on), and its label as in the paper.
 MODES = CONTROL_MODES
@@ -68,13 +68,22 @@ class Protocol(_Frozen):
     conditions: tuple[Condition, ...] = Field(min_length=1, max_length=20)
     mode_min_s: float = Field(default=120.0, ge=0, le=7200, description="minimum walking time per mode, s")
     instrument: str = Field(default="pagel2017-table5", description="questionnaire after each condition")
+    translations: Translations = Field(default_factory=dict,
+                                       description="title and description in other languages")
 
     @model_validator(mode="after")
     def _unique_labels(self) -> Protocol:
         labels = [c.label for c in self.conditions]
         if len(set(labels)) != len(labels):
             raise ValueError("condition labels must be unique")
+        unknown = unknown_translation_keys(self.translations, {"title", "description"})
+        if unknown:
+            raise ValueError(f"translations name texts a protocol does not have: {', '.join(unknown)}")
         return self
+
+    def title_in(self, lang: str) -> str:
+        """The title in ``lang`` (English where the file has none)."""
+        return translated(self.translations, lang, "title", self.title)
 
 
 class Step(_Frozen):

@@ -362,7 +362,7 @@ def _summary(rep: Report, tx: Texts) -> dict:
           *_ended_early(rep, tx),
           (tx("therapist"), ss["therapist"]),
           (tx("plant"), plant_words(ss["plant"], tx)),
-          (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title} ({p.protocol.id} v{p.protocol.version})",
+          (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title_in(tx.lang)} ({p.protocol.id} v{p.protocol.version})",
                             n=len(p.protocol.conditions), min_s=tx.num(p.protocol.mode_min_s, 0),
                             speed=tx.num(p.protocol.speed_m_s), order=_order(p, tx)))]
     results = [[_condition_cell(r, tx), _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]),
@@ -525,7 +525,7 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                 else tx("walk_fam", mode=_mode(st.mode)) if st.kind == "walk" else tx("questionnaire"))
         rows.append([st.index + 1, st.condition, what, tx.num(st.min_duration_s, 0) if st.kind == "walk" else "",
                      _trial_list(trial_of_step.get(st.index, []))])
-    out.append((tx("sec_protocol", title=p.protocol.title),
+    out.append((tx("sec_protocol", title=p.protocol.title_in(tx.lang)),
                 [tx("h_step"), tx("h_condition"), tx("h_what"), tx("h_min_s"), tx("h_trials")], rows))
     out.append((tx("sec_table_iv", reference=tx(f"ref_{rep.options.reference}"), rate=tx.num(rep.options.rate_hz, 0)),
                 [tx("h_condition"), tx("h_mode_1"), tx("h_rmse_1"), tx("h_mode_2"), tx("h_rmse_2"), tx("h_delta")],

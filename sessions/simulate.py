@@ -162,7 +162,7 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
     code = f"SIM{len(records.subjects()) + 1:02d}"
     height_m, mass_kg = SUBJECTS["S1"]
     subj = records.add_subject(SubjectIn(code=code, height_m=height_m, mass_kg=mass_kg, prosthetic_side="right",
-                                         amputation_level="transfemoral (virtual patient S1)"), user)
+                                         amputation_level="transfemoral"), user)
     plan = make_plan(load_protocols(Path(data_dir))[protocol_id], randomise=randomise, seed=seed if randomise else None)
     sess = records.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
                                plan.model_dump(mode="json"), user, "sim:patient:S1")

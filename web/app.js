@@ -206,6 +206,7 @@ async function loadView() {
       $("view3d").src = data.url;
       $("view3d").hidden = false;
       $("view3d-full").hidden = false;
+      $("view3d-legend").hidden = false;
     } else {
       $("view3d-none").hidden = false;
     }

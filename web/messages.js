@@ -110,6 +110,8 @@ const en = {
   view3d: "3D view of the legs",
   view3dUnavailable: "3D view not available on this server.",
   view3dFull: "Full screen",
+  view3dLegend: "Label: gait state · θ knee angle · τ knee torque. Blue: prosthesis; knee red/blue: flexion/"
+    + "extension torque; green dots: heel/toe on the ground.",
   view3dClose: "Close full screen",
   unitDeg: "deg",
   unitNm: "Nm",
@@ -529,6 +531,8 @@ const de = {
   view3d: "3D-Ansicht der Beine",
   view3dUnavailable: "3D-Ansicht auf diesem Server nicht verfügbar.",
   view3dFull: "Vollbild",
+  view3dLegend: "Beschriftung: Gangzustand · θ Kniewinkel · τ Kniemoment. Blau: Prothese; Knie rot/blau: Beuge-/"
+    + "Streckmoment; grüne Punkte: Ferse/Zehen am Boden.",
   view3dClose: "Vollbild schließen",
   unitDeg: "Grad",
   unitNm: "Nm",
@@ -605,20 +609,20 @@ const de = {
   duringTrial: (n) => `Versuch ${n} wird aufgezeichnet: diese Änderung wird am Versuch vermerkt.`,
   confirmDuringTrial: (n) => `Ich bestätige die Änderung während Versuch ${n}`,
 
-  // Verstärkungsvorschläge (In-silico-Abstimmung am virtuellen Patienten)
+  // Verstärkungsvorschläge (In-silico-Optimierung an der virtuellen Person)
   suggestTitle: "Vorgeschlagene Verstärkungen",
-  suggestFor: (code, id) => `für Proband ${code} (Sitzung ${id}), berechnet am virtuellen Patienten`,
+  suggestFor: (code, id) => `für Proband ${code} (Sitzung ${id}), berechnet an der virtuellen Person`,
   suggestNoSession: "Öffnen Sie auf der Seite Sitzungen eine Sitzung, um Verstärkungen für ihren Probanden vorzuschlagen.",
   suggestButton: "Verstärkungen vorschlagen…",
   suggestMode: "Regelungsmodus",
   suggestEvaluations: "Zu prüfende Kandidaten",
   suggestStart: "Suche starten",
   suggestCancel: "Suche abbrechen",
-  suggestStarting: (id) => `Auftrag ${id}: der virtuelle Patient startet…`,
+  suggestStarting: (id) => `Auftrag ${id}: die virtuelle Person startet…`,
   suggestSearching: (id, done, total, best) => `Auftrag ${id}: ${done} von ${total} Kandidaten bewertet`
     + (best === null ? "" : ` · beste Kosten ${best}`),
   suggestEta: (min) => ` · noch etwa ${min} min`,
-  suggestHeldout: (id) => `Auftrag ${id}: laufender Plan und Vorschlag werden auf nicht zur Abstimmung genutzten `
+  suggestHeldout: (id) => `Auftrag ${id}: laufender Plan und Vorschlag werden auf nicht zur Optimierung genutzten `
     + "Gängen neu bewertet…",
   suggestCancelling: (id) => `Auftrag ${id}: wird angehalten…`,
   suggestOther: (id, session) => `Auftrag ${id} läuft für Sitzung ${session}; es läuft immer nur eine Suche.`,
@@ -627,7 +631,7 @@ const de = {
   suggestDone: (id, mode, when) => `Auftrag ${id} (${mode}) fertig um ${when}.`,
   suggestCaption: "Ein Ausgangspunkt, berechnet an einem Modell dieses Patienten, keine Verordnung: prüfen Sie "
     + "jede Änderung, beobachten Sie den Patienten beim Gehen und behalten Sie nur, was hilft.",
-  suggestPredicted: "Vorhergesagt auf Gängen, die nicht zur Abstimmung dienten",
+  suggestPredicted: "Vorhergesagt auf Gängen, die nicht zur Optimierung dienten",
   suggestStartCol: (v) => `beim Start des Auftrags (Version ${v})`,
   suggestProposalCol: "Vorschlag",
   suggestRmse: "Stand-RMSE",
@@ -640,9 +644,9 @@ const de = {
   suggestNoChange: "Die Suche fand keine Änderung zum Vorschlagen.",
   suggestMinimum: (n, g) => `Mindestens ${n} für diesen Modus: weniger bewegen die Suche nicht vom laufenden Plan weg `
     + `(sie braucht danach ${g} Runden von Kandidaten).`,
-  suggestEffect: (x) => `ohne sie steigen die Abstimmungskosten um ${x}`,
+  suggestEffect: (x) => `ohne sie steigen die Optimierungskosten um ${x}`,
   suggestEffectUnknown: "ihre Wirkung allein wurde nicht gemessen",
-  suggestLeftOut: (list) => `Weggelassen, auf den Abstimmungsgängen ohne Wirkung: ${list}.`,
+  suggestLeftOut: (list) => `Weggelassen, auf den Optimierungsgängen ohne Wirkung: ${list}.`,
   suggestNoProposal: (n, rounds, size, min, short) => `Keiner der ${n} Kandidaten schnitt besser ab als der laufende `
     + `Plan (${rounds} ${plural(rounds, "Runde", "Runden")} zu je ${size}). `
     + (short ? `Eine Suche braucht mindestens ${min} Kandidaten, um sich von ihm wegzubewegen.`
@@ -682,7 +686,7 @@ const de = {
     sessionCreate: (id, p) => `Sitzung ${id} eröffnet (Protokoll ${p})`,
     sessionClose: (id) => `Sitzung ${id} abgeschlossen`,
     safety: { fall: "Simulierte Person gestürzt", "controller stall": "Regelung stockte",
-              "estop during trial": "Not-Aus während des Versuchs", "estop latched": "Not-Aus am Ende des Versuchs ausgelöst",
+              "estop during trial": "Not-Halt während des Versuchs", "estop latched": "Not-Halt am Ende des Versuchs ausgelöst",
               "recording missing": "Aufzeichnung fehlt", "recording cut": "Aufzeichnung abgebrochen",
               "recording gap": "Lücke in der Aufzeichnung", "safety flags": "Sicherheitseingriffe",
               controller: "Regelung lehnte einen Befehl ab" },

@@ -2,7 +2,7 @@
 // The server fills in the mode names (or "the first/second mode" when blinded) and validates;
 // a 422 names the items to fix (field "answers.<id>"), shown beside each item in plain words, and
 // the count of answers still to fix goes down as they are answered.
-import { T } from "./messages.js";
+import { T, language } from "./messages.js";
 import { api, ApiError } from "./api.js";
 import { el } from "./dom.js";
 
@@ -54,7 +54,7 @@ function text(item, state) {
  * @param {number} stepIndex
  */
 export async function openQuestionnaire(sessionId, stepIndex) {
-  const { data: form } = await api("GET", `/api/sessions/${sessionId}/questionnaire/${stepIndex}`);
+  const { data: form } = await api("GET", `/api/sessions/${sessionId}/questionnaire/${stepIndex}?lang=${language()}`);
   const overlay = document.getElementById("q-overlay");
   const items = document.getElementById("q-items");
   const errorBox = overlay.querySelector(".form-error");

@@ -83,10 +83,11 @@ $("subject-form").addEventListener("submit", async (ev) => {
 async function loadProtocols() {
   S.protocols = (await api("GET", "/api/protocols")).data;
   const sel = $("protocol-select");
-  sel.replaceChildren(...S.protocols.map((p) => el("option", { value: p.id, text: `${p.title} (${p.id} v${p.version})` })));
+  sel.replaceChildren(...S.protocols.map((p) => el("option", { value: p.id,
+                                                                text: `${localised(p, "title")} (${p.id} v${p.version})` })));
   const describe = () => {
     const p = S.protocols.find((x) => x.id === sel.value);
-    $("protocol-description").textContent = p ? p.description : "";
+    $("protocol-description").textContent = p ? localised(p, "description") : "";
   };
   sel.addEventListener("change", describe);
   describe();
@@ -155,7 +156,7 @@ async function refresh() {
   S.state = data;
   const plan = data.session.plan;
   const labels = data.mode_labels;
-  $("run-title").textContent = T.runTitle(data.session.id, data.subject.code, plan.protocol.title);
+  $("run-title").textContent = T.runTitle(data.session.id, data.subject.code, localised(plan.protocol, "title"));
   $("suggest-link").href = `./#suggest=${data.session.id}`;
   $("suggest-link").hidden = data.session.closed_at !== null;
   $("run-order").textContent = (plan.randomised ? T.orderRandom(plan.seed) : T.orderListed) +
@@ -265,6 +266,11 @@ function renderNow(data) {
                                 { reason, return_to_start_mode: value === "return" }));
   });
   box.append(el("div", { class: "row" }, early));
+}
+
+/** A protocol's text in the page's language, English where its file has none. */
+function localised(protocol, key) {
+  return ((protocol.translations || {})[language()] || {})[key] || protocol[key];
 }
 
 /** What the controller runs after the session closes: the last condition's mode stays, or, where the

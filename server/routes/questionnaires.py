@@ -9,9 +9,9 @@ modes were walked. The form text fills ``{first}``/``{second}`` with the modes, 
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Path, status
+from fastapi import APIRouter, HTTPException, Path, Query, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from sessions.instruments import Instrument, fill, latest, load_instruments, validate_answers
@@ -50,19 +50,25 @@ def _step(records, session_id: int, step_index: int):
     return sess, plan, plan.steps[step_index]
 
 
-def _labels(plan, step) -> tuple[str, str]:
+#: What a blinded form calls the two modes, by language (German: a noun that keeps its form in every case).
+BLINDED_LABELS = {"en": ("the first mode", "the second mode"), "de": ("Variante 1", "Variante 2")}
+
+
+def _labels(plan, step, lang: str = "en") -> tuple[str, str]:
     if plan.blinded:
-        return "the first mode", "the second mode"
+        return BLINDED_LABELS[lang]
     return MODE_LABELS[step.presented[0]], MODE_LABELS[step.presented[1]]
 
 
 @router.get("/api/sessions/{session_id}/questionnaire/{step_index}",
             summary="the form of a questionnaire step, texts filled in (blinded: first/second)")
 def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _: ViewerDep, records: RecordsDep,
-             data_dir: DataDirDep) -> dict:
+             data_dir: DataDirDep, lang: Annotated[Literal["en", "de"], Query(description="language of the texts "
+                                                                              "(English where the file has none)")] = "en"
+             ) -> dict:
     _sess, plan, step = _step(records, session_id, step_index)
-    inst = latest(load_instruments(data_dir), plan.protocol.instrument)
-    first, second = _labels(plan, step)
+    inst = latest(load_instruments(data_dir), plan.protocol.instrument).in_language(lang)
+    first, second = _labels(plan, step, lang)
     humrac_pair = humrac_pair_of(step)
     items = []
     for it in inst.items:

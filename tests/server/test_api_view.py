@@ -63,15 +63,18 @@ def test_updates_reuse_the_scene_handles(scene):
         scene.show(90 + 20 * math.sin(i / 50), 30 + 30 * math.sin(i / 40), 95, 80, 1 + i % 4, i % 80 - 40.0)
     assert scene.node_count() == n
     assert scene.prosthetic.joint.color != (170, 170, 170)
-    assert "knee" in scene.label.text
+    assert "θ" in scene.label.text
 
 
 def test_the_label_names_the_knee_angle_the_body_shows(scene):
-    """Label and pose of one update agree (a label kept at a slower rate said "knee 41°" over a straight knee)."""
+    """Label and pose of one update agree (a label kept at a slower rate said "knee 41°" over a straight knee);
+    the label is in symbols, the same in every language, and marks a fall."""
     for knee in (41.0, 2.0, 17.4, 63.0, 0.0):
         scene.show(95.0, knee, 90, 85, 3, 12.0)
-        assert f"knee {knee:.0f}°" in scene.label.text
+        assert scene.label.text == f"3 · θ {knee:.0f}° · τ +12 Nm"
         assert scene.prosthetic.knee.wxyz == pytest.approx(viser_scene.leg_rotations(95.0, knee)[1])
+    scene.show(95.0, 5.0, 90, 85, 1, float("nan"), fallen=True)
+    assert scene.label.text == "⚠ 1 · θ 5° · τ –"
 
 
 def test_view_route_builds_the_url_from_the_real_port(scene):

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import json
 import types
+from pathlib import Path
 
 import pytest
+
+import sessions
 
 from sessions.instruments import InstrumentError, latest, load_instruments, validate_answers
 from sessions.protocol import ProtocolError, builtin_protocols, load_protocols, make_plan, progress
@@ -100,3 +103,15 @@ def test_instruments_are_versioned_data_with_validation(tmp_path):
     changed["version"] = 2
     (tmp_path / "instruments" / "v.json").write_text(json.dumps(changed))
     assert latest(load_instruments(tmp_path), "comfort-vas").version == 2
+
+
+def test_a_translation_of_a_text_the_file_does_not_have_is_refused(tmp_path):
+    inst = json.loads((Path(sessions.__file__).parent / "instruments" / "comfort-vas.json").read_text())
+    inst.update(id="typo", translations={"de": {"comfort.txt": "Wie angenehm?"}})
+    (tmp_path / "instruments").mkdir()
+    (tmp_path / "instruments" / "typo.json").write_text(json.dumps(inst))
+    with pytest.raises(InstrumentError, match="comfort.txt"):
+        load_instruments(tmp_path)
+    de = latest(load_instruments(None), "comfort-vas").in_language("de")
+    assert de.item("handrails").choices[1].label == "manchmal" and de.item("remarks").text == "Anmerkungen"
+    assert latest(load_instruments(None), "comfort-vas").in_language("en").item("remarks").text == "Remarks"

@@ -409,6 +409,8 @@ def test_german_report_has_every_text_and_german_numbers(report):
                    "Zustand 3 (Schwungflexion): intrinsische Steifigkeit (Nm/°) 1,4 → 0,5",
                    "Mittel (SD), Doppelschritte"):
         assert phrase in html, phrase
+    title_de = rep.plan.protocol.title_in("de")      # the protocol's own German title, not its English
+    assert title_de != rep.plan.protocol.title and html_module.escape(title_de, quote=False) in html
     # one glossary with the dashboard: a stride is a "Doppelschritt", state 3 the "Schwungflexion"
     assert "Schwungbeugung" not in html and "über Schritte" not in html
     for english in ("Clinical summary", "Result per condition", "Safety events", "Audit log", "trial started",
