@@ -11,7 +11,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
-
 #: Languages a data file (protocol, instrument) may carry texts in besides English, its own.
 TranslationLanguage = Literal["de"]
 

@@ -362,7 +362,8 @@ def _summary(rep: Report, tx: Texts) -> dict:
           *_ended_early(rep, tx),
           (tx("therapist"), ss["therapist"]),
           (tx("plant"), plant_words(ss["plant"], tx)),
-          (tx("tested"), tx("tested_value", protocol=f"{p.protocol.title_in(tx.lang)} ({p.protocol.id} v{p.protocol.version})",
+          (tx("tested"), tx("tested_value",
+                            protocol=f"{p.protocol.title_in(tx.lang)} ({p.protocol.id} v{p.protocol.version})",
                             n=len(p.protocol.conditions), min_s=tx.num(p.protocol.mode_min_s, 0),
                             speed=tx.num(p.protocol.speed_m_s), order=_order(p, tx)))]
     results = [[_condition_cell(r, tx), _mode(r["mode_1"]), _rmse_cell(r, 1, tx), _mode(r["mode_2"]),

@@ -54,6 +54,11 @@ def _step(records, session_id: int, step_index: int):
 BLINDED_LABELS = {"en": ("the first mode", "the second mode"), "de": ("Variante 1", "Variante 2")}
 
 
+#: The language of a form's texts.
+FormLanguage = Annotated[Literal["en", "de"], Query(description="language of the texts (English where the file "
+                                                                "has none)")]
+
+
 def _labels(plan, step, lang: str = "en") -> tuple[str, str]:
     if plan.blinded:
         return BLINDED_LABELS[lang]
@@ -63,9 +68,7 @@ def _labels(plan, step, lang: str = "en") -> tuple[str, str]:
 @router.get("/api/sessions/{session_id}/questionnaire/{step_index}",
             summary="the form of a questionnaire step, texts filled in (blinded: first/second)")
 def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _: ViewerDep, records: RecordsDep,
-             data_dir: DataDirDep, lang: Annotated[Literal["en", "de"], Query(description="language of the texts "
-                                                                              "(English where the file has none)")] = "en"
-             ) -> dict:
+             data_dir: DataDirDep, lang: FormLanguage = "en") -> dict:
     _sess, plan, step = _step(records, session_id, step_index)
     inst = latest(load_instruments(data_dir), plan.protocol.instrument).in_language(lang)
     first, second = _labels(plan, step, lang)

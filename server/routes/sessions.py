@@ -13,8 +13,7 @@ from sessions.models import NotesIn, Session, SessionIn
 from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, plan_from_json, progress
 from sessions.recorder import read_status
 
-from ..deps import (CommandLockDep, ControllerDep, DataDirDep, RecordsDep, SettingsDep, StoreDep, TherapistDep,
-                    ViewerDep)
+from ..deps import CommandLockDep, ControllerDep, DataDirDep, RecordsDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
 from ..notes_policy import may_read_notes, withheld
 from .commands import applied_config, reason_missing, switch_mode
 

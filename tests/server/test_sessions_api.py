@@ -146,8 +146,8 @@ def test_blinded_randomised_form_names_no_mode_and_the_order_is_recorded(client)
     # in German, for a German-speaking patient: every text, the blinded names a word that keeps its form
     de = client.get(f"/api/sessions/{s['session']['id']}/questionnaire/{q[0]['index']}", params={"lang": "de"}).json()
     assert de["instrument"]["title"].startswith("Pagel et al. 2017, Fragen")
-    assert [i["text"] for i in de["items"]][:2] == ["Wie schwierig ist der Übergang vom Stand in den Schwung? (Variante 1)",
-                                                    "Wie schwierig ist der Übergang vom Stand in den Schwung? (Variante 2)"]
+    question = "Wie schwierig ist der Übergang vom Stand in den Schwung?"
+    assert [i["text"] for i in de["items"]][:2] == [f"{question} (Variante 1)", f"{question} (Variante 2)"]
     assert de["items"][0]["anchors"] == {"1": "zu leicht", "5": "zu schwierig"}
     assert [c["label"] for c in de["items"][-1]["choices"]] == ["Variante 1", "Variante 2", "keine Vorliebe"]
     assert client.get(f"/api/sessions/{s['session']['id']}/questionnaire/{q[0]['index']}",

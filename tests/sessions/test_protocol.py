@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 import sessions
-
 from sessions.instruments import InstrumentError, latest, load_instruments, validate_answers
 from sessions.protocol import ProtocolError, builtin_protocols, load_protocols, make_plan, progress
 
@@ -110,7 +109,7 @@ def test_a_translation_of_a_text_the_file_does_not_have_is_refused(tmp_path):
     inst.update(id="typo", translations={"de": {"comfort.txt": "Wie angenehm?"}})
     (tmp_path / "instruments").mkdir()
     (tmp_path / "instruments" / "typo.json").write_text(json.dumps(inst))
-    with pytest.raises(InstrumentError, match="comfort.txt"):
+    with pytest.raises(InstrumentError, match=r"comfort\.txt"):
         load_instruments(tmp_path)
     de = latest(load_instruments(None), "comfort-vas").in_language("de")
     assert de.item("handrails").choices[1].label == "manchmal" and de.item("remarks").text == "Anmerkungen"

@@ -259,7 +259,8 @@ def test_the_sessions_page_in_german(page, served):
         assert empty == [], empty
         assert "1,80 m" in page.inner_text("#subject-facts")      # numbers in the German format
         # the shipped protocols carry their German titles and descriptions (a custom one without them: English)
-        assert page.text_content("#protocol-select option[value=pagel2017]").startswith("Pagel et al. 2017, Pilotversuch")
+        pagel = page.text_content("#protocol-select option[value=pagel2017]")
+        assert pagel.startswith("Pagel et al. 2017, Pilotversuch"), pagel
         assert page.text_content("#protocol-select option[value=browser]").startswith("One condition")
         # the notes box and the archive job speak German too, and the report is built in German
         assert page.inner_text("#archive-build") == "De-identifiziertes Archiv erstellen"
