@@ -331,9 +331,16 @@ def _order(p, tx: Texts) -> str:
         (tx("blinded") if p.blinded else tx("not_blinded"))
 
 
+#: Flags of the limiters that work on most strides at Table I (the dashboard sets them against the schedule's
+#: baseline): counted per stride and listed after the events that are not routine (falls, e-stops, stale data).
+ROUTINE_FLAGS = ("SATURATED", "RATE_LIMITED", "WALL", "ADAPTIVE_LIMITED", "REFERENCE_INVALID")
+
+
 def _safety_counts(rep: Report, tx: Texts) -> str:
-    """The session's safety events counted by kind, with the trials they happened in."""
+    """The session's safety events counted by kind, with the trials they happened in; the routine limiters
+    last, each with its rate per analysed stride of the session."""
     seen: dict[str, list] = {}
+    routine = {tx(f"ev_{f}") for f in ROUTINE_FLAGS}
     latched = {r.trial.id for r in rep.trials if any(f["flag"] == "ESTOP" for f in r.safety)}
     for r in rep.trials:
         for f in r.safety:
@@ -345,11 +352,14 @@ def _safety_counts(rep: Report, tx: Texts) -> str:
             continue   # the recording's flags (and its e-stop latch) are counted above, by name
         name = tx(f"kind_{kind}") if tx.has(f"kind_{kind}") else kind
         seen.setdefault(name, []).append((e.trial_id, 1))
+    strides = sum(r.analysis.n_strides for r in rep.trials if r.analysis is not None)
     parts = []
-    for name, hits in seen.items():
+    for name, hits in sorted(seen.items(), key=lambda kv: kv[0] in routine):
         n = sum(k for _, k in hits)
         trials = sorted({t for t, _ in hits if t is not None})
-        parts.append(f"{name} ×{tx.count(n)}" + (f" ({tx('h_trials')} {_trial_list(trials)})" if trials else ""))
+        notes = [tx("per_stride", rate=tx.num(n / strides, 1))] if name in routine and strides else []
+        notes += [f"{tx('h_trials' if len(trials) > 1 else 'h_trial')} {_trial_list(trials)}"] if trials else []
+        parts.append(f"{name} ×{tx.count(n)}" + (f" ({'; '.join(notes)})" if notes else ""))
     return "; ".join(parts) if parts else tx("safety_none")
 
 
@@ -778,7 +788,7 @@ def _pdf_heading(pdf, text: str, size: float = 10.0) -> None:
     if pdf.get_y() > pdf.page_break_trigger - 25:   # no title and header alone at a page's foot
         pdf.add_page()
     pdf.set_font(FONT, "B", size)
-    pdf.multi_cell(0, size * 0.5, text, new_x="LMARGIN", new_y="NEXT")
+    pdf.multi_cell(0, size * 0.5, text, align="L", new_x="LMARGIN", new_y="NEXT")
 
 
 def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
@@ -786,7 +796,7 @@ def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
         pdf.set_font(FONT, "B", size)
         pdf.write(size * 0.5, bold_lead + ": ")
     pdf.set_font(FONT, "", size)
-    pdf.multi_cell(0, size * 0.5, text, new_x="LMARGIN", new_y="NEXT")
+    pdf.multi_cell(0, size * 0.5, text, align="L", new_x="LMARGIN", new_y="NEXT")
 
 
 def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
@@ -814,7 +824,7 @@ def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
         pdf.cell(label_w, 5, k)
         pdf.set_font(FONT, "", 9)
         pdf.set_xy(pdf.l_margin + label_w, y)
-        pdf.multi_cell(pdf.epw - label_w, 5, v, new_x="LMARGIN", new_y="NEXT")
+        pdf.multi_cell(pdf.epw - label_w, 5, v, align="L", new_x="LMARGIN", new_y="NEXT")
     _pdf_heading(pdf, tx("results"))
     _pdf_table(pdf, _result_headers(tx), sm["results"], size=8.0)
     _pdf_heading(pdf, tx("settings"))
@@ -858,7 +868,7 @@ def render_pdf(rep: Report, progress: Progress = _no_progress, lang: str = "en")
         _pdf_table(pdf, headers, rows)
         if i == 3:   # after the Table IV analogue
             pdf.set_font(FONT, "", 7)
-            pdf.multi_cell(0, 4, _method_note(rep, tx), new_x="LMARGIN", new_y="NEXT")
+            pdf.multi_cell(0, 4, _method_note(rep, tx), align="L", new_x="LMARGIN", new_y="NEXT")
             for k, fig in enumerate(rep.figures):
                 progress(0.5 + 0.5 * k / max(1, len(rep.figures)), f"figure {fig['condition']}")
                 if not fig["curves"]:

@@ -237,7 +237,7 @@ def test_each_fall_is_a_timed_safety_event(report):
     safety = next(t for t in tables.tables if t and t[0][:3] == ["when", "trial", "event"])
     rows = [row for row in safety[1:] if row[2] == "simulated patient fell"]
     assert [(row[1], row[4]) for row in rows] == [(str(r0.trial.id), f"{t:.1f} s into the trial") for t in starts]
-    assert f"simulated patient fell ×2 (trials {r0.trial.id})" in " ".join(_summary_text(rep))
+    assert f"simulated patient fell ×2 (trial {r0.trial.id})" in " ".join(_summary_text(rep))
 
 
 def _summary_text(rep):
@@ -344,10 +344,14 @@ def test_first_page_is_a_clinical_summary(report, tmp_path):
                    "Settings at the end", "Differences from Table I",
                    "Gain schedule version 3", "state 1 (early-mid stance): stiffness K (Nm/°) 3.84 → 4",
                    "Marked trials", f"e-stop in trial(s) {rep.trials[2].trial.id}",
-                   f"e-stop during the trial ×1 (trials {rep.trials[2].trial.id})",
+                   f"e-stop during the trial ×1 (trial {rep.trials[2].trial.id})",
                    f"gains changed during trial(s) {rep.trials[3].trial.id}",
                    "Session notes", "Treadmill at 2.7 km/h; new socket.", "Subject notes"):
         assert phrase in flat, phrase
+    # the routine limiters after the rare events, each with its rate per stride (a count alone says nothing)
+    safety = flat[flat.index("Safety:"):flat.index("Session notes")]
+    assert re.search(r"torque at its limit ×[\d ]+ \(\d+\.\d per stride; trials? [\d, ]+\)", safety), safety
+    assert safety.index("e-stop during the trial") < safety.index("torque at its limit"), safety
     # no hex, JSON or variable names; the data pages (and the impedance model, not a Table I matter) come after
     for absent in ("0x", "{", "theta", "θ_K", "θ_phys", "Table IV analogue", "impedance model"):
         assert absent not in flat, absent
