@@ -144,7 +144,7 @@ class LegScene:
         self.sound = _Leg(scene, "sound", HIP_HALF_WIDTH_M, _SOUND, prosthetic=False)
         self._label_text = "…"
         self.label = scene.add_label("/body/pelvis/label", self._label_text, position=(-0.15, -0.3, 0.3),
-                                     anchor="bottom-center", font_size_mode="screen", font_screen_scale=1.0)
+                                     anchor="bottom-center", font_size_mode="screen", font_screen_scale=1.8)
         # 38 deg vertical field from 3.6 m at the body's mid-height: -0.4 .. 2.1 m in view, head to heel
         self.server.initial_camera.fov = math.radians(38.0)
         self.server.initial_camera.position = (0.6, -3.6, 1.05)

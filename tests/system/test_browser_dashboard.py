@@ -201,7 +201,7 @@ def test_switch_the_impedance_model_needs_a_reason(page, served):
     page.click("#confirm-ok")
     page.wait_for_selector("#mode-viscimp[aria-checked=true]")
     assert _api(page, served, "/api/mode")["impedance"] == "viscimp"
-    assert "inactive" in page.locator("tr[data-model=neurimp]").first.get_attribute("class")
+    page.wait_for_selector("tr[data-model=neurimp].inactive")    # the table follows once the gains are read again
     page.click("#mode-neurimp")
     page.fill("#confirm-reason", "back")
     page.click("#confirm-ok")
