@@ -1,5 +1,6 @@
-"""Every test file and test that the docs, the README and the code's docstrings name exists, so a
-moved or renamed test leaves no reference behind."""
+"""Every test file and test that a text file of the repository names exists (docs, README, code, TOML,
+the web UI, the CI script, the data files' provenance), so a moved or renamed test leaves no reference
+behind."""
 
 from __future__ import annotations
 
@@ -12,9 +13,21 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = re.compile(r"(?<![\w/.])((?:tests/[\w/]+/)?(test_\w+\.py))(?:::(test_\w+))?")
 
 
+#: Text files by suffix (and the extension-less CI script); generated and vendored files are left out.
+TEXT = {".py", ".md", ".toml", ".js", ".html", ".css", ".json", ".txt", ".cfg", ".ini", ".yml", ".yaml", ".sh"}
+SKIPPED = {".git", "tests/artifacts", "web/vendor", "build", "dist", ".venv", ".mypy_cache", ".ruff_cache",
+           ".pytest_cache", ".hypothesis"}
+
+
 def _sources() -> list[Path]:
-    code = [p for d in ("controller", "server", "sessions", "tests") for p in (ROOT / d).rglob("*.py")]
-    return [*ROOT.glob("*.md"), *(ROOT / "docs").glob("*.md"), *code]
+    out = []
+    for p in ROOT.rglob("*"):
+        rel = p.relative_to(ROOT).as_posix()
+        if any(rel == s or rel.startswith(s + "/") for s in SKIPPED) or ".egg-info" in rel or "__pycache__" in rel:
+            continue
+        if p.is_file() and (p.suffix in TEXT or rel == ".ci/run"):
+            out.append(p)
+    return out
 
 
 def _broken_references() -> list[str]:

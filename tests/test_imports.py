@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _imports(path: Path) -> set[str]:
     """Absolute names of the modules ``path`` imports (relative imports resolved)."""
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
-    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
+    package = parts[:-1]   # of a module and of a package's __init__ alike
     out = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
@@ -49,7 +49,8 @@ def _edges(top: str, depth: int) -> dict[tuple[str, str], list[str]]:
 
 def test_no_cycle_between_the_controllers_packages():
     edges = _edges("controller", 2)
-    cycles = [(a, b, edges[(a, b)], edges[(b, a)]) for (a, b) in edges if (b, a) in edges and a < b]
+    cycles = [(a, b, sorted(set(edges[(a, b)])), sorted(set(edges[(b, a)]))) for (a, b) in edges
+              if (b, a) in edges and a < b]
     assert cycles == [], "\n".join(f"{a} <-> {b}: {fa} import {b}; {fb} import {a}" for a, b, fa, fb in cycles)
 
 

@@ -91,7 +91,7 @@ def test_a_schema_5_file_migrates_and_keeps_its_data(tmp_path):
     db.commit()
     db.close()
     s = Store(path)
-    assert s.schema_version() == len(MIGRATIONS) == 7
+    assert s.schema_version() == len(MIGRATIONS) == 8
     assert [e.action for e in s.audit_entries()] == ["gains"]
     assert TuningJobs(s).jobs() == []
 
@@ -121,3 +121,21 @@ def test_proposal_differences_name_each_field_set_otherwise():
     assert proposal_differences(proposal, before, rounding) == {}
     assert proposal_differences(proposal, before, {"state1": {"K": 1.2, "k_i": 1.6}, "state2": {"K": 2.0}}) == {
         "state1.K": {"proposed": None, "applied": 1.2}, "state1.k_i": {"proposed": 1.5, "applied": 1.6}}
+
+
+def test_a_schema_7_file_keeps_its_sessions_with_their_start_mode_unknown(tmp_path):
+    from sessions.records import Records
+
+    path = tmp_path / "k.sqlite3"
+    db = sqlite3.connect(path)
+    db.executescript("BEGIN;\n" + "\n".join(MIGRATIONS[:7]) + "\nPRAGMA user_version = 7;\nCOMMIT;")
+    db.execute("INSERT INTO subjects (code, height_m, mass_kg, prosthetic_side, amputation_level, created_at, "
+               "created_by) VALUES ('S01', 1.8, 80, 'right', 'transfemoral', 1.0, 'anna')")
+    plan = make_plan(builtin_protocols()["pagel2017"]).model_dump_json()
+    db.execute("INSERT INTO sessions (subject_id, started_at, therapist, plant, plan) "
+               "VALUES (1, 2.0, 'anna', 'sim', ?)", (plan,))
+    db.commit()
+    db.close()
+    s = Store(path)
+    sess = Records(s).session(1)
+    assert s.schema_version() == 8 and (sess.start_impedance, sess.start_humrac) == (None, None)

@@ -1,10 +1,10 @@
-"""The red-team table re-run against one real ``kneetune serve``: each attack that broke before, and what it
-gets now. Each row is one request pattern through the served API; the attacks that need a full disk, a
-stopped controller or six report builds have their own tests (named in docs/safety.md section 6):
-`test_tuning_api.py` (a job's process dying on a full disk), `test_stall.py` (SIGSTOP of the controller),
-`test_report_api.py` and ``kneetune bench estop`` (the e-stop beside report builds).
+"""The red-team table re-run against one real ``kneetune serve``: each attack and what it gets. Each row is one
+request pattern through the served API; the attacks that need a full disk, a stopped controller or six report
+builds have their own tests (named in docs/safety.md section 6): `test_tuning_api.py` (a job's process dying
+on a full disk), `test_stall.py` (SIGSTOP of the controller), `test_report_api.py` and ``kneetune bench
+estop`` (the e-stop beside report builds).
 
-The login rows fill the loopback address's window for a minute: they run last.
+The login row fills the loopback address's window for a minute: it has a server of its own (`own_server`).
 """
 
 from __future__ import annotations
@@ -116,14 +116,14 @@ def test_a_viewer_reads_no_note_text_anywhere(served, therapist):
     assert not any("stairs at home" in b or "cried" in b for b in bodies)
 
 
-def test_zz_a_stolen_device_cookie_with_text_appended_gets_five_guesses_a_minute(served):
-    with httpx.Client(base_url=served.url, timeout=30) as owner:
+def test_a_stolen_device_cookie_with_text_appended_gets_five_guesses_a_minute(own_server):
+    with httpx.Client(base_url=own_server.url, timeout=30) as owner:
         assert owner.post("/api/auth/login", json={"username": "admin", "password": PASSWORD}).status_code == 200
         stolen = owner.cookies.get("kneetune_device")
     assert stolen
     codes = []
     for i in range(12):
-        with httpx.Client(base_url=served.url, timeout=30) as thief:
+        with httpx.Client(base_url=own_server.url, timeout=30) as thief:
             thief.cookies.set("kneetune_device", f"{stolen}~junk{i}", path="/api/auth")
             codes.append(thief.post("/api/auth/login", json={"username": "admin", "password": f"guess{i}"})
                          .status_code)

@@ -262,11 +262,11 @@ def test_a_proxy_named_by_forwarded_allow_ips_is_believed(tmp_path, monkeypatch)
 
 # -- login throttling (last: fills the loopback address's window) ---------------------------------
 
-def test_zz_strangers_cannot_lock_out_a_browser_that_logged_in_before(served):
-    known = httpx.Client(base_url=served.url, timeout=15)
+def test_strangers_cannot_lock_out_a_browser_that_logged_in_before(own_server):
+    known = httpx.Client(base_url=own_server.url, timeout=15)
     assert known.post("/api/auth/login", json={"username": "admin", "password": PASSWORD}).status_code == 200
     assert "kneetune_device" in known.cookies
-    with httpx.Client(base_url=served.url, timeout=15) as stranger:
+    with httpx.Client(base_url=own_server.url, timeout=15) as stranger:
         # five names, five forged addresses: one real address, so its window fills
         codes = [stranger.post("/api/auth/login", headers={"X-Forwarded-For": f"10.0.0.{i}"},
                                json={"username": f"nobody{i}", "password": "guess"}).status_code for i in range(5)]
@@ -283,7 +283,7 @@ def test_zz_strangers_cannot_lock_out_a_browser_that_logged_in_before(served):
     assert r.status_code == 200, r.text
     # a forged device cookie is a stranger
     forged = {"kneetune_device": "AAAAAAAAAAAA.BBBBBBBBBBBBBBBBBBBBBBBB"}
-    with httpx.Client(base_url=served.url, timeout=15, cookies=forged) as f:
+    with httpx.Client(base_url=own_server.url, timeout=15, cookies=forged) as f:
         assert f.post("/api/auth/login", json={"username": "admin", "password": PASSWORD}).status_code == 429
     # the known browser's own failures are counted against it alone
     codes = [known.post("/api/auth/login", json={"username": "admin", "password": "typo"}).status_code

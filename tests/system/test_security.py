@@ -7,7 +7,7 @@ path traversal on the static files and every download/export; where the 3D view 
 secrets in logs, responses and the store; the audit log not editable through the API.
 
 The login rate limit counts failures per client address too, and every request here comes from
-127.0.0.1: its test locks logins out for a minute, so it is the last one in this file.
+127.0.0.1: its test has a server of its own (`own_server`), which it locks out for a minute.
 """
 
 from __future__ import annotations
@@ -381,10 +381,10 @@ def test_the_audit_log_cannot_be_edited_through_the_api(served, routes, users):
     assert after[-len(before):] == before
 
 
-# -- login rate limit (last: it locks 127.0.0.1 out for a minute) ------------------------------
+# -- login rate limit (on a server of its own: it locks 127.0.0.1 out of it for a minute) -------
 
-def test_zz_login_rate_limit_after_five_failures_even_with_the_right_password(served):
-    with httpx.Client(base_url=served.url, timeout=15) as c:
+def test_login_rate_limit_after_five_failures_even_with_the_right_password(own_server):
+    with httpx.Client(base_url=own_server.url, timeout=15) as c:
         codes = [c.post("/api/auth/login", json={"username": "therapist", "password": "wrong password"}).status_code
                  for _ in range(5)]
         assert codes == [401] * 5
