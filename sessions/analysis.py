@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -52,7 +52,7 @@ class AnalysisOptions:
     min_stride_s: float = 0.4
     max_stride_s: float = 4.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.reference not in ("recorded", "normative"):
             raise ValueError("reference must be 'recorded' or 'normative'")
         if not 10 <= self.rate_hz <= 1000:
@@ -95,7 +95,7 @@ class TrialAnalysis:
     knee_cycles_deg: np.ndarray
     torque_cycles_nm: np.ndarray
     reference_cycles_deg: np.ndarray
-    rejected: dict = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
     heel_strikes: int = 0
     samples: int = 0
 
@@ -103,7 +103,7 @@ class TrialAnalysis:
     def n_strides(self) -> int:
         return len(self.rmse_deg)
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """RMSE mean and SD (deg), stride count, mean stride time and stance share."""
         r = self.rmse_deg
         return {"n_strides": self.n_strides,
@@ -117,7 +117,7 @@ class TrialAnalysis:
 @cache
 def _normative_rows() -> dict[str, np.ndarray]:
     text = resources.files("sessions").joinpath("data/schwartz2008_knee_flexion.csv").read_text()
-    out: dict[str, list] = {}
+    out: dict[str, list[tuple[float, float, float, float]]] = {}
     for r in csv.DictReader(text.splitlines()):
         out.setdefault(r["speed_group"], []).append(
             (float(r["pct_gait_cycle"]), float(r["mean_minus_1sd"]), float(r["mean"]), float(r["mean_plus_1sd"])))
@@ -129,7 +129,7 @@ def _band_speeds() -> dict[str, tuple[float, float]]:
     text = resources.files("controller.sim").joinpath("data/schwartz2008_speed_groups_and_events.csv").read_text()
     rows = list(csv.DictReader(text.splitlines()))
 
-    def val(kind, prefix, band):
+    def val(kind: str, prefix: str, band: str) -> float:
         return next(float(r["mean"]) for r in rows
                     if r["kind"] == kind and r["parameter"].startswith(prefix) and r["speed_group"] == band)
     return {b: (val("anova_descriptive", "Dimensionless Speed", b), 100 * val("cycle_event", "Ipsilateral Foot Off", b))
@@ -155,7 +155,7 @@ def normative_band(speed_m_s: float, height_m: float) -> NormativeBand:
                          np.interp(pct, rows[:, 0], rows[:, 1]), np.interp(pct, rows[:, 0], rows[:, 3]))
 
 
-def _cycle(y: np.ndarray, a: int, b: int) -> np.ndarray:
+def _cycle(y: np.ndarray, a: int | np.integer, b: int | np.integer) -> np.ndarray:
     seg = y[a:b + 1]
     return np.interp(np.linspace(0, len(seg) - 1, CYCLE_POINTS), np.arange(len(seg)), seg)
 
@@ -207,7 +207,7 @@ def analyse_trial(records: np.ndarray, options: AnalysisOptions | None = None,
         t_off = int(to[k])
         idx = np.arange(a, t_off, step)
         th = knee[idx]
-        if opt.reference == "recorded":
+        if opt.reference == "recorded" or normative is None:
             phys = ref[idx]
         else:
             phys = np.interp(100.0 * (idx - a) / (b - a), np.linspace(0, 100, CYCLE_POINTS), normative.mean_deg)

@@ -10,9 +10,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import argparse
 
 
-def report_time(trials_s: float = 120.0, lang: str = "en") -> dict:
+def report_time(trials_s: float = 120.0, lang: str = "en") -> dict[str, Any]:
     """Time the report of a simulated session of 6 trials x ``trials_s`` (Table III, 2 min each).
 
     The session (simulation, recordings) is made first and not timed. Timed, in this process
@@ -49,7 +53,7 @@ def report_time(trials_s: float = 120.0, lang: str = "en") -> dict:
         strides = sum(r.analysis.n_strides for r in rep.trials if r.analysis)
         b, h, p, tot, nh, npdf = out["cold"]
         return {"trials": len(rep.trials), "seconds_per_trial": trials_s, "lang": lang,
-                "samples": int(sum(len(r.recording.records) for r in rep.trials)), "strides": strides,
+                "samples": int(sum(len(r.recording.records) for r in rep.trials if r.recording)), "strides": strides,
                 "recording_bytes": samples, "build_s": round(b, 3), "html_s": round(h, 3), "pdf_s": round(p, 3),
                 "total_s": round(tot, 3), "warm_total_s": round(out["warm"][3], 3), "html_bytes": nh,
                 "pdf_bytes": npdf, "simulation_not_timed_s": round(made_s, 1), "target": "total_s <= 5"}
@@ -81,7 +85,7 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
 
 
-def recorder_cpu(seconds: float = 20.0) -> dict:
+def recorder_cpu(seconds: float = 20.0) -> dict[str, Any]:
     """CPU share of the recorder process writing a 1 kHz trial (a real `sessions.recorder` child).
 
     A stand-in controller process publishes one record per ms into a real segment, all tagged
@@ -122,13 +126,13 @@ def recorder_cpu(seconds: float = 20.0) -> dict:
             "target": "cpu_percent_of_one_core <= 5"}
 
 
-def report(args) -> int:
+def report(args: argparse.Namespace) -> int:
     """``kneetune bench report``."""
-    print(json.dumps(report_time(args.trial_seconds, getattr(args, "lang", "en")), indent=1))
+    print(json.dumps(report_time(args.trial_seconds, args.lang), indent=1))
     return 0
 
 
-def recorder(args) -> int:
+def recorder(args: argparse.Namespace) -> int:
     """``kneetune bench recorder``."""
     print(json.dumps(recorder_cpu(args.seconds), indent=1))
     return 0

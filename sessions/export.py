@@ -24,7 +24,9 @@ import json
 import struct
 import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +37,9 @@ from .instruments import fill, load_instruments
 from .protocol import MODE_LABELS, plan_from_json
 from .recording import RecordingError, read_recording
 from .records import Records
+
+if TYPE_CHECKING:
+    import c3d
 
 #: Analog channels of the C3D export: (recorded field, C3D label, unit).
 C3D_CHANNELS: tuple[tuple[str, str, str], ...] = (
@@ -59,7 +64,7 @@ C3D_MAX_DIM = 255
 def trial_csv(records: np.ndarray) -> str:
     """The records of one trial as CSV text (``t_s`` first, then every field)."""
     buf = io.StringIO()
-    names = list(records.dtype.names)
+    names = list(records.dtype.names or ())
     units = {n: u for n, _, u in FIELDS}
     buf.write("# units: t_s: s from the first sample; " + "; ".join(f"{n}: {units.get(n, '')}" for n in names) + "\n")
     w = csv.writer(buf, lineterminator="\n")
@@ -106,7 +111,7 @@ def trial_c3d(records: np.ndarray, side: str = "right", description: str = "") -
     return buf.getvalue()
 
 
-def _fill_c3d(w, records: np.ndarray, side: str, description: str, per: int, n_frames: int) -> None:
+def _fill_c3d(w: c3d.Writer, records: np.ndarray, side: str, description: str, per: int, n_frames: int) -> None:
     data = np.stack([np.nan_to_num(records[f][:n_frames * per].astype(np.float64), nan=0.0)
                      for f, _, _ in C3D_CHANNELS]).astype(np.float32)
     points = np.zeros((0, 5), np.float32)
@@ -145,7 +150,8 @@ def _no_progress(_f: float, _what: str) -> None:
 
 
 def deidentified_archive(records: Records, session_id: int, data_dir: str | Path,
-                         options: AnalysisOptions | None = None, progress=_no_progress) -> bytes:
+                         options: AnalysisOptions | None = None,
+                         progress: Callable[[float, str], None] = _no_progress) -> bytes:
     """The session as a de-identified zip (see the module docstring).
 
     ``progress(fraction 0..1, what)`` is called per trial, for the dashboard's progress bar (the browser

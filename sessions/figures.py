@@ -9,9 +9,19 @@ from __future__ import annotations
 
 import html
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from fpdf import FPDF
+
+    from .analysis import NormativeBand
+
+Point = tuple[float, float]
+RGB = tuple[int, int, int]
 
 #: Figure size in drawing units (px in the SVG; scaled to mm in the PDF).
 WIDTH, HEIGHT = 640.0, 360.0
@@ -25,8 +35,8 @@ class Prim:
     """One primitive: ``poly`` (closed, filled), ``line`` (open polyline), ``text``."""
 
     kind: str
-    points: tuple[tuple[float, float], ...] = ()
-    colour: tuple[int, int, int] = (0, 0, 0)
+    points: tuple[Point, ...] = ()
+    colour: RGB = (0, 0, 0)
     opacity: float = 1.0
     width: float = 1.0
     dash: bool = False
@@ -46,8 +56,8 @@ LABELS = {"condition": "Condition {condition}", "band": "normative ±1 SD (Schwa
           "x": "gait cycle (%)", "y": "knee angle (°)"}
 
 
-def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
-                    labels: dict | None = None) -> list[Prim]:
+def fig6_primitives(condition: str, curves: dict[int, dict[str, Any]], normative: NormativeBand,
+                    mode_labels: dict[str, str], labels: dict[str, str] | None = None) -> list[Prim]:
     """Lay out the knee angle over the gait cycle for one condition.
 
     Parameters
@@ -61,20 +71,20 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
     lb = labels or LABELS
     pct = np.linspace(0, 100, 101)
     arrays = [normative.minus_sd_deg, normative.plus_sd_deg]
-    for cv in curves.values():
-        arrays += [cv["mean"] - cv["sd"], cv["mean"] + cv["sd"], cv["ref"]]
+    for c in curves.values():
+        arrays += [c["mean"] - c["sd"], c["mean"] + c["sd"], c["ref"]]
     finite = np.concatenate([a[np.isfinite(a)] for a in arrays])
     y0, y1, ystep = _nice_range(float(finite.min()), float(finite.max()))
     pw, ph = WIDTH - _L - _R, HEIGHT - _T - _B
 
-    def xy(x, y):
+    def xy(x: float, y: float) -> Point:
         return (_L + pw * x / 100.0, _T + ph * (1 - (y - y0) / (y1 - y0)))
 
-    def band(lo, hi):
+    def band(lo: np.ndarray, hi: np.ndarray) -> tuple[Point, ...]:
         return tuple(xy(x, y) for x, y in zip(pct, lo, strict=True)) + \
             tuple(xy(x, y) for x, y in zip(pct[::-1], hi[::-1], strict=True))
 
-    def curve(y):
+    def curve(y: np.ndarray) -> tuple[Point, ...]:
         return tuple(xy(x, v) for x, v in zip(pct, y, strict=True) if math.isfinite(v))
 
     out = [Prim("text", (((_L + WIDTH - _R) / 2, 16.0),), text=lb["condition"].format(condition=condition), size=12,
@@ -104,7 +114,7 @@ def fig6_primitives(condition: str, curves: dict, normative, mode_labels: dict,
     return out
 
 
-def _grid(xy, y0: float, y1: float, ystep: float) -> list[Prim]:
+def _grid(xy: Callable[[float, float], Point], y0: float, y1: float, ystep: float) -> list[Prim]:
     """Grid lines with the y ticks (deg) and the x ticks (every 20 % of the cycle)."""
     out = []
     for k in range(round((y1 - y0) / ystep) + 1):
@@ -117,7 +127,7 @@ def _grid(xy, y0: float, y1: float, ystep: float) -> list[Prim]:
     return out
 
 
-def _legend(legend: list[tuple], pw: float) -> list[Prim]:
+def _legend(legend: list[tuple[str, RGB, str]], pw: float) -> list[Prim]:
     """The legend entries ``(kind, colour, label)`` in two columns below the axes (plot width ``pw``)."""
     out = []
     for i, (kind, col, label) in enumerate(legend):
@@ -131,7 +141,7 @@ def _legend(legend: list[tuple], pw: float) -> list[Prim]:
     return out
 
 
-def _rgb(c) -> str:
+def _rgb(c: RGB) -> str:
     return f"rgb({c[0]},{c[1]},{c[2]})"
 
 
@@ -160,11 +170,11 @@ def to_svg(prims: list[Prim]) -> str:
     return "".join(parts)
 
 
-def draw_pdf(pdf, prims: list[Prim], x_mm: float, y_mm: float, width_mm: float, font: str) -> float:
+def draw_pdf(pdf: FPDF, prims: list[Prim], x_mm: float, y_mm: float, width_mm: float, font: str) -> float:
     """Draw the primitives into an fpdf2 page at (x_mm, y_mm) in ``font``; returns the height used, mm."""
     k = width_mm / WIDTH
 
-    def P(pt):
+    def P(pt: Point) -> Point:
         return (x_mm + pt[0] * k, y_mm + pt[1] * k)
 
     for p in prims:

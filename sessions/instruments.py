@@ -160,7 +160,7 @@ def fill(text: str, first: str, second: str) -> str:
     return text.replace("{first}", first).replace("{second}", second)
 
 
-def validate_answers(inst: Instrument, answers: dict[str, Any], humrac_in_pair: bool = True) -> list[dict]:
+def validate_answers(inst: Instrument, answers: dict[str, Any], humrac_in_pair: bool = True) -> list[dict[str, Any]]:
     """Problems of ``answers`` against ``inst`` (empty when valid).
 
     Returns
@@ -187,11 +187,11 @@ def validate_answers(inst: Instrument, answers: dict[str, Any], humrac_in_pair: 
     return problems
 
 
-def _problem(item_id: str, value, bound: str | None, message: str) -> dict:
+def _problem(item_id: str, value: Any, bound: str | None, message: str) -> dict[str, Any]:
     return {"field": f"answers.{item_id}", "value": value, "bound": bound, "message": message}
 
 
-def _unanswered(item, na: bool, applies: bool) -> str | None:
+def _unanswered(item: Item, na: bool, applies: bool) -> str | None:
     """What is wrong with an item left out (``na`` False) or answered n/a (``na`` True); None if nothing."""
     if not (item.required and applies):
         return None
@@ -203,16 +203,20 @@ def _unanswered(item, na: bool, applies: bool) -> str | None:
     return None
 
 
-def _likert(item, v) -> tuple | None:
+#: A failed check of an answer: (value echoed, bound, message).
+Failure = tuple[Any, str | None, str]
+
+
+def _likert(item: Item, v: Any) -> Failure | None:
+    lo, hi = int(item.min or 0), int(item.max or 0)   # whole numbers, never None on a likert item (`Item._check`)
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v != int(v):
-        return v, None, f"item {item.id} takes a whole number {int(item.min)}-{int(item.max)}"
-    if not item.min <= v <= item.max:
-        return (v, f"{int(item.min)}..{int(item.max)}",
-                f"item {item.id} must be between {int(item.min)} and {int(item.max)}")
+        return v, None, f"item {item.id} takes a whole number {lo}-{hi}"
+    if not lo <= v <= hi:
+        return v, f"{lo}..{hi}", f"item {item.id} must be between {lo} and {hi}"
     return None
 
 
-def _vas(item, v) -> tuple | None:
+def _vas(item: Item, v: Any) -> Failure | None:
     lo = item.min if item.min is not None else 0.0
     hi = item.max if item.max is not None else 100.0
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -222,14 +226,14 @@ def _vas(item, v) -> tuple | None:
     return None
 
 
-def _choice(item, v) -> tuple | None:
+def _choice(item: Item, v: Any) -> Failure | None:
     values = [c.value for c in item.choices]
     if v not in values:
         return v, " | ".join(values), f"item {item.id} must be one of {', '.join(values)}"
     return None
 
 
-def _text(item, v) -> tuple | None:
+def _text(item: Item, v: Any) -> Failure | None:
     if not isinstance(v, str):
         return v, None, f"item {item.id} takes text"
     if len(v) > item.max_length:

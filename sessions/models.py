@@ -21,7 +21,7 @@ Translations = dict[TranslationLanguage, dict[str, Annotated[str, Field(min_leng
 
 def translated(translations: Translations, lang: str, key: str, default: str) -> str:
     """The text of ``key`` in ``lang`` (``default``, the English, where the file has none)."""
-    return translations.get(lang, {}).get(key, default)  # type: ignore[call-overload]
+    return translations.get(lang, {}).get(key, default)  # type: ignore[call-overload]  # lang may be any str
 
 
 def unknown_translation_keys(translations: Translations, keys: set[str]) -> list[str]:

@@ -15,9 +15,10 @@ from __future__ import annotations
 import json
 import random
 import secrets
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -25,6 +26,9 @@ from controller.errors import KneetuneError
 from controller.law.params import CONTROL_MODES
 
 from .models import Translations, load_data_file, translated, unknown_translation_keys
+
+if TYPE_CHECKING:
+    from .models import Response, Trial
 
 #: Control mode name -> (impedance model, HuMRAC on), and its label as in the paper.
 MODES = CONTROL_MODES
@@ -171,12 +175,12 @@ def make_plan(protocol: Protocol, randomise: bool = False, blinded: bool = False
                 condition_order=tuple(c.label for c in conditions), steps=tuple(steps))
 
 
-def plan_from_json(doc: dict | str) -> Plan:
+def plan_from_json(doc: dict[str, Any] | str) -> Plan:
     """A stored plan."""
     return Plan.model_validate_json(doc if isinstance(doc, str) else json.dumps(doc))
 
 
-def step_done(step: Step, trials: list, responses: list) -> bool:
+def step_done(step: Step, trials: Sequence[Trial], responses: Sequence[Response]) -> bool:
     """True when a response, or a finished trial covers ``step``: one of at least the minimum duration
     without an e-stop, or one the therapist accepted (``accepted_by``) although it was short or saw one."""
     if step.kind == "questionnaire":
@@ -184,14 +188,13 @@ def step_done(step: Step, trials: list, responses: list) -> bool:
     for t in trials:
         if t.step_index != step.index or t.status != "done" or t.ended_at is None:
             continue
-        marks = getattr(t, "marks", None)
-        clean = not (marks is not None and marks.estop) and t.ended_at - t.started_at >= step.min_duration_s
-        if clean or getattr(t, "accepted_by", None):
+        clean = not t.marks.estop and t.ended_at - t.started_at >= step.min_duration_s
+        if clean or t.accepted_by:
             return True
     return False
 
 
-def progress(plan: Plan, trials: list, responses: list) -> dict:
+def progress(plan: Plan, trials: Sequence[Trial], responses: Sequence[Response]) -> dict[str, Any]:
     """Where a session is: the due step (None when complete), what comes next, and counts.
 
     Returns

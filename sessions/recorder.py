@@ -31,12 +31,16 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller.runtime.ipc import RingReader, Segment
 
 from .recording import RecordingWriter, has_end_marker, recording_path
+
+if TYPE_CHECKING:
+    from controller.runtime.ipc import Batch
 
 #: Poll, write and fsync period, s (the issue allows at most 100 ms of loss).
 PERIOD_S = 0.05
@@ -52,12 +56,16 @@ def _warn(msg: str) -> None:
         print(f"kneetune recorder: {msg}", file=sys.stderr, flush=True)
 
 
+#: A gap note waiting for the disk: ("gap", after_tick, records, reason).
+_Gap = tuple[str, int, int, str]
+
+
 @dataclass
 class _Trial:
     """One trial the recorder writes: its file and what waits for the disk, oldest first."""
 
     writer: RecordingWriter | None = None
-    pending: deque = field(default_factory=deque)   # np.ndarray records, or ("gap", after_tick, n, reason)
+    pending: deque[np.ndarray | _Gap] = field(default_factory=deque)   # records, or a gap note
     pending_records: int = 0
     dropped: int = 0          # records given up to keep `PENDING_MAX` (noted as disk gaps)
     ending: bool = False      # its records stopped: write the end marker once the rest is written
@@ -108,18 +116,18 @@ class Recorder:
             tr = self.trials[tid] = _Trial()
         return tr
 
-    def _open(self, tid: int, tr: _Trial) -> bool:
+    def _open(self, tid: int, tr: _Trial) -> RecordingWriter | None:
         if tr.writer is None:
             w = RecordingWriter(recording_path(self.data_dir, tid), tid)
             if w.ended:  # stopped and closed in an earlier run
                 w.close()
                 self.trials.pop(tid, None)
                 self.finished.add(tid)
-                return False
+                return None
             tr.writer = w
-        return True
+        return tr.writer
 
-    def _queue(self, tid: int, item) -> None:
+    def _queue(self, tid: int, item: np.ndarray | _Gap) -> None:
         tr = self._trial(tid)
         if tr is None:
             return
@@ -127,8 +135,7 @@ class Recorder:
         if not isinstance(item, tuple):
             tr.pending_records += len(item)
         while tr.pending_records > PENDING_MAX:   # give up the oldest records: a disk gap, noted in the file
-            idx = next(i for i, x in enumerate(tr.pending) if not isinstance(x, tuple))
-            head = tr.pending[idx]
+            idx, head = next((i, x) for i, x in enumerate(tr.pending) if not isinstance(x, tuple))
             cut = min(tr.pending_records - PENDING_MAX, len(head))
             if cut < len(head):
                 tr.pending[idx] = head[cut:]
@@ -146,17 +153,19 @@ class Recorder:
         """Write what waits for ``tid``, oldest first, until the disk refuses; returns records written."""
         n = 0
         try:
-            if tr.pending and not self._open(tid, tr):
-                return 0
-            while tr.pending:
-                item = tr.pending[0]
-                if isinstance(item, tuple):
-                    _, after, count, reason = item
-                    tr.writer.note_gap(after, count, reason)
-                else:
-                    n += tr.writer.append(item)
-                    tr.pending_records -= len(item)
-                tr.pending.popleft()
+            if tr.pending:
+                w = self._open(tid, tr)
+                if w is None:
+                    return 0
+                while tr.pending:
+                    item = tr.pending[0]
+                    if isinstance(item, tuple):
+                        _, after, count, reason = item
+                        w.note_gap(after, count, reason)
+                    else:
+                        n += w.append(item)
+                        tr.pending_records -= len(item)
+                    tr.pending.popleft()
             self.disk_error = ""
         except OSError as exc:
             self.disk_error = str(exc)
@@ -172,16 +181,16 @@ class Recorder:
         for tid, tr in list(self.trials.items()):
             if tr.writer is None:
                 continue
-            back = self._sync(tid, tr)
+            back = self._sync(tid, tr, tr.writer)
             if back is not None:
                 n -= back
             elif tr.ending and not tr.pending:
-                self._end(tid, tr)
+                self._end(tid, tr.writer)
         self.polls += 1
         self.records += n
         return n
 
-    def _take(self, batch) -> None:
+    def _take(self, batch: Batch) -> None:
         """Queue a ring batch's records (and a gap note for what the ring lost) per trial; mark ended trials."""
         recs = batch.records
         if not len(recs):
@@ -197,18 +206,18 @@ class Recorder:
             if tid != last:
                 tr.ending = True
 
-    def _sync(self, tid: int, tr: _Trial) -> int | None:
+    def _sync(self, tid: int, tr: _Trial, writer: RecordingWriter) -> int | None:
         """fsync a trial's file: None if done, else the records put back in its queue to write again."""
         try:
-            tr.writer.sync()
+            writer.sync()
         except OSError as exc:   # the unsynced pages may be gone: write them again
             self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", f"sync {tid}")
-            back = tr.writer.unsynced_records()
+            back = writer.unsynced_records()
             try:
-                tr.writer.rollback()
+                writer.rollback()
             except OSError:   # reopened at the next write: what the file still has is skipped then
                 with contextlib.suppress(OSError):
-                    tr.writer.close()
+                    writer.close()
                 tr.writer = None
             if len(back):
                 tr.pending.appendleft(back)
@@ -216,10 +225,10 @@ class Recorder:
             return len(back)
         return None
 
-    def _end(self, tid: int, tr: _Trial) -> None:
+    def _end(self, tid: int, writer: RecordingWriter) -> None:
         """Write the end marker of a trial that stopped and has nothing left to write."""
         try:
-            tr.writer.end()
+            writer.end()
         except OSError as exc:
             self._warn(f"trial {tid}: cannot write the end marker yet ({exc}); retrying", f"end {tid}")
             return
@@ -281,7 +290,7 @@ def trial_complete(data_dir: str | Path, trial_id: int) -> bool:
     return has_end_marker(recording_path(data_dir, trial_id))
 
 
-def read_status(data_dir: str | Path) -> dict | None:
+def read_status(data_dir: str | Path) -> dict[str, Any] | None:
     """The recorder's latest status (None if it never wrote one).
 
     ``at`` is the later of the written time and the file's modification time (renewed while a full disk

@@ -38,6 +38,7 @@ import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,12 +64,12 @@ class RecordingError(Exception):
 def pack(records: np.ndarray) -> np.ndarray:
     """Ring records (`RECORD_DTYPE`) as packed file records (`FILE_DTYPE`)."""
     out = np.empty(len(records), FILE_DTYPE)
-    for name in FILE_DTYPE.names:
+    for name in FILE_DTYPE.names or ():
         out[name] = records[name]
     return out
 
 
-def _header_bytes(meta: dict) -> bytes:
+def _header_bytes(meta: dict[str, Any]) -> bytes:
     data = json.dumps(meta, sort_keys=True).encode()
     return MAGIC + struct.pack("<I", len(data)) + data + struct.pack("<I", zlib.crc32(data))
 
@@ -98,7 +99,7 @@ class RecordingWriter:
         Extra header fields for a new file (e.g. the trial label).
     """
 
-    def __init__(self, path: str | Path, trial_id: int, meta: dict | None = None):
+    def __init__(self, path: str | Path, trial_id: int, meta: dict[str, Any] | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.trial_id = trial_id
@@ -258,7 +259,7 @@ class Recording:
         The recorder's own count of ring records it never saw (block headers; informational).
     """
 
-    meta: dict
+    meta: dict[str, Any]
     records: np.ndarray
     complete: bool
     torn_tail_bytes: int
@@ -267,11 +268,11 @@ class Recording:
     lost_total: int
     blocks: int
     missed_deadlines: int = 0
-    lost_by_reason: dict | None = None
+    lost_by_reason: dict[str, int] | None = None
     recorder_lost: int = 0
 
 
-def _read_header(data: bytes, path) -> tuple[dict, int]:
+def _read_header(data: bytes, path: str | Path) -> tuple[dict[str, Any], int]:
     """The file header's JSON and the offset of the first block; `RecordingError` if it is missing or damaged."""
     if len(data) < 12 or data[:8] != MAGIC:
         raise RecordingError(f"{path} is not a kneetune recording (no KTREC001 header)")

@@ -11,13 +11,17 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 from controller.errors import KneetuneError
 
 from .models import Response, SafetyEvent, Session, SessionIn, Subject, SubjectIn, Trial
 from .recording import relative_recording_path
-from .store import Store, rollback
+from .store import Store, inserted_id, rollback
+
+if TYPE_CHECKING:
+    from .store import AuditEntry
 
 
 class NotFound(KneetuneError, LookupError):
@@ -51,7 +55,7 @@ class Records:
                     (s.code, s.height_m, s.mass_kg, s.prosthetic_side, s.amputation_level, s.notes, time.time(), user))
             except sqlite3.IntegrityError:
                 raise Conflict(f"subject code {s.code!r} is in use: choose another") from None
-            subj = self.subject(cur.lastrowid)
+            subj = self.subject(inserted_id(cur))
         self.store.audit(user, "subject.create", None, s.model_dump(), applied=True, detail=f"subject {subj.id}")
         return subj
 
@@ -103,7 +107,7 @@ class Records:
             d["start_humrac"] = bool(d["start_humrac"])
         return Session(**d)
 
-    def add_session(self, s: SessionIn, plan: dict, therapist: str, plant: str,
+    def add_session(self, s: SessionIn, plan: dict[str, Any], therapist: str, plant: str,
                     start_mode: tuple[str, bool] | None = None) -> Session:
         """Open a session for ``s.subject_id`` with the expanded ``plan`` (`sessions.protocol.Plan` JSON);
         ``start_mode`` is the (impedance, humrac) running then, if known."""
@@ -115,7 +119,7 @@ class Records:
                 "start_humrac) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 (s.subject_id, time.time(), therapist, plant, s.notes, json.dumps(plan), imp,
                  None if humrac is None else int(humrac)))
-        sess = self.session(cur.lastrowid)
+        sess = self.session(inserted_id(cur))
         self.store.audit(therapist, "session.create", None,
                          {"subject_id": s.subject_id, "protocol": plan["protocol"]["id"],
                           "randomised": plan["randomised"], "blinded": plan["blinded"], "seed": plan["seed"],
@@ -133,6 +137,7 @@ class Records:
 
     def sessions(self, subject_id: int | None = None) -> list[Session]:
         """Sessions, newest first (of one subject if given)."""
+        args: tuple[int, ...]
         sql, args = "SELECT * FROM sessions", ()
         if subject_id is not None:
             sql, args = sql + " WHERE subject_id = ?", (subject_id,)
@@ -150,7 +155,7 @@ class Records:
                          detail=f"session {session_id}")
         return self.session(session_id)
 
-    def close_session(self, session_id: int, user: str, reason: str = "", steps_left: list[int] = ()) -> Session:
+    def close_session(self, session_id: int, user: str, reason: str = "", steps_left: Sequence[int] = ()) -> Session:
         """Mark the session closed (no more trials or responses); ``steps_left`` (1-based step numbers)
         not done when it ends early, with the ``reason`` (both audited)."""
         if self.session(session_id).closed_at is not None:
@@ -174,7 +179,7 @@ class Records:
         return Trial(**d)
 
     def add_trial(self, session_id: int, step_index: int, condition: str, slot: int, control_mode: str,
-                  impedance: str, humrac: bool, speed_m_s: float, config: dict, user: str,
+                  impedance: str, humrac: bool, speed_m_s: float, config: dict[str, Any], user: str,
                   beside_tuning_job: int | None = None) -> Trial:
         """Record the start of a trial (status running) with its configuration snapshot.
 
@@ -193,7 +198,7 @@ class Records:
                     "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 'running', '', ?)",
                     (session_id, step_index, condition, slot, control_mode, impedance, int(humrac), speed_m_s,
                      json.dumps(config["schedule"]), json.dumps(config), time.time(), user))
-                tid = cur.lastrowid
+                tid = inserted_id(cur)
                 self._db.execute("UPDATE trials SET recording = ? WHERE id = ?", (relative_recording_path(tid), tid))
                 new = {"control_mode": control_mode, "condition": condition, "slot": slot,
                        "schedule_version": config["schedule"]["version"]}
@@ -349,7 +354,7 @@ class Records:
                                     (session_id,)).fetchall()
         return [SafetyEvent(**dict(r)) for r in rows]
 
-    def audit_for_session(self, session_id: int) -> list:
+    def audit_for_session(self, session_id: int) -> list[AuditEntry]:
         """The audit entries of a session (its own, its trials', its subject's corrections), oldest first, plus
         gain changes meanwhile."""
         sess = self.session(session_id)

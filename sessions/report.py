@@ -24,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -64,6 +65,17 @@ from .report_suggestions import suggestion_headers, suggestion_rows, suggestions
 from .report_text import Texts
 from .tuning import TuningJobs
 
+if TYPE_CHECKING:
+    from fpdf import FPDF
+
+    from .analysis import NormativeBand
+    from .figures import Prim
+    from .instruments import Instrument
+    from .models import Response, SafetyEvent
+    from .protocol import Condition, Plan
+    from .store import AuditEntry
+    from .tuning import TuningJob, TuningUse
+
 Progress = Callable[[float, str], None]
 FIG_ASPECT = _FIG_H / _FIG_W
 
@@ -80,8 +92,8 @@ class TrialResult:
     recording: Recording | None
     recording_error: str
     analysis: TrialAnalysis | None
-    safety: list[dict]
-    marks: dict
+    safety: list[dict[str, Any]]
+    marks: dict[str, int]
     falls: int | None = None      # falls of the simulated patient in the trial; None: no patient
     humrac: dict | None = None    # `sessions.analysis.humrac_shares` of the trial; None: HuMRAC off throughout
     reference: str = "recorded"   # the reference its analysis used (normative when the recorded one failed)
@@ -93,20 +105,20 @@ class Report:
 
     generated_at: float
     software: str
-    subject: dict
-    session: dict
-    plan: object
+    subject: dict[str, Any]
+    session: dict[str, Any]
+    plan: Plan
     options: AnalysisOptions
-    normative: object
+    normative: NormativeBand
     trials: list[TrialResult]
-    table_iv: list[dict]
-    table_v: list[dict]
-    figures: list[dict]
-    audit: list
-    safety: list
-    instrument_titles: dict
-    end: tuple
-    suggestions: list = field(default_factory=list)   # (TuningJob, TuningUse) applied, oldest first
+    table_iv: list[dict[str, Any]]
+    table_v: list[dict[str, Any]]
+    figures: list[dict[str, Any]]
+    audit: list[AuditEntry]
+    safety: list[SafetyEvent]
+    instrument_titles: dict[str, str]
+    end: tuple[dict[str, Any], bool | None, str, Any]
+    suggestions: list[tuple[TuningJob, TuningUse]] = field(default_factory=list)   # applied, oldest first
 
 
 def _version() -> str:
@@ -170,8 +182,9 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
         fallback = opt.reference == "recorded" and any(reference_failed(v.analysis) for v in pair.values())
         if fallback:
             for v in pair.values():
-                v.analysis = analyse_trial(v.recording.records, normative_opt, band)
-                v.reference = "normative"
+                if v.recording is not None:
+                    v.analysis = analyse_trial(v.recording.records, normative_opt, band)
+                    v.reference = "normative"
         row = _table_iv_row(c, pair)
         row["fallback"] = fallback
         row["invalid_pct"] = max((100 * (v.humrac["fading"] + v.humrac["faded"]) for v in pair.values() if v.humrac),
@@ -197,7 +210,7 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
                   TuningJobs(records.store).uses(session_id))
 
 
-def _trial_result(t, data_dir: Path, opt: AnalysisOptions, band) -> TrialResult:
+def _trial_result(t: Trial, data_dir: Path, opt: AnalysisOptions, band: NormativeBand) -> TrialResult:
     """One trial read and analysed; a missing or unreadable recording is named in ``error``."""
     rec, err, an, flags, falls, hum = None, "", None, [], None, None
     try:
@@ -213,7 +226,7 @@ def _trial_result(t, data_dir: Path, opt: AnalysisOptions, band) -> TrialResult:
     return TrialResult(t, rec, err, an, flags, {}, falls, hum, opt.reference)
 
 
-def _table_iv_row(c, pair: dict[int, TrialResult]) -> dict:
+def _table_iv_row(c: Condition, pair: dict[int, TrialResult]) -> dict[str, Any]:
     """A condition's Table IV row from its done trials by slot (1, 2)."""
     sums = {k: (v.analysis.summary() if v.analysis else None) for k, v in pair.items()}
     m1 = sums.get(1) or {}
@@ -226,7 +239,7 @@ def _table_iv_row(c, pair: dict[int, TrialResult]) -> dict:
             "trial_2": pair[2].trial.id if 2 in pair else None}
 
 
-def _fig6_curves(c, pair: dict[int, TrialResult]) -> dict:
+def _fig6_curves(c: Condition, pair: dict[int, TrialResult]) -> dict[int, dict[str, Any]]:
     """A condition's Fig. 6 curves by slot: mean and SD of the knee angle, the reference, the toe-off, %."""
     curves = {}
     for slot, r in pair.items():
@@ -238,7 +251,7 @@ def _fig6_curves(c, pair: dict[int, TrialResult]) -> dict:
     return curves
 
 
-def _table_v_row(resp, inst) -> dict:
+def _table_v_row(resp: Response, inst: Instrument | None) -> dict[str, Any]:
     """One response as a Table V row: A as 'mode 1 vs mode 2', B, C, D as the preferred mode."""
     a = resp.answers
     reversed_ = list(resp.presented) == [resp.mode_2, resp.mode_1]
@@ -255,14 +268,14 @@ def _table_v_row(resp, inst) -> dict:
         row["B"] = _na(a.get("B")) if "B" in a else "-"
         c = a.get("C")
         row["C"] = _na(c) if not reversed_ or c is None else f"{6 - c}*"
-        d = a.get("D")
+        d: Any = a.get("D")   # the raw answer, None included
         row["D"] = {"first": MODE_LABELS.get(resp.presented[0]), "second": MODE_LABELS.get(resp.presented[1]),
                     "none": "no preference"}.get(d, "n/a")
         row["preferred"] = {"first": resp.presented[0], "second": resp.presented[1], "none": "none"}.get(d)
     return row
 
 
-def _na(v) -> str:
+def _na(v: object) -> str:
     return "n/a" if v is None else str(v)
 
 
@@ -271,7 +284,7 @@ def _mode(m: str | None) -> str:
     return MODE_LABELS.get(m, "-") if m else "-"
 
 
-def _rmse_cell(row, k, tx: Texts) -> str:
+def _rmse_cell(row: dict[str, Any], k: int, tx: Texts) -> str:
     if row[f"rmse_{k}"] is None:
         return "-"
     return f"{tx.num(row[f'rmse_{k}'])} ({tx.num(row[f'sd_{k}'])}), n\u00a0=\u00a0{row[f'n_{k}']}"
@@ -285,14 +298,14 @@ def _preferred(rep: Report, condition: str, tx: Texts) -> str:
     return tx("res_no_pref") if p == "none" else _mode(p) if p else tx("na")
 
 
-def _result_words(row: dict, tx: Texts) -> str:
+def _result_words(row: dict[str, Any], tx: Texts) -> str:
     words = _comparison_words(row, tx)
     if row.get("fallback"):
         return tx("res_fallback", pct=tx.num(row["invalid_pct"], 0)) + " " + words
     return words
 
 
-def _comparison_words(row: dict, tx: Texts) -> str:
+def _comparison_words(row: dict[str, Any], tx: Texts) -> str:
     m1, m2 = _mode(row["mode_1"]), _mode(row["mode_2"])
     if row["rmse_1"] is None or row["rmse_2"] is None:
         return tx("res_missing", what=", ".join(m for m, k in ((m1, 1), (m2, 2)) if row[f"rmse_{k}"] is None))
@@ -326,7 +339,7 @@ def _ended_early(rep: Report, tx: Texts) -> list[tuple[str, str]]:
                                    who=e.user_name, when=tx.when(e.at)))]
 
 
-def _order(p, tx: Texts) -> str:
+def _order(p: Plan, tx: Texts) -> str:
     return (tx("order_random", seed=p.seed) if p.randomised else tx("order_listed")) + "; " + \
         (tx("blinded") if p.blinded else tx("not_blinded"))
 
@@ -363,7 +376,7 @@ def _safety_counts(rep: Report, tx: Texts) -> str:
     return "; ".join(parts) if parts else tx("safety_none")
 
 
-def _summary(rep: Report, tx: Texts) -> dict:
+def _summary(rep: Report, tx: Texts) -> dict[str, Any]:
     """The first page: key-value lines, the result table, the Table I differences, the notes."""
     s, ss, p = rep.subject, rep.session, rep.plan
     kv = [(tx("who"), tx("who_value", code=s["code"], height=tx.num(s["height_m"]), mass=tx.num(s["mass_kg"], 1),
@@ -397,7 +410,7 @@ def _summary(rep: Report, tx: Texts) -> dict:
                       (_notes_title(tx("notes_subject"), s, tx), s.get("notes") or "")]}
 
 
-def _notes_title(title: str, rec: dict, tx: Texts) -> str:
+def _notes_title(title: str, rec: dict[str, Any], tx: Texts) -> str:
     if rec.get("notes_updated_by"):
         return f"{title} ({tx('notes_edited', who=rec['notes_updated_by'], when=tx.when(rec['notes_updated_at']))})"
     return title
@@ -430,7 +443,7 @@ def plant_words(plant: str, tx: Texts) -> str:
     return tx("plant_profile", profile=name) if what == "profile" and name else tx("plant_hardware")
 
 
-def _condition_cell(row: dict, tx: Texts) -> str:
+def _condition_cell(row: dict[str, Any], tx: Texts) -> str:
     return f"{row['condition']} ({tx('ref_normative')})" if row.get("fallback") else row["condition"]
 
 
@@ -442,7 +455,7 @@ def _humrac_cell(r: TrialResult, tx: Texts) -> str:
                      if r.humrac[k] >= 0.005)
 
 
-def _rmse_of(r: TrialResult, sm: dict, tx: Texts, reference: str) -> str:
+def _rmse_of(r: TrialResult, sm: dict[str, Any], tx: Texts, reference: str) -> str:
     """The trial's mean RMSE, with its reference named where it is not the report's."""
     v = tx.num(sm.get("rmse_mean_deg"))
     if r.reference == reference or sm.get("rmse_mean_deg") is None:
@@ -471,7 +484,7 @@ def _recording_cell(r: TrialResult, tx: Texts) -> str:
     return "; ".join(out)
 
 
-def _estop_words(f: dict, tx: Texts) -> str:
+def _estop_words(f: dict[str, Any], tx: Texts) -> str:
     """What an e-stop latch in a recording did: reset and walked on, or still latched at the end."""
     first = tx.num(f["first_s"], 1)
     if f["episodes"] == 1 and f["at_end"]:
@@ -515,7 +528,7 @@ def _safety_rows(rep: Report, tx: Texts) -> list[list[str]]:
     return [[str(c) for c in r] for _, r in rows]
 
 
-def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]:
+def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list[str]]]]:
     """The data pages' tables as (title, headers, rows): shared by HTML and PDF."""
     s, p, ss = rep.subject, rep.plan, rep.session
     out = []
@@ -528,7 +541,7 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                   plant_words(ss["plant"], tx),
                   f"{p.protocol.id} v{p.protocol.version}", _order(p, tx)]]))
     rows = []
-    trial_of_step = {}
+    trial_of_step: dict[int, list[int]] = {}
     for r in rep.trials:
         trial_of_step.setdefault(r.trial.step_index, []).append(r.trial.id)
     for st in p.steps:
@@ -544,17 +557,18 @@ def _sections(rep: Report, tx: Texts) -> list[tuple[str, list[str], list[list]]]
                   _rmse_cell(r, 2, tx), "-" if r["delta_pct"] is None else tx.num(r["delta_pct"], 2, signed=True)]
                  for r in rep.table_iv]))
     v_rows = []
-    for r in rep.table_v:
-        pair = f"{_mode(r['mode_1'])} vs {_mode(r['mode_2'])}"
-        walked = tx("then").join(_mode(m) for m in r["presented"])
-        if "A" in r:
-            d = r.get("preferred")
-            v_rows.append([pair, r["A"].replace("n/a", tx("na")), r["B"].replace("n/a", tx("na")),
-                           r["C"].replace("n/a", tx("na")),
-                           tx("res_no_pref") if d == "none" else _mode(d) if d else tx("na"), walked, r["instrument"]])
+    for row in rep.table_v:
+        pair = f"{_mode(row['mode_1'])} vs {_mode(row['mode_2'])}"
+        walked = tx("then").join(_mode(m) for m in row["presented"])
+        if "A" in row:
+            d = row.get("preferred")
+            v_rows.append([pair, row["A"].replace("n/a", tx("na")), row["B"].replace("n/a", tx("na")),
+                           row["C"].replace("n/a", tx("na")),
+                           tx("res_no_pref") if d == "none" else _mode(d) if d else tx("na"), walked,
+                           row["instrument"]])
         else:
-            v_rows.append([pair, "; ".join(f"{k}: {v}" for k, v in r["labels"].items()), "", "", "", walked,
-                           r["instrument"]])
+            v_rows.append([pair, "; ".join(f"{k}: {v}" for k, v in row["labels"].items()), "", "", "", walked,
+                           row["instrument"]])
     out.append((tx("sec_table_v"), [tx("h_pair"), "A", "B", "C", "D", tx("h_walked"), tx("h_instrument")], v_rows))
     t_rows = []
     for r in rep.trials:
@@ -603,7 +617,7 @@ def _method_note(rep: Report, tx: Texts) -> str:
               band=nb.band, v_star=tx.num(nb.v_star, 3), speed=tx.num(rep.plan.protocol.speed_m_s))
 
 
-def figure_prims(rep: Report, fig: dict, tx: Texts | None = None) -> list:
+def figure_prims(rep: Report, fig: dict[str, Any], tx: Texts | None = None) -> list[Prim]:
     """Fig. 6 analogue of one condition (`sessions.figures`): knee angle mean ± SD per mode over the
     gait cycle, the normative ±1 SD band (grey), the mean recorded reference (dashed), toe off."""
     tx = tx or Texts()
@@ -625,11 +639,11 @@ th{background:#eee;hyphens:none;word-break:keep-all;overflow-wrap:normal}.warn{c
 """
 
 
-def _esc(v) -> str:
+def _esc(v: object) -> str:
     return html.escape("" if v is None else str(v))
 
 
-def _table(headers: list[str], rows: list[list], cls: str = "") -> str:
+def _table(headers: list[str], rows: list[list[str]], cls: str = "") -> str:
     h = "".join(f"<th>{_esc(x)}</th>" for x in headers)
     body = "".join("<tr>" + "".join(f"<td>{_esc(c)}</td>" for c in r) + "</tr>" for r in rows)
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
@@ -704,7 +718,7 @@ def _words(text: str) -> list[str]:
     return [w for w in text.replace("\n", " ").split(" ") if w]
 
 
-def _wrap(pdf, text: str, width: float) -> list[str]:
+def _wrap(pdf: FPDF, text: str, width: float) -> list[str]:
     """Greedy word wrap of ``text`` to ``width`` mm in the current font (a word wider than a line is cut)."""
     lines = []
     for para in (text or "").split("\n"):
@@ -725,7 +739,7 @@ def _wrap(pdf, text: str, width: float) -> list[str]:
     return lines
 
 
-def column_widths(pdf, headers: list[str], rows: list[list[str]], size: float, total: float) -> list[float]:
+def column_widths(pdf: FPDF, headers: list[str], rows: list[list[str]], size: float, total: float) -> list[float]:
     """Column widths (mm) filling at most ``total``: never narrower than a header's longest word
     (bold), so headers break only between words; the rest shared by how much each column wants."""
     pad = 2.0
@@ -748,7 +762,7 @@ def column_widths(pdf, headers: list[str], rows: list[list[str]], size: float, t
     return [f + (spare * e / sum(extra) if sum(extra) else 0.0) for f, e in zip(floor, extra, strict=True)]
 
 
-def _pdf_table(pdf, headers: list[str], rows: list[list[str]], size: float = 7.0) -> None:
+def _pdf_table(pdf: FPDF, headers: list[str], rows: list[list[str]], size: float = 7.0) -> None:
     """A bordered table; columns sized by `column_widths` (shrinking the font if the headers' words
     do not fit), cells wrapped at spaces, the header repeated on new pages."""
     pdf.set_font(FONT, "B", size)
@@ -759,7 +773,7 @@ def _pdf_table(pdf, headers: list[str], rows: list[list[str]], size: float = 7.0
     line_h = size * 0.45
     widths = column_widths(pdf, headers, rows, size, pdf.epw)
 
-    def row(cells, bold):
+    def row(cells: list[str], bold: bool) -> None:
         pdf.set_font(FONT, "B" if bold else "", size)
         wrapped = [_wrap(pdf, c, w - 1.6) for c, w in zip(cells, widths, strict=True)]
         h = max(len(w) for w in wrapped) * line_h + 1.2
@@ -783,7 +797,7 @@ def _pdf_table(pdf, headers: list[str], rows: list[list[str]], size: float = 7.0
         row(r, False)
 
 
-def _pdf_heading(pdf, text: str, size: float = 10.0) -> None:
+def _pdf_heading(pdf: FPDF, text: str, size: float = 10.0) -> None:
     pdf.ln(2)
     if pdf.get_y() > pdf.page_break_trigger - 25:   # no title and header alone at a page's foot
         pdf.add_page()
@@ -791,7 +805,7 @@ def _pdf_heading(pdf, text: str, size: float = 10.0) -> None:
     pdf.multi_cell(0, size * 0.5, text, align="L", new_x="LMARGIN", new_y="NEXT")
 
 
-def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
+def _pdf_para(pdf: FPDF, text: str, size: float = 8.5, bold_lead: str = "") -> None:
     if bold_lead:
         pdf.set_font(FONT, "B", size)
         pdf.write(size * 0.5, bold_lead + ": ")
@@ -799,7 +813,7 @@ def _pdf_para(pdf, text: str, size: float = 8.5, bold_lead: str = "") -> None:
     pdf.multi_cell(0, size * 0.5, text, align="L", new_x="LMARGIN", new_y="NEXT")
 
 
-def _pdf_summary(pdf, rep: Report, tx: Texts) -> None:
+def _pdf_summary(pdf: FPDF, rep: Report, tx: Texts) -> None:
     sm = _summary(rep, tx)
     if _simulated(rep.session["plant"]):
         pdf.set_draw_color(180, 0, 0)

@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +22,10 @@ from controller.runtime.ipc import Flag
 from .protocol import MODE_LABELS
 from .report_text import Texts
 
+if TYPE_CHECKING:
+    from .models import SafetyEvent, Trial
+    from .store import AuditEntry
+
 #: Fields of one state's gains, in Table I order (the report's gain columns).
 GAIN_FIELDS = ("K", "B", "k_i", "b_i", "k_MS", "b_MS", "k_GTO", "theta_set_deg", "exit_theta_deg",
                "exit_dtheta_deg_s")
@@ -31,7 +35,7 @@ GAIN_ACTIONS = ("gains", "impedance", "humrac")
 ESTOP_KINDS = ("estop", "estop latched", "estop during trial")
 
 
-def safety_kind(e) -> str:
+def safety_kind(e: SafetyEvent) -> str:
     """The kind a stored safety event stands for. A latch pressed during a trial was once stored as
     ``estop latched`` (the kind of a latch still set when the trial stopped): told apart by its detail."""
     if e.kind == "estop latched" and "during the trial" in (e.detail or ""):
@@ -54,7 +58,7 @@ def fall_starts_s(records: np.ndarray) -> list[float]:
     return ((records["t_ns"][starts].astype(np.int64) - int(records["t_ns"][0])) * 1e-9).tolist()
 
 
-def recorded_safety(records: np.ndarray) -> list[dict]:
+def recorded_safety(records: np.ndarray) -> list[dict[str, Any]]:
     """Each safety flag raised in a recording: ``{"flag", "episodes", "ticks", "first_s", "first_for_s",
     "at_end"}``.
 
@@ -69,7 +73,7 @@ def recorded_safety(records: np.ndarray) -> list[dict]:
     ev = records["safety_events"].astype(np.int64)
     latched = (records["flags"].astype(np.int64) & int(Flag.ESTOP)) != 0
     t_s = (records["t_ns"].astype(np.int64) - int(records["t_ns"][0])) * 1e-9
-    out = []
+    out: list[dict[str, Any]] = []
     for e in Event:
         on = (ev & int(e)) != 0
         if e is Event.ESTOP:
@@ -98,7 +102,7 @@ def recorded_safety(records: np.ndarray) -> list[dict]:
 def flags_of_detail(detail: str) -> list[str]:
     """Flag names of a stored ``safety flags 0x... raised in N ticks`` detail (no recording at hand)."""
     m = _FLAGS_RE.search(detail)
-    return [e.name for e in Event if m and int(m.group(1), 16) & int(e)]
+    return [str(e.name) for e in Event if m and int(m.group(1), 16) & int(e)]
 
 
 def trial_of(detail: str) -> int | None:
@@ -107,7 +111,8 @@ def trial_of(detail: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def trial_marks(trial, safety: list, audit: list, recorded: list[dict] | None = None) -> dict:
+def trial_marks(trial: Trial, safety: list[SafetyEvent], audit: list[AuditEntry],
+                recorded: list[dict[str, Any]] | None = None) -> dict[str, int]:
     """``{"estop": bool, "gain_changes": int}`` of one trial.
 
     An e-stop: a safety event of the trial (or in its time window) of an e-stop kind, an applied
@@ -138,7 +143,7 @@ def _value(v: Any, tx: Texts, digits: int = 3) -> str:
     return MODE_LABELS.get(str(v), {"viscimp": "ViscImp", "neurimp": "NeurImp"}.get(str(v), str(v)))
 
 
-def schedule_diff(old: dict, new: dict, tx: Texts, impedance: bool = True) -> list[str]:
+def schedule_diff(old: dict[str, Any], new: dict[str, Any], tx: Texts, impedance: bool = True) -> list[str]:
     """The gains and exit conditions that differ between two schedules, one phrase each (and the
     impedance model, unless ``impedance`` is False: Table I holds gains of both models)."""
     out = []
@@ -170,7 +175,7 @@ def _short(s: str, n: int = 120) -> str:
     return s if len(s) <= n else s[:n - 1] + "…"
 
 
-def describe_change(e, tx: Texts, max_items: int = 6) -> str:
+def describe_change(e: AuditEntry, tx: Texts, max_items: int = 6) -> str:
     """One audit entry's change in words (changed fields only; never raw JSON)."""
     items = _change_items(e, tx)
     if len(items) > max_items:
@@ -178,7 +183,7 @@ def describe_change(e, tx: Texts, max_items: int = 6) -> str:
     return "; ".join(items)
 
 
-def _change_items(e, tx: Texts) -> list[str]:
+def _change_items(e: AuditEntry, tx: Texts) -> list[str]:
     a, old, new = e.action, e.old, e.new
     if a == "gains" and isinstance(old, dict) and isinstance(new, dict):
         items = schedule_diff(old, new, tx)
@@ -211,7 +216,7 @@ def action_label(action: str, tx: Texts) -> str:
     return tx(key) if tx.has(key) else action
 
 
-def end_settings(trials: list, audit: list) -> tuple[dict, bool | None, str, Any]:
+def end_settings(trials: list[Trial], audit: list[AuditEntry]) -> tuple[dict[str, Any], bool | None, str, Any]:
     """The schedule and HuMRAC state the session ended with: ``(schedule, humrac, source, ref)``.
 
     ``source`` is ``"change"`` (the last applied gain change, ``ref`` its time), ``"trial"`` (the
@@ -233,6 +238,6 @@ def end_settings(trials: list, audit: list) -> tuple[dict, bool | None, str, Any
     return sched, humrac, source, ref
 
 
-def table_i() -> dict:
+def table_i() -> dict[str, Any]:
     """Table I as schedule JSON (the reference the summary compares with)."""
     return GainSchedule().model_dump(mode="json")

@@ -9,9 +9,14 @@ prediction is the proposal's, not that of what ran).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from .protocol import MODE_LABELS
 from .report_text import Texts
 from .tuning import TuningJob, TuningUse
+
+if TYPE_CHECKING:
+    from .store import AuditEntry
 
 
 def _rmse(job: TuningJob, which: str, tx: Texts) -> str:
@@ -22,7 +27,7 @@ def _rmse(job: TuningJob, which: str, tx: Texts) -> str:
     return f"{tx.num(r['mean'], 2)} ± {tx.num(r.get('sd') or 0.0, 2)}"
 
 
-def suggestion_rows(uses: list[tuple[TuningJob, TuningUse]], audit: list, tx: Texts) -> list[list[str]]:
+def suggestion_rows(uses: list[tuple[TuningJob, TuningUse]], audit: list[AuditEntry], tx: Texts) -> list[list[str]]:
     """One row per applied suggestion, oldest first (the section's headers: `suggestion_headers`)."""
     reasons = {e.id: e.reason for e in audit}
     return [[str(job.id), MODE_LABELS.get(job.mode, job.mode), tx.count(job.done), _rmse(job, "start", tx),

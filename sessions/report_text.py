@@ -554,11 +554,11 @@ class Texts:
 
     lang: str = "en"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.lang not in CATALOGUE:
             raise LanguageError(f"report language must be one of {', '.join(LANGS)}, got {self.lang!r}")
 
-    def __call__(self, key: str, **fill) -> str:
+    def __call__(self, key: str, **fill: object) -> str:
         """The catalogue entry ``key``, its ``{placeholders}`` filled."""
         text = CATALOGUE[self.lang][key]
         return text.format(**fill) if fill else text

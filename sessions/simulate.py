@@ -9,6 +9,7 @@ real time.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -19,10 +20,16 @@ from controller.runtime.ipc import Flag
 from .protocol import MODES
 from .recording import FILE_DTYPE, RecordingWriter
 
+if TYPE_CHECKING:
+    from controller.runtime.plant import Plant
+
+    from .records import Records
+
 
 def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, speed_m_s: float = 0.75,
-                   subject: str | None = "S1", height_m: float | None = None, mass_kg: float | None = None,
-                   base: ControllerConfig | None = None, sim_plant: str = "patient") -> np.ndarray:
+                   subject: Literal["S1", "S2", "A"] | None = "S1", height_m: float | None = None,
+                   mass_kg: float | None = None, base: ControllerConfig | None = None,
+                   sim_plant: str = "patient") -> np.ndarray:
     """Walk ``seconds`` in control mode ``mode`` on the simulator.
 
     Parameters
@@ -44,6 +51,7 @@ def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, 
     """
     cfg = mode_config(mode, base)
     tc = law.compile_config(cfg)
+    plant: Plant
     if sim_plant == "replay":
         from controller.sim.walking import WalkingOptions, WalkingSim
 
@@ -59,7 +67,7 @@ def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, 
         st = law.TickState(tc, plant.read().knee_angle_deg)
         n = round(seconds * 1000)
         out = np.zeros(n, FILE_DTYPE)
-        cols = {name: np.empty(n, out.dtype[name]) for name in FILE_DTYPE.names}
+        cols = {name: np.zeros(n, out.dtype[name]) for name in FILE_DTYPE.names or ()}
         flags = (Flag.HUMRAC if cfg.humrac_enabled else 0) | Flag.TRIAL | \
             (Flag.NEURIMP if cfg.schedule.impedance == "neurimp" else 0)
         read, write, step = plant.read, plant.write, law.step
@@ -118,7 +126,7 @@ def repeat_walk(recs: np.ndarray, seconds: float) -> np.ndarray:
 
 
 def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id: int = 1,
-                          simulated_s: float | None = None, **kw) -> int:
+                          simulated_s: float | None = None, **kw: Any) -> int:
     """`simulate_trial` into a complete recording file at ``path``; returns the record count.
 
     With ``simulated_s`` shorter than ``seconds``, only that much is simulated and repeated
@@ -135,8 +143,9 @@ def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id:
     return len(recs)
 
 
-def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, protocol_id: str = "pagel2017-short",
-                      randomise: bool = False, seed: int = 5, user: str = "simulator") -> int:
+def simulated_session(records: Records, data_dir: str | Path, seconds: float = 120.0,
+                      protocol_id: str = "pagel2017-short", randomise: bool = False, seed: int = 5,
+                      user: str = "simulator") -> int:
     """A whole session on the simulator, stored: subject, plan, every walk of every condition
     (``seconds`` each), a questionnaire per condition. Familiarisation walks are skipped.
 
@@ -171,7 +180,7 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
     with records._lock:
         records._db.execute("UPDATE sessions SET started_at = ? WHERE id = ?", (opened, sess.id))
     for st in plan.steps:
-        if st.kind == "walk" and st.slot:
+        if st.kind == "walk" and st.slot and st.mode is not None:
             cfg = mode_config(st.mode)
             imp, humrac = MODES[st.mode]
             t = records.add_trial(sess.id, st.index, st.condition, st.slot, st.mode, imp, humrac,
@@ -186,7 +195,7 @@ def simulated_session(records, data_dir: str | Path, seconds: float = 120.0, pro
             with records._lock:
                 records._db.execute("UPDATE trials SET started_at = ?, ended_at = ? WHERE id = ?",
                                     (start, start + seconds, t.id))
-        elif st.kind == "questionnaire":
+        elif st.kind == "questionnaire" and st.mode_1 is not None and st.mode_2 is not None:
             humrac_pair = "humrac" in st.mode_1 or "humrac" in st.mode_2
             answers = {"A1": 3, "A2": 2, "C": 4, "D": "second"}
             if humrac_pair:

@@ -229,6 +229,13 @@ MIGRATIONS: tuple[str, ...] = (
 LANGUAGES = ("", "en", "de")
 
 
+def inserted_id(cur: sqlite3.Cursor) -> int:
+    """The rowid of the row ``cur`` inserted (`sqlite3.Cursor.lastrowid` is None only before any insert)."""
+    if cur.lastrowid is None:
+        raise sqlite3.InterfaceError("the statement inserted no row")
+    return cur.lastrowid
+
+
 def rollback(db: sqlite3.Connection) -> None:
     """Roll back the open transaction, if SQLite kept one: a failed ``COMMIT`` on a full disk has already
     ended it, and the rollback's own error ("no transaction is active") must not hide the disk's."""
@@ -284,6 +291,10 @@ class AuditEntry:
     status: str = "applied"
 
 
+#: An audit entry `Store.audit_later` holds: (at, user, action, old, new, status, reason, detail).
+DeferredEntry = tuple[float, str, str, Any, Any, str, str, str]
+
+
 def token_digest(token: str) -> str:
     """SHA-256 hex digest under which a session token is stored."""
     return hashlib.sha256(token.encode()).hexdigest()
@@ -305,7 +316,7 @@ class Store:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10)
         self._db.row_factory = sqlite3.Row
         self._lock = threading.RLock()
-        self._deferred: list[tuple] = []   # audit entries a full disk refused (`audit_later`)
+        self._deferred: list[DeferredEntry] = []   # audit entries a full disk refused (`audit_later`)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.execute("PRAGMA synchronous=NORMAL")
@@ -364,7 +375,10 @@ class Store:
             except BaseException:
                 rollback(self._db)
                 raise
-            return self.user_by_id(cur.lastrowid)
+            user = self.user_by_id(inserted_id(cur))
+        if user is None:
+            raise StoreError(f"the account {name!r} was deleted as it was created")
+        return user
 
     def user_by_id(self, user_id: int) -> User | None:
         """The account with this id, or None."""
@@ -488,20 +502,22 @@ class Store:
                 self._deferred.pop(0)
             return len(self._deferred)
 
-    def deferred_entries(self) -> list[tuple]:
+    def deferred_entries(self) -> list[DeferredEntry]:
         """Entries `audit_later` still holds: (at, user, action, old, new, status, reason, detail)."""
         with self._lock:
             return list(self._deferred)
 
-    def _insert_audit(self, at, user_name, action, old, new, status, reason, detail) -> int:
+    def _insert_audit(self, at: float, user_name: str, action: str, old: Any, new: Any, status: str, reason: str,
+                      detail: str) -> int:
         cur = self._db.execute(
             "INSERT INTO audit (at, user_name, action, old, new, reason, applied, detail, status) "
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (at, user_name, action, json.dumps(old), json.dumps(new), reason, int(status == "applied"), detail,
              status))
-        return cur.lastrowid
+        return inserted_id(cur)
 
-    def _append_audit(self, user_name, action, old, new, status, reason, detail) -> AuditEntry:
+    def _append_audit(self, user_name: str, action: str, old: Any, new: Any, status: str, reason: str,
+                      detail: str) -> AuditEntry:
         at = time.time()
         applied = status == "applied"
         with self._lock:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .records import Conflict, NotFound
-from .store import Store, rollback
+from .store import Store, inserted_id, rollback
 
 #: States of a job; only ``running`` changes (once, to one of the others).
 STATES = ("running", "done", "cancelled", "failed", "interrupted")
@@ -49,7 +49,7 @@ class TuningJob:
     error: str
 
     @property
-    def proposal(self) -> dict | None:
+    def proposal(self) -> dict[str, Any] | None:
         """The proposed schedule change (tuned fields per state), or None."""
         return (self.result or {}).get("proposal")
 
@@ -79,7 +79,8 @@ def _same(a: Any, b: Any) -> bool:
     return a == b
 
 
-def proposal_differences(proposal: dict, before: dict, applied: dict) -> dict[str, dict[str, Any]]:
+def proposal_differences(proposal: dict[str, Any], before: dict[str, Any],
+                         applied: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """How the ``applied`` schedule (JSON) differs from ``proposal`` applied on ``before``: each proposed field set
     to another value and each other field changed too, ``{"stateN.field": {"proposed", "applied"}}``."""
     out = {}
@@ -109,7 +110,7 @@ class TuningJobs:
         d["result"] = json.loads(d["result"]) if d["result"] else None
         return TuningJob(**d)
 
-    def add(self, session_id: int, subject_id: int, mode: str, options: dict, user: str) -> TuningJob:
+    def add(self, session_id: int, subject_id: int, mode: str, options: dict[str, Any], user: str) -> TuningJob:
         """A new running job (`Conflict` naming the running one if another runs).
 
         Its optuna study is named ``job-<id>-<created, Unix s>`` in ``options["study_name"]``: unique in
@@ -133,7 +134,7 @@ class TuningJobs:
                 running = self.running()
                 raise Conflict(f"tuning job {running.id if running else '?'} is running: wait for it to finish or "
                                "cancel it, then start again") from None
-        return self.job(cur.lastrowid)
+        return self.job(inserted_id(cur))
 
     def job(self, job_id: int) -> TuningJob:
         """The job (`NotFound` if none)."""
@@ -164,7 +165,7 @@ class TuningJobs:
             self._db.execute("UPDATE tuning_jobs SET phase = ?, done = ?, total = ?, best_cost = ?, updated_at = ? "
                              "WHERE id = ? AND state = 'running'", (phase, done, total, best_cost, time.time(), job_id))
 
-    def finish(self, job_id: int, state: str, result: dict | None = None, error: str = "") -> bool:
+    def finish(self, job_id: int, state: str, result: dict[str, Any] | None = None, error: str = "") -> bool:
         """End a running job in ``state`` (one of `ENDED`); False if it had ended already."""
         if state not in ENDED:
             raise ValueError(f"state must be one of {', '.join(ENDED)}, got {state!r}")
@@ -200,7 +201,7 @@ class TuningJobs:
 
     # -- uses ----------------------------------------------------------------------------
     def add_use(self, job_id: int, audit_id: int, user: str, schedule_version: int,
-                differs: dict | None = None) -> TuningUse:
+                differs: dict[str, dict[str, Any]] | None = None) -> TuningUse:
         """Record that a job's proposal became the gain change of audit entry ``audit_id`` (``differs``: see
         `TuningUse`)."""
         with self._lock:

@@ -10,6 +10,7 @@ import pytest
 
 import sessions
 from sessions.instruments import InstrumentError, latest, load_instruments, validate_answers
+from sessions.models import TrialMarks
 from sessions.protocol import ProtocolError, builtin_protocols, load_protocols, make_plan, progress
 
 
@@ -57,7 +58,8 @@ def test_custom_protocol_file_and_its_errors(tmp_path):
 
 
 def _t(step, status="done", dur=200.0, tid=1):
-    return types.SimpleNamespace(id=tid, step_index=step, status=status, started_at=0.0, ended_at=dur)
+    return types.SimpleNamespace(id=tid, step_index=step, status=status, started_at=0.0, ended_at=dur,
+                                 marks=TrialMarks(), accepted_by=None)
 
 
 def test_progress_needs_the_minimum_walking_time():
