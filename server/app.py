@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from fastapi.staticfiles import StaticFiles
 
 import web as web_pkg
 from sessions.records import Records
-from sessions.store import open_store
+from sessions.store import Store, open_store
 from sessions.tuning import TuningJobs
 
 from . import errors, viser_scene
@@ -30,7 +31,7 @@ from .telemetry import Telemetry
 WEB_DIR = Path(web_pkg.__file__).parent
 
 
-def _last_audit_flush(store) -> None:
+def _last_audit_flush(store: Store) -> None:
     """Audit entries a full disk kept in memory: written now, or printed so they are not lost silently."""
     if store.flush_deferred():
         for entry in store.deferred_entries():
@@ -65,7 +66,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
 
     @asynccontextmanager
-    async def lifespan(app: FastAPI):
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         announce_setup(app.state.store, app.state.setup_token, settings.host, settings.port)
         scene = viser_scene.start_for(app)
         viser_scene.write_view_file(settings, scene)

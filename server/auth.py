@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -108,7 +109,9 @@ def role_allows(role: str, needed: str) -> bool:
 
 def csrf_ok(session: LoginSession, header_value: str | None) -> bool:
     """True if the request's CSRF header matches the session's token."""
-    return bool(header_value) and hmac.compare_digest(session.csrf_token.encode(), header_value.encode())
+    if not header_value:
+        return False
+    return hmac.compare_digest(session.csrf_token.encode(), header_value.encode())
 
 
 def _split_host(host: str) -> tuple[str, int | None] | None:
@@ -244,7 +247,8 @@ class LoginLimiter:
         Length of the window, s.
     """
 
-    def __init__(self, max_failures: int = 5, window_s: float = 60.0, clock=time.monotonic):
+    def __init__(self, max_failures: int = 5, window_s: float = 60.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.max_failures = max_failures
         self.window_s = window_s
         self._clock = clock

@@ -13,16 +13,21 @@ A measurement: on a shared machine the figures are as noisy as its load.
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import subprocess
 import sys
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .bench_stream import _log_in_when_running, private_serve
+
+if TYPE_CHECKING:
+    import httpx
 
 #: The e-stop's answer must not wait behind a report build, ms.
 TARGET_ESTOP_P99_MS = 100.0
@@ -34,7 +39,7 @@ def _stats(ms: list[float]) -> dict:
             "max_ms": round(float(a.max()), 1)} if a.size else {"n": 0}
 
 
-def _time_both(http, estop_ms: list[float], status_ms: list[float]) -> None:
+def _time_both(http: httpx.Client, estop_ms: list[float], status_ms: list[float]) -> None:
     a = time.perf_counter()
     http.post("/api/estop")
     b = time.perf_counter()
@@ -68,7 +73,8 @@ def run(builds: int, notes: int, trial_s: float, idle_s: float = 10.0) -> dict:
                                headers=http.headers, cookies=http.cookies, timeout=60)
                 started.append(r.json()["id"])
 
-            idle_estop, idle_status = [], []
+            idle_estop: list[float] = []
+            idle_status: list[float] = []
             t_idle = time.monotonic() + idle_s
             while time.monotonic() < t_idle:
                 _time_both(http, idle_estop, idle_status)
@@ -77,7 +83,9 @@ def run(builds: int, notes: int, trial_s: float, idle_s: float = 10.0) -> dict:
             t0 = time.monotonic()
             for t in threads:
                 t.start()
-            estop_ms, status_ms, jobs = [], [], []
+            estop_ms: list[float] = []
+            status_ms: list[float] = []
+            jobs: list[dict] = []
             while True:
                 _time_both(http, estop_ms, status_ms)
                 if all(not t.is_alive() for t in threads):
@@ -101,7 +109,7 @@ def run(builds: int, notes: int, trial_s: float, idle_s: float = 10.0) -> dict:
             "estop_within_target": bool(estop["n"]) and estop["p99_ms"] <= TARGET_ESTOP_P99_MS}
 
 
-def bench(args) -> int:
+def bench(args: argparse.Namespace) -> int:
     """Entry point of ``kneetune bench estop``."""
     result = run(args.builds, args.notes, args.trial_s, args.idle_s)
     print(json.dumps(result, indent=None if args.json else 2))

@@ -12,6 +12,7 @@ core, loop period error p99 <= 100 us.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import io
@@ -25,8 +26,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import httpx
 
 TARGETS = {"msg_per_s_min": 50.0, "latency_p95_ms_max": 50.0, "server_cpu_pct_max": 25.0,
            "loop_period_err_p99_us_max": 100.0}
@@ -72,13 +77,14 @@ async def _client(url: str, cookie: str, seconds: float) -> dict:
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 2), "dropped": dropped}
 
 
-def _log_in_when_running(http, proc: subprocess.Popen, password: str) -> None:
+def _log_in_when_running(http: httpx.Client, proc: subprocess.Popen, password: str) -> None:
     """Log ``http`` in as the bench user once the controller runs (at most 120 s)."""
     import httpx
 
     deadline = time.monotonic() + 120
     while True:
         if proc.poll() is not None:
+            assert proc.stderr is not None
             raise RuntimeError("kneetune serve exited: " + proc.stderr.read().decode(errors="replace"))
         try:
             if http.post("/api/auth/login", json={"username": "bench", "password": password}).is_success:
@@ -122,6 +128,7 @@ def _lost_its_port(proc: subprocess.Popen, port: int, timeout_s: float = 120.0) 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
+            assert proc.stderr is not None
             err = proc.stderr.read()
             proc.stderr = io.BytesIO(err)   # still readable for the caller's message
             return b"is the port in use" in err
@@ -157,7 +164,7 @@ def run(clients: int, seconds: float) -> dict:
                     await asyncio.sleep(0.5)
                     periods.append(reader.read_new().records["period_ns"].copy())
 
-            async def all_clients():
+            async def all_clients() -> list[Any]:  # the clients' results, then sample_ring's None
                 url = f"ws://127.0.0.1:{port}/api/stream"
                 return await asyncio.gather(*[_client(url, cookie, seconds) for _ in range(clients)],
                                             sample_ring())
@@ -185,7 +192,7 @@ def run(clients: int, seconds: float) -> dict:
             "targets": TARGETS, "meets_targets": ok}
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     """CLI entry: ``kneetune bench stream --clients N --seconds S [--json]``."""
     result = run(args.clients, args.seconds)
     if args.json:

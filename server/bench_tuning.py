@@ -11,19 +11,27 @@ figures are as noisy as its load.
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .bench_stream import _log_in_when_running, private_serve
 
+if TYPE_CHECKING:
+    import httpx
 
-def _phase(http, reader, until) -> dict:
+    from controller.runtime.ipc import RingReader
+
+
+def _phase(http: httpx.Client, reader: RingReader, until: Callable[[], bool]) -> dict:
     """Tick periods and API latencies until ``until()`` is true."""
     from controller.runtime.loop import PERIOD_NS
 
@@ -90,7 +98,7 @@ def run(evaluations: int, idle_s: float) -> dict:
                     "improved": r.get("improved")}}
 
 
-def bench(args) -> int:
+def bench(args: argparse.Namespace) -> int:
     """Entry point of ``kneetune bench job``."""
     result = run(args.evaluations, args.idle_s)
     if args.json:

@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module, func = args._run.split(":")
     try:
-        run = getattr(importlib.import_module(module), func)
+        run = getattr(importlib.import_module(module), func)  # the subcommand named by a string, imported lazily
     except (ImportError, AttributeError) as exc:
         print(f"kneetune: this command is not available in this build ({exc})", file=sys.stderr)
         return 2

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import secrets
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Protocol
+from typing import Annotated, Any, Protocol
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, FastAPI, HTTPException, Request, status
 
 from controller.runtime.ipc import Reply
 from sessions.records import Records
@@ -40,10 +41,10 @@ _SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 class ControllerLink(Protocol):
     """What the routes need of the controller (`server.telemetry.Telemetry` is one)."""
 
-    def config(self) -> dict | None:
+    def config(self) -> dict[str, Any] | None:
         """``{"config": ControllerConfig JSON, "estop": bool, ...}``, None before the controller published one."""
 
-    def send(self, command: dict, timeout_s: float = 1.0) -> Reply:
+    def send(self, command: dict[str, Any], timeout_s: float = 1.0) -> Reply:
         """Send one mailbox command (`controller.runtime.commands.COMMANDS`) and wait for the reply."""
 
 
@@ -135,7 +136,7 @@ def get_login_session(request: Request, store: StoreDep) -> LoginSession:
 LoginDep = Annotated[LoginSession, Depends(get_login_session)]
 
 
-def _needs(role: str):
+def _needs(role: str) -> Callable[[LoginSession], User]:
     def dependency(login: LoginDep) -> User:
         if not auth.role_allows(login.user.role, role):
             raise HTTPException(status.HTTP_403_FORBIDDEN, f"this needs the {role} role")
@@ -149,7 +150,7 @@ TherapistDep = Annotated[User, Depends(_needs("therapist"))]
 AdminDep = Annotated[User, Depends(_needs("admin"))]
 
 
-def attach_state(app, store: Store, limiter: auth.LoginLimiter | None = None) -> None:
+def attach_state(app: FastAPI, store: Store, limiter: auth.LoginLimiter | None = None) -> None:
     """Put the dashboard's long-lived objects on ``app.state`` (call once, at start-up)."""
     app.state.store = store
     app.state.limiter = limiter or auth.LoginLimiter()

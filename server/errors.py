@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import errno
 import sqlite3
+from collections.abc import Callable
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi import status as http_status
@@ -39,7 +41,7 @@ REFUSAL_SCHEMA = {
 }
 
 
-def _problem(err: dict) -> dict:
+def _problem(err: dict[str, Any]) -> dict[str, Any]:
     loc = [str(p) for p in err.get("loc", ()) if p not in ("body", "query", "path", "header")]
     ctx = err.get("ctx") or {}
     bound = next((f"{op} {ctx[k]}" for k, op in (("ge", ">="), ("le", "<="), ("gt", ">"), ("lt", "<"),
@@ -57,7 +59,7 @@ async def _malformed(request: Request, exc: RequestValidationError) -> JSONRespo
                         status_code=http_status.HTTP_422_UNPROCESSABLE_CONTENT)
 
 
-async def _store_unavailable(request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
+async def _store_unavailable(request: Request, exc: Exception) -> JSONResponse:
     """A store that cannot be written (a full disk, a locked file) is a 503 saying so, not a 500."""
     return JSONResponse({"detail": f"the session store could not be written ({exc}), nothing was changed: "
                                    f"{_FREE_SPACE}"}, status_code=http_status.HTTP_503_SERVICE_UNAVAILABLE)
@@ -78,7 +80,7 @@ async def _conflict(_request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
-async def _id_out_of_range(_request: Request, exc: OverflowError) -> JSONResponse:
+async def _id_out_of_range(_request: Request, exc: Exception) -> JSONResponse:
     if "SQLite INTEGER" in str(exc):   # an id beyond 64 bits: sqlite3 cannot bind it, and no row has it
         return JSONResponse({"detail": "no such record"}, status_code=404)
     raise exc
@@ -88,13 +90,14 @@ async def _bad_file(_request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": f"{exc}: fix the file and try again"}, status_code=422)
 
 
-def _openapi_with_refusals(app: FastAPI):
+def _openapi_with_refusals(app: FastAPI) -> Callable[[], dict[str, Any]]:
     generate = app.openapi
 
-    def openapi() -> dict:
+    def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
             schema = generate()
             schema.setdefault("components", {}).setdefault("schemas", {})["HTTPValidationError"] = REFUSAL_SCHEMA
+            return schema
         return app.openapi_schema
 
     return openapi
@@ -107,7 +110,8 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(OverflowError, _id_out_of_range)
     app.add_exception_handler(ProtocolError, _bad_file)
     app.add_exception_handler(InstrumentError, _bad_file)
-    app.add_exception_handler(RequestValidationError, _malformed)
+    # starlette types a handler's exception as Exception, whatever class it is registered for
+    app.add_exception_handler(RequestValidationError, _malformed)  # type: ignore[arg-type]
     app.add_exception_handler(sqlite3.OperationalError, _store_unavailable)
-    app.add_exception_handler(OSError, _disk_error)
-    app.openapi = _openapi_with_refusals(app)
+    app.add_exception_handler(OSError, _disk_error)  # type: ignore[arg-type]
+    app.openapi = _openapi_with_refusals(app)  # type: ignore[method-assign]  # FastAPI's way to amend its OpenAPI

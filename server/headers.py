@@ -6,13 +6,15 @@ framed itself), nosniff, no referrer, and ``Cache-Control: no-store`` on ``/api`
 
 from __future__ import annotations
 
-from fastapi import Request
+from collections.abc import Awaitable, Callable
+
+from fastapi import Request, Response
 
 
 def _csp(request: Request) -> str:
     host = request.url.hostname or "127.0.0.1"
     host = f"[{host}]" if ":" in host else host
-    scene = getattr(request.app.state, "leg_scene", None)
+    scene = getattr(request.app.state, "leg_scene", None)  # set only while the 3D view runs
     frame = f"http://{host}:{scene.port}" if scene is not None else "'none'"
     script = "'self' 'unsafe-inline'" if request.url.path == "/docs" else "'self'"  # swagger's inline start-up
     return (f"default-src 'self'; script-src {script}; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
@@ -20,7 +22,7 @@ def _csp(request: Request) -> str:
             "frame-ancestors 'none'; base-uri 'none'; form-action 'self'")
 
 
-async def security_headers(request: Request, call_next):
+async def security_headers(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
     """Add the security headers a response does not set itself."""
     response = await call_next(request)
     h = response.headers

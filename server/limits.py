@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import json
 import re
+from typing import Any
 
 import numpy as np
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .auth import host_allowed
 
@@ -38,9 +40,9 @@ def json_depth(body: bytes) -> int:
     return int(np.cumsum(_DEPTH[np.frombuffer(skeleton, np.uint8)], dtype=np.int64).max(initial=0))
 
 
-def bad_text(value) -> tuple[str, str] | None:
+def bad_text(value: Any) -> tuple[str, str] | None:
     """(field path, what is wrong) of the first string in a parsed JSON value no record may hold."""
-    stack = [("", value)]
+    stack: list[tuple[str, Any]] = [("", value)]
     while stack:
         path, v = stack.pop()
         if isinstance(v, dict):
@@ -86,15 +88,15 @@ class RequestLimits:
     json_max_depth : int
     """
 
-    def __init__(self, app, bind_host: str, allowed_hosts: tuple[str, ...] = (), max_body_bytes: int = 1_000_000,
-                 json_max_depth: int = 32):
+    def __init__(self, app: ASGIApp, bind_host: str, allowed_hosts: tuple[str, ...] = (),
+                 max_body_bytes: int = 1_000_000, json_max_depth: int = 32) -> None:
         self.app = app
         self.bind_host = bind_host
         self.allowed_hosts = tuple(allowed_hosts)
         self.max_body_bytes = max_body_bytes
         self.json_max_depth = json_max_depth
 
-    async def __call__(self, scope, receive, send):
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
             return await self.app(scope, receive, send)
         headers = {k.lower(): v for k, v in scope.get("headers", ())}
@@ -126,9 +128,10 @@ class RequestLimits:
             return 413, self._too_large(int(length))
         return None
 
-    async def _read_body(self, receive, send) -> bytes | None:
+    async def _read_body(self, receive: Receive, send: Send) -> bytes | None:
         """The whole body; None once the client left or the body passed the limit (413 sent)."""
-        chunks, size = [], 0
+        chunks: list[bytes] = []
+        size = 0
         while True:
             msg = await receive()
             if msg["type"] == "http.disconnect":
@@ -159,7 +162,7 @@ class RequestLimits:
         return bad_text(value)
 
 
-async def _refuse_host(scope, receive, send, host: str) -> None:
+async def _refuse_host(scope: Scope, receive: Receive, send: Send, host: str) -> None:
     if scope["type"] == "websocket":
         await receive()
         return await send({"type": "websocket.close", "code": 1008, "reason": "unknown Host"})
@@ -167,11 +170,11 @@ async def _refuse_host(scope, receive, send, host: str) -> None:
                          "by the address `kneetune serve` printed (or name it with --allowed-host)")
 
 
-def _replay(body: bytes, receive):
+def _replay(body: bytes, receive: Receive) -> Receive:
     """A ``receive`` that hands the body already read to the app once, then the client's next messages."""
     sent = False
 
-    async def replay():
+    async def replay() -> Message:
         nonlocal sent
         if not sent:
             sent = True
@@ -181,7 +184,7 @@ def _replay(body: bytes, receive):
     return replay
 
 
-async def _answer(send, code: int, detail) -> None:
+async def _answer(send: Send, code: int, detail: Any) -> None:
     body = json.dumps({"detail": detail}).encode()
     await send({"type": "http.response.start", "status": code,
                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),

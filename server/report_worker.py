@@ -23,8 +23,15 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sessions.analysis import AnalysisOptions
+
+if TYPE_CHECKING:
+    from sessions.report import Progress
 
 #: Niceness of the build child: the controller and the API come first.
 NICE = 10
@@ -38,12 +45,12 @@ STARVED_S = 3.0
 _CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 #: ``(kind, store path, session id, data dir, AnalysisOptions fields or None, lang)``.
-Request = tuple[str, str, int, str, dict | None, str]
+Request = tuple[str, str, int, str, dict[str, Any] | None, str]
 #: Called with ``("progress", fraction, what)``, then once ``("done", parts)`` or ``("failed", message)``.
 Report = Callable[..., None]
 
 
-def _build(req: Request, progress) -> dict:
+def _build(req: Request, progress: Callable[[float, float], Progress]) -> dict[str, str | bytes]:
     from sessions.export import deidentified_archive
     from sessions.records import Records
     from sessions.report import build_report, render_html, render_pdf
@@ -63,8 +70,10 @@ def _build(req: Request, progress) -> dict:
         store.close()
 
 
-def cpu_s(pid: int) -> float | None:
-    """CPU time (user + system) process ``pid`` has used, s; None if it cannot be read."""
+def cpu_s(pid: int | None) -> float | None:
+    """CPU time (user + system) process ``pid`` has used, s; None if it cannot be read (or ``pid`` is None)."""
+    if pid is None:
+        return None
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
             fields = f.read().rsplit(b")", 1)[1].split()
@@ -73,7 +82,7 @@ def cpu_s(pid: int) -> float | None:
         return None
 
 
-def serve(conn, idle: bool = True) -> None:
+def serve(conn: Connection, idle: bool = True) -> None:
     """The child: build each request received on ``conn`` and answer on it; ends at ``None`` or EOF.
 
     ``idle``: at SCHED_IDLE (an e-stop's answer must not wait behind a build's time slice), else
@@ -92,7 +101,7 @@ def serve(conn, idle: bool = True) -> None:
         if req is None:
             return
 
-        def progress(lo: float, hi: float):
+        def progress(lo: float, hi: float) -> Progress:
             def cb(f: float, what: str) -> None:
                 conn.send(("progress", lo + (hi - lo) * float(f), str(what)))
             return cb
@@ -106,12 +115,12 @@ def serve(conn, idle: bool = True) -> None:
 class ReportWorker:
     """The build child of one server process and the thread that feeds it, oldest build first."""
 
-    def __init__(self, idle_exit_s: float = IDLE_EXIT_S):
+    def __init__(self, idle_exit_s: float = IDLE_EXIT_S) -> None:
         self.idle_exit_s = idle_exit_s
         self._queue: queue.Queue[tuple[Request, Report] | None] = queue.Queue()
         self._ctx = multiprocessing.get_context("spawn")
-        self._proc = None
-        self._conn = None
+        self._proc: BaseProcess | None = None
+        self._conn: Connection | None = None
         self._idle = True
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -132,16 +141,18 @@ class ReportWorker:
         proc = self._proc
         return proc.pid if proc is not None and proc.is_alive() else None
 
-    def _spawn(self, idle: bool = True) -> None:
+    def _spawn(self, idle: bool = True) -> tuple[BaseProcess, Connection]:
         parent, child = self._ctx.Pipe()
         proc = self._ctx.Process(target=serve, args=(child, idle), name="kneetune-reports", daemon=True)
         proc.start()
+        assert proc.pid is not None
         if idle:   # idle from its first instruction, not only once `serve` runs (start-up is CPU too)
             with contextlib.suppress(OSError, AttributeError):
                 os.setpriority(os.PRIO_PROCESS, proc.pid, NICE)
                 os.sched_setscheduler(proc.pid, os.SCHED_IDLE, os.sched_param(0))
         child.close()
         self._proc, self._conn, self._idle = proc, parent, idle
+        return proc, parent
 
     def _retire(self) -> None:
         proc, conn = self._proc, self._conn
@@ -176,31 +187,30 @@ class ReportWorker:
                 self._retire()
 
     def _run(self, req: Request, report: Report) -> None:
-        if self._proc is None or not self._proc.is_alive():
+        proc, conn = self._proc, self._conn
+        if proc is None or conn is None or not proc.is_alive():
             self._retire()
-            self._spawn()
-        conn = self._conn
+            proc, conn = self._spawn()
         conn.send(req)
-        t0, cpu0 = time.monotonic(), cpu_s(self._proc.pid)
+        t0, cpu0 = time.monotonic(), cpu_s(proc.pid)
         shown = 0.0   # progress never goes back, not even for a build started again
         while True:
             if not conn.poll(POLL_S):
-                if not self._proc.is_alive():
-                    code = self._proc.exitcode
+                if not proc.is_alive():
+                    code = proc.exitcode
                     self._retire()
                     report("failed", f"the report process ended while building (exit code {code}): build it again")
                     return
                 now = time.monotonic()
                 if self._idle and now - t0 >= STARVED_S:
-                    cpu = cpu_s(self._proc.pid)
+                    cpu = cpu_s(proc.pid)
                     if cpu is not None and cpu0 is not None and cpu - cpu0 < STARVED_SHARE * (now - t0):
                         self._retire()   # every core is busy: SCHED_IDLE would never finish it
-                        self._spawn(idle=False)
+                        proc, conn = self._spawn(idle=False)
                         self.lifted += 1
                         report("progress", shown, "every core is busy: building again at a higher priority")
-                        conn = self._conn
                         conn.send(req)
-                        cpu = cpu_s(self._proc.pid)
+                        cpu = cpu_s(proc.pid)
                     t0, cpu0 = now, cpu
                 continue
             msg = conn.recv()
@@ -221,7 +231,7 @@ class ReportWorker:
             self._retire()
 
 
-def request(kind: str, store_path: str, session_id: int, data_dir, options: AnalysisOptions | None,
+def request(kind: str, store_path: str, session_id: int, data_dir: str | Path, options: AnalysisOptions | None,
             lang: str) -> Request:
     """A build request (plain data: it crosses to the child)."""
     return (kind, str(store_path), int(session_id), str(data_dir), None if options is None else asdict(options), lang)

@@ -24,6 +24,7 @@ short version and checks the report; targets are in docs/safety.md.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import glob
@@ -37,8 +38,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
 USER = "soak-therapist"
@@ -218,7 +223,7 @@ class Soak:
                     c["reconnects"] += 1
                     await asyncio.sleep(1.0)
 
-    async def _therapist(self, http, end_t: float) -> None:
+    async def _therapist(self, http: httpx.AsyncClient, end_t: float) -> None:
         k_values = (2.9, 3.1)
         n = 0
         while time.monotonic() < end_t and not self._stop:
@@ -263,6 +268,7 @@ class Soak:
                 self.rep.pids[role] = pid   # e.g. a recorder that started late
 
     async def _sampler(self, t0: float, end_t: float) -> None:
+        assert self.proc is not None
         while not self._stop:
             now = time.monotonic()
             self._check_children(children(self.proc.pid))
@@ -344,6 +350,7 @@ class Soak:
                       asyncio.create_task(self._sampler(t0, end_t)),
                       asyncio.create_task(self._ring(t0, end_t))]
             await asyncio.gather(*tasks)
+            assert self.proc is not None
             elapsed = time.monotonic() - t0
             if self.proc.poll() is None:
                 await asyncio.to_thread(self._mailbox, {"op": "trial_stop", "trial_id": TRIAL_ID})
@@ -428,7 +435,7 @@ class Soak:
         }
 
 
-def soak(minutes: float, clients: int, data_dir: str | Path | None = None, **kw) -> dict:
+def soak(minutes: float, clients: int, data_dir: str | Path | None = None, **kw: Any) -> dict:
     """Run a soak and return its report (see the module docstring).
 
     Parameters
@@ -456,7 +463,7 @@ def soak(minutes: float, clients: int, data_dir: str | Path | None = None, **kw)
             tmp.cleanup()
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     """``kneetune bench soak``."""
     out = soak(args.minutes, args.clients, args.data_dir)
     if args.json:

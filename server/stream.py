@@ -18,6 +18,7 @@ import asyncio
 import contextlib
 import math
 import time
+from typing import TYPE_CHECKING, SupportsFloat
 
 import numpy as np
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -27,6 +28,11 @@ from controller.runtime.ipc import H, IpcError
 from controller.runtime.loop import PERIOD_NS
 
 from . import auth
+
+if TYPE_CHECKING:
+    from sessions.store import Store
+
+    from .telemetry import Telemetry
 
 router = APIRouter(tags=["stream"])
 
@@ -82,7 +88,7 @@ def _col(x: np.ndarray, digits: int) -> list[float | None]:
     return [None if not math.isfinite(v) else v for v in np.round(x.astype(float), digits).tolist()]
 
 
-def _num(v: float) -> float | None:
+def _num(v: SupportsFloat) -> float | None:
     v = float(v)
     return round(v, 2) if math.isfinite(v) else None
 
@@ -144,7 +150,7 @@ class _Client:
 class StreamHub:
     """Reads the ring on a timer and fans each batch out to the connected clients."""
 
-    def __init__(self, telemetry):
+    def __init__(self, telemetry: Telemetry) -> None:
         self._telemetry = telemetry
         self._clients: set[_Client] = set()
         self._task: asyncio.Task | None = None
@@ -185,6 +191,7 @@ class StreamHub:
                     continue
                 self.seq += 1
                 msg = build_batch(batch.records, batch.records[-1], self.seq, batch.lost, _clock(reader))
+                assert msg is not None
                 text = msg.model_dump_json(exclude={"dropped"})
             except Exception:  # the segment went away (shutdown, a new controller): attach again
                 reader = None
@@ -202,13 +209,13 @@ def _clock(reader) -> tuple[int, int]:
 
 
 def _hub(ws: WebSocket) -> StreamHub:
-    hub = getattr(ws.app.state, "stream_hub", None)
+    hub = getattr(ws.app.state, "stream_hub", None)  # made by the first stream
     if hub is None:
         hub = ws.app.state.stream_hub = StreamHub(ws.app.state.telemetry)
     return hub
 
 
-async def _admitted(ws: WebSocket, store, token: str | None) -> bool:
+async def _admitted(ws: WebSocket, store: Store, token: str | None) -> bool:
     """Whether the socket comes from our origin with a valid login; closed with the reason if not."""
     if not auth.origin_ok(ws.headers.get("origin"), ws.headers.get("host"), ws.url.scheme):
         await ws.close(CLOSE_FORBIDDEN, "foreign origin")

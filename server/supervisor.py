@@ -23,6 +23,7 @@ plant that callable returns.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -34,6 +35,8 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
+from types import FrameType
+from typing import TextIO
 
 from controller.runtime.ipc import H, Lifecycle, Segment
 
@@ -63,7 +66,7 @@ def _describe_exit(code: int) -> str:
     return f"exited with code {code}"
 
 
-def _say(msg: str, stream=None) -> None:
+def _say(msg: str, stream: TextIO | None = None) -> None:
     """Print to the console; never raises. When the console is a file on a full disk, a failing
     print must not end the supervisor: its death would stop the server and the controller."""
     with contextlib.suppress(OSError, ValueError):
@@ -93,7 +96,7 @@ class Supervisor:
 
     def __init__(self, plant: str, profile: str | None, host: str, port: int, viser_port: int,
                  data_dir: Path, viser_host: str | None = None, server_env: dict[str, str] | None = None,
-                 sim_plant: str = "patient", subject: str = "S1"):
+                 sim_plant: str = "patient", subject: str = "S1") -> None:
         self.plant = plant
         self.sim_plant = sim_plant
         self.subject = subject
@@ -123,7 +126,8 @@ class Supervisor:
             return "profile:" + re.sub(r"[^A-Za-z0-9_.-]", "_", Path(self.profile).stem)[:100] if self.profile else ""
         return f"patient:{self.subject}" if self.sim_plant == "patient" else self.sim_plant
 
-    def _env(self) -> dict:
+    def _env(self) -> dict[str, str]:
+        assert self.seg is not None
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -156,10 +160,12 @@ class Supervisor:
         what = ("hardware" if self.plant != "sim" else f"virtual patient {self.subject}"
                 if self.sim_plant == "patient" else "replay walking simulator")
         _say(f"starting the controller ({what})")
+        assert self.seg is not None
         self.controller = self._spawn(self.controller_argv(self.seg.name))
 
     def wait_controller_running(self) -> bool:
         """Wait until the controller's loop runs; False (with a message) if it did not."""
+        assert self.seg is not None and self.controller is not None
         deadline = time.monotonic() + CONTROLLER_START_S
         while time.monotonic() < deadline and self._stop_signal is None:
             state = self.seg.state()
@@ -178,6 +184,7 @@ class Supervisor:
 
     def start_recorder(self) -> None:
         """Start (or restart) the recorder process (`sessions.recorder`): trials to disk, crash-safe."""
+        assert self.seg is not None
         self.recorder = self._spawn(["-m", "sessions.recorder", "--shm", self.seg.name,
                                      "--data-dir", str(self.data_dir)])
         self._recorder_started_at = time.monotonic()
@@ -199,6 +206,7 @@ class Supervisor:
         """Wait until the server answers ``GET /api/status``; False if it exited first."""
         host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
         url = f"http://{host}:{self.port}/api/status"
+        assert self.server is not None
         deadline = time.monotonic() + SERVER_START_S
         while time.monotonic() < deadline and self._stop_signal is None:
             if self.server.poll() is not None:
@@ -217,6 +225,7 @@ class Supervisor:
 
     # -- watching -------------------------------------------------------------------------------
     def _check_controller(self) -> None:
+        assert self.seg is not None and self.controller is not None
         code = self.controller.poll()
         if code is None:
             self._check_heartbeat()
@@ -235,6 +244,7 @@ class Supervisor:
 
     def _check_heartbeat(self) -> None:
         # A live process whose loop does not tick (a plant call that hangs) is reported too.
+        assert self.seg is not None
         beat = int(self.seg.header[H.HEARTBEAT_NS])
         if not beat or self.seg.state() != Lifecycle.RUNNING:
             return
@@ -247,6 +257,7 @@ class Supervisor:
             _say("the controller's loop ticks again")
 
     def _check_server(self) -> None:
+        assert self.server is not None
         code = self.server.poll()
         if code is None:
             return
@@ -261,7 +272,7 @@ class Supervisor:
         if self._stop_signal is None:
             self.start_server()
 
-    def _on_signal(self, signum, _frame) -> None:
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self._stop_signal = signum
 
     # -- shutting down --------------------------------------------------------------------------
@@ -356,20 +367,19 @@ class Supervisor:
                 signal.signal(s, h)
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     """Entry point of ``kneetune serve`` (arguments from `server.cli`)."""
     plant = "hardware" if args.hardware else "sim"
     data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
-    server_env = {}
-    if getattr(args, "forwarded_allow_ips", None):
+    server_env: dict[str, str] = {}
+    if args.forwarded_allow_ips:
         server_env["KNEETUNE_FORWARDED_ALLOW_IPS"] = args.forwarded_allow_ips
-    if getattr(args, "allowed_host", None):
+    if args.allowed_host:
         server_env["KNEETUNE_ALLOWED_HOSTS"] = json.dumps(args.allowed_host)
-    if getattr(args, "disk_warn_mb", None) is not None:
+    if args.disk_warn_mb is not None:
         server_env["KNEETUNE_DISK_WARN_BELOW_BYTES"] = str(int(args.disk_warn_mb * 1e6))
-    if getattr(args, "trial_min_mb", None) is not None:
+    if args.trial_min_mb is not None:
         server_env["KNEETUNE_TRIAL_MIN_BYTES"] = str(int(args.trial_min_mb * 1e6))
     sup = Supervisor(plant, args.hardware, args.host, args.port, args.viser_port, data_dir,
-                     getattr(args, "viser_host", None), server_env, getattr(args, "sim_plant", "patient"),
-                     getattr(args, "subject", "S1"))
+                     args.viser_host, server_env, args.sim_plant, args.subject)
     return sup.run()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from .settings import Settings
 def describe_contacts(bits: int) -> list[str]:
     """Names of the `controller.law.frames.Contact` bits set in ``bits``, e.g. ``["prosthetic_heel"]``."""
     return [name.lower() for name in ("PROSTHETIC_HEEL", "PROSTHETIC_TOE", "SOUND_HEEL", "SOUND_TOE")
-            if bits & getattr(Contact, name)]
+            if bits & Contact[name]]
 
 
 class Telemetry:
@@ -42,7 +43,7 @@ class Telemetry:
         ``shm_name`` names the segment; None gives a telemetry that reports no controller.
     """
 
-    def __init__(self, settings: Settings):
+    def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self._seg: Segment | None = None
         self._reader: RingReader | None = None
@@ -77,33 +78,37 @@ class Telemetry:
             raise IpcError("no controller segment")
         return RingReader(seg, start)
 
-    def send(self, command: dict, timeout_s: float = 1.0) -> Reply:
+    def send(self, command: dict[str, Any], timeout_s: float = 1.0) -> Reply:
         """Send a mailbox command (blocking the caller only; run it in a worker thread)."""
         if self._attach() is None:
             return Reply(False, "no controller is attached to this server", {})
+        assert self._mailbox is not None
         try:
             return self._mailbox.send(command, timeout_s)
         except TimeoutError as exc:   # sent, no answer: it may still be applied
             return Reply(False, str(exc), {"unconfirmed": True})
 
-    def config(self) -> dict | None:
+    def config(self) -> dict[str, Any] | None:
         """The controller's applied configuration and run-time flags (None if unknown)."""
         if self._attach() is None:
             return None
+        assert self._reader is not None
         return self._reader.config()
 
-    def status(self) -> dict:
+    def status(self) -> dict[str, Any]:
         """The body of ``GET /api/status``: loop health over the last window, safety, and the
         simulated patient (``None`` for a plant that does not sense a body, e.g. the hardware)."""
         seg = self._attach()
-        ctl = {"running": False, "plant": self.settings.plant, "lifecycle": "absent", "state": None,
-               "loop_hz": None, "period_err_p99_us": None, "overruns": None, "ticks": None,
-               "late_gt_1ms": None, "rt_priority": False, "pid": None, "exit_code": None, "error": "",
-               "stalled": False, "stall_max_ms": None}
-        safety = {"estop": None, "events": [], "mode": None}
-        patient = None
+        ctl: dict[str, Any] = {
+            "running": False, "plant": self.settings.plant, "lifecycle": "absent", "state": None,
+            "loop_hz": None, "period_err_p99_us": None, "overruns": None, "ticks": None,
+            "late_gt_1ms": None, "rt_priority": False, "pid": None, "exit_code": None, "error": "",
+            "stalled": False, "stall_max_ms": None}
+        safety: dict[str, Any] = {"estop": None, "events": [], "mode": None}
+        patient: dict[str, Any] | None = None
         if seg is None:
             return {"controller": ctl, "safety": safety, "patient": patient}
+        assert self._reader is not None
         c = self._reader.counters()
         age_s = (time.perf_counter_ns() - c["heartbeat_ns"]) / 1e9 if c["heartbeat_ns"] else None
         running = c["state"] == "running" and age_s is not None and age_s < self.settings.heartbeat_timeout_s

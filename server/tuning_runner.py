@@ -23,6 +23,10 @@ import sqlite3
 import sys
 import threading
 import time
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from multiprocessing.synchronize import Event
+from typing import Any
 
 from sessions.store import Store
 from sessions.tuning import TuningJob, TuningJobs
@@ -53,7 +57,8 @@ def _orphan_watch(parent_pid: int) -> None:
     os.killpg(os.getpgrp(), signal.SIGKILL)
 
 
-def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int, why=None) -> None:
+def run_job(job_id: int, db_path: str, options: dict[str, Any], stop: Event, parent_pid: int,
+            why: Connection | None = None) -> None:
     """The child: run the study of ``job_id`` with ``options`` (`controller.tune.TuneOptions` fields).
 
     ``why`` (the sending end of a pipe) carries the error of a failed study to the server, which writes it
@@ -93,18 +98,19 @@ def run_job(job_id: int, db_path: str, options: dict, stop, parent_pid: int, why
 class TuningRunner:
     """The tuning child processes of one server process (one at a time; the store enforces it)."""
 
-    def __init__(self, cancel_grace_s: float = CANCEL_GRACE_S):
+    def __init__(self, cancel_grace_s: float = CANCEL_GRACE_S) -> None:
         self.cancel_grace_s = cancel_grace_s
-        self._procs: dict[int, tuple[multiprocessing.Process, object, Store]] = {}
+        self._procs: dict[int, tuple[BaseProcess, Event, Store]] = {}
         self._owned: set[int] = set()       # jobs whose end this runner still has to see written
         self._lock = threading.Lock()
         self._claim = threading.Lock()      # a job's row and its claim are made together (see `reap`)
         self._ctx = multiprocessing.get_context("spawn")
 
-    def add(self, jobs: TuningJobs, *args) -> TuningJob:
+    def add(self, jobs: TuningJobs, session_id: int, subject_id: int, mode: str, options: dict[str, Any],
+            user: str) -> TuningJob:
         """`TuningJobs.add` and this runner's claim on the new job, so `reap` never takes it for a dead one."""
         with self._claim:
-            job = jobs.add(*args)
+            job = jobs.add(session_id, subject_id, mode, options, user)
             with self._lock:
                 self._owned.add(job.id)
         return job
@@ -124,7 +130,7 @@ class TuningRunner:
                                                 "without writing its end): start the job again")
         return jobs.job(job.id)
 
-    def start(self, store: Store, job_id: int, options: dict) -> None:
+    def start(self, store: Store, job_id: int, options: dict[str, Any]) -> None:
         """Spawn the child of ``job_id``; a thread writes the job's end if the child dies without writing it."""
         stop = self._ctx.Event()
         why_recv, why_send = self._ctx.Pipe(duplex=False)
@@ -145,7 +151,7 @@ class TuningRunner:
         threading.Thread(target=self._watch, args=(store, job_id, proc, why_recv), daemon=True,
                          name=f"tuning-watch-{job_id}").start()
 
-    def _watch(self, store: Store, job_id: int, proc, why_recv) -> None:
+    def _watch(self, store: Store, job_id: int, proc: BaseProcess, why_recv: Connection) -> None:
         proc.join()
         with self._lock:
             self._procs.pop(job_id, None)
@@ -204,10 +210,10 @@ class TuningRunner:
         return True
 
     @staticmethod
-    def _terminate_late(proc, grace_s: float) -> None:
+    def _terminate_late(proc: BaseProcess, grace_s: float) -> None:
         proc.join(grace_s)
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            if not proc.is_alive():
+            if not proc.is_alive() or proc.pid is None:
                 return
             try:
                 os.killpg(proc.pid, sig)   # the child and its evaluation pool

@@ -11,6 +11,7 @@ would never see is refused when no directory was named, and warned about when on
 
 from __future__ import annotations
 
+import argparse
 import getpass
 import os
 import sys
@@ -32,7 +33,7 @@ def _read_password() -> str | None:
     return first
 
 
-def add(args) -> int:
+def add(args: argparse.Namespace) -> int:
     """Create the account ``args.name`` with ``args.role`` in ``args.data_dir``'s store."""
     name = args.name.strip()
     if not name or len(name) > 64 or not all(c.isalnum() or c in "_.@-" for c in name):

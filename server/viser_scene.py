@@ -28,11 +28,21 @@ from __future__ import annotations
 import math
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
 import viser
 
 from controller.law.frames import Contact
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+    from viser.infra import WebsockClientConnection
+
+    from .settings import Settings
+    from .telemetry import Telemetry
 
 #: Segment lengths, m (a 1.80 m adult, Winter's anthropometric ratios).
 THIGH_M = 0.44
@@ -62,7 +72,8 @@ def torque_colour(tau_nm: float) -> tuple[int, int, int]:
     a = min(1.0, abs(tau_nm) / TORQUE_FULL_NM)
     target = (215, 48, 39) if tau_nm > 0 else (49, 110, 200)
     base = (170, 170, 170)
-    return tuple(round(b + (t - b) * a) for b, t in zip(base, target, strict=True))
+    red, green, blue = (round(b + (t - b) * a) for b, t in zip(base, target, strict=True))
+    return red, green, blue
 
 
 def leg_rotations(thigh_deg: float, knee_deg: float, foot_deg: float = math.nan) -> tuple[tuple, tuple, tuple]:
@@ -86,7 +97,8 @@ def trunk_rotation(trunk_deg: float) -> tuple[float, float, float, float]:
 
 
 class _Leg:
-    def __init__(self, scene, side: str, y: float, colour, prosthetic: bool):
+    def __init__(self, scene: viser.SceneApi, side: str, y: float, colour: tuple[int, int, int],
+                 prosthetic: bool) -> None:
         root = f"/body/pelvis/{side}"
         self.hip = scene.add_frame(root, show_axes=False, position=(0.0, y, 0.0))
         scene.add_box(f"{root}/thigh", color=colour, dimensions=(0.10, 0.10, THIGH_M - 0.06),
@@ -124,7 +136,7 @@ class LegScene:
         Wanted port; viser moves up if it is taken, so read `port` afterwards.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8081):
+    def __init__(self, host: str = "127.0.0.1", port: int = 8081) -> None:
         self.server = viser.ViserServer(host=host, port=port, label="kneetune 3D view", verbose=False)
         self.server.gui.configure_theme(show_logo=False, show_share_button=False, control_layout="floating",
                                         control_width="small", brand_color=(70, 110, 150))
@@ -171,9 +183,10 @@ class LegScene:
         """Scene nodes that exist (constant after construction)."""
         return len(self.server.scene._handle_from_node_name)
 
-    def show(self, thigh_deg, knee_deg, sound_thigh_deg, sound_shank_deg, gait_state: int, torque_nm: float,
-             hip_height_m: float = math.nan, trunk_deg: float = math.nan, foot_deg: float = math.nan,
-             sound_foot_deg: float = math.nan, contacts: int = -1, fallen: bool = False) -> None:
+    def show(self, thigh_deg: float, knee_deg: float, sound_thigh_deg: float, sound_shank_deg: float,
+             gait_state: int, torque_nm: float, hip_height_m: float = math.nan, trunk_deg: float = math.nan,
+             foot_deg: float = math.nan, sound_foot_deg: float = math.nan, contacts: int = -1,
+             fallen: bool = False) -> None:
         """Pose the body, colour the knee by torque, and write the label of the same tick (sent when it changes).
 
         The whole-body arguments (deg, m; ``contacts``: `controller.law.frames.Contact` bits) are
@@ -204,14 +217,14 @@ class LegScene:
                 self.label.text = text
         self.updates += 1
 
-    def show_record(self, r) -> None:
+    def show_record(self, r: np.void) -> None:
         """`show` one telemetry ring record (`controller.runtime.ipc.RECORD_DTYPE`)."""
         self.show(float(r["thigh_angle_deg"]), float(r["knee_angle_deg"]), float(r["sound_thigh_angle_deg"]),
                   float(r["sound_shank_angle_deg"]), int(r["gait_state"]), float(r["knee_torque_nm"]),
                   float(r["hip_height_m"]), float(r["trunk_angle_deg"]), float(r["foot_angle_deg"]),
                   float(r["sound_foot_angle_deg"]), int(r["contacts"]), bool(r["fallen"]))
 
-    def follow(self, telemetry) -> None:
+    def follow(self, telemetry: Telemetry) -> None:
         """Animate from the controller's ring at `UPDATE_HZ` in a daemon thread (latest tick only)."""
         def run() -> None:
             reader = None
@@ -239,7 +252,7 @@ class LegScene:
 
 
 
-def guard(server: viser.ViserServer, origin_ok) -> None:
+def guard(server: viser.ViserServer, origin_ok: Callable[[str | None, str | None], bool]) -> None:
     """Refuse websocket clients whose ``Origin``/``Host`` ``origin_ok(origin, host)`` rejects, and
     never open a share tunnel (viser 1.1.1 acts on a client's share request, button hidden or not).
 
@@ -250,29 +263,30 @@ def guard(server: viser.ViserServer, origin_ok) -> None:
 
     ws = server._websock_server
 
-    async def check(conn) -> None:
+    async def check(conn: WebsockClientConnection) -> None:
         live = ws._live_connections.get(conn.client_id)
-        headers = getattr(getattr(live, "request", None), "headers", None)
-        if live is not None and (headers is None or not origin_ok(headers.get("Origin"), headers.get("Host"))):
+        request = None if live is None else live.request
+        if live is not None and (request is None
+                                 or not origin_ok(request.headers.get("Origin"), request.headers.get("Host"))):
             await live.close(1008, "foreign origin")
 
     ws._client_connect_cb.insert(0, check)
     if viser_messages.ShareUrlRequest in ws._incoming_handlers:
         ws.unregister_handler(viser_messages.ShareUrlRequest)
-    server.request_share_url = lambda *args, **kwargs: None
+    server.request_share_url = lambda *args, **kwargs: None  # type: ignore[method-assign]  # patches viser
 
 
-def start_for(app) -> LegScene | None:
+def start_for(app: FastAPI) -> LegScene | None:
     """Start the 3D view for a server app (``settings.view_3d``), following its telemetry.
 
     Sets ``app.state.leg_scene``; returns None, leaving the dashboard without a 3D view, if
     viser cannot start (the reason is printed).
     """
     settings = app.state.settings
-    if not getattr(settings, "view_3d", True):
+    if not settings.view_3d:
         return None
     try:
-        scene = LegScene(getattr(settings, "viser_host", "127.0.0.1"), settings.viser_port)
+        scene = LegScene(settings.viser_host, settings.viser_port)
     except OSError as exc:
         print(f"kneetune: the 3D view could not start ({exc}); the dashboard runs without it",
               file=sys.stderr, flush=True)
@@ -283,28 +297,28 @@ def start_for(app) -> LegScene | None:
     return scene
 
 
-def write_view_file(settings, scene: LegScene | None) -> None:
+def write_view_file(settings: Settings, scene: LegScene | None) -> None:
     """Write where the 3D view listens (``{"host", "port"}``, port None without a view) to
     ``settings.view_file``, for the banner of `kneetune serve`; nothing if unset or unwritable."""
-    path = getattr(settings, "view_file", None)
+    path = settings.view_file
     if path is None:
         return
     import contextlib
     import json
 
     with contextlib.suppress(OSError):
-        Path(path).write_text(json.dumps({"host": getattr(settings, "viser_host", "127.0.0.1"),
+        Path(path).write_text(json.dumps({"host": settings.viser_host,
                                           "port": None if scene is None else scene.port}))
 
 
-def _viser_origin_ok(settings, viser_port: int, origin: str | None, host: str | None) -> bool:
+def _viser_origin_ok(settings: Settings, viser_port: int, origin: str | None, host: str | None) -> bool:
     # The 3D view's own page (its port) or the dashboard (its port), on a host this server serves.
     from urllib.parse import urlsplit
 
     from .auth import host_allowed
 
-    bind = getattr(settings, "viser_host", "127.0.0.1")
-    extra = tuple(getattr(settings, "allowed_hosts", ()))
+    bind = settings.viser_host
+    extra = tuple(settings.allowed_hosts)
     if not host_allowed(host, bind, extra):
         return False
     if origin is None:

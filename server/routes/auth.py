@@ -7,7 +7,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from sessions.store import User, UserExists
+from sessions.store import Store, User, UserExists
 
 from .. import auth
 from ..deps import DevicesDep, LimiterDep, LoginDep, SetupTokenDep, StoreDep
@@ -67,7 +67,7 @@ class SetupState(BaseModel):
     needed: bool
 
 
-def _start_session(response: Response, request: Request, store, user: User) -> Me:
+def _start_session(response: Response, request: Request, store: Store, user: User) -> Me:
     token, csrf = auth.open_session(store, user, SESSION_TTL_S)
     response.set_cookie(auth.COOKIE_NAME, token, max_age=int(SESSION_TTL_S), path="/", httponly=True,
                         samesite="strict", secure=request.url.scheme == "https")
@@ -154,7 +154,10 @@ def change_password(body: PasswordChange, login: LoginDep, request: Request, sto
 @router.put("/me/language", summary="set the logged-in account's UI language")
 def set_language(body: LanguageChoice, login: LoginDep, store: StoreDep) -> Me:
     store.set_language(login.user.id, body.language)
-    return Me(user=UserPublic.of(store.user_by_id(login.user.id)), csrf_token=login.csrf_token)
+    user = store.user_by_id(login.user.id)
+    if user is None:   # the account was removed meanwhile
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "log in first")
+    return Me(user=UserPublic.of(user), csrf_token=login.csrf_token)
 
 
 @router.get("/setup", summary="whether the first admin still has to be created")

@@ -15,6 +15,7 @@ import math
 import sqlite3
 import sys
 from collections.abc import Callable
+from typing import Any
 
 from fastapi import HTTPException, status
 
@@ -55,7 +56,7 @@ def _text(s: str) -> str:
     return s.encode("utf-8", "backslashreplace").decode("utf-8")  # a lone surrogate as \ud800
 
 
-def jsonable(value, _depth: int = 0):
+def jsonable(value: Any, _depth: int = 0) -> Any:
     """A short, JSON-encodable echo of an input value for an error body.
 
     Non-finite floats become text, strings are cut to `ECHO_CHARS` (lone surrogates escaped),
@@ -82,7 +83,7 @@ _BOUND_WORDS = {"<=": "at most", ">=": "at least", "<": "less than", ">": "more 
                 "length <=": "at most {} characters long", "length >=": "at least {} characters long"}
 
 
-def plain_message(what: str, bound: str | None, value, unit: str = "") -> str | None:
+def plain_message(what: str, bound: str | None, value: Any, unit: str = "") -> str | None:
     """A refusal in words, e.g. ``k_i in state 3 must be at most 10 Nm/deg; you entered 500`` (None without a bound)."""
     if not bound:
         return None
@@ -96,7 +97,7 @@ def plain_message(what: str, bound: str | None, value, unit: str = "") -> str | 
     return f"{what} must be {limit_text}; you entered {value}"
 
 
-def refused_422(exc: ParameterError, words=None) -> HTTPException:
+def refused_422(exc: ParameterError, words: Callable[[dict[str, Any]], str | None] | None = None) -> HTTPException:
     """A 422 naming each refused field, its value and its bound; ``words(problem)`` may give a plain message."""
     problems = [dict(p) for p in jsonable(exc.problems)]
     for p in problems:
@@ -133,9 +134,9 @@ def warn(msg: str) -> None:
         print(f"kneetune: {msg}", file=sys.stderr, flush=True)
 
 
-def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict, *,
-                   action: str, old, new, reason: str = "", safety: bool = False,
-                   on_applied: Callable[[int], None] | None = None) -> Reply:
+def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict[str, Any], *,
+                   action: str, old: Any, new: Any, reason: str = "", safety: bool = False,
+                   on_applied: Callable[[int], object] | None = None) -> Reply:
     """Audit ``command`` as pending, send it, mark the entry with the outcome.
 
     ``on_applied(entry_id)`` is called once the controller applied it (to link the audit entry).
@@ -184,7 +185,7 @@ def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict,
 
 
 def switch_mode(ctl: ControllerLink, store: Store, user: User, impedance: str | None, humrac: bool | None,
-                reason: str, on_switched: Callable[[], None] | None = None) -> None:
+                reason: str, on_switched: Callable[[], object] | None = None) -> None:
     """Switch the impedance model and/or HuMRAC where they differ from what runs, each audited (409 if
     refused); None leaves one as it is; ``on_switched()`` after each applied switch. The caller holds the
     command lock."""

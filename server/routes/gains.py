@@ -20,8 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
 from controller.law.params import ControllerConfig, GainSchedule, StateGains, field_bounds, merge_schedule, parse
-from sessions.records import NotFound
-from sessions.tuning import TuningJob, proposal_differences
+from sessions.records import NotFound, Records
+from sessions.tuning import TuningJob, TuningJobs, proposal_differences
 
 from ..deps import (
     CommandLockDep,
@@ -100,7 +100,7 @@ _META = GainsMeta(
 _UNITS = {f.name: f.unit for f in _META.fields}
 
 
-def _words(problem: dict) -> str | None:
+def _words(problem: dict[str, Any]) -> str | None:
     """A refused field of the schedule in the therapist's words ("k_i in state 3 must be at most 10 Nm/deg ...")."""
     state, _, name = str(problem.get("field", "")).partition(".")
     if state not in STATES or name not in _UNITS:
@@ -118,7 +118,7 @@ def _version_of(if_match: str) -> int | None:
     return int(tag) if tag.isascii() and tag.isdigit() and len(tag) < 19 else None  # "²".isdigit() is True
 
 
-def _tuning_refusal(job: TuningJob, records, mode: str) -> str | None:
+def _tuning_refusal(job: TuningJob, records: Records, mode: str) -> str | None:
     """Why a change may not name ``job``, or None: only a finished proposal of an open session, for the mode the
     change runs, and (while a trial records) of the trial's session."""
     if job.state != "done" or not job.proposal:
@@ -134,7 +134,7 @@ def _tuning_refusal(job: TuningJob, records, mode: str) -> str | None:
     return None
 
 
-def _check_tuning_job(tuning, records, job_id: int | None, mode: str) -> TuningJob | None:
+def _check_tuning_job(tuning: TuningJobs, records: Records, job_id: int | None, mode: str) -> TuningJob | None:
     """The job a change names (None if it names none); 422 unless `_tuning_refusal` admits it."""
     if job_id is None:
         return None
@@ -194,11 +194,11 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
             raise refused_422(exc, _words) from None
         job = _check_tuning_job(tuning, records, body.tuning_job,
                                 new.impedance + ("+humrac" if config.humrac_enabled else ""))
-        differs = None if job is None else proposal_differences(job.proposal, current.model_dump(mode="json"),
+        differs = None if job is None else proposal_differences(job.proposal or {}, current.model_dump(mode="json"),
                                                                 new.model_dump(mode="json"))
         send_and_audit(ctl, store, user, {"op": "set_schedule", "schedule": new.model_dump(mode="json")},
                        action="gains", old=current.model_dump(mode="json"), new=new.model_dump(mode="json"),
-                       reason=reason, on_applied=None if body.tuning_job is None else
+                       reason=reason, on_applied=None if job is None else
                        lambda entry_id: tuning.add_use(job.id, entry_id, user.name, new.version, differs))
         records.mark_running_trial(gain_change=True)
     return _public(new, response)

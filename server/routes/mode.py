@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.law.params import ImpedanceModel
 
-from ..deps import CommandLockDep, ControllerDep, RecordsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import CommandLockDep, ControllerDep, ControllerLink, RecordsDep, StoreDep, TherapistDep, ViewerDep
 from .commands import applied_config, require_reason, switch_mode
 
 router = APIRouter(prefix="/api/mode", tags=["mode"])
@@ -35,7 +35,7 @@ class ModeUpdate(BaseModel):
     reason: str = Field(default="", max_length=500, description="why (kept in the audit log); required")
 
 
-def _public(ctl) -> ModePublic:
+def _public(ctl: ControllerLink) -> ModePublic:
     cfg = applied_config(ctl)
     return ModePublic(impedance=cfg.schedule.impedance, humrac=cfg.humrac_enabled, version=cfg.schedule.version)
 

@@ -15,8 +15,9 @@ from fastapi import APIRouter, HTTPException, Path, Query, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from sessions.instruments import Instrument, fill, latest, load_instruments, validate_answers
-from sessions.models import Response
-from sessions.protocol import MODE_LABELS, plan_from_json, step_done
+from sessions.models import Response, Session
+from sessions.protocol import MODE_LABELS, Plan, Step, plan_from_json, step_done
+from sessions.records import Records
 
 from ..deps import DataDirDep, RecordsDep, TherapistDep, ViewerDep
 from .commands import jsonable
@@ -38,7 +39,7 @@ def list_instruments(_: ViewerDep, data_dir: DataDirDep) -> list[Instrument]:
     return list(load_instruments(data_dir).values())
 
 
-def _step(records, session_id: int, step_index: int):
+def _step(records: Records, session_id: int, step_index: int) -> tuple[Session, Plan, Step]:
     sess = records.session(session_id)
     plan = plan_from_json(sess.plan)
     if step_index >= len(plan.steps) or plan.steps[step_index].kind != "questionnaire":
@@ -59,7 +60,7 @@ FormLanguage = Annotated[Literal["en", "de"], Query(description="language of the
                                                                 "has none)")]
 
 
-def _labels(plan, step, lang: str = "en") -> tuple[str, str]:
+def _labels(plan: Plan, step: Step, lang: str = "en") -> tuple[str, str]:
     if plan.blinded:
         return BLINDED_LABELS[lang]
     return MODE_LABELS[step.presented[0]], MODE_LABELS[step.presented[1]]
@@ -87,7 +88,7 @@ def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _
             "answered": prev[-1].model_dump() if prev else None}
 
 
-def humrac_pair_of(step) -> bool:
+def humrac_pair_of(step: Step) -> bool:
     """True when the step's pair has HuMRAC in either mode (item B applies)."""
     return "humrac" in (step.mode_1 or "") or "humrac" in (step.mode_2 or "")
 
@@ -107,6 +108,7 @@ def post_response(session_id: int, body: ResponseIn, user: TherapistDep, records
         raise HTTPException(status.HTTP_409_CONFLICT,
                             f"condition {step.condition} is not walked yet: steps {missing} first")
     instruments = load_instruments(data_dir)
+    inst: Instrument | None
     if body.instrument_version is None:
         inst = latest(instruments, plan.protocol.instrument)
     else:
@@ -122,5 +124,6 @@ def post_response(session_id: int, body: ResponseIn, user: TherapistDep, records
                             {"message": f"{len(problems)} answer{'' if len(problems) == 1 else 's'} to fix, "
                                         "nothing stored",
                              "problems": jsonable(problems)})
+    assert step.mode_1 is not None and step.mode_2 is not None   # a questionnaire step names its pair (make_plan)
     return records.add_response(session_id, step.index, step.condition, inst.id, inst.version, step.mode_1,
                                 step.mode_2, list(step.presented), body.answers, user.name)

@@ -14,13 +14,15 @@ import secrets
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Annotated, Literal
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.responses import HTMLResponse, Response
 from pydantic import BaseModel, ConfigDict
 
 from sessions.analysis import AnalysisOptions
+from sessions.store import Store
 
 from .. import report_worker
 from ..deps import DataDirDep, RecordsDep, StoreDep, TherapistDep
@@ -60,13 +62,13 @@ class ReportJobs:
 
     KEEP = 20
 
-    def __init__(self, worker: ReportWorker | None = None):
+    def __init__(self, worker: ReportWorker | None = None) -> None:
         self._jobs: dict[str, Job] = {}
         self._lock = threading.Lock()
         self.worker = worker or ReportWorker()
 
-    def start(self, store, session_id: int, data_dir, options: AnalysisOptions | None = None, lang: str = "en",
-              kind: str = "report") -> Job:
+    def start(self, store: Store, session_id: int, data_dir: str | Path, options: AnalysisOptions | None = None,
+              lang: str = "en", kind: Literal["report", "archive"] = "report") -> Job:
         """Queue the build for the build process (`server.report_worker`); returns the job at once."""
         job = Job(secrets.token_hex(8), session_id, kind=kind, lang=lang)
         with self._lock:
@@ -75,7 +77,7 @@ class ReportJobs:
                 del self._jobs[old.id]
         t0 = time.perf_counter()
 
-        def report(what: str, *args) -> None:
+        def report(what: str, *args: Any) -> None:
             if what == "progress":
                 job.progress, job.what = args
                 return

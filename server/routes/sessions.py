@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, status
@@ -12,8 +13,19 @@ from sessions.instruments import load_instruments
 from sessions.models import NotesIn, Session, SessionIn
 from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, plan_from_json, progress
 from sessions.recorder import read_status
+from sessions.records import Records
 
-from ..deps import CommandLockDep, ControllerDep, DataDirDep, RecordsDep, SettingsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import (
+    CommandLockDep,
+    ControllerDep,
+    ControllerLink,
+    DataDirDep,
+    RecordsDep,
+    SettingsDep,
+    StoreDep,
+    TherapistDep,
+    ViewerDep,
+)
 from ..notes_policy import may_read_notes, withheld
 from .commands import applied_config, reason_missing, switch_mode
 
@@ -53,7 +65,7 @@ def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, dat
     return records.add_session(body, plan.model_dump(mode="json"), user.name, plant, _running_mode(ctl))
 
 
-def _running_mode(ctl) -> tuple[str, bool] | None:
+def _running_mode(ctl: ControllerLink) -> tuple[str, bool] | None:
     """(impedance, humrac) the controller runs; None while it has published no configuration."""
     try:
         cfg = applied_config(ctl)
@@ -62,7 +74,7 @@ def _running_mode(ctl) -> tuple[str, bool] | None:
     return cfg.schedule.impedance, cfg.humrac_enabled
 
 
-def session_state(records, session_id: int, data_dir) -> dict:
+def session_state(records: Records, session_id: int, data_dir: Path) -> dict:
     """A session with its plan, trials, responses and where it is (the UI's one read)."""
     sess = records.session(session_id)
     plan = plan_from_json(sess.plan)
@@ -108,7 +120,7 @@ class CloseIn(BaseModel):
              "early, with a reason, while steps are left")
 def close_session(session_id: int, user: TherapistDep, records: RecordsDep, ctl: ControllerDep, store: StoreDep,
                   lock: CommandLockDep, body: CloseIn | None = None) -> Session:
-    if records.running_trial() is not None and records.running_trial().session_id == session_id:
+    if (running := records.running_trial()) is not None and running.session_id == session_id:
         raise HTTPException(status.HTTP_409_CONFLICT, "a trial of this session is running: stop it first")
     sess = records.session(session_id)
     prog = progress(plan_from_json(sess.plan), records.trials(session_id), records.responses(session_id))

@@ -4,6 +4,7 @@ alive, is there disk."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from fastapi import APIRouter
 
@@ -18,7 +19,7 @@ router = APIRouter(prefix="/api/status", tags=["status"])
 RECORDER_SILENT_S = 3.0
 
 
-def recorder_status(data_dir) -> dict:
+def recorder_status(data_dir: str | Path) -> dict:
     """``{"known", "alive", "age_s", "recording"}``: the recorder's last status file and its trials being written."""
     rec = read_status(data_dir)
     if rec is None:

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import sqlite3
 import time
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel
 
 from controller.runtime.ipc import Reply
 
-from ..deps import ControllerDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import ControllerDep, ControllerLink, StoreDep, TherapistDep, ViewerDep
 from .commands import AUDIT_FAILED, REPLY_TIMEOUT_S, warn
 
 router = APIRouter(prefix="/api/tare", tags=["tare"])
@@ -47,7 +48,7 @@ class TarePublic(BaseModel):
     segments: dict[str, TareSegment] | None = None
 
 
-def _published(ctl) -> dict | None:
+def _published(ctl: ControllerLink) -> dict | None:
     doc = ctl.config()
     if not isinstance(doc, dict):
         return None
@@ -86,7 +87,7 @@ def tare(user: TherapistDep, ctl: ControllerDep, store: StoreDep, response: Resp
     except sqlite3.Error as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, AUDIT_FAILED.format(why=exc)) from None
 
-    def outcome(state: str, detail: str = "", new=None) -> None:
+    def outcome(state: str, detail: str = "", new: Any = None) -> None:
         try:
             store.audit_outcome(entry.id, state, detail, new)
         except sqlite3.Error as exc:   # the tare went out: the entry stays pending

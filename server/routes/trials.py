@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import sqlite3
 import time
+from pathlib import Path
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, status
@@ -31,14 +32,16 @@ from pydantic import BaseModel, ConfigDict, Field
 from controller.runtime.ipc import Flag, Reply
 from sessions.export import trial_c3d, trial_csv
 from sessions.models import Trial
-from sessions.protocol import MODES, plan_from_json, progress
+from sessions.protocol import MODES, Plan, Step, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
-from sessions.recording import RecordingError, controller_stalls, read_recording
+from sessions.recording import Recording, RecordingError, controller_stalls, read_recording
+from sessions.records import Records
 from sessions.report_events import fall_starts_s
 
 from ..deps import (
     CommandLockDep,
     ControllerDep,
+    ControllerLink,
     DataDirDep,
     RecordsDep,
     SettingsDep,
@@ -107,7 +110,7 @@ class TrialPublic(BaseModel):
     missed_deadlines: int | None = None
 
 
-def _due_walk(records, session_id: int, step_index: int):
+def _due_walk(records: Records, session_id: int, step_index: int) -> tuple[Plan, Step]:
     """(plan, step) of an open session whose walking step ``step_index`` may start now; 409 or 422 otherwise."""
     sess = records.session(session_id)
     if sess.closed_at is not None:
@@ -143,6 +146,7 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
     full = too_full_for_a_trial(settings.data_dir, settings.trial_min_bytes)
     if full:
         raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, full)
+    assert step.mode is not None   # a walking step names its mode (make_plan)
     imp, humrac = MODES[step.mode]
     reason = f"session {session_id} step {step.index + 1}: {step.mode}"
     with lock:
@@ -212,7 +216,8 @@ def accept_trial(trial_id: int, body: TrialAccept, user: TherapistDep, records: 
                    data_dir)
 
 
-def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold_s: float) -> None:
+def _note_safety(records: Records, t: Trial, data_dir: Path, ctl: ControllerLink, reply: Reply,
+                 stall_threshold_s: float) -> None:
     """Safety events of a trial: e-stop, safety flags in the recording, controller stalls, recording problems."""
     try:
         doc = ctl.config() or {}
@@ -248,7 +253,7 @@ def _note_safety(records, t: Trial, data_dir, ctl, reply: Reply, stall_threshold
                                  f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
 
 
-def _note_timed_events(records, t: Trial, r: np.ndarray, stall_threshold_s: float) -> None:
+def _note_timed_events(records: Records, t: Trial, r: np.ndarray, stall_threshold_s: float) -> None:
     """The trial's falls (each at its time) and its controller stalls (the longest's time)."""
     for at_s in fall_starts_s(r):
         records.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
@@ -263,7 +268,7 @@ def _note_timed_events(records, t: Trial, r: np.ndarray, stall_threshold_s: floa
                                  at=t.started_at + at_s)
 
 
-def _public(t: Trial, data_dir) -> TrialPublic:
+def _public(t: Trial, data_dir: Path) -> TrialPublic:
     try:
         rec = read_recording(data_dir / t.recording)
         return TrialPublic(trial=t, recording_complete=rec.complete, samples=len(rec.records),
@@ -278,7 +283,7 @@ def get_trial(trial_id: int, _: ViewerDep, records: RecordsDep, data_dir: DataDi
     return _public(records.trial(trial_id), data_dir)
 
 
-def _records_of(records, trial_id: int, data_dir):
+def _records_of(records: Records, trial_id: int, data_dir: Path) -> tuple[Trial, Recording]:
     t = records.trial(trial_id)
     try:
         return t, read_recording(data_dir / t.recording)

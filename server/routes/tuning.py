@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import sqlite3
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel, ConfigDict, Field
@@ -28,7 +28,7 @@ from controller.errors import ParameterError
 from controller.law.params import CONTROL_MODES
 from controller.tune.space import MIN_GENERATIONS, minimum_evaluations
 from sessions.models import Trial
-from sessions.tuning import TuningJob
+from sessions.tuning import TuningJob, TuningJobs
 
 from ..deps import (
     ControllerDep,
@@ -42,7 +42,7 @@ from ..deps import (
     ViewerDep,
 )
 from ..settings import tuning_storage
-from ..tuning_runner import default_workers
+from ..tuning_runner import TuningRunner, default_workers
 from .commands import applied_config, refused_422, warn
 
 router = APIRouter(prefix="/api/tuning", tags=["tuning"])
@@ -102,14 +102,14 @@ class TuningJobPublic(BaseModel):
                                                  "(too many evaluation processes for this machine)")
 
 
-def _public(job: TuningJob, tuning=None) -> TuningJobPublic:
+def _public(job: TuningJob, tuning: TuningJobs | None = None) -> TuningJobPublic:
     """The job; with ``tuning`` (a single job's read) its result and uses too."""
-    d = {k: getattr(job, k) for k in TuningJobPublic.model_fields if k not in ("result", "uses", "warning")}
+    public = TuningJobPublic.model_validate(job, from_attributes=True)
     if tuning is None:
-        return TuningJobPublic(**d, result=None)
+        return public.model_copy(update={"result": None})
     uses = [{"at": u.at, "user_name": u.user_name, "schedule_version": u.schedule_version}
             for u in tuning.uses_of(job.id)]
-    return TuningJobPublic(**d, result=job.result, uses=uses)
+    return public.model_copy(update={"uses": uses})
 
 
 def trial_refusal(plant: str, running: Trial | None, confirmed: bool) -> str | None:
@@ -221,7 +221,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     return _public(tuning.job(job.id), tuning).model_copy(update={"warning": too_many or ""})
 
 
-def _reap(runner, tuning) -> None:
+def _reap(runner: TuningRunner, tuning: TuningJobs) -> None:
     """A read shows a dead job as failed; on a full disk it shows the row as it is (the watcher retries)."""
     with contextlib.suppress(sqlite3.Error):
         runner.reap(tuning)
@@ -237,7 +237,7 @@ class Minimums(BaseModel):
 @router.get("/minimums", summary="the fewest evaluations per mode that can find a proposal")
 def minimums(_: ViewerDep) -> Minimums:
     return Minimums(generations=MIN_GENERATIONS,
-                    evaluations={m: minimum_evaluations(CONTROL_MODES[m][0]) for m in Mode.__args__})
+                    evaluations={m: minimum_evaluations(CONTROL_MODES[m][0]) for m in get_args(Mode)})
 
 
 @router.get("/jobs", summary="suggested-gains jobs, newest first (without their results)")

@@ -11,7 +11,7 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from sessions.store import UserExists
+from sessions.store import Store, User, UserExists
 
 from .. import auth
 from ..deps import AdminDep, StoreDep
@@ -42,7 +42,7 @@ class PasswordReset(BaseModel):
     password: str = Field(min_length=auth.PASSWORD_MIN_CHARS, max_length=auth.PASSWORD_MAX_CHARS)
 
 
-def _account(store, user_id: int):
+def _account(store: Store, user_id: int) -> User:
     user = store.user_by_id(user_id) if 0 < user_id < 2**62 else None
     if user is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such account")
@@ -87,7 +87,7 @@ def set_role(user_id: int, body: RoleChange, admin: AdminDep, store: StoreDep) -
                     {"name": user.name, "role": body.role}, applied=True)
         store.set_role(user_id, body.role)
         store.end_login_sessions(user_id)
-    return UserPublic.of(store.user_by_id(user_id))
+    return UserPublic.of(_account(store, user_id))
 
 
 @router.put("/{user_id}/password", summary="set an account's password and end its sessions",
@@ -98,4 +98,4 @@ def reset_password(user_id: int, body: PasswordReset, admin: AdminDep, store: St
     store.audit(admin.name, "user.password", None, {"name": user.name, "password": "changed"}, applied=True)
     store.set_password_hash(user_id, auth.hash_password(body.password))
     store.end_login_sessions(user_id, request.cookies.get(auth.COOKIE_NAME) if user_id == admin.id else None)
-    return UserPublic.of(store.user_by_id(user_id))
+    return UserPublic.of(_account(store, user_id))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from pydantic import BaseModel
 
-from ..deps import ViewerDep
+from ..deps import SettingsDep, ViewerDep
 
 router = APIRouter(prefix="/api/view", tags=["view"])
 
@@ -22,13 +22,12 @@ def _loopback(host: str) -> bool:
 
 
 @router.get("", summary="URL of the 3D leg view")
-def get_view(_: ViewerDep, request: Request) -> ViewPublic:
-    scene = getattr(request.app.state, "leg_scene", None)
+def get_view(_: ViewerDep, request: Request, settings: SettingsDep) -> ViewPublic:
+    scene = getattr(request.app.state, "leg_scene", None)  # set only while the 3D view runs
     if scene is None:
         return ViewPublic(available=False, url=None)
     host = request.url.hostname or "127.0.0.1"
-    viser_host = getattr(getattr(request.app.state, "settings", None), "viser_host", "127.0.0.1")
-    if _loopback(viser_host) and not _loopback(host):
+    if _loopback(settings.viser_host) and not _loopback(host):
         return ViewPublic(available=False, url=None)   # only this machine reaches it (kneetune serve --viser-host)
     if ":" in host:
         host = f"[{host}]"
