@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -23,6 +21,7 @@ from .fall_log import FallLog
 from .headers import security_headers
 from .limits import RequestLimits
 from .routes import ROUTERS
+from .routes.commands import warn
 from .routes.reports import ReportJobs
 from .settings import Settings
 from .telemetry import Telemetry
@@ -35,8 +34,7 @@ def _last_audit_flush(store: Store) -> None:
     """Audit entries a full disk kept in memory: written now, or printed so they are not lost silently."""
     if store.flush_deferred():
         for entry in store.deferred_entries():
-            with contextlib.suppress(OSError, ValueError):
-                print(f"kneetune: audit entry not written (disk full): {entry!r}", file=sys.stderr, flush=True)
+            warn(f"audit entry not written (disk full): {entry!r}")
 
 
 def install_api(app: FastAPI, web: bool = True) -> None:
@@ -87,8 +85,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.telemetry = Telemetry(settings)
     attach_state(app, open_store(settings.data_dir))
     for job_id in TuningJobs(app.state.store).interrupt_running():   # their process died with the last server
-        print(f"kneetune: tuning job {job_id} was running when the server stopped: marked interrupted",
-              file=sys.stderr, flush=True)
+        warn(f"tuning job {job_id} was running when the server stopped: marked interrupted")
     app.add_middleware(RequestLimits, bind_host=settings.host, allowed_hosts=settings.allowed_hosts,
                        max_body_bytes=settings.max_body_bytes, json_max_depth=settings.json_max_depth)
     install_api(app)

@@ -38,6 +38,7 @@ from urllib.parse import urlsplit
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 
+from controller.logs import logger
 from sessions.store import LoginSession, Store, User
 
 COOKIE_NAME = "kneetune_session"
@@ -54,6 +55,8 @@ PASSWORD_MAX_CHARS = 256
 
 _hasher = PasswordHasher()
 _DUMMY_HASH = _hasher.hash(secrets.token_urlsafe(16))
+
+log = logger("server")
 
 
 def hash_password(password: str) -> str:
@@ -207,9 +210,7 @@ class DeviceKeys:
         except OSError as exc:
             with contextlib.suppress(OSError):
                 tmp.unlink()
-            with contextlib.suppress(OSError, ValueError):
-                print(f"kneetune: {path} cannot be written ({exc}): device cookies last until this server stops",
-                      file=sys.stderr, flush=True)
+            log.warning(f"{path} cannot be written ({exc}): device cookies last until this server stops")
         return cls(key)
 
     def _entry(self, name: str) -> str:

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import uvicorn
 
+from controller.logs import configure, fields, logger
 from controller.runtime.process import die_with_parent
 
 from .app import create_app
@@ -19,6 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     die_with_parent(args.parent_pid)
     settings = Settings()
+    configure(log_dir=settings.data_dir)   # the console and <data dir>/kneetune.log, rotated
+    logger("server").info(fields(event="start", process="server", pid=os.getpid(), port=settings.port))
     # X-Forwarded-For/-Proto are believed only from the proxy named by --forwarded-allow-ips
     # (uvicorn would otherwise believe them from loopback, and the login limit keys on the address)
     proxy = settings.forwarded_allow_ips.strip()

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import re
 import signal
@@ -36,8 +37,8 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 from types import FrameType
-from typing import TextIO
 
+from controller.logs import configure, fields, logger
 from controller.runtime.ipc import H, Lifecycle, Segment
 
 from . import instances
@@ -66,11 +67,18 @@ def _describe_exit(code: int) -> str:
     return f"exited with code {code}"
 
 
-def _say(msg: str, stream: TextIO | None = None) -> None:
-    """Print to the console; never raises. When the console is a file on a full disk, a failing
-    print must not end the supervisor: its death would stop the server and the controller."""
+log = logger("supervisor")
+
+
+def _say(msg: str, level: int = logging.INFO, **event: object) -> None:
+    """A console line of the supervisor (never raises: `controller.logs`); ``event`` fields make it greppable."""
+    log.log(level, f"{msg}  {fields(**event)}" if event else msg)
+
+
+def _tell(msg: str) -> None:
+    """A line for the user on stdout (where to point the browser); never raises, like the log."""
     with contextlib.suppress(OSError, ValueError):
-        print(msg if stream is sys.stdout else f"kneetune: {msg}", file=stream or sys.stderr, flush=True)
+        print(f"kneetune: {msg}", flush=True)
 
 
 class Supervisor:
@@ -159,7 +167,7 @@ class Supervisor:
         """Start the controller process (`wait_controller_running` waits for its loop)."""
         what = ("hardware" if self.plant != "sim" else f"virtual patient {self.subject}"
                 if self.sim_plant == "patient" else "replay walking simulator")
-        _say(f"starting the controller ({what})")
+        _say(f"starting the controller ({what})", event="start", process="controller")
         assert self.seg is not None
         self.controller = self._spawn(self.controller_argv(self.seg.name))
 
@@ -175,11 +183,13 @@ class Supervisor:
             if code is not None or state == Lifecycle.FAILED:
                 self.controller.wait()
                 why = self.seg.error() or _describe_exit(self.controller.returncode)
-                _say(f"the controller could not start: {why}")
+                _say(f"the controller could not start: {why}", logging.ERROR, event="start_failed",
+                     process="controller")
                 return False
             time.sleep(POLL_S)
         if self._stop_signal is None:
-            _say(f"the controller did not start within {CONTROLLER_START_S:g} s")
+            _say(f"the controller did not start within {CONTROLLER_START_S:g} s", logging.ERROR,
+                 event="start_timeout", process="controller")
         return False
 
     def start_recorder(self) -> None:
@@ -194,7 +204,8 @@ class Supervisor:
         if code is None or time.monotonic() - self._recorder_started_at < 1.0:   # at most one restart a second
             return
         _say(f"the recorder {_describe_exit(code)}; restarting it (it continues the running trial "
-             "from the ring)")
+             "from the ring)", logging.WARNING, event="restart", process="recorder",
+             exit_code=code)
         self.start_recorder()
 
     def start_server(self) -> None:
@@ -236,11 +247,11 @@ class Supervisor:
         reason = self.seg.error()
         if self.seg.state() != Lifecycle.FAILED:
             self.seg.set_state(Lifecycle.DIED, code)
-        _say("=" * 72)
-        _say(f"THE CONTROLLER STOPPED ({_describe_exit(code)}){': ' + reason if reason else ''}.")
-        _say("The knee is no longer controlled. It is not restarted automatically: make the patient")
-        _say("safe, read the messages above, then stop (Ctrl-C) and start `kneetune serve` again.")
-        _say("=" * 72)
+        _say("\n".join(("=" * 72,
+                         f"THE CONTROLLER STOPPED ({_describe_exit(code)}){': ' + reason if reason else ''}.",
+                         "The knee is no longer controlled. It is not restarted automatically: make the patient",
+                         "safe, read the messages above, then stop (Ctrl-C) and start `kneetune serve` again.",
+                         "=" * 72)), logging.CRITICAL, event="stopped", process="controller", exit_code=code)
 
     def _check_heartbeat(self) -> None:
         # A live process whose loop does not tick (a plant call that hangs) is reported too.
@@ -251,10 +262,11 @@ class Supervisor:
         age_s = (time.perf_counter_ns() - beat) / 1e9
         if age_s > STALL_S and not self._stalled:
             self._stalled = True
-            _say(f"WARNING: the controller's loop has not ticked for {age_s:.1f} s (process alive)")
+            _say(f"the controller's loop has not ticked for {age_s:.1f} s (process alive)", logging.WARNING,
+                 event="stall", process="controller", age_s=round(age_s, 1))
         elif age_s < STALL_S and self._stalled:
             self._stalled = False
-            _say("the controller's loop ticks again")
+            _say("the controller's loop ticks again", event="stall_end", process="controller")
 
     def _check_server(self) -> None:
         assert self.server is not None
@@ -265,7 +277,8 @@ class Supervisor:
         self._server_restarts = self._server_restarts + 1 if uptime < 10 else 1
         delay = min(10.0, 0.5 * 2 ** (self._server_restarts - 1))
         _say(f"the server process {_describe_exit(code)} after {uptime:.1f} s; the controller keeps "
-             f"running; restarting the server in {delay:g} s")
+             f"running; restarting the server in {delay:g} s", logging.WARNING, event="restart", process="server",
+             exit_code=code)
         end = time.monotonic() + delay
         while time.monotonic() < end and self._stop_signal is None:
             time.sleep(POLL_S)
@@ -284,7 +297,8 @@ class Supervisor:
         try:
             proc.wait(STOP_GRACE_S)
         except subprocess.TimeoutExpired:
-            _say(f"the {what} did not stop within {STOP_GRACE_S:g} s: killing it")
+            _say(f"the {what} did not stop within {STOP_GRACE_S:g} s: killing it", logging.WARNING,
+                 event="kill", process=what)
             proc.kill()
             proc.wait()
 
@@ -307,11 +321,10 @@ class Supervisor:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
         dashboard, view = f"http://{host}:{self.port}/", self._view_url()
         self._registered = instances.register(self.data_dir, dashboard, view)
-        print(f"kneetune: dashboard at {dashboard}  (Ctrl-C to stop)", flush=True)
-        print(f"kneetune: 3D view at {view}" if view else "kneetune: no 3D view (see the messages above)",
-              flush=True)
-        print(f"kneetune: data directory {self.data_dir.resolve()} (add accounts with "
-              f"`kneetune user add NAME --role ROLE --data-dir {self.data_dir.resolve()}`)", flush=True)
+        _tell(f"dashboard at {dashboard}  (Ctrl-C to stop)")
+        _tell(f"3D view at {view}" if view else "no 3D view (see the messages above)")
+        _tell(f"data directory {self.data_dir.resolve()} (add accounts with "
+              f"`kneetune user add NAME --role ROLE --data-dir {self.data_dir.resolve()}`)")
 
     def shutdown(self) -> None:
         """Stop the server, then the controller, then remove the segment."""
@@ -369,6 +382,7 @@ class Supervisor:
 
 def main(args: argparse.Namespace) -> int:
     """Entry point of ``kneetune serve`` (arguments from `server.cli`)."""
+    configure()
     plant = "hardware" if args.hardware else "sim"
     data_dir = Path(args.data_dir) if args.data_dir else default_data_dir()
     server_env: dict[str, str] = {}

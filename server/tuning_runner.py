@@ -20,7 +20,6 @@ import multiprocessing
 import os
 import signal
 import sqlite3
-import sys
 import threading
 import time
 from multiprocessing.connection import Connection
@@ -28,6 +27,7 @@ from multiprocessing.process import BaseProcess
 from multiprocessing.synchronize import Event
 from typing import Any
 
+from controller.logs import logger
 from sessions.store import Store
 from sessions.tuning import TuningJob, TuningJobs
 
@@ -39,6 +39,8 @@ CANCEL_GRACE_S = 20.0
 ORPHAN_GRACE_S = 0.0
 #: Period of the retries that write a job's end while the store refuses it (a full disk), s.
 FINISH_RETRY_S = 1.0
+
+log = logger("server")
 
 
 def default_workers() -> int:
@@ -177,9 +179,8 @@ class TuningRunner:
             except sqlite3.OperationalError as exc:   # a full disk: written when the store takes it again
                 if not complained:
                     complained = True
-                    with contextlib.suppress(OSError, ValueError):
-                        print(f"kneetune: tuning job {job_id} ended but its end cannot be written yet ({exc}); "
-                              f"retrying every {FINISH_RETRY_S:g} s", file=sys.stderr, flush=True)
+                    log.warning(f"tuning job {job_id} ended but its end cannot be written yet ({exc}); "
+                                f"retrying every {FINISH_RETRY_S:g} s")
                 time.sleep(FINISH_RETRY_S)
             except Exception:              # the store is closed (server shutdown): nothing left to write into
                 break

@@ -26,7 +26,6 @@ rotation is the difference.
 from __future__ import annotations
 
 import math
-import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 import viser
 
 from controller.law.frames import Contact
+from controller.logs import logger
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
@@ -59,6 +59,8 @@ _SOUND = (196, 178, 160)
 _PROSTHETIC = (70, 110, 150)
 _PELVIS = (150, 150, 158)
 _CONTACT = (60, 170, 90)
+
+log = logger("server")
 
 
 def _ry(phi_rad: float) -> tuple[float, float, float, float]:
@@ -288,8 +290,7 @@ def start_for(app: FastAPI) -> LegScene | None:
     try:
         scene = LegScene(settings.viser_host, settings.viser_port)
     except OSError as exc:
-        print(f"kneetune: the 3D view could not start ({exc}); the dashboard runs without it",
-              file=sys.stderr, flush=True)
+        log.warning(f"the 3D view could not start ({exc}); the dashboard runs without it")
         return None
     guard(scene.server, lambda origin, host: _viser_origin_ok(settings, scene.port, origin, host))
     scene.follow(app.state.telemetry)

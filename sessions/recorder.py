@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from controller.logs import configure, fields, logger
 from controller.runtime.ipc import RingReader, Segment
 
 from .recording import RecordingWriter, has_end_marker, recording_path
@@ -50,10 +51,12 @@ PENDING_MAX = 120_000
 #: The same warning is printed at most once in this many seconds.
 WARN_EVERY_S = 10.0
 
+log = logger("recorder")
+
+
 def _warn(msg: str) -> None:
-    """Print to stderr; never raises (the log may be a file on the very disk that is full)."""
-    with contextlib.suppress(OSError, ValueError):
-        print(f"kneetune recorder: {msg}", file=sys.stderr, flush=True)
+    """A warning on the console (never raises: the log may be a file on the very disk that is full)."""
+    log.warning(msg)
 
 
 #: A gap note waiting for the disk: ("gap", after_tick, records, reason).
@@ -97,11 +100,11 @@ class Recorder:
         self._warned: dict[str, float] = {}
 
     def _warn(self, msg: str, kind: str) -> None:
-        """`_warn`, at most once per `WARN_EVERY_S` for one ``kind``."""
+        """`_warn`, at most once per `WARN_EVERY_S` for one ``kind`` (in the line as ``event=``)."""
         now = time.monotonic()
         if now - self._warned.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
             self._warned[kind] = now
-            _warn(msg)
+            _warn(f"{msg}  {fields(event=kind.split()[0], trial=kind.split()[-1] if ' ' in kind else '-')}")
 
     @property
     def pending(self) -> dict[int, int]:
@@ -321,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.parent_pid is not None:
         from controller.runtime.process import die_with_parent
         die_with_parent(args.parent_pid)
+    configure()
     rec = Recorder(Segment.attach(args.shm), args.data_dir)
     signal.signal(signal.SIGTERM, lambda *_: rec.stop())
     signal.signal(signal.SIGINT, lambda *_: rec.stop())

@@ -10,10 +10,8 @@ disk takes it (`sessions.store.Store.audit_later`).
 
 from __future__ import annotations
 
-import contextlib
 import math
 import sqlite3
-import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -21,10 +19,13 @@ from fastapi import HTTPException, status
 
 from controller.errors import ParameterError
 from controller.law.params import ControllerConfig, parse
+from controller.logs import logger
 from controller.runtime.ipc import Reply
 from sessions.store import Store, User
 
 from ..deps import ControllerLink
+
+log = logger("server")
 
 #: How long a route waits for the controller's reply, s.
 REPLY_TIMEOUT_S = 2.0
@@ -129,9 +130,8 @@ AUDIT_FAILED = ("the audit log cannot be written ({why}), so nothing was sent to
 
 
 def warn(msg: str) -> None:
-    """A line on the server's console; never raises (the console may be a file on the full disk)."""
-    with contextlib.suppress(OSError, ValueError):
-        print(f"kneetune: {msg}", file=sys.stderr, flush=True)
+    """A warning on the server's console and in its log file (never raises: `controller.logs`)."""
+    log.warning(msg)
 
 
 def send_and_audit(ctl: ControllerLink, store: Store, user: User, command: dict[str, Any], *,

@@ -198,3 +198,20 @@ def test_controller_that_cannot_start_is_reported_and_nothing_is_left(tmp_path):
     assert not glob.glob(f"/dev/shm/kneetune-{proc.pid}-*")
     # the resource tracker of the dead controller may take a moment to exit after the supervisor
     _wait(lambda: not children(proc.pid) and not _group(proc.pid), 10, "the process group to be empty")
+
+
+def test_the_server_keeps_its_log_in_the_data_directory(tmp_path):
+    """One file, rotated (`controller.logs`), with greppable start lines; the one-time setup link stays on the
+    console only (it would open the first admin account to anyone who reads the file)."""
+    from tests.support.serve import ServerOnly
+
+    s = ServerOnly(tmp_path, users=False)      # no account yet: the server prints a setup link
+    try:
+        s.wait_ready()
+        log = tmp_path / "kneetune.log"
+        _wait(lambda: log.exists() and "event=start process=server" in log.read_text(), 15, "the server's log file")
+        assert f"pid={s.proc.pid}" in log.read_text()
+        _wait(lambda: "#setup=" in s.log(), 15, "the setup link on the console")
+        assert "#setup=" not in log.read_text()
+    finally:
+        s.stop()
