@@ -1,17 +1,16 @@
 """Report and archive builds in one child process, one build at a time, never in the API process.
 
-A build (`sessions.report.build_report` and its HTML and PDF, or `sessions.export.deidentified_archive`)
-takes seconds of CPU; in the server's threads it held the interpreter lock that the e-stop and status
-routes need, and six at once made an e-stop wait 5.6 s. Here the API process only queues a build and
-collects its progress and result over a pipe: a thread feeds the builds, oldest first, to one
-spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the store file itself
-(SQLite WAL: its reads never block a writer). SCHED_IDLE gets only CPU nobody else wants, so on a
-machine whose every core is busy a build would never end: a build that got less than
-`STARVED_SHARE` of a core over `STARVED_S` is started again in a child at `NICE` (no privilege
-needed to start lower), which builds what is queued behind it too; once the queue is empty the
-next build is back at SCHED_IDLE. A child that dies fails the build it had (build it again) and
-is replaced at the next build; an idle child exits after `IDLE_EXIT_S`.
-"""
+A build (`sessions.report.build_report` rendered by `sessions.report_html` and `sessions.report_pdf`, or
+`sessions.export.deidentified_archive`) takes seconds of CPU; in the server's threads it would hold the
+interpreter lock that the e-stop and status routes need (six at once make an e-stop wait 5.6 s). The API
+process only queues a build and collects its progress and result over a pipe: a thread feeds the builds,
+oldest first, to one spawned child at the lowest priority (SCHED_IDLE, else `NICE`) that reads the store
+file itself (SQLite WAL: its reads never block a writer). SCHED_IDLE gets only CPU nobody else wants, so
+on a machine whose every core is busy a build would never end: a build that got less than
+`STARVED_SHARE` of a core over `STARVED_S` is started again in a child at `NICE` (no privilege needed to
+start lower), which builds what is queued behind it too; once the queue is empty the next build is back
+at SCHED_IDLE. A child that dies fails the build it had (build it again) and is replaced at the next
+build; an idle child exits after `IDLE_EXIT_S`. """
 
 from __future__ import annotations
 
@@ -53,7 +52,9 @@ Report = Callable[..., None]
 def _build(req: Request, progress: Callable[[float, float], Progress]) -> dict[str, str | bytes]:
     from sessions.export import deidentified_archive
     from sessions.records import Records
-    from sessions.report import build_report, render_html, render_pdf
+    from sessions.report import build_report
+    from sessions.report_html import render_html
+    from sessions.report_pdf import render_pdf
     from sessions.store import Store
 
     kind, path, session_id, data_dir, options, lang = req

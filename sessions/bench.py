@@ -38,7 +38,9 @@ def report_time(trials_s: float = 120.0, lang: str = "en") -> dict[str, Any]:
         sid = simulated_session(records, d, seconds=trials_s)
         made_s = time.perf_counter() - t0
         samples = sum(os.path.getsize(p) for p in Path(d, "recordings").glob("*.ktrec"))
-        from .report import build_report, render_html, render_pdf
+        from .report import build_report
+        from .report_html import render_html
+        from .report_pdf import render_pdf
 
         out = {}
         for run in ("cold", "warm"):

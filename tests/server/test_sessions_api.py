@@ -252,7 +252,8 @@ def test_a_session_ends_early_with_a_reason_and_the_steps_left_are_reported_not_
     entry = client.get("/api/audit", params={"action": "session.close"}).json()[0]
     assert entry["reason"] == "the patient is tired" and f"steps not done: {left}" in entry["detail"]
     from sessions.records import Records
-    from sessions.report import build_report, render_html
+    from sessions.report import build_report
+    from sessions.report_html import render_html
 
     html = render_html(build_report(Records(client.app.state.store), sid, client.data_dir))
     assert f"the patient is tired; steps {left} not done" in html and "Ended early" in html

@@ -15,7 +15,10 @@ from server.routes.tuning import trial_refusal
 from server.settings import Settings
 from sessions.models import Trial
 from sessions.records import Records
-from sessions.report import _sections, build_report, render_html, render_pdf
+from sessions.report import build_report
+from sessions.report_content import sections
+from sessions.report_html import render_html
+from sessions.report_pdf import render_pdf
 from sessions.report_text import Texts
 from sessions.store import open_store
 from sessions.tuning import TuningJobs
@@ -124,7 +127,7 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     assert used.id == job["id"] and use.audit_id == entry["id"] and use.schedule_version == version == 3
     rep = build_report(Records(client.app.state.store), sid, client.data_dir)
     tx = Texts("en")
-    [rows] = [rows for title, _, rows in _sections(rep, tx) if title == tx("sec_suggestions")]
+    [rows] = [rows for title, _, rows in sections(rep, tx) if title == tx("sec_suggestions")]
     assert rows[0][0] == str(job["id"]) and rows[0][6] == "therapist" and rows[0][7] == "v3" and rows[0][8] == reason
     html = render_html(rep, lang="de")
     assert reason in html and f"Auftrag {job['id']} (ViscImp) angewendet von therapist" in html
@@ -375,7 +378,7 @@ def test_a_change_names_only_a_proposal_of_an_open_session_for_the_running_mode_
                            "state2.K": {"proposed": None, "applied": 2.5}}
     rep = build_report(Records(client.app.state.store), sid, client.data_dir)
     tx = Texts("en")
-    [rows] = [rows for title, _, rows in _sections(rep, tx) if title == tx("sec_suggestions")]
+    [rows] = [rows for title, _, rows in sections(rep, tx) if title == tx("sec_suggestions")]
     assert rows[0][8] == "from the suggestion"
     assert "applied otherwise than proposed" in rows[1][8] and "state 1 k_i" in rows[1][8] and "state 2 K" in rows[1][8]
 

@@ -15,7 +15,9 @@ import pytest
 
 from sessions.analysis import AnalysisOptions
 from sessions.records import Records
-from sessions.report import build_report, render_html, render_pdf
+from sessions.report import build_report
+from sessions.report_html import render_html
+from sessions.report_pdf import render_pdf
 from sessions.simulate import simulated_session
 from sessions.store import open_store
 
@@ -241,10 +243,10 @@ def test_each_fall_is_a_timed_safety_event(report):
 
 
 def _summary_text(rep):
-    from sessions.report import _summary
+    from sessions.report_content import summary
     from sessions.report_text import Texts
 
-    return [str(v) for v in _summary(rep, Texts("en")).values()]
+    return [str(v) for v in summary(rep, Texts("en")).values()]
 
 
 def test_fall_times_need_a_patient():
@@ -382,7 +384,8 @@ def test_real_hardware_is_not_marked_simulated(report, tmp_path):
 def test_pdf_table_headers_break_only_between_words(report, tmp_path):
     from fpdf import FPDF
 
-    from sessions.report import FONT, _sections, column_widths, font_files
+    from sessions.report_content import sections
+    from sessions.report_pdf import FONT, column_widths, font_files
     from sessions.report_text import Texts
 
     rep, _, _ = report
@@ -390,7 +393,7 @@ def test_pdf_table_headers_break_only_between_words(report, tmp_path):
     for style, path in font_files().items():
         pdf.add_font(FONT, style, str(path))
     for lang in ("en", "de"):
-        for _title, headers, rows in _sections(rep, Texts(lang)):
+        for _title, headers, rows in sections(rep, Texts(lang)):
             widths = column_widths(pdf, headers, rows, 7.0, pdf.epw)
             assert sum(widths) <= pdf.epw + 1e-6
             pdf.set_font(FONT, "B", 7.0)
@@ -398,7 +401,7 @@ def test_pdf_table_headers_break_only_between_words(report, tmp_path):
                 assert max(pdf.get_string_width(word) for word in h.split()) <= w - 1.6, (lang, h)
     # and in the extracted text every header word of the data pages is whole
     words = set(_pdf_text(render_pdf(rep), tmp_path, "-raw").split())
-    for _title, headers, _rows in _sections(rep, Texts("en")):
+    for _title, headers, _rows in sections(rep, Texts("en")):
         for h in headers:
             assert set(h.split()) <= words, h
 
