@@ -167,8 +167,9 @@ def loop(args) -> int:
         out["rt"] = {"fifo": status.fifo, "cpu": status.cpu, "mlocked": status.mlocked,
                      "warnings": status.warnings}
         out["plant"] = args.plant
-        if hasattr(plant, "torque_tracking"):          # the series-elastic torque loop of the hardware plant
-            out["torque_tracking"] = plant.torque_tracking()
+        torque_loop = lp.capabilities.torque_loop
+        if torque_loop is not None:          # the series-elastic torque loop of the hardware plant
+            out["torque_tracking"] = torque_loop.torque_tracking()
         if reader is not None:
             reader.terminate()
             text, _ = reader.communicate(timeout=10)

@@ -5,22 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-import platformdirs
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from controller.paths import default_data_dir, tuning_storage
 
-def default_data_dir() -> Path:
-    """``$KNEETUNE_DATA_DIR`` if set, else the platform's user data directory for kneetune."""
-    import os
-
-    env = os.environ.get("KNEETUNE_DATA_DIR")
-    return Path(env) if env else Path(platformdirs.user_data_dir("kneetune", appauthor=False))
-
-
-def tuning_storage(data_dir: str | Path) -> str:
-    """The optuna storage URL of the tuning studies: ``tuning.db`` in the data directory (beside the records)."""
-    return f"sqlite:///{Path(data_dir).resolve() / 'tuning.db'}"
+__all__ = ["Settings", "default_data_dir", "tuning_storage"]
 
 
 class Settings(BaseSettings):

@@ -24,7 +24,7 @@ import numpy as np
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel, Field
 
-from controller.runtime.ipc import H, IpcError
+from controller.runtime.ipc import IpcError, RingReader
 from controller.runtime.loop import PERIOD_NS
 
 from . import auth
@@ -200,12 +200,10 @@ class StreamHub:
                 client.offer(text)
 
 
-def _clock(reader) -> tuple[int, int]:
-    # Deadline of tick 0 and the period, from the segment header (the reader keeps its segment).
-    seg = getattr(reader, "_seg", None)
-    if seg is None or seg.header is None:
-        return 0, PERIOD_NS
-    return int(seg.header[H.T_START_NS]), int(seg.header[H.PERIOD_NS]) or PERIOD_NS
+def _clock(reader: RingReader) -> tuple[int, int]:
+    """Deadline of tick 0 and the period, ns, from the segment header."""
+    t0, period = reader.tick_clock()
+    return t0, period or PERIOD_NS
 
 
 def _hub(ws: WebSocket) -> StreamHub:

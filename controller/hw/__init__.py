@@ -3,9 +3,10 @@
 - `controller.hw.yost`: Yost binary protocol 2.0 codec and sensor driver.
 - `controller.hw.kneeboard`: the knee-board protocol (COBS, CRC-16/CCITT-FALSE), docs/board-protocol.md.
 - `controller.hw.angelaa`: `AngelaaHardware`, the `Plant` over those ports, with the PI
-  torque loop on the series-elastic actuator (`AngelaaHardware.torque_tracking` reports its
-  error).
-- `controller.hw.actuator`: the series-elastic actuator's physics and the PI torque loop.
+  torque loop on the series-elastic actuator; also `Tareable` (the IMUs' static calibration)
+  and `TorqueTracking` (`AngelaaHardware.torque_tracking` reports the loop's error).
+- the series-elastic actuator's physics and the PI torque loop are in `controller.sea`, shared
+  with the virtual patient.
 - `controller.hw.estimation`: segment inclination, gait events and the static tare from the IMUs.
 - `controller.hw.profile`: the validated hardware profile.
 - `controller.hw.emulators`: the devices, emulated on real pseudo-terminals, with faults.

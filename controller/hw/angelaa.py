@@ -32,9 +32,9 @@ import serial
 from ..errors import PlantError
 from ..law.frames import Command, DriveMode, SensorFrame
 from ..law.safety import Event
+from ..sea import TorqueLoopPI
 from ..units import DEG_PER_RAD, RAD_PER_DEG
 from . import kneeboard as kb
-from .actuator import TorqueLoopPI
 from .estimation import GaitEvents, Inclination, StaticTare
 from .profile import HardwareProfile
 from .yost import YostSensor, make_nonblocking
@@ -115,6 +115,9 @@ class _Board:
 
 class AngelaaHardware:
     """The ANGELAA knee (board + six IMUs) as a `controller.runtime.plant.Plant`.
+
+    Also `controller.runtime.plant.Tareable` (`begin_tare`, `finish_tare`: the IMUs' static
+    calibration) and `controller.runtime.plant.TorqueTracking` (`torque_tracking`).
 
     Parameters
     ----------
@@ -504,8 +507,7 @@ class AngelaaHardware:
         new = YostSensor(old.port, old.baud, old.interval_us, serial_number=old.expected_serial,
                          dead_s=self.profile.imu_dead_s)
         new.stream = old.stream
-        for k in ("stalled", "stuck_events", "io_errors"):
-            setattr(new, k, getattr(old, k))
+        new.stalled, new.stuck_events, new.io_errors = old.stalled, old.stuck_events, old.io_errors
         new.reconnects = old.reconnects + 1
         new.t_ns = old.t_ns
         try:

@@ -28,7 +28,7 @@ def emulate(args) -> int:
     profile = emulated_profile(d)
     path = d / "profile.json"
     save_profile(profile, path)
-    physics = getattr(args, "physics", "patient")
+    physics = args.physics
     rig = EmulatorRig(profile, walk=not args.stand, process=False, physics=physics).start()
     what = "standing" if args.stand else {"patient": "virtual patient", "walking": "walking simulator",
                                           "replay": "replayed stride"}[physics]

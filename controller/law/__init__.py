@@ -6,6 +6,7 @@
   `humrac` (eq. 5-16), `clme` (the reference knee angle from the other segments), `safety`
   (every limit, in one place).
 - `tick`: ``step(state, frame, cfg)``, the whole tick; `compile_config` and `TickState`.
+- `jit`: numba's ``njit`` with a type, for HuMRAC's compiled kernels.
 
 The tick's entry points are importable from here: ``from controller.law import step``.
 """

@@ -39,6 +39,7 @@ import json
 import math
 from functools import cached_property
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Literal
 
@@ -179,11 +180,12 @@ class ClmeModel(_Frozen):
             raise ValueError(f"hidden units are for features='mlp' only, not {self.features!r}")
         if (self.input_lo is None) != (self.input_hi is None):
             raise ValueError("give both input_lo and input_hi, or neither")
-        if self.input_lo is not None and any(lo >= hi for lo, hi in zip(self.input_lo, self.input_hi, strict=True)):
+        if (self.input_lo is not None and self.input_hi is not None
+                and any(lo >= hi for lo, hi in zip(self.input_lo, self.input_hi, strict=True))):
             raise ValueError("every input_lo entry must be below its input_hi entry")
         n = self.n_features
-        for name in ("angle_coef", "velocity_coef"):
-            got = len(getattr(self, name))
+        for name, coef in (("angle_coef", self.angle_coef), ("velocity_coef", self.velocity_coef)):
+            got = len(coef)
             if got != n:
                 raise ValueError(f"{name} has {got} coefficients; features={self.features!r} needs {n}")
         self.coef_flat  # computed once here, so the tick only reads it  # noqa: B018
@@ -196,7 +198,7 @@ class ClmeModel(_Frozen):
         return len(self.hidden) if self.features == "mlp" else N_FEATURES[self.features]
 
     @cached_property
-    def coef_flat(self) -> tuple:
+    def coef_flat(self) -> tuple[float, ...]:
         """The coefficients as one flat tuple for :func:`estimate`, led by a feature-set code.
 
         linear, quadratic: (code, angle coefficients, angle offset, velocity coefficients,
@@ -213,19 +215,20 @@ class ClmeModel(_Frozen):
     @cached_property
     def range_flat(self) -> tuple[float, ...]:
         """(input_lo..., input_hi...) as one flat 12-tuple; +-inf without a range."""
-        if self.input_lo is None:
+        if self.input_lo is None or self.input_hi is None:
             return (-math.inf,) * N_INPUTS + (math.inf,) * N_INPUTS
         return (*self.input_lo, *self.input_hi)
 
 
 
-def load(path: str | Path | None = None) -> ClmeModel:
+def load(path: str | Path | Traversable | None = None) -> ClmeModel:
     """Load and validate a model file.
 
     Parameters
     ----------
-    path : str or Path, optional
-        JSON file written by :func:`save`; default the shipped :data:`DEFAULT_MODEL`.
+    path : str, Path or Traversable, optional
+        JSON file written by :func:`save` (a Traversable: a packaged one); default the shipped
+        :data:`DEFAULT_MODEL`.
 
     Raises
     ------
@@ -235,9 +238,8 @@ def load(path: str | Path | None = None) -> ClmeModel:
     from .params import parse
 
     if path is None:
-        text = resources.files("controller").joinpath("models").joinpath(DEFAULT_MODEL).read_text(encoding="utf-8")
-    else:
-        text = Path(path).read_text(encoding="utf-8")
+        path = resources.files("controller").joinpath("models").joinpath(DEFAULT_MODEL)
+    text = (Path(path) if isinstance(path, str) else path).read_text(encoding="utf-8")
     return parse(ClmeModel, text)
 
 
@@ -327,7 +329,7 @@ def estimate(model: ClmeModel, sound_thigh_deg: float, sound_thigh_vel_deg_s: fl
                  + c[55] * q55
                  + c[56])
         else:  # mlp: one tanh layer, linear read-out
-            end = c[1]
+            end = int(c[1])
             a = c[end]
             v = c[end + 1]
             i = 2

@@ -141,8 +141,14 @@ class Anthropometry(NamedTuple):
 
     mass_fraction: float
     com_fraction_from_proximal: float
-    rog_com_fraction: float
+    rog_com_fraction: float | None
     length_fraction_of_height: float | None
+
+    def length_fraction(self) -> float:
+        """`length_fraction_of_height`; ValueError for a segment whose length the table leaves out."""
+        if self.length_fraction_of_height is None:
+            raise ValueError("Winter's table gives no length for this segment")
+        return self.length_fraction_of_height
 
 
 @cache
@@ -151,11 +157,13 @@ def winter_table() -> dict[str, Anthropometry]:
     text = resources.files("controller.sim").joinpath("data/winter2009_anthropometrics.csv").read_text()
     out = {}
     for row in csv.DictReader(text.splitlines()):
-        def num(k, row=row):
+        def num(k: str, row: dict[str, str] = row) -> float | None:
             return float(row[k]) if row[k] else None
-        out[row["segment"]] = Anthropometry(
-            num("mass_fraction_of_body_mass"), num("com_fraction_from_proximal"),
-            num("rog_about_com_fraction_of_length"), num("length_fraction_of_height"))
+        mass, com = num("mass_fraction_of_body_mass"), num("com_fraction_from_proximal")
+        if mass is None or com is None:
+            raise ValueError(f"winter2009_anthropometrics.csv: {row['segment']} lacks its mass or COM fraction")
+        out[row["segment"]] = Anthropometry(mass, com, num("rog_about_com_fraction_of_length"),
+                                            num("length_fraction_of_height"))
     return out
 
 
@@ -172,7 +180,9 @@ def winter_segment(name: str, height_m: float, mass_kg: float, length_m: float |
         Segment length; default ``length_fraction_of_height * height_m`` (Fig. 4.1).
     """
     a = winter_table()[name]
-    L = length_m if length_m is not None else a.length_fraction_of_height * height_m
+    if a.rog_com_fraction is None:
+        raise ValueError(f"Winter's table gives no radius of gyration for {name!r}")
+    L = length_m if length_m is not None else a.length_fraction() * height_m
     m = a.mass_fraction * mass_kg
     return Segment(mass_kg=m, length_m=L, com_from_proximal_m=a.com_fraction_from_proximal * L,
                    inertia_com_kgm2=m * (a.rog_com_fraction * L) ** 2)
@@ -198,7 +208,7 @@ def winter_leg(height_m: float = 1.80, mass_kg: float = 85.0, *, phase: str = "s
         raise ValueError(f"phase must be 'stance' or 'swing', not {phase!r}")
     thigh = winter_segment("thigh", height_m, mass_kg)
     shank = winter_segment("leg_shank" if phase == "stance" else "foot_and_leg", height_m, mass_kg,
-                           length_m=winter_table()["leg_shank"].length_fraction_of_height * height_m)
+                           length_m=winter_table()["leg_shank"].length_fraction() * height_m)
     p = prosthesis or ProsthesisParams()
     shank = Segment(mass_kg=p.mass_kg or shank.mass_kg, length_m=shank.length_m,
                     com_from_proximal_m=p.com_from_knee_m or shank.com_from_proximal_m,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum, IntFlag
+from typing import Any
 
 NAN = math.nan
 
@@ -26,12 +27,14 @@ class DriveMode(IntEnum):
 class _Record:
     __slots__ = ()
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         """Field values as a plain dict (not for the tick: it allocates)."""
-        return {k: getattr(self, k) for k in self.__slots__}
+        names: tuple[str, ...] = self.__slots__
+        return {k: getattr(self, k) for k in names}   # a record's fields are its slots, read by name
 
     def __repr__(self) -> str:
-        body = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
+        names: tuple[str, ...] = self.__slots__
+        body = ", ".join(f"{k}={getattr(self, k)!r}" for k in names)   # as in as_dict
         return f"{type(self).__name__}({body})"
 
 

@@ -19,7 +19,7 @@ STATE_NAMES = {1: "early-mid stance", 2: "late stance", 3: "swing flexion", 4: "
 
 
 def next_state(s: int, theta_deg: float, dtheta_deg_s: float,
-               exit_theta_deg: tuple, exit_dtheta_deg_s: tuple) -> int:
+               exit_theta_deg: tuple[float, ...], exit_dtheta_deg_s: tuple[float, ...]) -> int:
     """The gait state after this tick.
 
     Parameters

@@ -46,17 +46,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+import numpy.typing as npt
 
 from ..units import RAD_PER_DEG
 from . import dynamics
+from .impedance import Gains
+from .jit import njit
+from .params import HumracParams
 from .safety import Event
+
+#: The kernels' float64 arrays: 4x4 matrices row-major as 16 entries, vectors of 4, the 16x17 work matrix.
+Array = npt.NDArray[np.float64]
 
 _REFERENCE_INVALID = int(Event.REFERENCE_INVALID)
 
 
 @njit(cache=True)
-def _linearise(co, th_t, th_s, w_t, w_s, M_k, A):
+def _linearise(co: Array, th_t: float, th_s: float, w_t: float, w_s: float, M_k: float,
+               A: Array) -> tuple[float, float]:
     """A_m (row-major 4x4 into A) of the chain; returns (b3, b4), the last two rows of b_m."""
     M_tt, M_ss, c, g_t, g_s = co[0], co[1], co[2], co[3], co[4]
     fy = -co[7]
@@ -94,7 +101,7 @@ def _linearise(co, th_t, th_s, w_t, w_s, M_k, A):
 
 
 @njit(cache=True)
-def _hurwitz_after_shift(c3, c2, c1, c0, s):
+def _hurwitz_after_shift(c3: float, c2: float, c1: float, c0: float, s: float) -> bool:
     """True if all roots of the monic quartic shifted by s (lambda = mu + s) have Re mu < 0."""
     d3 = 4.0 * s + c3
     d2 = 6.0 * s * s + 3.0 * c3 * s + c2
@@ -108,7 +115,7 @@ def _hurwitz_after_shift(c3, c2, c1, c0, s):
 
 
 @njit(cache=True)
-def spectral_abscissa(A):
+def spectral_abscissa(A: Array) -> float:
     """max Re lambda of A = [[0, I], [J1, J2]] (row-major 4x4), 1/s, by Routh-Hurwitz bisection."""
     p, q, a, b = A[8], A[9], A[10], A[11]
     r, s, c, d = A[12], A[13], A[14], A[15]
@@ -117,7 +124,7 @@ def spectral_abscissa(A):
     c2 = a * d - b * c - p - s
     c1 = a * s + p * d - b * r - q * c
     c0 = p * s - q * r
-    R = 1.0 + max(abs(c3), abs(c2), abs(c1), abs(c0))    # Cauchy bound on |lambda|
+    R: float = 1.0 + max(abs(c3), abs(c2), abs(c1), abs(c0))    # Cauchy bound on |lambda|
     lo, hi = -R, R
     for _ in range(60):
         mid = 0.5 * (lo + hi)
@@ -129,7 +136,7 @@ def spectral_abscissa(A):
 
 
 @njit(cache=True)
-def _kronecker_system(A, Q, M):
+def _kronecker_system(A: Array, Q: Array, M: Array) -> None:
     """Fill M (16x17) with A^T V + V A = -Q in the unknowns V[k, l] at index 4 k + l."""
     n = 4
     for i in range(16):
@@ -146,7 +153,7 @@ def _kronecker_system(A, Q, M):
 
 
 @njit(cache=True)
-def _eliminate(M):
+def _eliminate(M: Array) -> bool:
     """Gaussian elimination of M (16x17) to upper triangular, partial pivoting; False if singular."""
     for col in range(16):
         piv = col
@@ -172,7 +179,7 @@ def _eliminate(M):
 
 
 @njit(cache=True)
-def _back_substitute_symmetric(M, V):
+def _back_substitute_symmetric(M: Array, V: Array) -> None:
     """V (16) from the triangular M, then symmetrised."""
     n = 4
     for row in range(15, -1, -1):
@@ -188,7 +195,7 @@ def _back_substitute_symmetric(M, V):
 
 
 @njit(cache=True)
-def lyapunov(A, Q, V, M):
+def lyapunov(A: Array, Q: Array, V: Array, M: Array) -> bool:
     """Solve A^T V + V A = -Q (4x4 row-major A, Q diagonal as 4 entries) into V (16) in place.
 
     Kronecker form with the 16x17 work matrix M, Gaussian elimination with partial pivoting.
@@ -202,7 +209,8 @@ def lyapunov(A, Q, V, M):
 
 
 @njit(cache=True)
-def design(co, th_t, th_s, w_t, w_s, M_k, K, B, margin, Q, P, A, V, M, vpb):
+def design(co: Array, th_t: float, th_s: float, w_t: float, w_s: float, M_k: float, K: float, B: float,
+           margin: float, Q: Array, P: Array, A: Array, V: Array, M: Array, vpb: Array) -> float:
     """Steps 1-3 of the module docstring; writes V P b into ``vpb`` (4). Returns the shift used, 1/s."""
     b3, b4 = _linearise(co, th_t, th_s, w_t, w_s, M_k, A)
     # eq. 7: A = A_m - b_m w with w = (K, -K, B, -B); b_m = (0, 0, b3, b4)
@@ -229,7 +237,7 @@ def design(co, th_t, th_s, w_t, w_s, M_k, K, B, margin, Q, P, A, V, M, vpb):
     return shift
 
 
-def chain_array(k: dynamics.ChainCoeffs) -> np.ndarray:
+def chain_array(k: dynamics.ChainCoeffs) -> Array:
     """`dynamics.ChainCoeffs` as the float64 array the kernels take."""
     return np.array([k.M_tt, k.M_ss, k.c, k.g_t, k.g_s, k.L_t, k.L_s, k.g], dtype=np.float64)
 
@@ -241,7 +249,7 @@ class CompiledHumrac:
                  "fade_per_tick", "gamma_lp", "k_u0", "k_u_max", "leak", "margin", "ref_derivative", "ref_lp", "relin",
                  "stance_only", "use_given")
 
-    def __init__(self, params, dt_s: float):
+    def __init__(self, params: HumracParams, dt_s: float):
         stance = dynamics.winter_leg(params.height_m, params.mass_kg, phase="stance", with_hat=True)
         swing = dynamics.winter_leg(params.height_m, params.mass_kg, phase="swing")
         self.co_stance = chain_array(dynamics.stance_coeffs(stance))
@@ -298,7 +306,7 @@ class HumracState:
         self.ticks = 0
 
 
-def closing_gains(g: tuple, neurimp: bool, divide_b: bool = False) -> tuple[float, float]:
+def closing_gains(g: Gains, neurimp: bool, divide_b: bool = False) -> tuple[float, float]:
     """Impedance (K, B) per radian that closes the reference model (eq. 7), Nm/rad and Nms/rad.
 
     NeurImp: K = (k_i + k_MS) / (1 - k_GTO), its static stiffness (exact at zero frequency,
@@ -314,7 +322,7 @@ def closing_gains(g: tuple, neurimp: bool, divide_b: bool = False) -> tuple[floa
     return g[0] / RAD_PER_DEG, g[1] / RAD_PER_DEG
 
 
-def _adapt(k: list, vpb, x0: float, x1: float, x2: float, x3: float, eK: float, deK: float,
+def _adapt(k: list[float], vpb: Array, x0: float, x1: float, x2: float, x3: float, eK: float, deK: float,
            ch: CompiledHumrac, gain: float, tau_max_nm: float) -> float:
     """One Euler step of eq. 14 on ``k`` in place; returns the model's moment sign * k^T x, Nm.
 
@@ -396,7 +404,7 @@ def _stance_fade(hs: HumracState, ch: CompiledHumrac, gait_state: int, theta_K_d
         hs.f_st = 0.0
 
 
-def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, g: tuple, neurimp: bool,
+def update(hs: HumracState, ch: CompiledHumrac, enabled: bool, gait_state: int, g: Gains, neurimp: bool,
            theta_t_deg: float, dtheta_t_deg_s: float, theta_K_deg: float, dtheta_K_deg_s: float,
            ref_deg: float, dref_deg_s: float, tau_knee_nm: float, theta_st_sw_deg: float,
            theta_sw_st_deg: float, valid_inputs: bool, tau_a_max_nm: float, dt_s: float) -> tuple[float, int]:

@@ -20,15 +20,19 @@ import numpy as np
 from scipy.linalg import expm
 
 K, B, K_I, B_I, K_MS, B_MS, K_GTO, THETA_SET = range(8)
+#: The gains of one gait state, indexed by the names above.
+Gains = tuple[float, float, float, float, float, float, float, float]
+#: `activation_zoh`'s ``(a11, a12, a21, a22, b1, b2)``.
+Activation = tuple[float, float, float, float, float, float]
 
 
-def viscimp(g: tuple, theta_deg: float, dtheta_deg_s: float) -> float:
+def viscimp(g: Gains, theta_deg: float, dtheta_deg_s: float) -> float:
     """tau_VIM = K (theta_set - theta) - B dtheta (eq. 1), Nm."""
     return g[K] * (g[THETA_SET] - theta_deg) - g[B] * dtheta_deg_s
 
 
 @cache
-def activation_zoh(wn_rad_s: float, zeta: float, dt_s: float) -> tuple[float, ...]:
+def activation_zoh(wn_rad_s: float, zeta: float, dt_s: float) -> Activation:
     """Exact ZOH discretisation of h_act = wn^2 / (s^2 + 2 zeta wn s + wn^2).
 
     Returns ``(a11, a12, a21, a22, b1, b2)`` of x[k+1] = Ad x[k] + bd u[k] with x = (a, da/dt).
@@ -48,7 +52,7 @@ class NeurImpState:
 
     __slots__ = ("n", "i", "theta", "dtheta", "tau", "x1", "x2")
 
-    def __init__(self, delay_ticks: int, theta_deg: float = 0.0):
+    def __init__(self, delay_ticks: int, theta_deg: float = 0.0) -> None:
         self.n = max(1, delay_ticks)
         self.i = 0
         self.theta = [theta_deg] * self.n
@@ -68,7 +72,7 @@ class NeurImpState:
         self.x2 = 0.0
 
 
-def neurimp(st: NeurImpState, g: tuple, act: tuple, theta_deg: float, dtheta_deg_s: float) -> float:
+def neurimp(st: NeurImpState, g: Gains, act: Activation, theta_deg: float, dtheta_deg_s: float) -> float:
     """Advance NeurImp by one tick and return tau_NIM = tau_i + tau_r (eq. 2-4), Nm.
 
     ``act`` is the tuple of `activation_zoh`.

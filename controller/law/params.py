@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from annotated_types import Ge, Gt, Le, Lt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -41,6 +41,9 @@ def activation_peak_gain() -> float:
 
 class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, strict=True)
+
+
+ModelT = TypeVar("ModelT", bound=BaseModel)
 
 
 class StateGains(_Frozen):
@@ -96,17 +99,17 @@ class GainSchedule(_Frozen):
     @model_validator(mode="after")
     def _check(self) -> GainSchedule:
         problems = []
-        for name in ("state1", "state2", "state3"):
-            if getattr(self, name).exit_dtheta_deg_s is None:
-                problems.append(f"{name}.exit_dtheta_deg_s is required (a velocity condition guards states 1-3)")
+        for s in (1, 2, 3):
+            if self.state(s).exit_dtheta_deg_s is None:
+                problems.append(f"state{s}.exit_dtheta_deg_s is required (a velocity condition guards states 1-3)")
         if self.state1.exit_theta_deg >= self.state2.exit_theta_deg:
             problems.append("state1.exit_theta_deg must be below state2.exit_theta_deg (stance 1->2->3 order)")
         if self.state2.exit_theta_deg >= self.state3.exit_theta_deg:
             problems.append("state2.exit_theta_deg must be below state3.exit_theta_deg (swing peaks after toe-off)")
-        for name in ("state1", "state2", "state3", "state4"):
-            gain = getattr(self, name).k_GTO * activation_peak_gain()
+        for s in (1, 2, 3, 4):
+            gain = self.state(s).k_GTO * activation_peak_gain()
             if gain > GTO_LOOP_GAIN_MAX:
-                problems.append(f"{name}.k_GTO loop gain {gain:.3f} > {GTO_LOOP_GAIN_MAX} (GTO loop unstable)")
+                problems.append(f"state{s}.k_GTO loop gain {gain:.3f} > {GTO_LOOP_GAIN_MAX} (GTO loop unstable)")
         if problems:
             raise ValueError("; ".join(problems))
         return self
@@ -160,7 +163,7 @@ class Limits(_Frozen):
 _OPS = {"ge": ">=", "le": "<=", "gt": ">", "lt": "<"}
 
 
-def _problems(exc: ValidationError, data: Any) -> list[dict]:
+def _problems(exc: ValidationError, data: Any) -> list[dict[str, Any]]:
     problems = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "(schedule)"
@@ -174,16 +177,28 @@ def _problems(exc: ValidationError, data: Any) -> list[dict]:
 
 def field_bounds(model: type[BaseModel], name: str) -> tuple[float | None, float | None]:
     """The lower and upper bound (``ge``/``gt``, ``le``/``lt``) of ``model.name``; None where it has none."""
-    lo = hi = None
+    lo: float | None = None
+    hi: float | None = None
     for m in model.model_fields[name].metadata:
-        if isinstance(m, Ge | Gt):
-            lo = float(getattr(m, "ge", getattr(m, "gt", None)))
-        if isinstance(m, Le | Lt):
-            hi = float(getattr(m, "le", getattr(m, "lt", None)))
+        if isinstance(m, Ge):
+            lo = _number(m.ge)
+        elif isinstance(m, Gt):
+            lo = _number(m.gt)
+        elif isinstance(m, Le):
+            hi = _number(m.le)
+        elif isinstance(m, Lt):
+            hi = _number(m.lt)
     return lo, hi
 
 
-def parse(model: type[_Frozen], data: Any) -> Any:
+def _number(bound: object) -> float:
+    # annotated_types types a bound as merely comparable; the bounds of these models are numbers
+    if not isinstance(bound, int | float):
+        raise TypeError(f"bound {bound!r} is not a number")
+    return float(bound)
+
+
+def parse(model: type[ModelT], data: Any) -> ModelT:
     """Validate ``data`` (dict or JSON text) into ``model``; raise ParameterError listing every problem."""
     if not isinstance(data, str | bytes):
         # validate as JSON so strict mode means JSON types: numbers for numbers, arrays for tuples

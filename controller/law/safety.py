@@ -28,7 +28,8 @@ from __future__ import annotations
 import math
 from enum import IntFlag
 
-from .frames import DriveMode
+from .frames import DriveMode, SensorFrame
+from .params import Limits
 
 
 class Event(IntFlag):
@@ -69,7 +70,7 @@ _DAMPING = DriveMode.PASSIVE_DAMPING
 
 def describe(events: int) -> list[str]:
     """Names of the flags set in ``events`` (for logs and the dashboard, not the tick)."""
-    return [e.name for e in Event if events & e]
+    return [str(e.name) for e in Event if events & e]
 
 
 class CompiledLimits:
@@ -78,7 +79,7 @@ class CompiledLimits:
     __slots__ = ("torque_max_nm", "dtau_max_nm", "tau_a_max_nm", "knee_min_deg", "knee_max_deg",
                  "wall_w_deg", "wall_k", "wall_b", "b_safe", "knee_stale_ns", "imu_stale_ns")
 
-    def __init__(self, limits, dt_s: float):
+    def __init__(self, limits: Limits, dt_s: float) -> None:
         self.torque_max_nm = float(limits.torque_max_nm)
         self.dtau_max_nm = float(limits.torque_rate_max_nm_s) * dt_s
         self.tau_a_max_nm = float(limits.adaptive_torque_max_nm)
@@ -113,7 +114,7 @@ def reset_estop(ss: SafetyState) -> None:
     ss.tau_prev_nm = 0.0
 
 
-def check_inputs(frame, lim: CompiledLimits) -> int:
+def check_inputs(frame: SensorFrame, lim: CompiledLimits) -> int:
     """Input fault flags of a frame: stale or non-finite knee and IMU data, board e-stop."""
     ev = 0
     t = frame.t_ns
@@ -132,7 +133,8 @@ def check_inputs(frame, lim: CompiledLimits) -> int:
     return ev
 
 
-def clme_inputs_in_range(r: tuple, x0: float, x1: float, x2: float, x3: float, x4: float, x5: float) -> bool:
+def clme_inputs_in_range(r: tuple[float, ...], x0: float, x1: float, x2: float, x3: float, x4: float,
+                         x5: float) -> bool:
     """True if the six CLME inputs lie within the model's valid range (real-time, no allocation).
 
     ``r`` is `controller.law.clme.ClmeModel.range_flat`: (lo_0..lo_5, hi_0..hi_5), the training

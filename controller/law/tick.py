@@ -19,8 +19,10 @@ import math
 from functools import cache
 
 from . import clme, fsm, humrac, impedance, safety
+from .clme import ClmeModel
 from .frames import Command, SensorFrame
-from .params import ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, REFLEX_DELAY_S, ControllerConfig
+from .impedance import Activation, Gains
+from .params import ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, REFLEX_DELAY_S, ControllerConfig, HumracParams
 
 
 class TickConfig:
@@ -46,6 +48,21 @@ class TickConfig:
     __slots__ = ("gains", "neurimp", "exit_theta_deg", "exit_dtheta_deg_s", "act", "delay_ticks",
                  "limits", "dt_s", "humrac_enabled", "hum", "clme", "clme_range", "version", "source")
 
+    gains: tuple[Gains, ...]
+    neurimp: bool
+    exit_theta_deg: tuple[float, ...]
+    exit_dtheta_deg_s: tuple[float, ...]
+    act: Activation
+    delay_ticks: int
+    limits: safety.CompiledLimits
+    dt_s: float
+    humrac_enabled: bool
+    hum: humrac.CompiledHumrac
+    clme: ClmeModel
+    clme_range: tuple[float, ...]
+    version: int
+    source: ControllerConfig
+
 
 def compile_config(config: ControllerConfig) -> TickConfig:
     """Compile a validated configuration for the tick (allocates; call outside the loop)."""
@@ -53,17 +70,13 @@ def compile_config(config: ControllerConfig) -> TickConfig:
     sch = config.schedule
     k = config.gain_scale
     kg = k if config.scale_k_gto else 1.0
-    rows = []
-    for s in (1, 2, 3, 4):
-        g = sch.state(s)
-        rows.append((g.K * k, g.B * k, g.k_i * k, g.b_i * k, g.k_MS * k, g.b_MS * k,
-                     g.k_GTO * kg, float(g.theta_set_deg)))
-    c.gains = tuple(rows)
+    states = [sch.state(s) for s in (1, 2, 3, 4)]
+    c.gains = tuple((g.K * k, g.B * k, g.k_i * k, g.b_i * k, g.k_MS * k, g.b_MS * k, g.k_GTO * kg,
+                     float(g.theta_set_deg)) for g in states)
     c.neurimp = sch.impedance == "neurimp"
-    c.exit_theta_deg = tuple(float(sch.state(s).exit_theta_deg) for s in (1, 2, 3, 4))
-    c.exit_dtheta_deg_s = tuple(
-        math.nan if sch.state(s).exit_dtheta_deg_s is None else float(sch.state(s).exit_dtheta_deg_s)
-        for s in (1, 2, 3, 4))
+    c.exit_theta_deg = tuple(float(g.exit_theta_deg) for g in states)
+    c.exit_dtheta_deg_s = tuple(math.nan if g.exit_dtheta_deg_s is None else float(g.exit_dtheta_deg_s)
+                                for g in states)
     c.act = impedance.activation_zoh(ACTIVATION_WN_RAD_S, ACTIVATION_ZETA, config.dt_s)
     c.delay_ticks = round(REFLEX_DELAY_S / config.dt_s)
     c.limits = safety.CompiledLimits(config.limits, config.dt_s)
@@ -78,13 +91,13 @@ def compile_config(config: ControllerConfig) -> TickConfig:
 
 
 @cache
-def _compiled_humrac(params, dt_s: float) -> humrac.CompiledHumrac:
+def _compiled_humrac(params: HumracParams, dt_s: float) -> humrac.CompiledHumrac:
     # read-only once built, so configurations with the same HuMRAC parameters share it
     return humrac.CompiledHumrac(params, dt_s)
 
 
 @cache
-def _clme_model(name: str) -> clme.ClmeModel:
+def _clme_model(name: str) -> ClmeModel:
     from importlib import resources
 
     return clme.load(resources.files("controller") / "models" / f"clme_{name}.json")
@@ -105,7 +118,7 @@ class TickState:
     __slots__ = ("gait_state", "gains", "neurimp", "nim", "hum", "reference_deg", "reference_prev_deg",
                  "dreference_deg_s", "safety", "command", "ticks")
 
-    def __init__(self, cfg: TickConfig, knee_angle_deg: float = 0.0, gait_state: int = 1):
+    def __init__(self, cfg: TickConfig, knee_angle_deg: float = 0.0, gait_state: int = 1) -> None:
         self.gait_state = gait_state
         self.gains = cfg.gains[gait_state - 1]
         self.neurimp = cfg.neurimp

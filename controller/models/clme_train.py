@@ -584,7 +584,7 @@ def evaluate_main(args) -> int:
     import json
 
     try:
-        doc = evaluate(getattr(args, "data", None))
+        doc = evaluate(args.data)
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -16,12 +16,13 @@ from typing import TYPE_CHECKING
 
 from ..law import safety
 from ..law.params import GainSchedule, parse
+from .ipc import JsonObject
 
 if TYPE_CHECKING:
     from .loop import Loop
 
 #: Why a command was refused, and what the controller reports with the refusal.
-Refusal = tuple[str, dict]
+Refusal = tuple[str, JsonObject]
 
 #: Static tare: how long the subject stands still (default and bounds), s.
 TARE_DURATION_S, TARE_MIN_S, TARE_MAX_S = 1.0, 0.5, 5.0
@@ -44,10 +45,10 @@ class Operation:
     """
 
     fields: str
-    apply: Callable[[Loop, dict], Refusal | None]
+    apply: Callable[[Loop, JsonObject], Refusal | None]
 
 
-def _set_schedule(lp: Loop, cmd: dict) -> Refusal | None:
+def _set_schedule(lp: Loop, cmd: JsonObject) -> Refusal | None:
     version = lp.config.schedule.version
     sched = parse(GainSchedule, cmd.get("schedule"))
     if sched.version != version + 1:
@@ -57,7 +58,7 @@ def _set_schedule(lp: Loop, cmd: dict) -> Refusal | None:
     return None
 
 
-def _set_impedance(lp: Loop, cmd: dict) -> Refusal | None:
+def _set_impedance(lp: Loop, cmd: JsonObject) -> Refusal | None:
     version = lp.config.schedule.version
     expected = cmd.get("expected_version", version)
     if expected != version:
@@ -69,7 +70,7 @@ def _set_impedance(lp: Loop, cmd: dict) -> Refusal | None:
     return None
 
 
-def _set_humrac(lp: Loop, cmd: dict) -> Refusal | None:
+def _set_humrac(lp: Loop, cmd: JsonObject) -> Refusal | None:
     enabled = cmd.get("enabled")
     if not isinstance(enabled, bool):
         return '"enabled" must be true or false', {}
@@ -77,21 +78,21 @@ def _set_humrac(lp: Loop, cmd: dict) -> Refusal | None:
     return None
 
 
-def _estop(lp: Loop, cmd: dict) -> Refusal | None:
-    safety.latch_estop(lp.state.safety)
+def _estop(lp: Loop, cmd: JsonObject) -> Refusal | None:
+    safety.latch_estop(lp.tick_state.safety)
     lp.publish_config()
     return None
 
 
-def _reset_estop(lp: Loop, cmd: dict) -> Refusal | None:
+def _reset_estop(lp: Loop, cmd: JsonObject) -> Refusal | None:
     if lp.frame is not None and lp.frame.board_estop:
         return "the hardware e-stop is still pressed: release it first", {}
-    safety.reset_estop(lp.state.safety)
+    safety.reset_estop(lp.tick_state.safety)
     lp.publish_config()
     return None
 
 
-def _trial_start(lp: Loop, cmd: dict) -> Refusal | None:
+def _trial_start(lp: Loop, cmd: JsonObject) -> Refusal | None:
     tid = cmd.get("trial_id")
     if not isinstance(tid, int) or isinstance(tid, bool) or tid <= 0:
         return '"trial_id" must be a positive integer', {}
@@ -101,7 +102,7 @@ def _trial_start(lp: Loop, cmd: dict) -> Refusal | None:
     return None
 
 
-def _trial_stop(lp: Loop, cmd: dict) -> Refusal | None:
+def _trial_stop(lp: Loop, cmd: JsonObject) -> Refusal | None:
     tid = cmd.get("trial_id", lp.trial_id)
     if not lp.trial_id:
         return "no trial is running", {}
@@ -111,21 +112,22 @@ def _trial_stop(lp: Loop, cmd: dict) -> Refusal | None:
     return None
 
 
-def _tare(lp: Loop, cmd: dict) -> Refusal | None:
+def _tare(lp: Loop, cmd: JsonObject) -> Refusal | None:
     refusal = tare_refusal(lp, cmd)
-    if refusal:
+    tare = lp.capabilities.tare
+    if refusal or tare is None:          # without the capability there is a refusal
         return refusal, {"tare": lp.tare_status}
     duration_s = float(cmd.get("duration_s", TARE_DURATION_S))
-    lp.plant.begin_tare()
+    tare.begin_tare()
     lp.begin_tare(time.perf_counter_ns() + int(duration_s * 1e9), duration_s)
     return None
 
 
-def tare_refusal(lp: Loop, cmd: dict) -> str:
+def tare_refusal(lp: Loop, cmd: JsonObject) -> str:
     """Why a tare cannot start now ('' if it can)."""
-    plant = lp.plant
-    if not callable(getattr(plant, "begin_tare", None)):
-        if getattr(plant, "kind", "") == "sim":
+    caps = lp.capabilities
+    if caps.tare is None:
+        if caps.kind == "sim":
             return ("a static tare is not needed for the simulator: its segment angles are exact "
                     "(it calibrates the IMUs of the hardware)")
         return "this plant has no IMUs to tare"

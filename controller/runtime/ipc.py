@@ -43,13 +43,22 @@ import struct
 import threading
 import time
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from multiprocessing import shared_memory
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from ..errors import CommandRefused, KneetuneError
+
+if TYPE_CHECKING:   # the server imports this module: it need not load the control law
+    from ..law.frames import Command, SensorFrame
+
+#: A JSON object as it crosses the segment (commands, replies, the published configuration).
+JsonObject = dict[str, Any]
 
 # (name, struct code, unit/meaning). Defined once: the writer's struct format, the readers'
 # numpy dtype and the dashboard's field list all come from here.
@@ -215,20 +224,41 @@ class Segment:
     ----------
     name : str
         Name under ``/dev/shm``.
-    buf : memoryview
-        The whole mapping.
-    header : numpy.ndarray
-        int64 view of the header words (`H`).
     n_slots : int
     """
 
-    def __init__(self, name: str, mm: mmap.mmap, owner: shared_memory.SharedMemory | None):
+    def __init__(self, name: str, mm: mmap.mmap | None, owner: shared_memory.SharedMemory | None):
         self.name = name
         self._mm = mm
         self._owner = owner
-        self.buf = memoryview(mm) if owner is None else owner.buf
-        self.header = np.ndarray((H.N_WORDS,), np.int64, buffer=self.buf, offset=0)
+        if owner is not None:
+            buf = owner.buf
+        elif mm is not None:
+            buf = memoryview(mm)
+        else:
+            raise ValueError("a segment is mapped by its owner or from a file")
+        self._buf: memoryview | None = buf
+        self._header: npt.NDArray[np.int64] | None = np.ndarray((H.N_WORDS,), np.int64, buffer=buf, offset=0)
         self.n_slots = int(self.header[H.N_SLOTS])
+
+    @property
+    def buf(self) -> memoryview:
+        """The whole mapping; IpcError once `close` d."""
+        if self._buf is None:
+            raise IpcError(f"segment {self.name!r} is closed")
+        return self._buf
+
+    @property
+    def header(self) -> npt.NDArray[np.int64]:
+        """int64 view of the header words (`H`); IpcError once `close` d."""
+        if self._header is None:
+            raise IpcError(f"segment {self.name!r} is closed")
+        return self._header
+
+    @property
+    def closed(self) -> bool:
+        """`close` was called."""
+        return self._header is None
 
     @classmethod
     def create(cls, n_slots: int = DEFAULT_SLOTS, name: str | None = None) -> Segment:
@@ -277,7 +307,7 @@ class Segment:
             raise IpcError(f"segment {name!r} is truncated")
         return seg
 
-    def ring(self) -> np.ndarray:
+    def ring(self) -> npt.NDArray[np.void]:
         """The ring as a structured array view (`RECORD_DTYPE`, shape (n_slots,))."""
         return np.ndarray((self.n_slots,), RECORD_DTYPE, buffer=self.buf, offset=_RING_OFF)
 
@@ -305,16 +335,16 @@ class Segment:
 
     def close(self) -> None:
         """Unmap (the segment stays for the others); left to process exit while views remain."""
-        self.header = None
+        self._header = None
+        buf, self._buf = self._buf, None
         try:
             if self._owner is not None:
                 self._owner.close()
-            else:
-                self.buf.release()
+            elif buf is not None and self._mm is not None:
+                buf.release()
                 self._mm.close()
         except BufferError:
             pass  # numpy views still point into the mapping; it goes when they do
-        self.buf = None
 
     def unlink(self) -> None:
         """Remove the segment's name (owner only); mappings stay valid until closed."""
@@ -331,7 +361,7 @@ class RingWriter:
     and never wait.
     """
 
-    def __init__(self, seg: Segment):
+    def __init__(self, seg: Segment) -> None:
         self._seg = seg
         self._buf = seg.buf
         self._hdr = seg.header
@@ -347,8 +377,8 @@ class RingWriter:
         """Records published so far."""
         return self._n
 
-    def publish(self, tick, frame, cmd, flags, version, trial_id,
-                lateness_ns, period_ns, compute_ns, overruns) -> None:
+    def publish(self, tick: int, frame: SensorFrame, cmd: Command, flags: int, version: int, trial_id: int,
+                lateness_ns: int, period_ns: int, compute_ns: int, overruns: int) -> None:
         """Write one tick's record (see `FIELDS`)."""
         n = self._n
         slot = n & self._mask
@@ -384,8 +414,8 @@ class RingWriter:
                 self._low = k
                 h[23] = int(k * 1000.0)  # H.GAIT_LOW_MDEG
 
-    def publish_counters(self, ticks, overruns, late_250us, late_1ms, max_lateness_ns,
-                         max_compute_ns, heartbeat_ns) -> None:
+    def publish_counters(self, ticks: int, overruns: int, late_250us: int, late_1ms: int, max_lateness_ns: int,
+                         max_compute_ns: int, heartbeat_ns: int) -> None:
         """Publish the cumulative timing counters (header words 11-16 and 19)."""
         h = self._hdr
         h[11] = ticks
@@ -396,7 +426,7 @@ class RingWriter:
         h[16] = max_compute_ns
         h[19] = heartbeat_ns
 
-    def publish_config(self, doc: dict) -> None:
+    def publish_config(self, doc: JsonObject) -> None:
         """Publish the applied configuration (JSON) under the config seqlock (not real-time)."""
         data = json.dumps(doc, sort_keys=True).encode()
         if len(data) > CFG_BYTES:
@@ -421,8 +451,15 @@ class Batch:
         Records that were overwritten before this reader got to them (reader overrun).
     """
 
-    records: np.ndarray
+    records: npt.NDArray[np.void]
     lost: int
+
+
+class TickClock(NamedTuple):
+    """The loop's absolute schedule: the deadline of tick ``i`` is ``t0_ns + i * period_ns`` (CLOCK_MONOTONIC, ns)."""
+
+    t0_ns: int
+    period_ns: int
 
 
 class RingReader:
@@ -438,7 +475,7 @@ class RingReader:
     #: Records closer than this to being overwritten are skipped at once rather than copied.
     GUARD = 8
 
-    def __init__(self, seg: Segment, start: str = "latest"):
+    def __init__(self, seg: Segment, start: str = "latest") -> None:
         self._seg = seg
         self._ring = seg.ring()
         self._seq = self._ring["seq"]
@@ -451,7 +488,7 @@ class RingReader:
         """Records the writer has published so far."""
         return int(self._seg.header[H.WRITE_COUNT])
 
-    def _copy(self, first: int, last: int) -> tuple[np.ndarray, int]:
+    def _copy(self, first: int, last: int) -> tuple[npt.NDArray[np.void], int]:
         # Copy records [first, last) and keep the untorn ones; returns (records, dropped).
         idx = np.arange(first, last, dtype=np.int64)
         slots = idx & (self._n_slots - 1)
@@ -482,7 +519,7 @@ class RingReader:
         self.lost_total += lost
         return Batch(data, lost)
 
-    def latest(self, n: int) -> np.ndarray:
+    def latest(self, n: int) -> npt.NDArray[np.void]:
         """The newest ``n`` complete records (fewer if fewer exist), without moving the cursor."""
         w = self.write_count()
         first = max(0, w - min(n, self._n_slots - self.GUARD))
@@ -490,7 +527,17 @@ class RingReader:
             return np.empty(0, RECORD_DTYPE)
         return self._copy(first, w)[0]
 
-    def counters(self) -> dict:
+    def tick_clock(self) -> TickClock:
+        """The loop's schedule from the header: the deadline of tick 0 and the period, ns.
+
+        (0, 0) before the loop set its first deadline, and once the segment is closed.
+        """
+        if self._seg.closed:
+            return TickClock(0, 0)
+        h = self._seg.header
+        return TickClock(int(h[H.T_START_NS]), int(h[H.PERIOD_NS]))
+
+    def counters(self) -> JsonObject:
         """The controller's cumulative counters and life-cycle words from the header."""
         h = self._seg.header.copy()
         return {
@@ -513,7 +560,7 @@ class RingReader:
             "gait_low_deg": None if h[H.GAIT_LOW_MDEG] == _NO_MDEG else int(h[H.GAIT_LOW_MDEG]) / 1000.0,
         }
 
-    def config(self, retries: int = 100) -> dict | None:
+    def config(self, retries: int = 100) -> JsonObject | None:
         """The controller's applied configuration (None before the controller published one)."""
         h = self._seg.header
         buf = self._seg.buf
@@ -527,7 +574,8 @@ class RingReader:
             n = int(h[H.CFG_LEN])
             data = bytes(buf[_CFG_OFF:_CFG_OFF + n])
             if int(h[H.CFG_SEQ]) == s1:
-                return json.loads(data)
+                doc: JsonObject = json.loads(data)
+                return doc
         raise IpcError("the controller's configuration kept changing while being read")
 
 
@@ -550,7 +598,7 @@ class Reply:
 
     accepted: bool
     reason: str
-    detail: dict
+    detail: JsonObject
 
     def raise_if_refused(self) -> Reply:
         """Return self, or raise `CommandRefused` with the reason."""
@@ -566,7 +614,7 @@ class MailboxClient:
     ``flock`` on the segment's file; the controller never takes it.
     """
 
-    def __init__(self, seg: Segment):
+    def __init__(self, seg: Segment) -> None:
         self._seg = seg
         self._hdr = seg.header
         self._lock = threading.Lock()
@@ -578,7 +626,7 @@ class MailboxClient:
             os.close(self._fd)
             self._fd = -1
 
-    def send(self, command: dict, timeout_s: float = 1.0) -> Reply:
+    def send(self, command: JsonObject, timeout_s: float = 1.0) -> Reply:
         """Send ``command`` (``{"op": ..., ...}``) and wait for the controller's reply.
 
         Raises
@@ -612,7 +660,7 @@ class MailboxClient:
 
 
 @contextlib.contextmanager
-def _flocked(fd: int):
+def _flocked(fd: int) -> Iterator[None]:
     fcntl.flock(fd, fcntl.LOCK_EX)
     try:
         yield
@@ -627,7 +675,7 @@ class MailboxServer:
     a command is there, in the idle part of a tick.
     """
 
-    def __init__(self, seg: Segment):
+    def __init__(self, seg: Segment) -> None:
         self._seg = seg
         self._hdr = seg.header
         self._answered = self._taken = int(self._hdr[H.REP_SEQ])
@@ -637,9 +685,10 @@ class MailboxServer:
 
     def pending(self) -> bool:
         """True when a command is waiting."""
-        return self._hdr[32] != self._answered  # H.REQ_SEQ
+        waiting: bool = self._hdr[32] != self._answered  # H.REQ_SEQ
+        return waiting
 
-    def take(self) -> dict | str:
+    def take(self) -> JsonObject | str:
         """The waiting command as a dict, or a string saying why it could not be decoded."""
         self._taken = int(self._hdr[H.REQ_SEQ])
         n = int(self._hdr[H.REQ_LEN])
@@ -651,7 +700,7 @@ class MailboxServer:
             return 'command must be a JSON object with an "op" field'
         return doc
 
-    def answer(self, accepted: bool, reason: str = "", detail: dict | None = None) -> None:
+    def answer(self, accepted: bool, reason: str = "", detail: JsonObject | None = None) -> None:
         """Reply to the waiting command."""
         data = json.dumps({"accepted": accepted, "reason": reason, "detail": detail or {}}).encode()
         if len(data) > REP_BYTES:

@@ -27,9 +27,12 @@ import gc
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .. import law
 from ..errors import ParameterError, PlantError
@@ -37,7 +40,8 @@ from ..law.frames import SensorFrame
 from ..law.params import ControllerConfig, parse
 from ..units import DEG_PER_RAD
 from .commands import COMMANDS
-from .ipc import Flag, H, MailboxServer, RingWriter, RtFlag, Segment
+from .ipc import Flag, H, JsonObject, MailboxServer, RingWriter, RtFlag, Segment
+from .plant import Plant, PlantCapabilities
 
 PERIOD_NS = 1_000_000
 #: Sleep until this long before the deadline, then spin (docs/realtime.md, "Why the loop is built so").
@@ -167,7 +171,7 @@ class TimingStats:
         Executed ticks recorded.
     """
 
-    def __init__(self, capacity: int = 1 << 16):
+    def __init__(self, capacity: int = 1 << 16) -> None:
         cap = 1 << max(1, (capacity - 1).bit_length())
         self.capacity = cap
         self.mask = cap - 1
@@ -183,7 +187,7 @@ class TimingStats:
         self.t_first_ns = 0
         self.t_last_ns = 0
 
-    def _window(self, a: array.array, skip: int = 0) -> np.ndarray:
+    def _window(self, a: array.array[int], skip: int = 0) -> npt.NDArray[np.int64]:
         n = min(self.count, self.capacity)
         v = np.frombuffer(a, np.int64)
         if self.count <= self.capacity:
@@ -191,7 +195,7 @@ class TimingStats:
         k = self.count & self.mask
         return np.concatenate((v[k:], v[:k]))
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """Statistics over the kept window (allocates; call outside the loop).
 
         Returns
@@ -209,7 +213,7 @@ class TimingStats:
         hz = (n - 1) * 1e9 / span if n > 1 and span > 0 else 0.0
         err = np.abs(per - PERIOD_NS) / 1e3 if per.size else np.zeros(1)
 
-        def pct(x, q):
+        def pct(x: npt.NDArray[np.float64], q: float) -> float:
             return round(float(np.percentile(x, q)), 2) if x.size else 0.0
 
         late_us = late / 1e3 if late.size else np.zeros(1)
@@ -257,8 +261,8 @@ class Loop:
         Where timing is kept (default: the newest 65536 ticks).
     """
 
-    def __init__(self, plant, config: ControllerConfig, segment: Segment | None = None,
-                 period_ns: int = PERIOD_NS, spin_ns: int = SPIN_NS, stats: TimingStats | None = None):
+    def __init__(self, plant: Plant, config: ControllerConfig, segment: Segment | None = None,
+                 period_ns: int = PERIOD_NS, spin_ns: int = SPIN_NS, stats: TimingStats | None = None) -> None:
         self.plant = plant
         self.config = config
         self.tcfg = law.compile_config(config)
@@ -270,14 +274,31 @@ class Loop:
         self.mailbox = MailboxServer(segment) if segment is not None else None
         self.trial_id = 0
         self.trial_label = ""
-        self.state = None
+        self.state: law.TickState | None = None
         self._running = False
         self._stop_requested = False
         self._plant_started = False
-        self._frame = None
+        self._frame: SensorFrame | None = None
         self._base_flags = self._flags()
         self._tare_end_ns = 0        # perf_counter_ns at which a running tare is finished
-        self._tare_status: dict = {"state": "idle", "seq": 0}
+        self._tare_status: JsonObject = {"state": "idle", "seq": 0}
+
+    @property
+    def plant(self) -> Plant:
+        """The plant the loop drives; setting one checks its capabilities (`PlantCapabilities`), once."""
+        return self._plant
+
+    @plant.setter
+    def plant(self, plant: Plant) -> None:
+        self._plant = plant
+        self.capabilities = PlantCapabilities.of(plant)
+
+    @property
+    def tick_state(self) -> law.TickState:
+        """The tick's state; it exists once the loop runs (the only time commands are served)."""
+        if self.state is None:
+            raise RuntimeError("the loop has not started: no tick state yet")
+        return self.state
 
     # -- control from outside the tick (signal handlers, tests) ---------------------------------
     def stop(self) -> None:
@@ -331,13 +352,13 @@ class Loop:
             "tare": self._tare_status,
         })
 
-    def new_config(self, **update) -> ControllerConfig:
+    def new_config(self, **update: Any) -> ControllerConfig:
         """The applied configuration with ``update``'s fields replaced, validated again."""
         doc = self.config.model_dump()
         doc.update(update)
         return parse(ControllerConfig, doc)   # validated again, here, in the controller
 
-    def handle(self, cmd: dict) -> tuple[bool, str, dict]:
+    def handle(self, cmd: JsonObject) -> tuple[bool, str, JsonObject]:
         """Validate and apply one mailbox command; returns (accepted, reason, detail).
 
         A refused command changes nothing. Never raises.
@@ -349,7 +370,7 @@ class Loop:
         except Exception as exc:  # a bad command must never stop the loop
             return False, f"{type(exc).__name__}: {exc}", {}
 
-    def _handle(self, cmd: dict) -> tuple[bool, str, dict]:
+    def _handle(self, cmd: JsonObject) -> tuple[bool, str, JsonObject]:
         op = cmd.get("op")
         operation = COMMANDS.get(op) if isinstance(op, str) else None
         if operation is None:
@@ -359,12 +380,12 @@ class Loop:
             return False, refused[0], refused[1]
         return True, "", {"version": self.config.schedule.version,
                           "humrac_enabled": self.config.humrac_enabled,
-                          "estop": bool(self.state.safety.estop), "trial_id": self.trial_id,
+                          "estop": bool(self.tick_state.safety.estop), "trial_id": self.trial_id,
                           "tare": self._tare_status}
 
     # -- what the mailbox's operations (`controller.runtime.commands`) read and change ----------
     @property
-    def frame(self):
+    def frame(self) -> SensorFrame | None:
         """The latest sensor frame (None before the first tick)."""
         return self._frame
 
@@ -376,7 +397,7 @@ class Loop:
         self.publish_config()
 
     @property
-    def tare_status(self) -> dict:
+    def tare_status(self) -> JsonObject:
         """The static tare's state as published: idle, running, done or refused."""
         return self._tare_status
 
@@ -396,8 +417,11 @@ class Loop:
         """Apply the tare collected so far (idle phase of a tick); publish the outcome."""
         self._tare_end_ns = 0
         seq = self._tare_status["seq"]
+        tare = self.capabilities.tare
         try:
-            segments = self.plant.finish_tare()
+            if tare is None:
+                raise PlantError("this plant has no IMUs to tare")
+            segments = tare.finish_tare()
         except Exception as exc:  # a refused tare, or a surprise: reported, never raised into the loop
             reason = str(exc) if isinstance(exc, PlantError) else f"{type(exc).__name__}: {exc}"
             self._tare_status = {"state": "refused", "seq": seq, "reason": reason}
@@ -410,7 +434,9 @@ class Loop:
 
     def _serve_mailbox(self, now_ns: int, frame: SensorFrame) -> None:
         self._frame = frame
-        mb = self.mailbox
+        mb, seg = self.mailbox, self.segment
+        if mb is None or seg is None:
+            return
         doc = mb.take()
         if isinstance(doc, str):
             mb.answer(False, doc)
@@ -421,7 +447,7 @@ class Loop:
         # (a young generation of one command: microseconds)
         gc.collect(1)
         took = time.perf_counter_ns() - now_ns
-        hdr = self.segment.header
+        hdr = seg.header
         if took > hdr[H.CMD_MAX_NS]:
             hdr[H.CMD_MAX_NS] = took
 
@@ -438,7 +464,7 @@ class Loop:
             self._plant_started = False
             self.plant.stop()
 
-    def run(self, max_ticks: int | None = None, on_start=None) -> TimingStats:
+    def run(self, max_ticks: int | None = None, on_start: Callable[[], object] | None = None) -> TimingStats:
         """Start the plant (unless `start_plant` did) and run ticks until `stop` or ``max_ticks``.
 
         The plant is stopped when this returns or raises.
@@ -481,10 +507,11 @@ class Loop:
         lat_a, per_a, comp_a = ts.lateness_ns, ts.period_ns, ts.compute_ns
         mask = ts.mask
         ring = self.ring
+        # without a segment only ``publish`` is None: the tick calls the other two only after it
         publish = ring.publish if ring is not None else None
-        counters = ring.publish_counters if ring is not None else None
-        pending = self.mailbox.pending if self.mailbox is not None else None
-        st = self.state
+        counters = ring.publish_counters if ring is not None else _no_counters
+        pending = self.mailbox.pending if self.mailbox is not None else _nothing_pending
+        st = self.tick_state
         ss = st.safety
         tcfg = self.tcfg
         version = tcfg.version
@@ -560,7 +587,15 @@ class Loop:
         ts.late_250us, ts.late_1ms = n250, n1ms
         ts.max_lateness_ns, ts.max_compute_ns = max_late, max_comp
         ts.t_last_ns = prev_wake
-        if counters is not None:
+        if ring is not None:
             counters(k, overruns, n250, n1ms, max_late, max_comp, prev_wake)
 
 
+def _no_counters(ticks: int, overruns: int, late_250us: int, late_1ms: int, max_lateness_ns: int,
+                 max_compute_ns: int, heartbeat_ns: int) -> None:
+    """`RingWriter.publish_counters` of a loop without a segment."""
+
+
+def _nothing_pending() -> bool:
+    """`MailboxServer.pending` of a loop without a segment."""
+    return False

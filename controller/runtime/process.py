@@ -16,10 +16,14 @@ import os
 import signal
 import sys
 import traceback
+from collections.abc import Callable
+from types import FrameType
+from typing import Literal
 
 from ..errors import PlantError
 from ..law.params import ControllerConfig
 from .ipc import PLANT_CODES, H, Lifecycle, Segment
+from .plant import Plant, PlantCapabilities
 
 
 def die_with_parent(parent_pid: int | None) -> None:
@@ -31,7 +35,7 @@ def die_with_parent(parent_pid: int | None) -> None:
 
 
 def make_plant(kind: str, profile: str | None = None, factory: str | None = None, sim_plant: str = "patient",
-               subject: str = "S1"):
+               subject: Literal["S1", "S2", "A"] = "S1") -> tuple[Plant, ControllerConfig, Callable[[], None]]:
     """Build the plant to drive.
 
     Parameters
@@ -55,13 +59,14 @@ def make_plant(kind: str, profile: str | None = None, factory: str | None = None
     Returns
     -------
     (plant, ControllerConfig, cleanup)
-        The plant, the configuration to start it with, and a callable to run after the plant
-        stopped (it ends the emulators).
+        The plant, the configuration to start it with (its own, `HasDefaultConfig`, else the
+        default), and a callable to run after the plant stopped (it ends the emulators).
     """
     cleanup = _nothing
+    plant: Plant
     if factory:
         mod, _, name = factory.partition(":")
-        plant = getattr(importlib.import_module(mod), name)()
+        plant = getattr(importlib.import_module(mod), name)()   # the callable named on the command line
     elif kind == "sim" and sim_plant == "replay":
         from ..sim.walking import WalkingSim
 
@@ -91,8 +96,8 @@ def make_plant(kind: str, profile: str | None = None, factory: str | None = None
         cleanup = rig.stop
     else:
         raise ValueError(f"unknown plant {kind!r}: use sim or hardware")
-    config = getattr(plant, "default_config", None)
-    return plant, (config() if callable(config) else ControllerConfig()), cleanup
+    defaults = PlantCapabilities.of(plant).defaults
+    return plant, (defaults.default_config() if defaults is not None else ControllerConfig()), cleanup
 
 
 def _nothing() -> None:
@@ -125,10 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     seg.header[H.WRITER_PID] = os.getpid()
     seg.header[H.PLANT] = PLANT_CODES[args.plant]
     seg.set_state(Lifecycle.STARTING)
-    stop_requested = []
-    lp = None
+    stop_requested: list[int] = []
+    lp: rt.Loop | None = None
 
-    def on_signal(signum, _frame):
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
         stop_requested.append(signum)
         if lp is not None:
             lp.stop()

@@ -13,17 +13,12 @@ import json
 import math
 import os
 import sys
-import time
 from pathlib import Path
 
-#: Exit status of a refused argument or gains file: nothing was run.
-EXIT_USAGE = 2
+from ..console import EXIT_USAGE, ProgressBar, UsageError
+
 #: Longest walk `run_walk` takes, s.
 MAX_SECONDS = 3600.0
-
-
-class UsageError(ValueError):
-    """An argument or the gains file is refused; the message says what to fix."""
 
 
 def load_gains(path: str | Path, mode: str) -> dict:
@@ -108,33 +103,6 @@ def patient_options(args):
         return parse(PatientOptions, doc)
     except ParameterError as exc:
         raise UsageError(f"the patient is {exc}") from None
-
-
-class ProgressBar:
-    """A one-line bar on a terminal: ``progress(fraction)`` with fraction 0..1."""
-
-    WIDTH = 30
-
-    def __init__(self, stream, label: str):
-        self.stream = stream
-        self.label = label
-        self._t0 = time.monotonic()
-        self._shown = -1
-
-    def __call__(self, fraction: float, *_ignored) -> None:
-        n = max(0, min(self.WIDTH, int(fraction * self.WIDTH)))
-        pct = int(100 * fraction)
-        if pct == self._shown:
-            return
-        self._shown = pct
-        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (self.WIDTH - n)}] {pct:3d} % "
-                          f"{time.monotonic() - self._t0:5.1f} s")
-        self.stream.flush()
-
-    def close(self) -> None:
-        """Clear the line."""
-        self.stream.write("\r" + " " * (len(self.label) + self.WIDTH + 20) + "\r")
-        self.stream.flush()
 
 
 def _fmt(v) -> str:

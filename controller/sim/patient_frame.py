@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from ..law.frames import Contact, SensorFrame
 from ..units import DEG_PER_RAD, G_M_S2
-from .patient import VirtualPatient
+from .patient import PatientOptions, VirtualPatient
 from .patient import body as B
 
 #: Load under a heel or toe sphere that counts as contact, share of body weight (as
@@ -29,7 +29,7 @@ _S_HEEL, _S_TOE = int(Contact.SOUND_HEEL), int(Contact.SOUND_TOE)
 class PatientPlant(VirtualPatient):
     """`VirtualPatient` with the whole body in its frame (a `controller.runtime.plant.Plant`)."""
 
-    def __init__(self, options=None):
+    def __init__(self, options: PatientOptions | None = None) -> None:
         super().__init__(options)
         self._contact_n = CONTACT_BW * G_M_S2 * self.mass_kg
         self._hip0_m = self.geometry.hip_height_m

@@ -629,18 +629,18 @@ def write_figures(res: dict[str, StanceResult], out: Path, perturbation: dict | 
 def main(args) -> int:
     """Entry point of ``kneetune reproduce`` (args: json, out, height, mass, seed, seeds,
     perturbation, loads, clme)."""
-    n_seeds = getattr(args, "seeds", DEFAULT_SEEDS)
+    n_seeds = args.seeds
     if n_seeds < 0 or n_seeds > 1000:
         sys.stderr.write(f"error: --seeds must be 0..1000, got {n_seeds}\n")
         return 2
     try:
-        opt = StanceOptions(height_m=args.height, mass_kg=args.mass, loads=getattr(args, "loads", "inverse_dynamics"))
-        spec = PerturbationSpec(design=getattr(args, "perturbation", "paper"))
+        opt = StanceOptions(height_m=args.height, mass_kg=args.mass, loads=args.loads)
+        spec = PerturbationSpec(design=args.perturbation)
     except ValueError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
     doc, res = run_all(args.height, args.mass, args.seed, opt=opt, n_seeds=n_seeds, spec=spec,
-                       clme=getattr(args, "clme", "given"))
+                       clme=args.clme)
     if args.out:
         write_figures(res, Path(args.out), doc["perturbation"]["draw"])
     if args.json:

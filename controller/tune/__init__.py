@@ -11,5 +11,5 @@ def __getattr__(name: str):
     if name in __all__:
         from . import study
 
-        return getattr(study, name)
+        return getattr(study, name)   # a lazy re-export: the name asked for, from the module that defines it
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,7 +13,9 @@ import sys
 import time
 from pathlib import Path
 
-from ..sim.cli import EXIT_USAGE, ProgressBar, UsageError, load_gains
+from ..console import EXIT_USAGE, ProgressBar, UsageError
+from ..paths import default_data_dir, tuning_storage
+from ..sim.cli import load_gains
 
 #: rows of the predicted-metrics table: key, label, digits
 ROWS = (("stance_rmse_deg", "stance RMSE, deg", 2), ("full_cycle_fraction", "full FSM cycles, share", 3),
@@ -23,9 +25,7 @@ ROWS = (("stance_rmse_deg", "stance RMSE, deg", 2), ("full_cycle_fraction", "ful
 
 
 def default_storage(data_dir: str | None) -> str:
-    """The optuna storage URL of the studies in ``data_dir`` (default: the server's), created if missing."""
-    from server.settings import default_data_dir, tuning_storage
-
+    """The optuna storage URL of the studies in ``data_dir`` (default: the data directory), created if missing."""
     d = Path(data_dir) if data_dir else default_data_dir()
     d.mkdir(parents=True, exist_ok=True)
     return tuning_storage(d)

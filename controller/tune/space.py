@@ -104,7 +104,7 @@ class SearchSpace:
         self.model = model
         coords = []
         for s in STATES:
-            g = getattr(start, s)
+            g = getattr(start, s)   # pydantic fields read by the names in STATES and MODEL_FIELDS
             for name in MODEL_FIELDS[model]:
                 lo, hi = safe_bounds(name)
                 v = getattr(g, name)
@@ -112,7 +112,7 @@ class SearchSpace:
                 coords.append(Coordinate(s, name, lo, hi, v, squared=True))
             if thresholds:
                 for name in THRESHOLD_FIELDS:
-                    v = getattr(g, name)
+                    v = getattr(g, name)   # by the names in THRESHOLD_FIELDS
                     if v is None:
                         continue
                     lo, hi = safe_bounds(name)

@@ -329,6 +329,7 @@ def _rank(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, start: 
             add_hip_excess(walks, start_hip)
             if gain > 0 and first.value - _mean_cost(walks) >= SPARSE_KEEP * gain:
                 proposal = sparse
+    # the start schedule's pydantic fields, read by the state and field names the search changed
     changes = [{"field": f"{st}.{f}", "state": st, "name": f, "from": getattr(getattr(start, st), f),
                 "to": diff[st][f], "effect_cost": effect[(st, f)], "in_proposal": f in proposal.get(st, {})}
                for st, f in order]
@@ -356,7 +357,7 @@ def _propose(study, space: SearchSpace, scorer: _Scorer, opts: TuneOptions, star
     diff: dict[str, dict[str, float]] = {}
     for s, fields in change.items():
         for f, v in fields.items():
-            if v != getattr(getattr(start, s), f):
+            if v != getattr(getattr(start, s), f):   # the start's value of the field, by its names
                 diff.setdefault(s, {})[f] = v
     proposal, changes = _rank(study, space, scorer, opts, start, diff) if diff else ({}, [])
     sched = space.schedule(proposal)

@@ -127,7 +127,7 @@ def test_hub_feeds_a_fast_client_while_a_stalled_one_only_loses_its_own_batches(
 
     import numpy as np
 
-    from controller.runtime.ipc import RECORD_DTYPE, Batch
+    from controller.runtime.ipc import RECORD_DTYPE, Batch, TickClock
 
     class Reader:
         tick = 0
@@ -137,6 +137,9 @@ def test_hub_feeds_a_fast_client_while_a_stalled_one_only_loses_its_own_batches(
             rec["tick"] = np.arange(self.tick, self.tick + 20)
             self.tick += 20
             return Batch(rec, 0)
+
+        def tick_clock(self):
+            return TickClock(0, 0)
 
     class Tele:
         def reader(self, start="latest"):

@@ -26,10 +26,11 @@ Faults (`Fault`), per device: ``drop`` N frames, ``bad_checksum`` on N frames,
 ``unplug`` (close the pty; re-create it after ``duration_s``, or never if 0), ``jitter``
 (hold the output back by a random 0..N ms, for ``duration_s``: bytes late, none lost).
 
-Modules: `faults` (`Fault`, `parse_faults`, the fault state of a `Device`), `replay` (`Gait`,
-Winter's stride played back), `coupled` (`PatientGait`, `SimGait`: closed-loop physics), `board`
-(`KneeBoardEmulator`, on `controller.hw.actuator.SeriesElasticActuator`), `imu` (`YostEmulator`), `pty`
-(`Pty`), `rig` (`EmulatorRig`, `emulated_profile`, the 1 kHz rig loop).
+Modules: `faults` (`Fault`, `parse_faults`, `Device`: what the rig drives, and its fault state),
+`physics` (`Kinematics`, what the devices read; `TorqueDriven`, a physics the board's actuator
+drives), `replay` (`Gait`, Winter's stride played back), `coupled` (`PatientGait`, `SimGait`:
+closed-loop physics), `board` (`KneeBoardEmulator`, on `controller.sea.SeriesElasticActuator`),
+`imu` (`YostEmulator`), `pty` (`Pty`), `rig` (`EmulatorRig`, `emulated_profile`, the 1 kHz rig loop).
 """
 
 from .faults import FAULT_KINDS, Fault, parse_faults

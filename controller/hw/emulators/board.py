@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import struct
 
+from ...sea import SeriesElasticActuator
 from ...units import RAD_PER_DEG
 from .. import kneeboard as kb
-from ..actuator import SeriesElasticActuator
 from ..profile import HardwareProfile
 from .faults import Device
-from .replay import Gait
+from .physics import Kinematics, TorqueDriven
 
 
 class KneeBoardEmulator(Device):
@@ -19,17 +19,19 @@ class KneeBoardEmulator(Device):
     ----------
     profile : HardwareProfile
         Encoder resolution, calibration offsets and actuator constants to emulate.
-    gait : Gait
-        Source of the knee motion (the joint side of the spring).
+    gait : Kinematics
+        Source of the knee motion (the joint side of the spring); a `TorqueDriven` one is driven
+        by the actuator's spring torque.
     passive_damping_a_per_rad_s : float
         Drive current per motor speed in passive damping (shorted windings), A s/rad.
     """
 
-    def __init__(self, profile: HardwareProfile, gait: Gait, *, seed: int = 1,
+    def __init__(self, profile: HardwareProfile, gait: Kinematics, *, seed: int = 1,
                  passive_damping_a_per_rad_s: float = 0.01, hw_estop: bool = False):
         super().__init__(seed)
         self.p = profile
         self.gait = gait
+        self._driven = gait if isinstance(gait, TorqueDriven) else None
         self.side = profile.prosthetic_side
         self.sea = SeriesElasticActuator(profile.actuator)
         self.b_pd = passive_damping_a_per_rad_s
@@ -135,9 +137,9 @@ class KneeBoardEmulator(Device):
             self.tripped = True
             self.watchdog_trips += 1
         mode = self.effective_mode()
-        g = self.gait
-        if getattr(g, "coupled", False):
-            # the walking simulator behind the joint: the spring torque drives the leg
+        g = self._driven
+        if g is not None:
+            # a simulated leg behind the joint: the spring torque drives it
             h = g.DT_S / g.SUB_STEPS
             for _ in range(g.due(now)):
                 th0, w0 = g.knee_rad, g.knee_rad_s
@@ -155,7 +157,7 @@ class KneeBoardEmulator(Device):
             while t_sim < t_us:
                 h_us = min(250, t_us - t_sim)
                 t_sim += h_us
-                kd, _ = g.knee(self.side, t_sim * 1e-6)
+                kd, _ = self.gait.knee(self.side, t_sim * 1e-6)
                 self.sea.step(h_us * 1e-6, self._drive_current_a(mode), kd * RAD_PER_DEG)
                 self.knee_deg = kd
             self.true_torque_nm = self.sea.spring_torque_nm(self.knee_deg * RAD_PER_DEG)
@@ -220,4 +222,4 @@ class KneeBoardEmulator(Device):
                 "knee_deg": self.knee_deg, "current_a": self.sea.current_a,
                 "corrupt_from_host": self.decoder.corrupt, "sent": self.sent, "dropped": self.dropped,
                 "pending_faults": self.pending_faults(),
-                **(self.gait.truth() if getattr(self.gait, "coupled", False) else {})}
+                **(self._driven.truth() if self._driven is not None else {})}

@@ -1,7 +1,8 @@
 """Closed-loop physics behind the devices: the board's SEA drives a simulated leg every 1 ms.
 
 `PatientGait` couples the virtual patient (the default), `SimGait` the walking simulator's
-leg; both offer the `replay.Gait` interface (``segment``, ``knee``) the devices read.
+leg; both are `physics.TorqueDriven`: the `physics.Kinematics` the devices read (``segment``,
+``knee``), driven by the board's actuator.
 """
 
 from __future__ import annotations
@@ -9,13 +10,13 @@ from __future__ import annotations
 import math
 
 from ...units import DEG_PER_RAD, RAD_PER_DEG
+from .physics import TorqueDriven
 
 
-class _CoupledPhysics:
+class _CoupledPhysics(TorqueDriven):
     """What the two closed-loop physics share: 1 ms steps driven by the board's SEA, caught up
     to the rig's clock (`due`); subclasses set ``t_next_s`` and implement ``step``."""
 
-    coupled = True
     walk = True
     DT_S = 0.001
     SUB_STEPS = 4

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import random
+from abc import ABC, abstractmethod
+from typing import Any
 
 from ..profile import IMU_NAMES
 
@@ -58,8 +60,8 @@ def parse_faults(spec: str) -> list[tuple[float, str, Fault]]:
     return sorted(out, key=lambda x: x[0])
 
 
-class Device:
-    """Common fault state of an emulated device."""
+class Device(ABC):
+    """An emulated device as the rig drives it (`boot`, `feed`, `tick`, `state`), and the fault state all share."""
 
     def __init__(self, seed: int):
         self.rng = random.Random(seed)
@@ -73,6 +75,22 @@ class Device:
         self.jitter_ms = 0
         self.sent = 0
         self.dropped = 0
+
+    @abstractmethod
+    def boot(self, now: float) -> None:
+        """Power-on state at rig time ``now``, s (also after a re-plug)."""
+
+    @abstractmethod
+    def feed(self, data: bytes, now: float) -> bytes | None:
+        """Bytes from the host; the replies due at once, if any."""
+
+    @abstractmethod
+    def tick(self, now: float) -> bytes:
+        """Advance to ``now`` and return the bytes to send."""
+
+    @abstractmethod
+    def state(self) -> dict[str, Any]:
+        """Ground truth for tests."""
 
     def inject(self, fault: Fault, now: float) -> None:
         k = fault.kind

@@ -9,7 +9,7 @@ from typing import ClassVar
 from ...units import G_M_S2, RAD_PER_DEG
 from .. import yost
 from .faults import Device
-from .replay import Gait
+from .physics import Kinematics
 
 
 class YostEmulator(Device):
@@ -22,7 +22,7 @@ class YostEmulator(Device):
     ARGS: ClassVar[dict[int, int]] = {0x00: 0, 0x26: 0, 0x27: 0, 0x50: 8, 0x52: 12, 0x55: 0, 0x56: 0, 0x5F: 4, 0x60: 0,
             0xDD: 4, 0xDE: 0, 0xE6: 0, 0xED: 0, 0xE8: 0}
 
-    def __init__(self, name: str, gait: Gait, *, serial_number: int, seed: int = 2,
+    def __init__(self, name: str, gait: Kinematics, *, serial_number: int, seed: int = 2,
                  noise_gyro_rad_s: float = 0.002, noise_accel_g: float = 0.002):
         super().__init__(seed)
         self.name = name

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from ...units import DEG_PER_RAD
+from .physics import Kinematics
 
 
-class Gait:
+class Gait(Kinematics):
     """Periodic sagittal kinematics of both legs from Winter (2009) Table A.3 (right leg).
 
     One stride is the toe-off to toe-off cycle (0.987 s); the left leg is the same cycle

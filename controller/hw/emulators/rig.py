@@ -10,7 +10,8 @@ import threading
 import time
 from pathlib import Path
 
-from ..profile import IMU_NAMES, HardwareProfile, default_actuator, default_torque_loop
+from ...sea import default_actuator, default_torque_loop
+from ..profile import IMU_NAMES, HardwareProfile
 from .board import KneeBoardEmulator
 from .coupled import PatientGait, SimGait
 from .faults import Device, Fault

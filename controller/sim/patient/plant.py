@@ -2,7 +2,7 @@
 
 Each ``write`` advances the body by 1 ms: the commanded knee torque reaches the prosthetic
 knee through the ANGELAA series-elastic actuator under its PI torque loop
-(`controller.hw.actuator.SeriesElasticActuator`, `controller.hw.actuator.TorqueLoopPI`,
+(`controller.sea.SeriesElasticActuator`, `controller.sea.TorqueLoopPI`,
 sub-stepped at 250 us with the one-tick current delay, as the emulated board does) or as an
 ideal torque source; the human controller (`controller.sim.patient.human`) drives hips, sound
 knee and ankle, the hip hike and the handrails; MuJoCo integrates (1 ms, implicitfast).
@@ -25,9 +25,8 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ...hw.actuator import SeriesElasticActuator, TorqueLoopPI
-from ...hw.profile import default_actuator, default_torque_loop
 from ...law.frames import Command, DriveMode, SensorFrame
+from ...sea import SeriesElasticActuator, TorqueLoopPI, default_actuator, default_torque_loop
 from ..gait import stride_table
 from ..noise import SensorNoise
 from . import body as B

@@ -2,8 +2,7 @@
 
 import math
 
-from controller.hw.actuator import SeriesElasticActuator
-from controller.hw.profile import default_actuator
+from controller.sea import SeriesElasticActuator, default_actuator
 
 
 def test_advance_is_n_steps_bit_for_bit_and_returns_their_mean_spring_torque():

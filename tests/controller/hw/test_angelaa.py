@@ -16,12 +16,11 @@ import pytest
 
 from controller.errors import PlantError
 from controller.hw import kneeboard as kb
-from controller.hw.actuator import TorqueLoopPI
 from controller.hw.angelaa import AngelaaHardware, _Board
 from controller.hw.emulators import EmulatorRig, emulated_profile
-from controller.hw.profile import default_actuator, default_torque_loop
 from controller.hw.testing import emulated_plant, measure_torque_step
 from controller.law.frames import Command, DriveMode
+from controller.sea import TorqueLoopPI, default_actuator, default_torque_loop
 
 from ...support.realtime import host_realtime
 

@@ -1,13 +1,52 @@
-"""The series-elastic actuator: its physics (`SeriesElasticActuator`, for the emulated board and the
-virtual patient) and the host's PI torque loop on it (`TorqueLoopPI`, for the ANGELAA plant and
-the patient).
+"""The series-elastic actuator (SEA) of the ANGELAA knee: its constants, its physics, the PI torque loop on it.
+
+Shared by the hardware (`controller.hw`: the profile's constants, the host's torque loop in
+`controller.hw.angelaa`, the emulated board) and the virtual patient (`controller.sim.patient`,
+whose knee is driven through the same SEA and loop), so neither package imports the other for it.
+
+- `Actuator`, `TorqueLoop`: the validated constants and gains (sections of the hardware profile).
+- `SeriesElasticActuator`: motor, gear and spring driving a joint of prescribed motion.
+- `TorqueLoopPI`: the PI controller on the measured spring torque, output a motor current.
+- `default_actuator`, `default_torque_loop`: plausible constants and gains for emulation.
 """
 
 from __future__ import annotations
 
 import math
 
-from .profile import Actuator, TorqueLoop
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class Actuator(_Frozen):
+    """Series-elastic actuator constants (Pfeifer et al. 2015 values are not public: measure them)."""
+
+    motor_inertia_kg_m2: float = Field(gt=0, le=1e-2, description="rotor inertia at the motor shaft, kg m^2")
+    gear_ratio: float = Field(gt=1, le=1000, description="motor angle / spring-input angle, -")
+    spring_stiffness_nm_rad: float = Field(gt=0, le=10000,
+                                           description="spring stiffness at the joint, Nm/rad")
+    torque_constant_nm_a: float = Field(gt=0, le=1, description="motor torque constant, Nm/A")
+    current_limit_a: float = Field(gt=0, le=30, description="motor current limit, A, (0, 30]")
+    motor_counts_per_rev: int = Field(gt=0, le=1 << 24, description="motor encoder counts per motor turn")
+
+    @property
+    def torque_limit_nm(self) -> float:
+        """Largest joint torque the current limit allows, Nm."""
+        return self.current_limit_a * self.torque_constant_nm_a * self.gear_ratio
+
+
+class TorqueLoop(_Frozen):
+    """PI torque controller on the measured SEA torque (Fig. 1, inner loop), at the tick rate."""
+
+    kp_a_nm: float = Field(ge=0, le=10, description="proportional gain, A per Nm of torque error")
+    ki_a_nm_s: float = Field(ge=0, le=1000, description="integral gain, A per Nm s of torque error")
+    kd_a_s_nm: float = Field(default=0.0, ge=0, le=1,
+                             description="damping on the measured torque rate, A s/Nm (0: pure PI)")
+    feedforward: float = Field(default=1.0, ge=0, le=1.5,
+                               description="share of tau_d / (k_t N) added as current feed-forward, -")
 
 
 class SeriesElasticActuator:
@@ -110,3 +149,20 @@ class TorqueLoopPI:
         self.saturated = out != u
         self.output_a = out
         return out
+
+
+def default_actuator() -> Actuator:
+    """Plausible SEA constants for emulation only (the real ones come from the actuator's datasheet)."""
+    return Actuator(motor_inertia_kg_m2=1.0e-5, gear_ratio=100.0, spring_stiffness_nm_rad=300.0,
+                    torque_constant_nm_a=0.03, current_limit_a=20.0, motor_counts_per_rev=4096)
+
+
+def default_torque_loop() -> TorqueLoop:
+    """Gains tuned on the emulated SEA of `default_actuator` (tests/controller/hw/test_angelaa.py).
+
+    With exact feed-forward the integral only corrects model error, so it is kept slow: a
+    faster one winds up during the rise and overshoots. The motor-spring mode of this
+    actuator is lightly damped (about 9 Hz, damping ratio 0.2), so a pure PI (kd = 0) rings;
+    the damping term on the measured torque rate settles it.
+    """
+    return TorqueLoop(kp_a_nm=0.2, ki_a_nm_s=0.5, kd_a_s_nm=0.012, feedforward=1.0)
