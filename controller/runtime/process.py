@@ -15,15 +15,17 @@ import importlib
 import os
 import signal
 import sys
-import traceback
 from collections.abc import Callable
 from types import FrameType
 from typing import Literal
 
 from ..errors import PlantError
 from ..law.params import ControllerConfig
+from ..logs import configure, fields, logger
 from .ipc import PLANT_CODES, H, Lifecycle, Segment
 from .plant import Plant, PlantCapabilities
+
+log = logger("controller")
 
 
 def die_with_parent(parent_pid: int | None) -> None:
@@ -123,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    configure()
     from . import loop as rt  # heavy imports (numpy, numba kernels) after the cheap checks
 
     die_with_parent(args.parent_pid)
@@ -157,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                 status = rt.enter_realtime(args.priority, args.cpu)
             seg.header[H.RT_FLAGS] = status.flags
             for w in status.warnings:
-                print(f"kneetune controller: warning: {w}", file=sys.stderr, flush=True)
+                log.warning(f"{w}  {fields(event='realtime', granted=bool(status.flags))}")
             rt.freeze_heap()
             lp.run(on_start=lambda: seg.set_state(Lifecycle.RUNNING))
         finally:
@@ -165,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                 lp.stop_plant()
             cleanup()
     except Exception as exc:
-        traceback.print_exc()
+        log.exception(f"the controller failed  {fields(event='failed', error=type(exc).__name__)}")
         seg.set_error(f"{type(exc).__name__}: {exc}")
         seg.set_state(Lifecycle.FAILED, 1)
         return 1
