@@ -46,8 +46,7 @@ def install_api(app: FastAPI, web: bool = True) -> None:
     for router in ROUTERS:
         app.include_router(router)
     errors.install(app)
-    if not hasattr(app.state, "report_jobs"):
-        app.state.report_jobs = ReportJobs()
+    app.state.report_jobs = ReportJobs()
     app.middleware("http")(security_headers)
     if web:
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
