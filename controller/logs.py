@@ -48,6 +48,18 @@ class SafeStreamHandler(logging.StreamHandler[TextIO]):
         pass
 
 
+class ConsoleHandler(SafeStreamHandler):
+    """`SafeStreamHandler` on whatever ``sys.stderr`` is when a line is written (a redirected or captured
+    console included), as logging's last-resort handler does."""
+
+    def __init__(self) -> None:
+        logging.Handler.__init__(self)
+
+    @property
+    def stream(self) -> TextIO:  # type: ignore[override]  # logging's own last-resort handler does the same
+        return sys.stderr
+
+
 class SafeRotatingFileHandler(logging.handlers.RotatingFileHandler):
     """The log file, rotated by size; a line or a rotation the disk refuses is dropped."""
 
@@ -65,7 +77,7 @@ def configure(log_dir: Path | None = None, level: int = logging.INFO, stream: Te
     root.setLevel(level)
     root.propagate = False
     formatter = logging.Formatter(FORMAT, DATE_FORMAT)
-    console = SafeStreamHandler(stream if stream is not None else sys.stderr)
+    console = SafeStreamHandler(stream) if stream is not None else ConsoleHandler()
     console.setFormatter(formatter)
     root.addHandler(console)
     if log_dir is not None:

@@ -1,1 +1,1 @@
-"""The web side of kneetune: FastAPI app, auth, routes, telemetry streaming, viser scene, CLI."""
+"""The web side of kneetune: FastAPI app, accounts and auth, routes, telemetry streaming, viser scene, CLI."""

@@ -15,6 +15,7 @@ from sessions.store import Store, open_store
 from sessions.tuning import TuningJobs
 
 from . import errors, viser_scene
+from .accounts import Accounts
 from .auth import announce_setup
 from .deps import attach_state
 from .fall_log import FallLog
@@ -64,7 +65,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        announce_setup(app.state.store, app.state.setup_token, settings.host, settings.port)
+        announce_setup(Accounts(app.state.store), app.state.setup_token, settings.host, settings.port)
         scene = viser_scene.start_for(app)
         viser_scene.write_view_file(settings, scene)
         falls = FallLog(app.state.telemetry, Records(app.state.store)).start()

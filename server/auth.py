@@ -39,7 +39,8 @@ from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 
 from controller.logs import logger
-from sessions.store import LoginSession, Store, User
+
+from .accounts import Accounts, LoginSession, User
 
 COOKIE_NAME = "kneetune_session"
 DEVICE_COOKIE = "kneetune_device"
@@ -73,9 +74,9 @@ def check_password_rules(password: str) -> str | None:
     return None
 
 
-def authenticate(store: Store, name: str, password: str) -> User | None:
+def authenticate(accounts: Accounts, name: str, password: str) -> User | None:
     """The account if ``password`` is right, else None (constant work for unknown names)."""
-    found = store.user_with_hash(name)
+    found = accounts.user_with_hash(name)
     if found is None:
         with contextlib.suppress(VerificationError):
             _hasher.verify(_DUMMY_HASH, password)
@@ -86,23 +87,23 @@ def authenticate(store: Store, name: str, password: str) -> User | None:
     except (VerificationError, InvalidHashError):
         return None
     if _hasher.check_needs_rehash(stored):
-        store.set_password_hash(user.id, hash_password(password))
+        accounts.set_password_hash(user.id, hash_password(password))
     return user
 
 
-def open_session(store: Store, user: User, ttl_s: float) -> tuple[str, str]:
-    """Start a browser session for ``user``; returns (cookie token, CSRF token)."""
+def open_session(accounts: Accounts, user: User, ttl_s: float) -> tuple[str, str]:
+    """Start a browser session for ``user`` lasting ``ttl_s`` seconds; returns (cookie token, CSRF token)."""
     token = secrets.token_urlsafe(32)
     csrf = secrets.token_urlsafe(24)
-    store.add_login_session(token, user.id, csrf, ttl_s)
+    accounts.add_login_session(token, user.id, csrf, ttl_s)
     return token, csrf
 
 
-def session_of(store: Store, token: str | None) -> LoginSession | None:
+def session_of(accounts: Accounts, token: str | None) -> LoginSession | None:
     """The live session of a cookie token, or None."""
     if not token or len(token) > 128:
         return None
-    return store.login_session(token)
+    return accounts.login_session(token)
 
 
 def role_allows(role: str, needed: str) -> bool:
@@ -324,13 +325,13 @@ class SetupToken:
             self._token = token
 
 
-def announce_setup(store: Store, setup: SetupToken, host: str, port: int) -> str | None:
+def announce_setup(accounts: Accounts, setup: SetupToken, host: str, port: int) -> str | None:
     """While no account exists: issue the setup token and print its link on this console only.
 
     The token travels in the URL fragment, which browsers never send to the server, so it
     does not end up in access logs. Returns the link (None when accounts exist).
     """
-    if store.user_count():
+    if accounts.user_count():
         return None
     shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     if ":" in shown:

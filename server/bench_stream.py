@@ -103,12 +103,13 @@ def private_serve(role: str) -> tuple[subprocess.Popen, int, str]:
     account ``bench`` of ``role``: the process, its HTTP port and the password."""
     from sessions.store import open_store
 
+    from .accounts import Accounts
     from .auth import hash_password
 
     data_dir = Path(tempfile.mkdtemp(prefix="kneetune-bench-"))
     password = secrets.token_urlsafe(12)
     store = open_store(data_dir)
-    store.add_user("bench", role, hash_password(password))
+    Accounts(store).add_user("bench", role, hash_password(password))
     store.close()
     for _ in range(3):   # a free port another process took before the server bound it: new ports
         port = _free_port()

@@ -6,10 +6,10 @@ Route signatures read as a list of what a handler needs::
 
 Everything long-lived hangs off ``app.state``: ``settings``, ``telemetry`` (the controller
 segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`; its
-clinical tables through `RecordsDep`), ``limiter`` (`server.auth.LoginLimiter`), ``devices``
-(`server.auth.DeviceKeys`), ``setup_token`` (`server.auth.SetupToken`), ``command_lock`` and
-``tuning_runner`` (`server.tuning_runner.TuningRunner`; its jobs through `TuningJobsDep`) (set by
-`attach_state`).
+clinical tables through `RecordsDep`, its accounts and login sessions through `AccountsDep`),
+``limiter`` (`server.auth.LoginLimiter`), ``devices`` (`server.auth.DeviceKeys`), ``setup_token``
+(`server.auth.SetupToken`), ``command_lock`` and ``tuning_runner`` (`server.tuning_runner.TuningRunner`;
+its jobs through `TuningJobsDep`) (set by `attach_state`).
 
 Access rules, applied here once: no valid session cookie -> 401; a mutating method without
 the session's CSRF token or from a foreign Origin -> 403; a role below the route's -> 403.
@@ -27,10 +27,11 @@ from fastapi import Depends, FastAPI, HTTPException, Request, status
 
 from controller.runtime.ipc import Reply
 from sessions.records import Records
-from sessions.store import LoginSession, Store, User
+from sessions.store import Store
 from sessions.tuning import TuningJobs
 
 from . import auth
+from .accounts import Accounts, LoginSession, User
 from .settings import Settings
 from .telemetry import Telemetry
 from .tuning_runner import TuningRunner
@@ -97,6 +98,11 @@ def get_records(store: StoreDep) -> Records:
     return Records(store)
 
 
+def get_accounts(store: StoreDep) -> Accounts:
+    """The dashboard accounts and login sessions of the app's store."""
+    return Accounts(store)
+
+
 def get_data_dir(settings: SettingsDep) -> Path:
     """The data directory (recordings, custom protocols and instruments)."""
     return Path(settings.data_dir)
@@ -113,14 +119,15 @@ def get_tuning_runner(request: Request) -> TuningRunner:
 
 
 RecordsDep = Annotated[Records, Depends(get_records)]
+AccountsDep = Annotated[Accounts, Depends(get_accounts)]
 DataDirDep = Annotated[Path, Depends(get_data_dir)]
 TuningJobsDep = Annotated[TuningJobs, Depends(get_tuning_jobs)]
 TuningRunnerDep = Annotated[TuningRunner, Depends(get_tuning_runner)]
 
 
-def get_login_session(request: Request, store: StoreDep) -> LoginSession:
+def get_login_session(request: Request, accounts: AccountsDep) -> LoginSession:
     """The caller's session: 401 without one; 403 for a mutating request failing the CSRF checks."""
-    session = auth.session_of(store, request.cookies.get(auth.COOKIE_NAME))
+    session = auth.session_of(accounts, request.cookies.get(auth.COOKIE_NAME))
     if session is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "log in first")
     if request.method not in _SAFE_METHODS:

@@ -149,12 +149,14 @@ class Soak:
 
     # -- the served system ------------------------------------------------------------------
     def start(self) -> None:
+        from server.accounts import Accounts
         from server.auth import hash_password
         from sessions.store import open_store
 
         store = open_store(self.data_dir)
-        if store.user_with_hash(USER) is None:
-            store.add_user(USER, "therapist", hash_password(self.password))
+        accounts = Accounts(store)
+        if accounts.user_with_hash(USER) is None:
+            accounts.add_user(USER, "therapist", hash_password(self.password))
         store.close()
         env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
         with open(self.log_path, "wb") as log:

@@ -28,10 +28,9 @@ from controller.runtime.ipc import IpcError, RingReader
 from controller.runtime.loop import PERIOD_NS
 
 from . import auth
+from .accounts import Accounts
 
 if TYPE_CHECKING:
-    from sessions.store import Store
-
     from .telemetry import Telemetry
 
 router = APIRouter(tags=["stream"])
@@ -213,12 +212,12 @@ def _hub(ws: WebSocket) -> StreamHub:
     return hub
 
 
-async def _admitted(ws: WebSocket, store: Store, token: str | None) -> bool:
+async def _admitted(ws: WebSocket, accounts: Accounts, token: str | None) -> bool:
     """Whether the socket comes from our origin with a valid login; closed with the reason if not."""
     if not auth.origin_ok(ws.headers.get("origin"), ws.headers.get("host"), ws.url.scheme):
         await ws.close(CLOSE_FORBIDDEN, "foreign origin")
         return False
-    if await asyncio.to_thread(auth.session_of, store, token) is None:
+    if await asyncio.to_thread(auth.session_of, accounts, token) is None:
         await ws.close(CLOSE_UNAUTHENTICATED, "log in first")
         return False
     return True
@@ -228,9 +227,9 @@ async def _admitted(ws: WebSocket, store: Store, token: str | None) -> bool:
 async def stream(ws: WebSocket) -> None:
     """Telemetry batches (`TelemetryBatch`), 55 a second, while the socket is open."""
     await ws.accept()
-    store = ws.app.state.store
+    accounts = Accounts(ws.app.state.store)
     token = ws.cookies.get(auth.COOKIE_NAME)
-    if not await _admitted(ws, store, token):
+    if not await _admitted(ws, accounts, token):
         return
     hub = _hub(ws)
     client = hub.subscribe()
@@ -246,7 +245,7 @@ async def stream(ws: WebSocket) -> None:
         while not closed.done():
             if time.monotonic() >= recheck_at:
                 recheck_at = time.monotonic() + SESSION_RECHECK_S
-                if await asyncio.to_thread(auth.session_of, store, token) is None:
+                if await asyncio.to_thread(auth.session_of, accounts, token) is None:
                     await ws.close(CLOSE_UNAUTHENTICATED, "the session ended: log in again")
                     break
             getter = asyncio.ensure_future(client.queue.get())

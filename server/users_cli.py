@@ -17,9 +17,10 @@ import os
 import sys
 from pathlib import Path
 
-from sessions.store import UserExists, open_store
+from sessions.store import open_store
 
 from . import auth, instances
+from .accounts import Accounts, UserExists
 from .settings import default_data_dir
 
 
@@ -60,7 +61,7 @@ def add(args: argparse.Namespace) -> int:
         return 1
     store = open_store(data_dir)
     try:
-        user = store.add_user(name, args.role, auth.hash_password(password))
+        user = Accounts(store).add_user(name, args.role, auth.hash_password(password))
     except UserExists as exc:
         print(f"kneetune: {exc}", file=sys.stderr)
         return 1

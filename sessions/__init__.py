@@ -1,6 +1,6 @@
 """Clinical records: the session store and everything a tuning session leaves behind.
 
-store        SQLite file, schema migrations, users, login sessions, audit log
+store        SQLite file, schema migrations (the dashboard's account tables too), audit log
 records      queries of the clinical tables (subjects, sessions, trials, responses, safety events)
 models       frozen records of those tables
 protocol     protocols as data (Table III built in), plans with randomised order, progress

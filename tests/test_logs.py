@@ -14,7 +14,7 @@ from controller import logs
 @pytest.fixture(autouse=True)
 def _restore():
     yield
-    logs.configure(stream=open(os.devnull, "w"))  # noqa: SIM115 (the handler owns it)
+    logs.configure()   # the console of every test (tests/conftest.py)
 
 
 def test_a_full_disk_or_a_closed_pipe_loses_the_line_not_the_process(tmp_path, capsys):
@@ -70,4 +70,4 @@ def test_a_log_directory_that_cannot_be_made_leaves_the_console(tmp_path, capsys
     logs.logger("server").info("on the console")
     err = capsys.readouterr().err
     assert "no log file in" in err and "on the console" in err
-    assert [type(h) for h in logging.getLogger(logs.ROOT).handlers] == [logs.SafeStreamHandler]
+    assert [type(h) for h in logging.getLogger(logs.ROOT).handlers] == [logs.ConsoleHandler]

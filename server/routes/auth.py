@@ -7,10 +7,9 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from sessions.store import Store, User, UserExists
-
 from .. import auth
-from ..deps import DevicesDep, LimiterDep, LoginDep, SetupTokenDep, StoreDep
+from ..accounts import Accounts, User, UserExists
+from ..deps import AccountsDep, DevicesDep, LimiterDep, LoginDep, SetupTokenDep, StoreDep
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
@@ -67,8 +66,8 @@ class SetupState(BaseModel):
     needed: bool
 
 
-def _start_session(response: Response, request: Request, store: Store, user: User) -> Me:
-    token, csrf = auth.open_session(store, user, SESSION_TTL_S)
+def _start_session(response: Response, request: Request, accounts: Accounts, user: User) -> Me:
+    token, csrf = auth.open_session(accounts, user, SESSION_TTL_S)
     response.set_cookie(auth.COOKIE_NAME, token, max_age=int(SESSION_TTL_S), path="/", httponly=True,
                         samesite="strict", secure=request.url.scheme == "https")
     return Me(user=UserPublic.of(user), csrf_token=csrf)
@@ -82,7 +81,7 @@ def _check_origin(request: Request) -> None:
 @router.post("/login", summary="log in; sets the session cookie",
              responses={401: {"description": "wrong name or password"},
                         429: {"description": "too many failed attempts"}})
-def login(body: Credentials, request: Request, response: Response, store: StoreDep,
+def login(body: Credentials, request: Request, response: Response, accounts: AccountsDep,
           limiter: LimiterDep, devices: DevicesDep) -> Me:
     """Failures count per address and per account for unknown browsers; a browser this account
     logged in from before (device cookie) is counted on its own, so strangers cannot lock it out."""
@@ -99,20 +98,20 @@ def login(body: Credentials, request: Request, response: Response, store: StoreD
                             f"too many failed logins: try again in {int(wait) + 1} s (from a browser that logged "
                             "in to this account before, the right password is still admitted)",
                             headers={"Retry-After": str(int(wait) + 1)})
-    user = auth.authenticate(store, body.username, body.password)
+    user = auth.authenticate(accounts, body.username, body.password)
     if user is None:
         limiter.failed(*keys)
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong name or password")
     limiter.succeeded(*keys)
-    me = _start_session(response, request, store, user)
+    me = _start_session(response, request, accounts, user)
     response.set_cookie(auth.DEVICE_COOKIE, devices.add(cookie, name), max_age=int(DEVICE_TTL_S),
                         path="/api/auth", httponly=True, samesite="strict", secure=request.url.scheme == "https")
     return me
 
 
 @router.post("/logout", summary="end this session")
-def logout(login: LoginDep, request: Request, response: Response, store: StoreDep) -> dict:
-    store.delete_login_session(request.cookies.get(auth.COOKIE_NAME, ""))
+def logout(login: LoginDep, request: Request, response: Response, accounts: AccountsDep) -> dict:
+    accounts.delete_login_session(request.cookies.get(auth.COOKIE_NAME, ""))
     response.delete_cookie(auth.COOKIE_NAME, path="/", httponly=True, samesite="strict")
     return {"logged_out": login.user.name}
 
@@ -133,7 +132,7 @@ class PasswordChange(BaseModel):
 @router.put("/me/password", summary="change the logged-in account's password; its other sessions end",
             responses={403: {"description": "the current password is wrong"}, 429: {"description": "too many"}})
 def change_password(body: PasswordChange, login: LoginDep, request: Request, store: StoreDep,
-                    limiter: LimiterDep) -> Me:
+                    accounts: AccountsDep, limiter: LimiterDep) -> Me:
     """The current password is checked (its failures count against the account's login window), the new one
     stored, every other session of the account ended (this one stays) and the change audited."""
     key = f"user:{login.user.name.lower()}"
@@ -141,37 +140,37 @@ def change_password(body: PasswordChange, login: LoginDep, request: Request, sto
     if wait > 0:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, f"too many wrong passwords: try again in "
                             f"{int(wait) + 1} s", headers={"Retry-After": str(int(wait) + 1)})
-    if auth.authenticate(store, login.user.name, body.current_password) is None:
+    if auth.authenticate(accounts, login.user.name, body.current_password) is None:
         limiter.failed(key)
         raise HTTPException(status.HTTP_403_FORBIDDEN, "the current password is wrong: nothing was changed")
     store.audit(login.user.name, "user.password", None, {"name": login.user.name, "password": "changed"},
                 applied=True)
-    store.set_password_hash(login.user.id, auth.hash_password(body.new_password))
-    store.end_login_sessions(login.user.id, request.cookies.get(auth.COOKIE_NAME))
+    accounts.set_password_hash(login.user.id, auth.hash_password(body.new_password))
+    accounts.end_login_sessions(login.user.id, request.cookies.get(auth.COOKIE_NAME))
     return Me(user=UserPublic.of(login.user), csrf_token=login.csrf_token)
 
 
 @router.put("/me/language", summary="set the logged-in account's UI language")
-def set_language(body: LanguageChoice, login: LoginDep, store: StoreDep) -> Me:
-    store.set_language(login.user.id, body.language)
-    user = store.user_by_id(login.user.id)
+def set_language(body: LanguageChoice, login: LoginDep, accounts: AccountsDep) -> Me:
+    accounts.set_language(login.user.id, body.language)
+    user = accounts.user_by_id(login.user.id)
     if user is None:   # the account was removed meanwhile
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "log in first")
     return Me(user=UserPublic.of(user), csrf_token=login.csrf_token)
 
 
 @router.get("/setup", summary="whether the first admin still has to be created")
-def setup_state(store: StoreDep) -> SetupState:
-    return SetupState(needed=store.user_count() == 0)
+def setup_state(accounts: AccountsDep) -> SetupState:
+    return SetupState(needed=accounts.user_count() == 0)
 
 
 @router.post("/setup", status_code=status.HTTP_201_CREATED, summary="create the first admin with the setup token",
              responses={403: {"description": "wrong or used setup token"},
                         409: {"description": "an account exists already"}})
-def setup(body: SetupRequest, request: Request, response: Response, store: StoreDep,
+def setup(body: SetupRequest, request: Request, response: Response, store: StoreDep, accounts: AccountsDep,
           token: SetupTokenDep, limiter: LimiterDep) -> Me:
     _check_origin(request)
-    if store.user_count():
+    if accounts.user_count():
         raise HTTPException(status.HTTP_409_CONFLICT, "the dashboard is set up already: log in")
     key = f"setup:{request.client.host if request.client else '?'}"
     if limiter.retry_after_s(key) > 0:
@@ -187,7 +186,7 @@ def setup(body: SetupRequest, request: Request, response: Response, store: Store
         raise HTTPException(status.HTTP_403_FORBIDDEN,
                             "wrong or used setup token: use the link printed by `kneetune serve`")
     try:
-        user = store.add_user(body.username, "admin", auth.hash_password(body.password), only_if_none=True)
+        user = accounts.add_user(body.username, "admin", auth.hash_password(body.password), only_if_none=True)
     except UserExists as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     except BaseException:
@@ -195,4 +194,4 @@ def setup(body: SetupRequest, request: Request, response: Response, store: Store
         raise
     store.audit(user.name, "user.add", None, {"name": user.name, "role": user.role}, applied=True,
                 reason="first admin, created with the setup link")
-    return _start_session(response, request, store, user)
+    return _start_session(response, request, accounts, user)

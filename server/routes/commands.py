@@ -21,8 +21,9 @@ from controller.errors import ParameterError
 from controller.law.params import ControllerConfig, parse
 from controller.logs import logger
 from controller.runtime.ipc import Reply
-from sessions.store import Store, User
+from sessions.store import Store
 
+from ..accounts import User
 from ..deps import ControllerLink
 
 log = logger("server")

@@ -11,10 +11,9 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from sessions.store import Store, User, UserExists
-
 from .. import auth
-from ..deps import AdminDep, StoreDep
+from ..accounts import Accounts, User, UserExists
+from ..deps import AccountsDep, AdminDep, StoreDep
 from .auth import UserPublic
 
 router = APIRouter(prefix="/api/users", tags=["users"])
@@ -42,23 +41,23 @@ class PasswordReset(BaseModel):
     password: str = Field(min_length=auth.PASSWORD_MIN_CHARS, max_length=auth.PASSWORD_MAX_CHARS)
 
 
-def _account(store: Store, user_id: int) -> User:
-    user = store.user_by_id(user_id) if 0 < user_id < 2**62 else None
+def _account(accounts: Accounts, user_id: int) -> User:
+    user = accounts.user_by_id(user_id) if 0 < user_id < 2**62 else None
     if user is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such account")
     return user
 
 
 @router.get("", summary="all accounts")
-def list_users(_: AdminDep, store: StoreDep) -> list[UserPublic]:
-    return [UserPublic.of(u) for u in store.users()]
+def list_users(_: AdminDep, accounts: AccountsDep) -> list[UserPublic]:
+    return [UserPublic.of(u) for u in accounts.users()]
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, summary="add an account",
              responses={409: {"description": "the name is taken"}})
-def add_user(body: UserCreate, admin: AdminDep, store: StoreDep) -> UserPublic:
+def add_user(body: UserCreate, admin: AdminDep, store: StoreDep, accounts: AccountsDep) -> UserPublic:
     try:
-        user = store.add_user(body.name, body.role, auth.hash_password(body.password))
+        user = accounts.add_user(body.name, body.role, auth.hash_password(body.password))
     except UserExists as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     store.audit(admin.name, "user.add", None, {"name": user.name, "role": user.role}, applied=True)
@@ -67,35 +66,35 @@ def add_user(body: UserCreate, admin: AdminDep, store: StoreDep) -> UserPublic:
 
 @router.delete("/{user_id}", summary="remove an account and end its sessions",
                responses={404: {"description": "no such account"}, 409: {"description": "that is you"}})
-def delete_user(user_id: int, admin: AdminDep, store: StoreDep) -> dict:
+def delete_user(user_id: int, admin: AdminDep, store: StoreDep, accounts: AccountsDep) -> dict:
     if user_id == admin.id:
         raise HTTPException(status.HTTP_409_CONFLICT, "you cannot remove your own account")
-    user = _account(store, user_id)
-    store.delete_user(user_id)
+    user = _account(accounts, user_id)
+    accounts.delete_user(user_id)
     store.audit(admin.name, "user.delete", {"name": user.name, "role": user.role}, None, applied=True)
     return {"deleted": user.name}
 
 
 @router.put("/{user_id}/role", summary="change an account's role and end its sessions",
             responses={404: {"description": "no such account"}, 409: {"description": "that is you"}})
-def set_role(user_id: int, body: RoleChange, admin: AdminDep, store: StoreDep) -> UserPublic:
+def set_role(user_id: int, body: RoleChange, admin: AdminDep, store: StoreDep, accounts: AccountsDep) -> UserPublic:
     if user_id == admin.id:
         raise HTTPException(status.HTTP_409_CONFLICT, "you cannot change your own role: ask another admin")
-    user = _account(store, user_id)
+    user = _account(accounts, user_id)
     if body.role != user.role:
         store.audit(admin.name, "user.role", {"name": user.name, "role": user.role},
                     {"name": user.name, "role": body.role}, applied=True)
-        store.set_role(user_id, body.role)
-        store.end_login_sessions(user_id)
-    return UserPublic.of(_account(store, user_id))
+        accounts.set_role(user_id, body.role)
+        accounts.end_login_sessions(user_id)
+    return UserPublic.of(_account(accounts, user_id))
 
 
 @router.put("/{user_id}/password", summary="set an account's password and end its sessions",
             responses={404: {"description": "no such account"}})
-def reset_password(user_id: int, body: PasswordReset, admin: AdminDep, store: StoreDep,
+def reset_password(user_id: int, body: PasswordReset, admin: AdminDep, store: StoreDep, accounts: AccountsDep,
                    request: Request) -> UserPublic:
-    user = _account(store, user_id)
+    user = _account(accounts, user_id)
     store.audit(admin.name, "user.password", None, {"name": user.name, "password": "changed"}, applied=True)
-    store.set_password_hash(user_id, auth.hash_password(body.password))
-    store.end_login_sessions(user_id, request.cookies.get(auth.COOKIE_NAME) if user_id == admin.id else None)
-    return UserPublic.of(_account(store, user_id))
+    accounts.set_password_hash(user_id, auth.hash_password(body.password))
+    accounts.end_login_sessions(user_id, request.cookies.get(auth.COOKIE_NAME) if user_id == admin.id else None)
+    return UserPublic.of(_account(accounts, user_id))

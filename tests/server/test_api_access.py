@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controller.law.frames import SensorFrame
+from server.accounts import Accounts
 from sessions.store import Store
 from tests.support.fakes import PASSWORD, FakeController, add_users, login, make_app
 
@@ -85,7 +86,7 @@ def test_every_route_admits_exactly_its_roles(role):
 def test_delete_user_is_admin_only_and_not_self():
     s = Store(":memory:")
     add_users(s)
-    ids = {u.name: u.id for u in s.users()}
+    ids = {u.name: u.id for u in Accounts(s).users()}
     c = TestClient(make_app(s, FakeController()))
     assert c.delete(f"/api/users/{ids['viewer']}").status_code == 401
     login(c, "therapist")
@@ -94,7 +95,7 @@ def test_delete_user_is_admin_only_and_not_self():
     assert c.delete(f"/api/users/{ids['admin']}").status_code == 409
     assert c.delete("/api/users/99999").status_code == 404
     assert c.delete(f"/api/users/{ids['viewer']}").status_code == 200
-    assert [u.name for u in s.users()] == ["admin", "therapist"]
+    assert [u.name for u in Accounts(s).users()] == ["admin", "therapist"]
 
 
 _json = st.recursive(

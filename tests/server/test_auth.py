@@ -10,6 +10,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server import auth, users_cli
+from server.accounts import Accounts
 from sessions.store import Store, open_store
 from tests.support.disk import fill, small_tmpfs
 from tests.support.fakes import PASSWORD, FakeController, add_users, login, make_app
@@ -30,11 +31,11 @@ def client(store):
 def test_passwords_are_argon2_and_verified():
     h = auth.hash_password("s3cret-pass")
     assert h.startswith("$argon2id$") and "s3cret" not in h
-    s = Store(":memory:")
-    s.add_user("anna", "viewer", h)
-    assert auth.authenticate(s, "anna", "s3cret-pass").name == "anna"
-    assert auth.authenticate(s, "anna", "wrong") is None
-    assert auth.authenticate(s, "nobody", "s3cret-pass") is None
+    accounts = Accounts(Store(":memory:"))
+    accounts.add_user("anna", "viewer", h)
+    assert auth.authenticate(accounts, "anna", "s3cret-pass").name == "anna"
+    assert auth.authenticate(accounts, "anna", "wrong") is None
+    assert auth.authenticate(accounts, "nobody", "s3cret-pass") is None
 
 
 def test_login_sets_httponly_strict_cookie_and_me_answers(client):
@@ -108,14 +109,14 @@ def _cli_args(tmp_path, name="anna", role="therapist"):
 def test_user_add_reads_the_password_from_stdin(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdin", io.StringIO("a long password\n"))
     assert users_cli.add(_cli_args(tmp_path)) == 0
-    s = open_store(tmp_path)
-    assert auth.authenticate(s, "anna", "a long password").role == "therapist"
+    accounts = Accounts(open_store(tmp_path))
+    assert auth.authenticate(accounts, "anna", "a long password").role == "therapist"
     assert "a long password" not in capsys.readouterr().out
     monkeypatch.setattr(sys, "stdin", io.StringIO("another password\n"))
     assert users_cli.add(_cli_args(tmp_path)) == 1  # taken
     monkeypatch.setattr(sys, "stdin", io.StringIO("short\n"))
     assert users_cli.add(_cli_args(tmp_path, name="bert")) == 1
-    assert [u.name for u in open_store(tmp_path).users()] == ["anna"]
+    assert [u.name for u in Accounts(open_store(tmp_path)).users()] == ["anna"]
 
 
 def test_text_appended_to_a_stolen_device_cookie_opens_no_new_window(client):
@@ -167,8 +168,8 @@ def test_a_password_change_checks_the_current_one_and_ends_the_accounts_other_se
     r = client.put("/api/auth/me/password", json={"current_password": PASSWORD, "new_password": "a-new-secret"})
     assert r.status_code == 200, r.text
     assert laptop.get("/api/auth/me").status_code == 401 and client.get("/api/auth/me").status_code == 200
-    assert auth.authenticate(store, "therapist", PASSWORD) is None
-    assert auth.authenticate(store, "therapist", "a-new-secret").name == "therapist"
+    assert auth.authenticate(Accounts(store), "therapist", PASSWORD) is None
+    assert auth.authenticate(Accounts(store), "therapist", "a-new-secret").name == "therapist"
     [entry] = [e for e in store.audit_entries(100) if e.action == "user.password"]
     assert entry.user_name == "therapist" and entry.new == {"name": "therapist", "password": "changed"}
     assert "a-new-secret" not in str(store.audit_entries(100))
@@ -178,7 +179,7 @@ def test_an_admin_changes_a_role_or_a_password_and_the_account_must_log_in_again
     therapist = _other(client)
     login(therapist, "therapist")
     login(client, "admin")
-    tid = store.user_with_hash("therapist")[0].id
+    tid = Accounts(store).user_with_hash("therapist")[0].id
     r = client.put(f"/api/users/{tid}/role", json={"role": "viewer"})
     assert r.status_code == 200 and r.json()["role"] == "viewer"
     assert therapist.get("/api/auth/me").status_code == 401       # the old role's session is gone
@@ -187,13 +188,13 @@ def test_an_admin_changes_a_role_or_a_password_and_the_account_must_log_in_again
     assert therapist.post("/api/estop/reset").status_code == 403
     [entry] = [e for e in store.audit_entries(100) if e.action == "user.role"]
     assert (entry.old["role"], entry.new["role"], entry.user_name) == ("therapist", "viewer", "admin")
-    admin_id = store.user_with_hash("admin")[0].id
+    admin_id = Accounts(store).user_with_hash("admin")[0].id
     assert client.put(f"/api/users/{admin_id}/role", json={"role": "viewer"}).status_code == 409
     assert client.put(f"/api/users/{tid}/role", json={"role": "boss"}).status_code == 422
     assert client.put("/api/users/9999/role", json={"role": "viewer"}).status_code == 404
     r = client.put(f"/api/users/{tid}/password", json={"password": "reset-by-admin"})
     assert r.status_code == 200 and therapist.get("/api/auth/me").status_code == 401
-    assert auth.authenticate(store, "therapist", "reset-by-admin") is not None
+    assert auth.authenticate(Accounts(store), "therapist", "reset-by-admin") is not None
     assert client.get("/api/auth/me").status_code == 200
     viewer = _other(client)
     login(viewer, "viewer")

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from server import instances, users_cli
+from server.accounts import Accounts
 from sessions.store import DB_FILENAME, open_store
 from tests.support.serve import Served
 
@@ -60,7 +61,7 @@ def test_without_a_data_dir_user_add_refuses_when_the_running_server_uses_anothe
     assert users_cli.add(_args(served_dir)) == 0
     out = capsys.readouterr().out
     assert "the data directory of the server at http://127.0.0.1:9/" in out
-    assert [u.name for u in open_store(served_dir).users()] == ["carla"]
+    assert [u.name for u in Accounts(open_store(served_dir)).users()] == ["carla"]
     # named but not the server's: created, with a note saying the server will not see it
     monkeypatch.setattr(sys, "stdin", io.StringIO("a long password\n"))
     assert users_cli.add(_args(tmp_path / "elsewhere")) == 0

@@ -213,9 +213,10 @@ def test_beyond_the_memory_bound_the_oldest_records_go_and_are_noted_as_a_disk_g
 
 
 def test_console_output_to_a_full_disk_never_raises(monkeypatch):
-    # /dev/full answers every write with ENOSPC, as a log file on a full disk does: a failing print
-    # once ended the supervisor (and with it the server and the controller)
+    # /dev/full answers every write with ENOSPC, as a log file on a full disk does: a console line that
+    # raised would end the supervisor (and with it the server and the controller)
     from server import supervisor
+    from server.accounts import Accounts
     from server.auth import SetupToken, announce_setup
     from server.routes.commands import warn
     from sessions.store import Store
@@ -227,10 +228,10 @@ def test_console_output_to_a_full_disk_never_raises(monkeypatch):
         monkeypatch.setattr("sys.stderr", full)
         monkeypatch.setattr("sys.stdout", full)
         supervisor._say("the recorder exited with code 1; restarting it")
-        supervisor._say("dashboard at http://127.0.0.1:8000/", full)
+        supervisor._tell("dashboard at http://127.0.0.1:8000/")
         recorder_mod._warn("cannot write")
         warn("audit entry stays pending")
-        assert announce_setup(Store(":memory:"), SetupToken(), "127.0.0.1", 8000).startswith("http://")
+        assert announce_setup(Accounts(Store(":memory:")), SetupToken(), "127.0.0.1", 8000).startswith("http://")
     finally:
         monkeypatch.undo()
         with contextlib.suppress(OSError):

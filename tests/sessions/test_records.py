@@ -6,6 +6,7 @@ import sqlite3
 
 import pytest
 
+from server.accounts import Accounts
 from sessions.models import SessionIn, SubjectIn
 from sessions.protocol import builtin_protocols, make_plan
 from sessions.records import Conflict, NotFound, Records
@@ -38,7 +39,7 @@ def test_schema_1_file_with_data_migrates_and_keeps_it(tmp_path):
     s = Store(path)
     assert s.schema_version() == len(MIGRATIONS)
     assert _tables(s._db) >= TABLES
-    assert [u.name for u in s.users()] == ["anna"]
+    assert [u.name for u in Accounts(s).users()] == ["anna"]
     assert [e.action for e in s.audit_entries()] == ["gains"]
     r = Records(s)
     subj = r.add_subject(SUBJ, "anna")

@@ -1,4 +1,4 @@
-"""The session store: schema migrations, users, login sessions, the append-only audit log."""
+"""The session store: schema migrations, the append-only audit log."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sqlite3
 import pytest
 
 from sessions import store as store_mod
-from sessions.store import MIGRATIONS, Store, StoreError, UserExists, open_store
+from sessions.store import MIGRATIONS, Store, StoreError, open_store
 
 
 def test_new_file_is_migrated_wal_and_foreign_keys(tmp_path):
@@ -37,38 +37,6 @@ def test_a_later_migration_runs_on_an_old_file(tmp_path, monkeypatch):
     s = Store(path)
     assert s.schema_version() == len(MIGRATIONS) + 1
     s._db.execute("INSERT INTO later_step (id) VALUES (1)")
-
-
-def test_users_unique_case_insensitive_and_first_admin_only_once():
-    s = Store(":memory:")
-    s.add_user("Anna", "admin", "h", only_if_none=True)
-    with pytest.raises(UserExists):
-        s.add_user("anna", "viewer", "h")
-    with pytest.raises(UserExists):
-        s.add_user("bert", "admin", "h", only_if_none=True)
-    with pytest.raises(ValueError):
-        s.add_user("carl", "root", "h")
-    assert [u.name for u in s.users()] == ["Anna"]
-    assert s.user_with_hash("ANNA")[0].role == "admin"
-
-
-def test_login_session_stores_only_a_digest_and_dies_with_its_user():
-    s = Store(":memory:")
-    u = s.add_user("anna", "therapist", "h")
-    s.add_login_session("secret-token", u.id, "csrf", ttl_s=60)
-    assert s.login_session("secret-token").user.name == "anna"
-    assert s.login_session("other") is None
-    stored = s._db.execute("SELECT token_sha256 FROM login_sessions").fetchone()[0]
-    assert "secret-token" not in stored and len(stored) == 64
-    s.delete_user(u.id)
-    assert s.login_session("secret-token") is None
-
-
-def test_expired_session_is_invalid():
-    s = Store(":memory:")
-    u = s.add_user("anna", "therapist", "h")
-    s.add_login_session("t", u.id, "c", ttl_s=-1)
-    assert s.login_session("t") is None
 
 
 def test_audit_is_append_only_and_newest_first():

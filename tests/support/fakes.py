@@ -13,6 +13,7 @@ from controller import law
 from controller.law.params import ControllerConfig
 from controller.runtime.ipc import Reply
 from controller.runtime.loop import Loop
+from server.accounts import ROLES, Accounts
 from server.app import create_app
 from server.auth import CSRF_HEADER, LoginLimiter, hash_password
 from server.deps import get_telemetry
@@ -64,8 +65,9 @@ def make_app(store: Store, controller) -> FastAPI:
 def add_users(store: Store) -> None:
     """One account per role, each named after its role."""
     h = hash_password(PASSWORD)
-    for role in ("viewer", "therapist", "admin"):
-        store.add_user(role, role, h)
+    accounts = Accounts(store)
+    for role in ROLES:
+        accounts.add_user(role, role, h)
 
 
 def login(client: TestClient, name: str) -> str:

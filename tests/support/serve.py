@@ -14,12 +14,12 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from server.accounts import ROLES, Accounts
 from server.auth import hash_password
 from sessions.store import open_store
 
 ROOT = Path(__file__).resolve().parents[2]
 PASSWORD = "correct horse battery"
-ROLES = ("viewer", "therapist", "admin")
 
 
 #: What a server prints when the free port it was given was taken before it bound it (another test
@@ -60,8 +60,9 @@ class Served:
         if users:
             store = open_store(data_dir)
             h = hash_password(PASSWORD)
+            accounts = Accounts(store)
             for role in ROLES:
-                store.add_user(role, role, h)
+                accounts.add_user(role, role, h)
             store.close()
         self.args = args
         self.log_path = data_dir / self.LOG_NAME

@@ -40,6 +40,7 @@ import pytest
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import save_profile
 from controller.runtime.ipc import MailboxClient, RingReader, Segment
+from server.accounts import Accounts
 from server.auth import hash_password
 from sessions.recording import read_recording, recording_path
 from sessions.store import open_store
@@ -93,7 +94,7 @@ class System:
         save_profile(self.rig.profile, tmp / "profile.json")
         self.data = tmp / "data"
         store = open_store(self.data)
-        store.add_user("therapist", "therapist", hash_password(PASSWORD))
+        Accounts(store).add_user("therapist", "therapist", hash_password(PASSWORD))
         store.close()
         self.port = free_port()
         self.log_path = tmp / "serve.log"

@@ -23,8 +23,9 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from server.accounts import ROLES, Accounts
 from sessions.store import open_store
-from tests.support.serve import PASSWORD, ROLES
+from tests.support.serve import PASSWORD
 
 pytestmark = pytest.mark.slow
 
@@ -209,9 +210,10 @@ def test_the_session_cookie_is_httponly_strict_and_bounded(users):
 def _store_session(served, name: str, ttl_s: float) -> str:
     store = open_store(served.data_dir)
     try:
-        user = store.user_with_hash(name)[0]
+        accounts = Accounts(store)
+        user = accounts.user_with_hash(name)[0]
         token = secrets.token_urlsafe(32)
-        store.add_login_session(token, user.id, secrets.token_urlsafe(24), ttl_s)
+        accounts.add_login_session(token, user.id, secrets.token_urlsafe(24), ttl_s)
         return token
     finally:
         store.close()

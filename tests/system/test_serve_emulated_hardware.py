@@ -32,6 +32,7 @@ from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.profile import save_profile
 from controller.runtime.ipc import GaitEvent, RingReader, Segment
 from controller.sim.walking import WalkingSim
+from server.accounts import Accounts
 from server.auth import hash_password
 from sessions.store import open_store
 from tests.support.serve import PASSWORD, free_port
@@ -62,7 +63,7 @@ def _serve(tmp: Path, walk: bool, mounting: dict[str, float] | None = None):
         rig.set(imu, "mount_offset_deg", deg)
     save_profile(rig.profile, tmp / "profile.json")
     store = open_store(tmp / "data")
-    store.add_user("therapist", "therapist", hash_password(PASSWORD))
+    Accounts(store).add_user("therapist", "therapist", hash_password(PASSWORD))
     store.close()
     port = free_port()
     log_path = tmp / "serve.log"
