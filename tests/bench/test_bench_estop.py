@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from server.bench_estop import run
+from server.bench.estop import run
 
 pytestmark = pytest.mark.slow
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from server.bench_tuning import run
+from server.bench.job import run
 
 pytestmark = pytest.mark.slow
 

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from controller.sim.bench import realtime_factor
+from controller.bench.sim import realtime_factor
 
 
 @pytest.mark.parametrize("plant", ["patient", "replay"])

@@ -2,8 +2,8 @@
 
 import json
 
+from controller.bench.tune import measure
 from controller.tune import TuneOptions
-from controller.tune.bench import measure
 
 
 def test_bench_tune_prints_the_rate_of_a_small_study():

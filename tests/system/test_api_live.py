@@ -109,7 +109,7 @@ def test_humrac_and_estop_round_trip_through_the_controller(therapist):
 
 
 def test_bench_stream_reports_rate_latency_cpu_and_loop_timing():
-    from server.bench_stream import run
+    from server.bench.stream import run
 
     r = run(clients=2, seconds=3.0)
     assert len(r["clients"]) == 2

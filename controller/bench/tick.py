@@ -21,7 +21,7 @@ def _percentiles_us(samples_ns: list[int]) -> dict:
 
 def _gait_frames(n: int, seed: int = 1):
     """``n`` varied frames: a knee cycling through stance and swing, with noise and rare faults."""
-    from .law.frames import SensorFrame
+    from ..law.frames import SensorFrame
 
     rng = random.Random(seed)
     frames = []
@@ -52,8 +52,8 @@ def _gait_frames(n: int, seed: int = 1):
 
 def tick_cost(model: str, ticks: int = 200_000, humrac: bool = False) -> dict:
     """Per-tick cost of `controller.law.step` for one impedance model, in microseconds."""
-    from .law import TickState, compile_config, step
-    from .law.params import ControllerConfig, GainSchedule
+    from ..law import TickState, compile_config, step
+    from ..law.params import ControllerConfig, GainSchedule
 
     cfg = compile_config(ControllerConfig(schedule=GainSchedule(impedance=model), humrac_enabled=humrac))
     st = TickState(cfg, 5.0)
@@ -80,7 +80,7 @@ def tick(args) -> int:
     """``kneetune bench tick``: step() cost per impedance model (and with HuMRAC, once it exists)."""
     out = {m: tick_cost(m, args.ticks) for m in ("viscimp", "neurimp")}
     try:
-        from .law import humrac  # noqa: F401
+        from ..law import humrac  # noqa: F401
     except ImportError:
         pass
     else:
@@ -101,13 +101,13 @@ def tick(args) -> int:
 def loop_reader() -> None:
     """A telemetry reader that behaves like the web server: every 10 ms, read and JSON-encode.
 
-    Run as ``python -c 'from controller.bench import loop_reader; loop_reader()' SEGMENT``; on
+    Run as ``python -c 'from controller.bench.tick import loop_reader; loop_reader()' SEGMENT``; on
     SIGTERM it prints ``{"received", "lost", "batches"}`` as JSON and exits.
     """
     import signal
     import sys
 
-    from .runtime.ipc import RingReader, Segment
+    from ..runtime.ipc import RingReader, Segment
 
     seg = Segment.attach(sys.argv[1])
     reader = RingReader(seg, start="oldest")
@@ -136,9 +136,9 @@ def loop(args) -> int:
     import subprocess
     import sys
 
-    from .runtime import loop as rt
-    from .runtime.ipc import Segment
-    from .runtime.process import make_plant
+    from ..runtime import loop as rt
+    from ..runtime.ipc import Segment
+    from ..runtime.process import make_plant
 
     ticks = max(2, round(args.seconds * 1e9 / rt.PERIOD_NS))
     if args.plant == "emulated":
@@ -150,7 +150,7 @@ def loop(args) -> int:
     try:
         if args.with_reader:
             reader = subprocess.Popen(
-                [sys.executable, "-c", "from controller.bench import loop_reader; loop_reader()", seg.name],
+                [sys.executable, "-c", "from controller.bench.tick import loop_reader; loop_reader()", seg.name],
                 stdout=subprocess.PIPE, text=True)
         lp = rt.Loop(plant, config, seg, stats=rt.TimingStats(ticks + 1))
         lp.start_plant()
@@ -198,12 +198,12 @@ def loop(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# kneetune bench sim (controller/sim/bench.py owns the measurement)
+# kneetune bench sim (controller/bench/sim.py owns the measurement)
 # ---------------------------------------------------------------------------------------------
 
 def sim(args) -> int:
     """``kneetune bench sim``: real-time factor of the virtual patient, then of the replay simulator."""
-    from .sim.bench import realtime_factor
+    from .sim import realtime_factor
 
     out = {name: realtime_factor(args.seconds, plant=name) for name in ("patient", "replay")}
     if args.json:

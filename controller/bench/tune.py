@@ -14,7 +14,7 @@ import time
 
 def measure(evaluations: int, workers: int | None = None, ray_address: str | None = None) -> dict:
     """One study's wall time and evaluation rate on one engine."""
-    from .study import TuneOptions, run_study
+    from ..tune.study import TuneOptions, run_study
 
     opts = TuneOptions(subject="S1", mode="neurimp", evaluations=evaluations, heldout_seeds=1, heldout_seconds=2.0,
                        workers=workers, ray_address=ray_address)

@@ -13,11 +13,11 @@ PLANTS = {"patient": "PatientPlant (MuJoCo mj_step + numba human controller, SEA
 
 def _plant(name: str):
     if name == "patient":
-        from .patient import PatientOptions
-        from .patient_frame import PatientPlant
+        from ..sim.patient import PatientOptions
+        from ..sim.patient_frame import PatientPlant
 
         return PatientPlant(PatientOptions())
-    from .walking import WalkingOptions, WalkingSim
+    from ..sim.walking import WalkingOptions, WalkingSim
 
     return WalkingSim(WalkingOptions())
 

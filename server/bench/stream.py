@@ -103,8 +103,8 @@ def private_serve(role: str) -> tuple[subprocess.Popen, int, str]:
     account ``bench`` of ``role``: the process, its HTTP port and the password."""
     from sessions.store import open_store
 
-    from .accounts import Accounts
-    from .auth import hash_password
+    from ..accounts import Accounts
+    from ..auth import hash_password
 
     data_dir = Path(tempfile.mkdtemp(prefix="kneetune-bench-"))
     password = secrets.token_urlsafe(12)

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .bench_stream import _log_in_when_running, private_serve
+from .stream import _log_in_when_running, private_serve
 
 if TYPE_CHECKING:
     import httpx
@@ -114,6 +114,6 @@ def bench(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    from .cli import main
+    from ..cli import main
 
     sys.exit(main(["bench", "job", *sys.argv[1:]]))
