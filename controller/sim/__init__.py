@@ -7,6 +7,7 @@ simulate``), `gait` (packaged Winter 2009 data, stance reference, stride table),
 paper's stance simulation, Fig. 2c), `perturbation` (band-limited multisine, Sec. III-A2),
 `reproduce` (``kneetune reproduce``: Table II, Fig. 3, Fig. 4), `walking` (`WalkingSim`, the
 replay walking simulator, ``--sim-plant replay``), `kernels` (its numba RK4 step); their speed is
-measured by `controller.bench.sim` (``kneetune bench sim``). Equations of motion live one level down in `controller.law.dynamics`.
+measured by `controller.bench.sim` (``kneetune bench sim``). Equations of motion live one level down
+in `controller.law.dynamics`.
 Data and its provenance: ``data/`` and ``data/PROVENANCE.md``.
 """
