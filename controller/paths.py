@@ -1,6 +1,6 @@
 """Where kneetune keeps its data: the data directory, and the tuning studies' storage in it.
 
-The one rule for every part of the product (server, clinical records, ``kneetune tune``), so
+The one rule for every part of the product (server, clinic, ``kneetune tune``), so
 that none has to ask another for it.
 """
 
@@ -22,5 +22,5 @@ def default_data_dir() -> Path:
 
 
 def tuning_storage(data_dir: str | Path) -> str:
-    """The optuna storage URL of the tuning studies: ``tuning.db`` in the data directory (beside the records)."""
+    """The optuna storage URL of the tuning studies: ``tuning.db`` in the data directory (beside the store)."""
     return f"sqlite:///{Path(data_dir).resolve() / 'tuning.db'}"

@@ -10,7 +10,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 import web as web_pkg
-from sessions.records import Records
+from sessions.clinic import Clinic
 from sessions.store import Store, open_store
 from sessions.tuning import TuningJobs
 
@@ -68,7 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         announce_setup(Accounts(app.state.store), app.state.setup_token, settings.host, settings.port)
         scene = viser_scene.start_for(app)
         viser_scene.write_view_file(settings, scene)
-        falls = FallLog(app.state.telemetry, Records(app.state.store)).start()
+        falls = FallLog(app.state.telemetry, Clinic(app.state.store)).start()
         yield
         falls.stop()
         if scene is not None:

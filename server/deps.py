@@ -6,7 +6,7 @@ Route signatures read as a list of what a handler needs::
 
 Everything long-lived hangs off ``app.state``: ``settings``, ``telemetry`` (the controller
 segment: ring, config, mailbox), and the dashboard's ``store`` (`sessions.store.Store`; its
-clinical tables through `RecordsDep`, its accounts and login sessions through `AccountsDep`),
+clinical tables through `ClinicDep`, its accounts and login sessions through `AccountsDep`),
 ``limiter`` (`server.auth.LoginLimiter`), ``devices`` (`server.auth.DeviceKeys`), ``setup_token``
 (`server.auth.SetupToken`), ``command_lock`` and ``tuning_runner`` (`server.tuning_runner.TuningRunner`;
 its jobs through `TuningJobsDep`) (set by `attach_state`).
@@ -26,7 +26,7 @@ from typing import Annotated, Any, Protocol
 from fastapi import Depends, FastAPI, HTTPException, Request, status
 
 from controller.runtime.ipc import Reply
-from sessions.records import Records
+from sessions.clinic import Clinic
 from sessions.store import Store
 from sessions.tuning import TuningJobs
 
@@ -93,9 +93,9 @@ SetupTokenDep = Annotated[auth.SetupToken, Depends(get_setup_token)]
 CommandLockDep = Annotated[threading.Lock, Depends(get_command_lock)]
 
 
-def get_records(store: StoreDep) -> Records:
-    """The clinical records of the app's store."""
-    return Records(store)
+def get_clinic(store: StoreDep) -> Clinic:
+    """The clinic's data in the app's store."""
+    return Clinic(store)
 
 
 def get_accounts(store: StoreDep) -> Accounts:
@@ -118,7 +118,7 @@ def get_tuning_runner(request: Request) -> TuningRunner:
     return request.app.state.tuning_runner
 
 
-RecordsDep = Annotated[Records, Depends(get_records)]
+ClinicDep = Annotated[Clinic, Depends(get_clinic)]
 AccountsDep = Annotated[Accounts, Depends(get_accounts)]
 DataDirDep = Annotated[Path, Depends(get_data_dir)]
 TuningJobsDep = Annotated[TuningJobs, Depends(get_tuning_jobs)]

@@ -2,7 +2,7 @@
 
 A malformed request is a 422 whose ``detail`` is ``{"message", "problems": [{field, value, bound,
 message}]}`` (`REFUSAL_SCHEMA`, which the OpenAPI shows for every 422); a store or disk that cannot
-be written is a 503 saying to free space; `sessions.records.NotFound` (and an id too large for
+be written is a 503 saying to free space; `sessions.clinic.NotFound` (and an id too large for
 SQLite) is a 404, `Conflict` a 409; an unreadable protocol or instrument file a 422 saying to fix it.
 """
 
@@ -18,9 +18,9 @@ from fastapi import status as http_status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from sessions.clinic import Conflict, NotFound
 from sessions.instruments import InstrumentError
 from sessions.protocol import ProtocolError
-from sessions.records import Conflict, NotFound
 
 from .routes.commands import jsonable, plain_message
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import sqlite3
 import threading
 
-from sessions.records import Records
+from sessions.clinic import Clinic
 
 from .routes.commands import warn
 from .telemetry import Telemetry
@@ -22,8 +22,8 @@ POLL_S = 0.25
 class FallLog:
     """Watches ``telemetry`` and appends a ``fall`` safety event (no session) per fall outside a trial."""
 
-    def __init__(self, telemetry: Telemetry, records: Records):
-        self._telemetry, self._records = telemetry, records
+    def __init__(self, telemetry: Telemetry, clinic: Clinic):
+        self._telemetry, self._clinic = telemetry, clinic
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="kneetune-fall-log", daemon=True)
         self.stored = 0
@@ -43,11 +43,11 @@ class FallLog:
             try:
                 patient = self._telemetry.status()["patient"]
                 falls = None if patient is None else patient["falls"]
-                trial_now = self._records.running_trial() is not None
+                trial_now = self._clinic.running_trial() is not None
                 if falls is not None and seen is not None and falls > seen and not (trial_now or in_trial):
                     for k in range(seen + 1, falls + 1):
-                        self._records.add_safety_event(None, None, "fall", "the simulated patient fell outside a "
-                                                       f"trial (fall {k} since the controller started)")
+                        self._clinic.add_safety_event(None, None, "fall", "the simulated patient fell outside a "
+                                                      f"trial (fall {k} since the controller started)")
                         self.stored += 1
                 seen, in_trial = falls, trial_now    # a restarted controller counts from 0 again
             except (sqlite3.Error, OSError, ValueError, KeyError) as exc:

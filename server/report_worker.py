@@ -50,8 +50,8 @@ Report = Callable[..., None]
 
 
 def _build(req: Request, progress: Callable[[float, float], Progress]) -> dict[str, str | bytes]:
+    from sessions.clinic import Clinic
     from sessions.export import deidentified_archive
-    from sessions.records import Records
     from sessions.report import build_report
     from sessions.report_html import render_html
     from sessions.report_pdf import render_pdf
@@ -61,10 +61,10 @@ def _build(req: Request, progress: Callable[[float, float], Progress]) -> dict[s
     opts = None if options is None else AnalysisOptions(**options)
     store = Store(path)
     try:
-        records = Records(store)
+        clinic = Clinic(store)
         if kind == "archive":
-            return {"zip": deidentified_archive(records, session_id, data_dir, opts, progress=progress(0.0, 1.0))}
-        rep = build_report(records, session_id, data_dir, opts, progress(0.0, 0.6))
+            return {"zip": deidentified_archive(clinic, session_id, data_dir, opts, progress=progress(0.0, 1.0))}
+        rep = build_report(clinic, session_id, data_dir, opts, progress(0.0, 0.6))
         html = render_html(rep, progress(0.6, 0.8), lang=lang)
         return {"html": html, "pdf": render_pdf(rep, progress(0.8, 1.0), lang=lang)}
     finally:

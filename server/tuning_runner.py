@@ -3,7 +3,7 @@
 `TuningRunner.start` spawns one process per job (``multiprocessing`` spawn context) that lowers its
 priority (`NICE`), makes itself a process group (so a cancel that must terminate also ends the
 evaluation pool it starts) and calls `controller.tune.run_study`, writing progress and the result
-into the records SQLite (`sessions.tuning.TuningJobs`). Cancelling sets a shared flag the study
+into the store's SQLite (`sessions.tuning.TuningJobs`). Cancelling sets a shared flag the study
 polls between batches (``should_stop``); a child still alive `CANCEL_GRACE_S` later is terminated.
 A child whose server is gone kills itself and its pool within `ORPHAN_GRACE_S` (the server that
 restarts marks its job interrupted, so nothing is left to save, and a new job must not compete with it).

@@ -1,8 +1,8 @@
-"""Clinical records: the session store and everything a tuning session leaves behind.
+"""Clinical data: the session store and everything a tuning session leaves behind.
 
 store        SQLite file, schema migrations (the dashboard's account tables too), audit log
-records      queries of the clinical tables (subjects, sessions, trials, responses, safety events)
-models       frozen records of those tables
+clinic       queries of the clinical tables (subjects, sessions, trials, responses, safety events)
+models       frozen rows of those tables
 protocol     protocols as data (Table III built in), plans with randomised order, progress
 instruments  questionnaires as versioned data (Table V built in), validation of answers
 recording    the trial file: append-only CRC'd blocks, torn-tail recovery
@@ -14,7 +14,7 @@ export       CSV, C3D and the de-identified archive
 simulate     simulated trials and sessions (the real tick, offline)
 bench        kneetune bench report / recorder
 
-Three names share a stem and hold three different things: `recording` is a file (one trial's
-1 kHz samples, its format and reader), `recorder` the process that writes those files, and
-`records` the clinical rows in SQLite (subjects, sessions, trials, answers) that point to them.
+Two names share a stem and hold different things: `recording` is a file (one trial's 1 kHz
+samples, its format and reader), `recorder` the process that writes those files. `clinic` queries
+the clinical rows in SQLite (subjects, sessions, trials, answers) that point to them.
 """

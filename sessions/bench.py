@@ -28,14 +28,14 @@ def report_time(trials_s: float = 120.0, lang: str = "en") -> dict[str, Any]:
     dict
         ``build_s``, ``html_s``, ``pdf_s``, ``total_s`` (cold), ``warm_total_s``, sizes and counts.
     """
-    from .records import Records
+    from .clinic import Clinic
     from .simulate import simulated_session
     from .store import open_store
 
     with tempfile.TemporaryDirectory(prefix="kneetune-bench-") as d:
-        records = Records(open_store(d))
+        clinic = Clinic(open_store(d))
         t0 = time.perf_counter()
-        sid = simulated_session(records, d, seconds=trials_s)
+        sid = simulated_session(clinic, d, seconds=trials_s)
         made_s = time.perf_counter() - t0
         samples = sum(os.path.getsize(p) for p in Path(d, "recordings").glob("*.ktrec"))
         from .report import build_report
@@ -45,7 +45,7 @@ def report_time(trials_s: float = 120.0, lang: str = "en") -> dict[str, Any]:
         out = {}
         for run in ("cold", "warm"):
             t0 = time.perf_counter()
-            rep = build_report(records, sid, d)
+            rep = build_report(clinic, sid, d)
             t1 = time.perf_counter()
             html = render_html(rep, lang=lang)
             t2 = time.perf_counter()

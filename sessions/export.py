@@ -33,10 +33,10 @@ import numpy as np
 from controller.runtime.ipc import FIELDS, GaitEvent
 
 from .analysis import AnalysisOptions, analyse_trial, normative_band
+from .clinic import Clinic
 from .instruments import fill, load_instruments
 from .protocol import MODE_LABELS, plan_from_json
 from .recording import RecordingError, read_recording
-from .records import Records
 
 if TYPE_CHECKING:
     import c3d
@@ -149,7 +149,7 @@ def _no_progress(_f: float, _what: str) -> None:
     """Ignore progress."""
 
 
-def deidentified_archive(records: Records, session_id: int, data_dir: str | Path,
+def deidentified_archive(clinic: Clinic, session_id: int, data_dir: str | Path,
                          options: AnalysisOptions | None = None,
                          progress: Callable[[float, str], None] = _no_progress) -> bytes:
     """The session as a de-identified zip (see the module docstring).
@@ -157,8 +157,8 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
     ``progress(fraction 0..1, what)`` is called per trial, for the dashboard's progress bar (the browser
     translates each ``what``: web/messages.js, jobSteps).
     """
-    sess = records.session(session_id)
-    subj = records.subject(sess.subject_id)
+    sess = clinic.session(session_id)
+    subj = clinic.subject(sess.subject_id)
     plan = plan_from_json(sess.plan)
     t0 = sess.started_at
     band = normative_band(plan.protocol.speed_m_s, subj.height_m)
@@ -166,7 +166,7 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
     trials, analyses = [], {}
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        all_trials = records.trials(session_id)
+        all_trials = clinic.trials(session_id)
         progress(0.0, "reading the session")
         for i, t in enumerate(all_trials):
             progress(0.95 * i / max(1, len(all_trials)), f"trial {t.id}")
@@ -184,7 +184,7 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
             an.update(recording_complete=rec.complete, torn_tail_bytes=rec.torn_tail_bytes, lost=rec.lost_total)
             analyses[t.id] = an
         answers = []
-        for r in records.responses(session_id):
+        for r in clinic.responses(session_id):
             inst = instruments.get((r.instrument_id, r.instrument_version))
             kept = {}
             for k, v in r.answers.items():
@@ -203,7 +203,7 @@ def deidentified_archive(records: Records, session_id: int, data_dir: str | Path
                "trials": trials, "analysis": {str(k): v for k, v in analyses.items()},
                "questionnaires": answers,
                "safety_events": [{"t_s": round(e.at - t0, 3), "trial": e.trial_id, "kind": e.kind}
-                                 for e in records.safety_events(session_id)],
+                                 for e in clinic.safety_events(session_id)],
                "left_out": ["user names", "free-text notes and answers", "calendar dates and times"]}
         z.writestr("session.json", json.dumps(doc, indent=1, sort_keys=True))
     progress(1.0, "done")

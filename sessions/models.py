@@ -1,4 +1,4 @@
-"""Frozen, validated records of the clinical tables: subjects, sessions, trials, responses, events.
+"""Frozen, validated rows of the clinical tables: subjects, sessions, trials, responses, events.
 
 The ``*In`` models are what a caller may supply (the API's request bodies); the others are
 what the store returns. Units in the names; times are Unix seconds.

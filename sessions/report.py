@@ -31,13 +31,13 @@ from .analysis import (
     normative_band,
     reference_failed,
 )
+from .clinic import Clinic
 from .figures import HEIGHT as _FIG_H
 from .figures import WIDTH as _FIG_W
 from .instruments import fill, load_instruments
 from .models import Trial
 from .protocol import MODE_LABELS, plan_from_json
 from .recording import Recording, RecordingError, read_recording
-from .records import Records
 from .report_events import (
     end_settings,
     recorded_safety,
@@ -118,13 +118,13 @@ def patient_falls(records: np.ndarray) -> int | None:
     return int(np.clip(np.diff(records["falls"]), 0, None).sum())
 
 
-def build_report(records: Records, session_id: int, data_dir: str | Path,
+def build_report(clinic: Clinic, session_id: int, data_dir: str | Path,
                  options: AnalysisOptions | None = None, progress: Progress = no_progress) -> Report:
     """Collect and analyse one session.
 
     Parameters
     ----------
-    records : Records
+    clinic : Clinic
     session_id : int
     data_dir : Path
         Where the recordings are (``trial.recording`` is relative to it).
@@ -133,10 +133,10 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
         ``progress(fraction 0..1, what)``; the browser translates each ``what`` (web/messages.js, jobSteps).
     """
     opt = options or AnalysisOptions()
-    sess = records.session(session_id)
-    subj = records.subject(sess.subject_id)
+    sess = clinic.session(session_id)
+    subj = clinic.subject(sess.subject_id)
     plan = plan_from_json(sess.plan)
-    trials = records.trials(session_id)
+    trials = clinic.trials(session_id)
     band = normative_band(plan.protocol.speed_m_s, subj.height_m)
     progress(0.02, "reading the session")
     results: list[TrialResult] = []
@@ -171,21 +171,21 @@ def build_report(records: Records, session_id: int, data_dir: str | Path,
         figures.append({"condition": c.label, "curves": _fig6_curves(c, pair)})
     instruments = load_instruments(Path(data_dir))
     table_v = []
-    for resp in records.responses(session_id):
+    for resp in clinic.responses(session_id):
         inst = instruments.get((resp.instrument_id, resp.instrument_version))
         table_v.append(_table_v_row(resp, inst))
     order = [c.label for c in plan.protocol.conditions]
     table_v.sort(key=lambda r: order.index(r["condition"]) if r["condition"] in order else len(order))
     progress(0.9, "audit log")
-    audit = records.audit_for_session(session_id)
-    safety = records.safety_events(session_id)
+    audit = clinic.audit_for_session(session_id)
+    safety = clinic.safety_events(session_id)
     for r in results:
         r.marks = trial_marks(r.trial, safety, audit, r.safety)
     progress(1.0, "done")
     return Report(time.time(), _version(), subj.model_dump(), sess.model_dump(exclude={"plan"}), plan, opt, band,
                   results, table_iv, table_v, figures, audit, safety,
                   {f"{k[0]} v{k[1]}": v.title for k, v in instruments.items()}, end_settings(trials, audit),
-                  TuningJobs(records.store).uses(session_id))
+                  TuningJobs(clinic.store).uses(session_id))
 
 
 def _trial_result(t: Trial, data_dir: Path, opt: AnalysisOptions, band: NormativeBand) -> TrialResult:

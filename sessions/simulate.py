@@ -23,7 +23,7 @@ from .recording import FILE_DTYPE, RecordingWriter
 if TYPE_CHECKING:
     from controller.runtime.plant import Plant
 
-    from .records import Records
+    from .clinic import Clinic
 
 
 def simulate_trial(mode: str, seconds: float, trial_id: int = 1, seed: int = 1, speed_m_s: float = 0.75,
@@ -143,7 +143,7 @@ def write_simulated_trial(path: str | Path, mode: str, seconds: float, trial_id:
     return len(recs)
 
 
-def simulated_session(records: Records, data_dir: str | Path, seconds: float = 120.0,
+def simulated_session(clinic: Clinic, data_dir: str | Path, seconds: float = 120.0,
                       protocol_id: str = "pagel2017-short", randomise: bool = False, seed: int = 5,
                       user: str = "simulator") -> int:
     """A whole session on the simulator, stored: subject, plan, every walk of every condition
@@ -151,7 +151,7 @@ def simulated_session(records: Records, data_dir: str | Path, seconds: float = 1
 
     Parameters
     ----------
-    records : sessions.records.Records
+    clinic : sessions.clinic.Clinic
     data_dir : Path
         Recordings go to ``<data_dir>/recordings``.
 
@@ -168,39 +168,39 @@ def simulated_session(records: Records, data_dir: str | Path, seconds: float = 1
     from .protocol import load_protocols, make_plan
     from .recording import recording_path
 
-    code = f"SIM{len(records.subjects()) + 1:02d}"
+    code = f"SIM{len(clinic.subjects()) + 1:02d}"
     height_m, mass_kg = SUBJECTS["S1"]
-    subj = records.add_subject(SubjectIn(code=code, height_m=height_m, mass_kg=mass_kg, prosthetic_side="right",
-                                         amputation_level="transfemoral"), user)
+    subj = clinic.add_subject(SubjectIn(code=code, height_m=height_m, mass_kg=mass_kg, prosthetic_side="right",
+                                        amputation_level="transfemoral"), user)
     plan = make_plan(load_protocols(Path(data_dir))[protocol_id], randomise=randomise, seed=seed if randomise else None)
-    sess = records.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
-                               plan.model_dump(mode="json"), user, "sim:patient:S1")
+    sess = clinic.add_session(SessionIn(subject_id=subj.id, protocol_id=protocol_id, randomise=randomise),
+                              plan.model_dump(mode="json"), user, "sim:patient:S1")
     walks = 0
     opened = time.time() - (seconds + 60.0) * sum(1 for st in plan.steps if st.kind == "walk" and st.slot) - 60.0
-    with records._lock:
-        records._db.execute("UPDATE sessions SET started_at = ? WHERE id = ?", (opened, sess.id))
+    with clinic._lock:
+        clinic._db.execute("UPDATE sessions SET started_at = ? WHERE id = ?", (opened, sess.id))
     for st in plan.steps:
         if st.kind == "walk" and st.slot and st.mode is not None:
             cfg = mode_config(st.mode)
             imp, humrac = MODES[st.mode]
-            t = records.add_trial(sess.id, st.index, st.condition, st.slot, st.mode, imp, humrac,
-                                  plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user)
+            t = clinic.add_trial(sess.id, st.index, st.condition, st.slot, st.mode, imp, humrac,
+                                 plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user)
             write_simulated_trial(recording_path(data_dir, t.id), st.mode, seconds, trial_id=t.id,
                                   seed=seed + t.id, speed_m_s=plan.protocol.speed_m_s)
-            records.end_trial(t.id, "done", user)
+            clinic.end_trial(t.id, "done", user)
             # The simulated walks took `seconds` each, one after the other with a minute between
             # (the session backdated to hold them), not the wall time of their simulation.
             start = opened + 60.0 + walks * (seconds + 60.0)
             walks += 1
-            with records._lock:
-                records._db.execute("UPDATE trials SET started_at = ?, ended_at = ? WHERE id = ?",
-                                    (start, start + seconds, t.id))
+            with clinic._lock:
+                clinic._db.execute("UPDATE trials SET started_at = ?, ended_at = ? WHERE id = ?",
+                                   (start, start + seconds, t.id))
         elif st.kind == "questionnaire" and st.mode_1 is not None and st.mode_2 is not None:
             humrac_pair = "humrac" in st.mode_1 or "humrac" in st.mode_2
             answers = {"A1": 3, "A2": 2, "C": 4, "D": "second"}
             if humrac_pair:
                 answers["B"] = 1
-            records.add_response(sess.id, st.index, st.condition, plan.protocol.instrument, 1, st.mode_1,
-                                 st.mode_2, list(st.presented), answers, user)
+            clinic.add_response(sess.id, st.index, st.condition, plan.protocol.instrument, 1, st.mode_1,
+                                st.mode_2, list(st.presented), answers, user)
     time.sleep(0)
     return sess.id

@@ -10,7 +10,7 @@ run, so opening an older file brings it up to date and a newer file is refused. 
 * ``audit``: the append-only log of every change (triggers refuse DELETE, and UPDATE except
   the one step of a ``pending`` entry to its outcome: a change to the controller is written
   before it is sent, then marked ``applied``, ``refused`` or ``unconfirmed``);
-* clinical tables (`sessions.records`); each account's UI language; marks on trials;
+* clinical tables (`sessions.clinic`); each account's UI language; marks on trials;
 * ``tuning_jobs`` and ``tuning_uses``: suggested-gains jobs and the gain changes made from them,
   with how a change differed from its proposal (`sessions.tuning`).
 
@@ -63,7 +63,7 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE TRIGGER audit_no_delete BEFORE DELETE ON audit
         BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
     """,
-    # 2: clinical sessions (queries in sessions.records). Subjects are pseudonymous:
+    # 2: clinical sessions (queries in sessions.clinic). Subjects are pseudonymous:
     # no name column, and no name-to-code key is kept by kneetune.
     """
     CREATE TABLE subjects (

@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from .records import Conflict, NotFound
+from .clinic import Conflict, NotFound
 from .store import Store, inserted_id, rollback
 
 #: States of a job; only ``running`` changes (once, to one of the others).
@@ -96,7 +96,7 @@ def proposal_differences(proposal: dict[str, Any], before: dict[str, Any],
 
 
 class TuningJobs:
-    """The tuning jobs of one store (shares its connection and lock, like `sessions.records.Records`)."""
+    """The tuning jobs of one store (shares its connection and lock, like `sessions.clinic.Clinic`)."""
 
     def __init__(self, store: Store):
         self.store = store
@@ -114,7 +114,7 @@ class TuningJobs:
         """A new running job (`Conflict` naming the running one if another runs).
 
         Its optuna study is named ``job-<id>-<created, Unix s>`` in ``options["study_name"]``: unique in
-        the data directory's ``tuning.db`` even when a new records file starts its ids at 1 again.
+        the data directory's ``tuning.db`` even when a new store file starts its ids at 1 again.
         """
         now = time.time()
         with self._lock:

@@ -1,5 +1,5 @@
 """The packages depend one way: no cycle between packages of `controller`, nothing of the product imports
-`server` but `server` itself (the controller and the clinical records run without the dashboard).
+`server` but `server` itself (the controller and sessions run without the dashboard).
 
 Imports are read from the source (the module level and inside functions alike), so a hidden import
 counts as much as one at the top.

@@ -14,18 +14,22 @@ integrates only when a fresh SAMPLE arrived since its last update and otherwise 
 output, and every COMMAND carries ``ack_seq``, the SAMPLE it answers, so the board and the
 logs can measure the round trip.
 
-**Lost ports** are reopened by a supervisor thread (never by the tick). After the board has
-been lost, the frame reports ``board_estop`` until a command carrying the safety layer's
-ESTOP event has been seen, so torque resumes only after the operator resets the e-stop.
+**Lost ports** are reopened by a supervisor thread, never by the tick (`controller.hw.reconnect`).
+After the board has been lost, the frame reports ``board_estop`` until a command carrying the
+safety layer's ESTOP event has been seen, so torque resumes only after the operator resets the
+e-stop.
+
+The plant composes the parts: the board's link and its HELLO handshake (`controller.hw.board_link`),
+the reconnect thread, and the checks and application of the IMUs' static tare (`controller.hw.tare`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import serial
 
@@ -35,13 +39,14 @@ from ..law.safety import Event
 from ..sea import TorqueLoopPI
 from ..units import DEG_PER_RAD, RAD_PER_DEG
 from . import kneeboard as kb
+from .board_link import BoardLink
 from .estimation import GaitEvents, Inclination, StaticTare
 from .profile import HardwareProfile
-from .yost import YostSensor, make_nonblocking
+from .reconnect import Reconnector
+from .tare import TARE_MAX_RATE_DEG_S, apply_static_tare
+from .yost import YostSensor
 
 _ESTOP_EVENT = int(Event.ESTOP)
-#: A segment turning faster than this during a static tare moved: the tare is refused, deg/s.
-TARE_MAX_RATE_DEG_S = 20.0
 _ESTOP_RESEND_NS = 50_000_000
 # plain ints: IntFlag arithmetic runs Python code, too slow for the tick
 _WATCHDOG_TRIPPED = int(kb.Status.WATCHDOG_TRIPPED)
@@ -52,65 +57,6 @@ _NACK = int(kb.MsgType.NACK)
 _COMMAND = int(kb.MsgType.COMMAND)
 _TORQUE = int(DriveMode.TORQUE)
 _PASSIVE = int(DriveMode.PASSIVE_DAMPING)
-
-
-class _Board:
-    """The knee board link: pyserial to open, raw fd for the tick."""
-
-    def __init__(self, port: str, baud: int):
-        self.port = port
-        self.baud = baud
-        self.serial: serial.Serial | None = None
-        self.fd = -1
-        self.decoder = kb.FrameDecoder(accept=frozenset({kb.MsgType.SAMPLE, kb.MsgType.HELLO,
-                                                         kb.MsgType.NACK}))
-        self.hello: tuple | None = None
-
-    def open_and_handshake(self, timeout_s: float = 2.0, resend_s: float = 0.25) -> tuple:
-        """Open the port, ask for HELLO every ``resend_s`` until one comes or ``timeout_s`` passes.
-
-        Blocking, not for the tick. A board still booting, or a host busy with the other ports,
-        may miss the first request; asking again costs nothing before the loop runs.
-        """
-        try:
-            s = serial.Serial(self.port, self.baud, timeout=0.01, write_timeout=0.1, exclusive=True)
-        except (OSError, serial.SerialException) as exc:
-            raise PlantError(f"{self.port}: cannot open the knee board ({exc}); check the cable and "
-                             "the profile's board_port") from None
-        try:
-            s.reset_input_buffer()
-            request = kb.encode_frame(kb.MsgType.HELLO_REQUEST, 0, 0)
-            dec = kb.FrameDecoder()
-            now = time.monotonic()
-            deadline, resend_at = now + timeout_s, now
-            while now < deadline:
-                if now >= resend_at:
-                    s.write(request)
-                    resend_at = now + resend_s
-                dec.feed(s.read(256))
-                now = time.monotonic()
-                while (fr := dec.next()) is not None:
-                    if fr[0] == kb.MsgType.HELLO:
-                        fd = s.fileno()
-                        make_nonblocking(fd)
-                        self.decoder.reset()
-                        self.decoder.feed(dec.pending())  # in step with the frames
-                        self.serial = s
-                        self.hello = fr[3]
-                        self.fd = fd  # published last: from here on the tick reads it
-                        return fr[3]
-        except (OSError, serial.SerialException):
-            pass
-        with contextlib.suppress(OSError, serial.SerialException):
-            s.close()
-        raise PlantError(f"{self.port}: the knee board did not answer HELLO_REQUEST within "
-                         f"{timeout_s:g} s; check the cable, its power and board_baud")
-
-    def close(self) -> None:
-        s, self.serial, self.fd = self.serial, None, -1
-        if s is not None:
-            with contextlib.suppress(OSError, serial.SerialException):
-                s.close()
 
 
 class AngelaaHardware:
@@ -124,7 +70,8 @@ class AngelaaHardware:
     profile : HardwareProfile
         Ports, calibration, actuator constants, torque-loop gains.
     supervise : bool
-        Run the reconnect thread (re-opens lost ports every ``profile.reconnect_period_s``).
+        Run the reconnect thread (`controller.hw.reconnect.Reconnector`: re-opens lost ports
+        every ``profile.reconnect_period_s``).
     on_stop : callable or None
         Called once by the first `stop` (e.g. to end the emulators behind the ports).
 
@@ -140,12 +87,13 @@ class AngelaaHardware:
 
     kind = "hardware"
 
-    def __init__(self, profile: HardwareProfile, *, supervise: bool = True, on_stop=None):
+    def __init__(self, profile: HardwareProfile, *, supervise: bool = True,
+                 on_stop: Callable[[], None] | None = None) -> None:
         self.profile = profile
         self._on_stop = on_stop
         p = profile
         self._frame = SensorFrame()
-        self._board = _Board(p.board_port, p.board_baud)
+        self._board = BoardLink(p.board_port, p.board_baud)
         side = p.prosthetic_side
         opp = "left" if side == "right" else "right"
         self._imu_names = list(p.imus)
@@ -178,9 +126,11 @@ class AngelaaHardware:
         self._tare: StaticTare | None = None
         self._reset_runtime()
         self._started = False
-        self._stop_evt = threading.Event()
-        self._supervisor: threading.Thread | None = None
-        self._supervise = supervise
+        self._reconnector: Reconnector | None = None
+        if supervise:
+            self._reconnector = Reconnector(self._board, self._imus, self._imu_last_ts, self._counts,
+                                            self._forget_board_samples, period_s=p.reconnect_period_s,
+                                            imu_dead_s=p.imu_dead_s)
 
     def _reset_runtime(self) -> None:
         self._seq_out = 0
@@ -226,13 +176,10 @@ class AngelaaHardware:
             self._close_all()
             raise
         self._started = True
-        self._stop_evt.clear()
         # a non-TORQUE command arms the board's watchdog state (docs/board-protocol.md)
         self._send_command(0, DriveMode.PASSIVE_DAMPING)
-        if self._supervise:
-            self._supervisor = threading.Thread(target=self._supervise_loop, daemon=True,
-                                                name="kneetune-hw-supervisor")
-            self._supervisor.start()
+        if self._reconnector is not None:
+            self._reconnector.start()
 
     def stop(self) -> None:
         """Ask the board for passive damping and close every port; idempotent."""
@@ -247,10 +194,8 @@ class AngelaaHardware:
         if not self._started:
             return
         self._started = False
-        self._stop_evt.set()
-        sup, self._supervisor = self._supervisor, None
-        if sup is not None:
-            sup.join(timeout=2.0)
+        if self._reconnector is not None:
+            self._reconnector.stop()
         self._send_command(0, DriveMode.PASSIVE_DAMPING)
         self._close_all()
 
@@ -274,23 +219,12 @@ class AngelaaHardware:
         self._read_imus(now)
         return f
 
-    def _feed_board(self, b: _Board) -> bool:
-        """Move the board's waiting bytes into its decoder; False when the port is gone."""
-        try:
-            data = os.read(b.fd, 4096)
-        except BlockingIOError:
-            return True
-        except OSError:
-            data = b""
-        if not data:
-            self._board_lost()
-            return False
-        b.decoder.feed(data)
-        return True
-
     def _read_board(self, now: int) -> None:
         b = self._board
-        if b.fd < 0 or not self._feed_board(b):
+        if b.fd < 0:
+            return
+        if not b.feed():
+            self._board_lost()
             return
         dec = b.decoder
         f = self._frame
@@ -410,7 +344,7 @@ class AngelaaHardware:
             self._send(kb.MsgType.ARM, kb.ARM_KEY)  # the operator has reset the e-stop
             self._arm_sent_ns = now
             self._counts["arms_sent"] += 1
-        mode = command.mode
+        mode: int = command.mode
         if mode == _TORQUE and (self._needs_reset or status & _WATCHDOG_TRIPPED
                                          or command.events & _ESTOP_EVENT):
             mode = _PASSIVE  # acknowledges a trip; TORQUE resumes next tick
@@ -472,52 +406,11 @@ class AngelaaHardware:
 
     # --- outside the tick --------------------------------------------------------------------
 
-    def _supervise_loop(self) -> None:
-        period = self.profile.reconnect_period_s
-        while not self._stop_evt.wait(period):
-            try:
-                if self._board.fd < 0:
-                    self._reconnect_board()
-                now = time.monotonic_ns()
-                for i, s in enumerate(self._imus):
-                    if s.health(now) in ("down", "dead"):
-                        self._reconnect_imu(i)
-            except Exception:  # the supervisor must outlive any surprise; it is counted
-                self._counts["reconnect_failures"] += 1
-
-    def _reconnect_board(self) -> None:
-        b = self._board
-        b.close()
-        # the tick leaves the board alone while fd < 0, so this is not a race
+    def _forget_board_samples(self) -> None:
+        """Drop what is remembered of the board's samples, before the link is reopened."""
         self._sample_t_us = -1
         self._knee_deg_prev = math.nan
         self._last_payload = None
-        try:
-            b.open_and_handshake(timeout_s=0.2)
-        except PlantError:
-            self._counts["reconnect_failures"] += 1
-            return
-        self._counts["board_reconnects"] += 1
-
-    def _reconnect_imu(self, i: int) -> None:
-        old = self._imus[i]
-        old.fd = -1  # the tick stops reading it
-        time.sleep(0.005)
-        old.close()
-        new = YostSensor(old.port, old.baud, old.interval_us, serial_number=old.expected_serial,
-                         dead_s=self.profile.imu_dead_s)
-        new.stream = old.stream
-        new.stalled, new.stuck_events, new.io_errors = old.stalled, old.stuck_events, old.io_errors
-        new.reconnects = old.reconnects + 1
-        new.t_ns = old.t_ns
-        try:
-            new.configure()
-        except (PlantError, OSError, serial.SerialException):
-            new.close()  # stays down; the next period retries
-            new.reconnects = old.reconnects
-            self._counts["reconnect_failures"] += 1
-        self._imu_last_ts[i] = -1
-        self._imus[i] = new
 
     def estop(self, reason: int = 1) -> None:
         """Send an ESTOP frame now (the board latches passive damping until ARM)."""
@@ -555,23 +448,8 @@ class AngelaaHardware:
             No tare was begun, an IMU sent too few samples, or the leg moved; nothing changed.
         """
         tare, self._tare = self._tare, None
-        if tare is None:
-            raise PlantError("no tare was begun")
-        if known_angle_deg is None:
-            known_angle_deg = {n: 90.0 for n in self._imu_names if not n.startswith("foot")}
-        for name in known_angle_deg:
-            n = tare.count(name)
-            if n < min_samples:
-                raise PlantError(f"too few samples from IMU {name} during the tare ({n}, {min_samples} "
-                                 "needed): check that it streams; nothing was changed")
-        for name in known_angle_deg:
-            moved = tare.moved(name)
-            if moved > max_rate_deg_s:
-                raise PlantError(f"the leg moved during the tare ({name} turned at {moved:.0f} deg/s, "
-                                 f"limit {max_rate_deg_s:g}); nothing was changed: stand still and "
-                                 "tare again")
-        return tare.apply(dict(zip(self._imu_names, self.filters, strict=True)), known_angle_deg,
-                          min_samples)
+        return apply_static_tare(tare, dict(zip(self._imu_names, self.filters, strict=True)), known_angle_deg,
+                                 min_samples, max_rate_deg_s)
 
     def torque_tracking(self, reset: bool = False) -> dict:
         """Torque tracking error of the SEA loop over the TORQUE-mode ticks so far.
@@ -594,7 +472,7 @@ class AngelaaHardware:
     def stats(self) -> dict:
         """Counters: corrupt and dropped frames, stale samples, reconnects (allocates)."""
         d = self._board.decoder
-        out = dict(self._counts)
+        out: dict[str, Any] = dict(self._counts)
         out.update({"board_frames": d.frames, "board_corrupt": d.corrupt, "board_bad_crc": d.bad_crc,
                     "board_bad_length": d.bad_length, "board_bad_cobs": d.bad_cobs,
                     "board_bad_type": d.bad_type, "board_overflow": d.overflow,

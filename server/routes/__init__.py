@@ -1,6 +1,6 @@
 """HTTP routers, one per resource, and `ROUTERS`, the one list of them that `server.app` mounts.
 
-The routers take what they share (the store, the records, the data directory, the controller) from
+The routers take what they share (the store, the clinic, the data directory, the controller) from
 `server.deps`, never from a sibling router, so none needs another to be mounted first.
 """
 

@@ -11,7 +11,7 @@ import sqlite3
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from ..deps import ControllerDep, RecordsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import ClinicDep, ControllerDep, StoreDep, TherapistDep, ViewerDep
 from .commands import send_and_audit, warn
 
 router = APIRouter(prefix="/api/estop", tags=["estop"])
@@ -26,14 +26,14 @@ class EstopPublic(BaseModel):
 
 
 @router.post("", summary="latch the e-stop (any logged-in role)")
-def estop(user: ViewerDep, ctl: ControllerDep, store: StoreDep, records: RecordsDep) -> EstopPublic:
+def estop(user: ViewerDep, ctl: ControllerDep, store: StoreDep, clinic: ClinicDep) -> EstopPublic:
     send_and_audit(ctl, store, user, {"op": "estop"}, action="estop", old=None, new=True,
                    reason=f"latched by {user.name} ({user.role})", safety=True)
     try:
-        trial = records.mark_running_trial(estop=True)
+        trial = clinic.mark_running_trial(estop=True)
         if trial is not None:
-            records.add_safety_event(trial.session_id, trial.id, "estop",
-                                     f"the e-stop was latched by {user.name} ({user.role}) during the trial")
+            clinic.add_safety_event(trial.session_id, trial.id, "estop",
+                                    f"the e-stop was latched by {user.name} ({user.role}) during the trial")
     except sqlite3.Error as exc:   # latched all the same: the recording's safety flags still show it
         warn(f"e-stop latched by {user.name}; the running trial could not be marked ({exc})")
         trial = None

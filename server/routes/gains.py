@@ -20,13 +20,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
 from controller.law.params import ControllerConfig, GainSchedule, StateGains, field_bounds, merge_schedule, parse
-from sessions.records import NotFound, Records
+from sessions.clinic import Clinic, NotFound
 from sessions.tuning import TuningJob, TuningJobs, proposal_differences
 
 from ..deps import (
+    ClinicDep,
     CommandLockDep,
     ControllerDep,
-    RecordsDep,
     SettingsDep,
     StoreDep,
     TherapistDep,
@@ -118,14 +118,14 @@ def _version_of(if_match: str) -> int | None:
     return int(tag) if tag.isascii() and tag.isdigit() and len(tag) < 19 else None  # "²".isdigit() is True
 
 
-def _tuning_refusal(job: TuningJob, records: Records, mode: str) -> str | None:
+def _tuning_refusal(job: TuningJob, clinic: Clinic, mode: str) -> str | None:
     """Why a change may not name ``job``, or None: only a finished proposal of an open session, for the mode the
     change runs, and (while a trial records) of the trial's session."""
     if job.state != "done" or not job.proposal:
         return f"tuning job {job.id} is {job.state}" + ("" if job.state != "done" else " without a proposal")
-    if records.session(job.session_id).closed_at is not None:
+    if clinic.session(job.session_id).closed_at is not None:
         return f"tuning job {job.id} belongs to session {job.session_id}, which is closed"
-    trial = records.running_trial()
+    trial = clinic.running_trial()
     if trial is not None and trial.session_id != job.session_id:
         return f"tuning job {job.id} belongs to session {job.session_id}, but trial {trial.id} of session " \
                f"{trial.session_id} is recording"
@@ -134,13 +134,13 @@ def _tuning_refusal(job: TuningJob, records: Records, mode: str) -> str | None:
     return None
 
 
-def _check_tuning_job(tuning: TuningJobs, records: Records, job_id: int | None, mode: str) -> TuningJob | None:
+def _check_tuning_job(tuning: TuningJobs, clinic: Clinic, job_id: int | None, mode: str) -> TuningJob | None:
     """The job a change names (None if it names none); 422 unless `_tuning_refusal` admits it."""
     if job_id is None:
         return None
     try:
         job = tuning.job(job_id)
-        why = _tuning_refusal(job, records, mode)
+        why = _tuning_refusal(job, clinic, mode)
     except NotFound:
         job, why = None, f"there is no tuning job {job_id}"
     if why:
@@ -167,7 +167,7 @@ def get_gains_meta(_: ViewerDep, settings: SettingsDep) -> GainsMeta:
                        422: {"description": "invalid: each field, value and bound; nothing applied"},
                        428: {"description": "If-Match missing"}})
 def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: StoreDep,
-              lock: CommandLockDep, records: RecordsDep, tuning: TuningJobsDep, response: Response,
+              lock: CommandLockDep, clinic: ClinicDep, tuning: TuningJobsDep, response: Response,
               if_match: Annotated[str | None, Header()] = None) -> GainsPublic:
     if if_match is None:
         raise HTTPException(status.HTTP_428_PRECONDITION_REQUIRED,
@@ -192,7 +192,7 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
             parse(ControllerConfig, {**config.model_dump(mode="json"), "schedule": new.model_dump(mode="json")})
         except ParameterError as exc:
             raise refused_422(exc, _words) from None
-        job = _check_tuning_job(tuning, records, body.tuning_job,
+        job = _check_tuning_job(tuning, clinic, body.tuning_job,
                                 new.impedance + ("+humrac" if config.humrac_enabled else ""))
         differs = None if job is None else proposal_differences(job.proposal or {}, current.model_dump(mode="json"),
                                                                 new.model_dump(mode="json"))
@@ -200,5 +200,5 @@ def put_gains(body: GainsUpdate, user: TherapistDep, ctl: ControllerDep, store: 
                        action="gains", old=current.model_dump(mode="json"), new=new.model_dump(mode="json"),
                        reason=reason, on_applied=None if job is None else
                        lambda entry_id: tuning.add_use(job.id, entry_id, user.name, new.version, differs))
-        records.mark_running_trial(gain_change=True)
+        clinic.mark_running_trial(gain_change=True)
     return _public(new, response)

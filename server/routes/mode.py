@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.law.params import ImpedanceModel
 
-from ..deps import CommandLockDep, ControllerDep, ControllerLink, RecordsDep, StoreDep, TherapistDep, ViewerDep
+from ..deps import ClinicDep, CommandLockDep, ControllerDep, ControllerLink, StoreDep, TherapistDep, ViewerDep
 from .commands import applied_config, require_reason, switch_mode
 
 router = APIRouter(prefix="/api/mode", tags=["mode"])
@@ -48,7 +48,7 @@ def get_mode(_: ViewerDep, ctl: ControllerDep) -> ModePublic:
 @router.put("", summary="switch the impedance model and/or HuMRAC",
             responses={409: {"description": "refused by the controller"}})
 def put_mode(body: ModeUpdate, user: TherapistDep, ctl: ControllerDep, store: StoreDep,
-             lock: CommandLockDep, records: RecordsDep) -> ModePublic:
+             lock: CommandLockDep, clinic: ClinicDep) -> ModePublic:
     if body.impedance is None and body.humrac is None:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
                             {"message": "nothing to change", "problems": [
@@ -57,5 +57,5 @@ def put_mode(body: ModeUpdate, user: TherapistDep, ctl: ControllerDep, store: St
     reason = require_reason(body.reason, "switch of the impedance model or HuMRAC")
     with lock:
         switch_mode(ctl, store, user, body.impedance, body.humrac, reason,
-                    on_switched=lambda: records.mark_running_trial(gain_change=True))
+                    on_switched=lambda: clinic.mark_running_trial(gain_change=True))
     return _public(ctl)

@@ -14,12 +14,12 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, HTTPException, Path, Query, status
 from pydantic import BaseModel, ConfigDict, Field
 
+from sessions.clinic import Clinic
 from sessions.instruments import Instrument, fill, latest, load_instruments, validate_answers
 from sessions.models import Response, Session
 from sessions.protocol import MODE_LABELS, Plan, Step, plan_from_json, step_done
-from sessions.records import Records
 
-from ..deps import DataDirDep, RecordsDep, TherapistDep, ViewerDep
+from ..deps import ClinicDep, DataDirDep, TherapistDep, ViewerDep
 from .commands import jsonable
 
 router = APIRouter(tags=["questionnaires"])
@@ -39,8 +39,8 @@ def list_instruments(_: ViewerDep, data_dir: DataDirDep) -> list[Instrument]:
     return list(load_instruments(data_dir).values())
 
 
-def _step(records: Records, session_id: int, step_index: int) -> tuple[Session, Plan, Step]:
-    sess = records.session(session_id)
+def _step(clinic: Clinic, session_id: int, step_index: int) -> tuple[Session, Plan, Step]:
+    sess = clinic.session(session_id)
     plan = plan_from_json(sess.plan)
     if step_index >= len(plan.steps) or plan.steps[step_index].kind != "questionnaire":
         qs = [s.index for s in plan.steps if s.kind == "questionnaire"]
@@ -68,9 +68,9 @@ def _labels(plan: Plan, step: Step, lang: str = "en") -> tuple[str, str]:
 
 @router.get("/api/sessions/{session_id}/questionnaire/{step_index}",
             summary="the form of a questionnaire step, texts filled in (blinded: first/second)")
-def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _: ViewerDep, records: RecordsDep,
+def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _: ViewerDep, clinic: ClinicDep,
              data_dir: DataDirDep, lang: FormLanguage = "en") -> dict:
-    _sess, plan, step = _step(records, session_id, step_index)
+    _sess, plan, step = _step(clinic, session_id, step_index)
     inst = latest(load_instruments(data_dir), plan.protocol.instrument).in_language(lang)
     first, second = _labels(plan, step, lang)
     humrac_pair = humrac_pair_of(step)
@@ -82,7 +82,7 @@ def get_form(session_id: int, step_index: Annotated[int, Path(ge=0, le=1000)], _
         d["text"] = fill(it.text, first, second)
         d["choices"] = [{"value": c.value, "label": fill(c.label, first, second)} for c in it.choices]
         items.append(d)
-    prev = [r for r in records.responses(session_id) if r.step_index == step_index]
+    prev = [r for r in clinic.responses(session_id) if r.step_index == step_index]
     return {"instrument": {"id": inst.id, "version": inst.version, "title": inst.title}, "items": items,
             "condition": step.condition, "blinded": plan.blinded, "first": first, "second": second,
             "answered": prev[-1].model_dump() if prev else None}
@@ -96,12 +96,12 @@ def humrac_pair_of(step: Step) -> bool:
 @router.post("/api/sessions/{session_id}/responses", status_code=status.HTTP_201_CREATED,
              summary="store the answers of a questionnaire step (a second one supersedes the first)",
              responses={422: {"description": "an item is missing or out of range; the problem names it"}})
-def post_response(session_id: int, body: ResponseIn, user: TherapistDep, records: RecordsDep,
+def post_response(session_id: int, body: ResponseIn, user: TherapistDep, clinic: ClinicDep,
                   data_dir: DataDirDep) -> Response:
-    sess, plan, step = _step(records, session_id, body.step_index)
+    sess, plan, step = _step(clinic, session_id, body.step_index)
     if sess.closed_at is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is closed")
-    trials = records.trials(session_id)
+    trials = clinic.trials(session_id)
     walks = [s for s in plan.steps if s.kind == "walk" and s.condition == step.condition]
     missing = [s.index + 1 for s in walks if not step_done(s, trials, [])]
     if missing:
@@ -125,5 +125,5 @@ def post_response(session_id: int, body: ResponseIn, user: TherapistDep, records
                                         "nothing stored",
                              "problems": jsonable(problems)})
     assert step.mode_1 is not None and step.mode_2 is not None   # a questionnaire step names its pair (make_plan)
-    return records.add_response(session_id, step.index, step.condition, inst.id, inst.version, step.mode_1,
-                                step.mode_2, list(step.presented), body.answers, user.name)
+    return clinic.add_response(session_id, step.index, step.condition, inst.id, inst.version, step.mode_1,
+                               step.mode_2, list(step.presented), body.answers, user.name)

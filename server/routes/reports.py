@@ -25,7 +25,7 @@ from sessions.analysis import AnalysisOptions
 from sessions.store import Store
 
 from .. import report_worker
-from ..deps import DataDirDep, RecordsDep, StoreDep, TherapistDep
+from ..deps import ClinicDep, DataDirDep, StoreDep, TherapistDep
 from ..report_worker import ReportWorker
 
 router = APIRouter(tags=["reports"])
@@ -141,10 +141,10 @@ def _public(j: Job) -> JobPublic:
 
 @router.post("/api/sessions/{session_id}/report", status_code=status.HTTP_202_ACCEPTED,
              summary="build the session report (poll the job for progress)")
-def start_report(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep, jobs: JobsDep,
+def start_report(session_id: int, user: TherapistDep, clinic: ClinicDep, store: StoreDep, jobs: JobsDep,
                  data_dir: DataDirDep, body: ReportRequest | None = None,
                  lang: Annotated[Lang, Query(description="language of the report: en or de")] = "en") -> JobPublic:
-    records.session(session_id)
+    clinic.session(session_id)
     opts = AnalysisOptions(reference=(body or ReportRequest()).reference)
     store.audit(user.name, "report.build", None, {"reference": opts.reference, "lang": lang}, applied=True,
                 detail=f"session {session_id}")
@@ -185,9 +185,9 @@ def report_pdf(job_id: str, _: TherapistDep, jobs: JobsDep, lang: LangQuery = No
 
 @router.post("/api/sessions/{session_id}/archive", status_code=status.HTTP_202_ACCEPTED,
              summary="build the de-identified archive (poll the job for progress)")
-def start_archive(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep, jobs: JobsDep,
+def start_archive(session_id: int, user: TherapistDep, clinic: ClinicDep, store: StoreDep, jobs: JobsDep,
                   data_dir: DataDirDep) -> JobPublic:
-    records.session(session_id)
+    clinic.session(session_id)
     store.audit(user.name, "export.deidentified", None, None, applied=True, detail=f"session {session_id}")
     return _public(jobs.start(store, session_id, data_dir, kind="archive"))
 
@@ -207,9 +207,9 @@ def archive_zip(job_id: str, _: TherapistDep, jobs: JobsDep) -> Response:
 
 @router.get("/api/sessions/{session_id}/archive.zip", summary="the session, de-identified (zip), built while you wait",
             response_class=Response, responses={200: {"description": "the zip", "content": {"application/zip": {}}}})
-def archive(session_id: int, user: TherapistDep, records: RecordsDep, store: StoreDep, jobs: JobsDep,
+def archive(session_id: int, user: TherapistDep, clinic: ClinicDep, store: StoreDep, jobs: JobsDep,
             data_dir: DataDirDep) -> Response:
-    records.session(session_id)
+    clinic.session(session_id)
     job = jobs.start(store, session_id, data_dir, kind="archive")
     if not job.ended.wait(WAIT_ARCHIVE_S):
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"the archive is still being built: fetch it from "

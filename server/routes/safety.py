@@ -9,12 +9,12 @@ from fastapi import APIRouter, Query
 
 from sessions.models import SafetyEvent
 
-from ..deps import RecordsDep, ViewerDep
+from ..deps import ClinicDep, ViewerDep
 
 router = APIRouter(prefix="/api/safety-events", tags=["safety"])
 
 
 @router.get("", summary="safety events of every session and of none, newest first")
-def get_safety_events(_: ViewerDep, records: RecordsDep,
+def get_safety_events(_: ViewerDep, clinic: ClinicDep,
                       limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[SafetyEvent]:
-    return records.recent_safety_events(limit)
+    return clinic.recent_safety_events(limit)

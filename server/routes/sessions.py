@@ -9,18 +9,18 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel, ConfigDict, Field
 
+from sessions.clinic import Clinic
 from sessions.instruments import load_instruments
 from sessions.models import NotesIn, Session, SessionIn
 from sessions.protocol import MODE_LABELS, Protocol, load_protocols, make_plan, plan_from_json, progress
 from sessions.recorder import read_status
-from sessions.records import Records
 
 from ..deps import (
+    ClinicDep,
     CommandLockDep,
     ControllerDep,
     ControllerLink,
     DataDirDep,
-    RecordsDep,
     SettingsDep,
     StoreDep,
     TherapistDep,
@@ -38,14 +38,14 @@ def list_protocols(_: ViewerDep, data_dir: DataDirDep) -> list[Protocol]:
 
 
 @router.get("/api/sessions", summary="sessions, newest first")
-def list_sessions(user: ViewerDep, records: RecordsDep,
+def list_sessions(user: ViewerDep, clinic: ClinicDep,
                   subject_id: Annotated[int | None, Query(ge=1)] = None) -> list[Session]:
     return [s if may_read_notes(user.role) else s.model_copy(update={"notes": withheld(user.role, s.notes)})
-            for s in records.sessions(subject_id)]
+            for s in clinic.sessions(subject_id)]
 
 
 @router.post("/api/sessions", status_code=status.HTTP_201_CREATED, summary="open a session with a protocol")
-def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, data_dir: DataDirDep,
+def create_session(body: SessionIn, user: TherapistDep, clinic: ClinicDep, data_dir: DataDirDep,
                    settings: SettingsDep, ctl: ControllerDep) -> Session:
     protocols = load_protocols(data_dir)
     if body.protocol_id not in protocols:
@@ -62,7 +62,7 @@ def create_session(body: SessionIn, user: TherapistDep, records: RecordsDep, dat
                                      "neither built in nor in <data dir>/instruments: fix the protocol file"}]})
     plan = make_plan(protocol, body.randomise, body.blinded, body.seed)
     plant = f"{settings.plant}:{settings.plant_detail}" if settings.plant_detail else settings.plant
-    return records.add_session(body, plan.model_dump(mode="json"), user.name, plant, _running_mode(ctl))
+    return clinic.add_session(body, plan.model_dump(mode="json"), user.name, plant, _running_mode(ctl))
 
 
 def _running_mode(ctl: ControllerLink) -> tuple[str, bool] | None:
@@ -74,12 +74,12 @@ def _running_mode(ctl: ControllerLink) -> tuple[str, bool] | None:
     return cfg.schedule.impedance, cfg.humrac_enabled
 
 
-def session_state(records: Records, session_id: int, data_dir: Path) -> dict:
+def session_state(clinic: Clinic, session_id: int, data_dir: Path) -> dict:
     """A session with its plan, trials, responses and where it is (the UI's one read)."""
-    sess = records.session(session_id)
+    sess = clinic.session(session_id)
     plan = plan_from_json(sess.plan)
-    trials = records.trials(session_id)
-    responses = records.responses(session_id)
+    trials = clinic.trials(session_id)
+    responses = clinic.responses(session_id)
     prog = progress(plan, trials, responses)
     now = time.time()
     running = next((t for t in trials if t.status == "running"), None)
@@ -91,7 +91,7 @@ def session_state(records: Records, session_id: int, data_dir: Path) -> dict:
         timer = {"trial_id": running.id, "elapsed_s": elapsed, "min_duration_s": st.min_duration_s,
                  "remaining_s": max(0.0, st.min_duration_s - elapsed)}
     rec_status = read_status(data_dir)
-    return {"session": sess.model_dump(), "subject": records.subject(sess.subject_id).model_dump(),
+    return {"session": sess.model_dump(), "subject": clinic.subject(sess.subject_id).model_dump(),
             "progress": prog, "current_step": cur.model_dump() if cur else None,
             "next_step": plan.steps[prog["next"]].model_dump() if prog["next"] is not None else None,
             "timer": timer, "mode_labels": MODE_LABELS,
@@ -101,8 +101,8 @@ def session_state(records: Records, session_id: int, data_dir: Path) -> dict:
 
 
 @router.get("/api/sessions/{session_id}", summary="a session: plan, progress, timer, trials, responses")
-def get_session(session_id: int, user: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> dict:
-    state = session_state(records, session_id, data_dir)
+def get_session(session_id: int, user: ViewerDep, clinic: ClinicDep, data_dir: DataDirDep) -> dict:
+    state = session_state(clinic, session_id, data_dir)
     return {**state, "session": withheld(user.role, state["session"]), "subject": withheld(user.role, state["subject"])}
 
 
@@ -118,12 +118,12 @@ class CloseIn(BaseModel):
 
 @router.post("/api/sessions/{session_id}/close", summary="close a session (no more trials or answers); "
              "early, with a reason, while steps are left")
-def close_session(session_id: int, user: TherapistDep, records: RecordsDep, ctl: ControllerDep, store: StoreDep,
+def close_session(session_id: int, user: TherapistDep, clinic: ClinicDep, ctl: ControllerDep, store: StoreDep,
                   lock: CommandLockDep, body: CloseIn | None = None) -> Session:
-    if (running := records.running_trial()) is not None and running.session_id == session_id:
+    if (running := clinic.running_trial()) is not None and running.session_id == session_id:
         raise HTTPException(status.HTTP_409_CONFLICT, "a trial of this session is running: stop it first")
-    sess = records.session(session_id)
-    prog = progress(plan_from_json(sess.plan), records.trials(session_id), records.responses(session_id))
+    sess = clinic.session(session_id)
+    prog = progress(plan_from_json(sess.plan), clinic.trials(session_id), clinic.responses(session_id))
     left = [s.index + 1 for s in plan_from_json(sess.plan).steps if s.index not in prog["done"]]
     reason = (body.reason if body else "").strip()
     if left and sess.closed_at is None and not reason:
@@ -136,9 +136,9 @@ def close_session(session_id: int, user: TherapistDep, records: RecordsDep, ctl:
         with lock:
             switch_mode(ctl, store, user, sess.start_impedance, sess.start_humrac,
                         f"session {session_id} closed: back to the mode it started with")
-    return records.close_session(session_id, user.name, reason, left)
+    return clinic.close_session(session_id, user.name, reason, left)
 
 
 @router.put("/api/sessions/{session_id}/notes", summary="replace a session's notes (audited; also once closed)")
-def put_session_notes(session_id: int, body: NotesIn, user: TherapistDep, records: RecordsDep) -> Session:
-    return records.set_session_notes(session_id, body.text, user.name, body.reason)
+def put_session_notes(session_id: int, body: NotesIn, user: TherapistDep, clinic: ClinicDep) -> Session:
+    return clinic.set_session_notes(session_id, body.text, user.name, body.reason)

@@ -8,7 +8,7 @@ from pydantic import BaseModel, Field
 
 from sessions.models import NotesIn, Subject, SubjectIn
 
-from ..deps import RecordsDep, TherapistDep, ViewerDep
+from ..deps import ClinicDep, TherapistDep, ViewerDep
 from ..notes_policy import may_read_notes, withheld
 
 router = APIRouter(prefix="/api/subjects", tags=["subjects"])
@@ -26,25 +26,25 @@ def _readable(role: str, subject: Subject) -> Subject:
 
 
 @router.get("", summary="all subjects, by code")
-def list_subjects(user: ViewerDep, records: RecordsDep) -> list[Subject]:
-    return [_readable(user.role, s) for s in records.subjects()]
+def list_subjects(user: ViewerDep, clinic: ClinicDep) -> list[Subject]:
+    return [_readable(user.role, s) for s in clinic.subjects()]
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, summary="create a subject")
-def create_subject(body: SubjectIn, user: TherapistDep, records: RecordsDep) -> Subject:
-    return records.add_subject(body, user.name)
+def create_subject(body: SubjectIn, user: TherapistDep, clinic: ClinicDep) -> Subject:
+    return clinic.add_subject(body, user.name)
 
 
 @router.get("/{subject_id}", summary="one subject")
-def get_subject(subject_id: int, user: ViewerDep, records: RecordsDep) -> Subject:
-    return _readable(user.role, records.subject(subject_id))
+def get_subject(subject_id: int, user: ViewerDep, clinic: ClinicDep) -> Subject:
+    return _readable(user.role, clinic.subject(subject_id))
 
 
 @router.put("/{subject_id}", summary="correct a subject (audited, with a reason)")
-def update_subject(subject_id: int, body: SubjectUpdate, user: TherapistDep, records: RecordsDep) -> Subject:
-    return records.update_subject(subject_id, body.subject, user.name, body.reason)
+def update_subject(subject_id: int, body: SubjectUpdate, user: TherapistDep, clinic: ClinicDep) -> Subject:
+    return clinic.update_subject(subject_id, body.subject, user.name, body.reason)
 
 
 @router.put("/{subject_id}/notes", summary="replace a subject's notes (audited)")
-def put_subject_notes(subject_id: int, body: NotesIn, user: TherapistDep, records: RecordsDep) -> Subject:
-    return records.set_subject_notes(subject_id, body.text, user.name, body.reason)
+def put_subject_notes(subject_id: int, body: NotesIn, user: TherapistDep, clinic: ClinicDep) -> Subject:
+    return clinic.set_subject_notes(subject_id, body.text, user.name, body.reason)

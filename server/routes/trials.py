@@ -30,20 +30,20 @@ from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from controller.runtime.ipc import Flag, Reply
+from sessions.clinic import Clinic
 from sessions.export import trial_c3d, trial_csv
 from sessions.models import Trial
 from sessions.protocol import MODES, Plan, Step, plan_from_json, progress
 from sessions.recorder import read_status, trial_complete
 from sessions.recording import Recording, RecordingError, controller_stalls, read_recording
-from sessions.records import Records
 from sessions.report_events import fall_starts_s
 
 from ..deps import (
+    ClinicDep,
     CommandLockDep,
     ControllerDep,
     ControllerLink,
     DataDirDep,
-    RecordsDep,
     SettingsDep,
     StoreDep,
     TherapistDep,
@@ -110,9 +110,9 @@ class TrialPublic(BaseModel):
     missed_deadlines: int | None = None
 
 
-def _due_walk(records: Records, session_id: int, step_index: int) -> tuple[Plan, Step]:
+def _due_walk(clinic: Clinic, session_id: int, step_index: int) -> tuple[Plan, Step]:
     """(plan, step) of an open session whose walking step ``step_index`` may start now; 409 or 422 otherwise."""
-    sess = records.session(session_id)
+    sess = clinic.session(session_id)
     if sess.closed_at is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"session {session_id} is closed")
     plan = plan_from_json(sess.plan)
@@ -123,7 +123,7 @@ def _due_walk(records: Records, session_id: int, step_index: int) -> tuple[Plan,
             "problems": [{"field": "step_index", "value": step_index, "bound": f"one of {walks}",
                           "message": "step_index must name a walking step of the plan"}]})
     step = plan.steps[step_index]
-    prog = progress(plan, records.trials(session_id), records.responses(session_id))
+    prog = progress(plan, clinic.trials(session_id), clinic.responses(session_id))
     if prog["current"] is not None and step.index > prog["current"]:
         raise HTTPException(status.HTTP_409_CONFLICT,
                             f"step {step.index + 1} is not due: step {prog['current'] + 1} comes first")
@@ -133,10 +133,10 @@ def _due_walk(records: Records, session_id: int, step_index: int) -> tuple[Plan,
 @router.post("/api/sessions/{session_id}/trials", status_code=status.HTTP_201_CREATED,
              summary="start the walk of a plan step",
              responses={409: {"description": "not now"}, 507: {"description": "the data disk is too full"}})
-def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
+def start_trial(session_id: int, body: TrialStart, user: TherapistDep, clinic: ClinicDep, ctl: ControllerDep,
                 store: StoreDep, lock: CommandLockDep, settings: SettingsDep, tuning: TuningJobsDep) -> Trial:
-    plan, step = _due_walk(records, session_id, body.step_index)
-    running = records.running_trial()
+    plan, step = _due_walk(clinic, session_id, body.step_index)
+    running = clinic.running_trial()
     if running is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {running.id} is running: stop it first")
     job = tuning.running()
@@ -155,9 +155,9 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
                                 "the e-stop (at the top of the page), then start the trial")
         switch_mode(ctl, store, user, imp, humrac, reason)
         cfg = applied_config(ctl)
-        trial = records.add_trial(session_id, step.index, step.condition, step.slot, step.mode, imp, humrac,
-                                  plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user.name,
-                                  beside_tuning_job=None if job is None or settings.plant != "hardware" else job.id)
+        trial = clinic.add_trial(session_id, step.index, step.condition, step.slot, step.mode, imp, humrac,
+                                 plan.protocol.speed_m_s, cfg.model_dump(mode="json"), user.name,
+                                 beside_tuning_job=None if job is None or settings.plant != "hardware" else job.id)
         try:
             reply = ctl.send({"op": "trial_start", "trial_id": trial.id,
                               "label": f"session {session_id} {step.condition}/{step.slot} {step.mode}"},
@@ -168,15 +168,15 @@ def start_trial(session_id: int, body: TrialStart, user: TherapistDep, records: 
             if (reply.detail or {}).get("unconfirmed"):   # it may start late: make sure it does not run
                 with contextlib.suppress(TimeoutError):
                     ctl.send({"op": "trial_stop", "trial_id": trial.id}, REPLY_TIMEOUT_S)
-            records.end_trial(trial.id, "aborted", user.name, reason=f"the controller refused: {reply.reason}")
+            clinic.end_trial(trial.id, "aborted", user.name, reason=f"the controller refused: {reply.reason}")
             raise HTTPException(status.HTTP_409_CONFLICT, f"the controller refused to start the trial: {reply.reason}")
-    return records.trial(trial.id)
+    return clinic.trial(trial.id)
 
 
 @router.post("/api/trials/{trial_id}/stop", summary="stop the running trial")
-def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: RecordsDep, ctl: ControllerDep,
+def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, clinic: ClinicDep, ctl: ControllerDep,
                lock: CommandLockDep, data_dir: DataDirDep, settings: SettingsDep) -> TrialPublic:
-    t = records.trial(trial_id)
+    t = clinic.trial(trial_id)
     if t.status != "running":
         raise HTTPException(status.HTTP_409_CONFLICT, f"trial {trial_id} is not running (it is {t.status})")
     with lock:
@@ -189,7 +189,7 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
         raise HTTPException(status.HTTP_409_CONFLICT,
                             f"the controller refused to stop the trial: {reply.reason}; stop with abort")
     try:
-        t = records.end_trial(trial_id, "aborted" if body.abort else "done", user.name, reason=body.reason)
+        t = clinic.end_trial(trial_id, "aborted" if body.abort else "done", user.name, reason=body.reason)
     except sqlite3.Error as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
                             f"the controller stopped trial {trial_id}, but the store could not mark it ({exc}): "
@@ -200,23 +200,23 @@ def stop_trial(trial_id: int, body: TrialStop, user: TherapistDep, records: Reco
     while time.monotonic() < end and not trial_complete(data_dir, trial_id):
         time.sleep(0.02)
     try:
-        _note_safety(records, t, data_dir, ctl, reply, settings.stall_threshold_s)
+        _note_safety(clinic, t, data_dir, ctl, reply, settings.stall_threshold_s)
     except sqlite3.Error as exc:   # the trial is stopped and stored; only its notes could not be
         warn(f"trial {trial_id}: safety events not stored ({exc})")
     if body.accept and not body.abort:
-        records.accept_trial(trial_id, user.name, body.reason.strip() or "accepted when stopped")
-    return _public(records.trial(trial_id), data_dir)
+        clinic.accept_trial(trial_id, user.name, body.reason.strip() or "accepted when stopped")
+    return _public(clinic.trial(trial_id), data_dir)
 
 
 @router.post("/api/trials/{trial_id}/accept", summary="count a short trial, or one with an e-stop, as walked",
              responses={409: {"description": "the trial is not a finished one"}})
-def accept_trial(trial_id: int, body: TrialAccept, user: TherapistDep, records: RecordsDep,
+def accept_trial(trial_id: int, body: TrialAccept, user: TherapistDep, clinic: ClinicDep,
                  data_dir: DataDirDep) -> TrialPublic:
-    return _public(records.accept_trial(trial_id, user.name, body.reason.strip() or "accepted by the therapist"),
+    return _public(clinic.accept_trial(trial_id, user.name, body.reason.strip() or "accepted by the therapist"),
                    data_dir)
 
 
-def _note_safety(records: Records, t: Trial, data_dir: Path, ctl: ControllerLink, reply: Reply,
+def _note_safety(clinic: Clinic, t: Trial, data_dir: Path, ctl: ControllerLink, reply: Reply,
                  stall_threshold_s: float) -> None:
     """Safety events of a trial: e-stop, safety flags in the recording, controller stalls, recording problems."""
     try:
@@ -224,48 +224,48 @@ def _note_safety(records: Records, t: Trial, data_dir: Path, ctl: ControllerLink
     except Exception:
         doc = {}
     if doc.get("estop"):
-        records.mark_trial_estop(t.id)
-        records.add_safety_event(t.session_id, t.id, "estop latched", "the e-stop was latched when the trial stopped")
+        clinic.mark_trial_estop(t.id)
+        clinic.add_safety_event(t.session_id, t.id, "estop latched", "the e-stop was latched when the trial stopped")
     if not reply.accepted:
-        records.add_safety_event(t.session_id, t.id, "controller", f"trial_stop refused: {reply.reason}")
+        clinic.add_safety_event(t.session_id, t.id, "controller", f"trial_stop refused: {reply.reason}")
     try:
         rec = read_recording(data_dir / t.recording)
     except (OSError, RecordingError):
-        records.add_safety_event(t.session_id, t.id, "recording missing",
-                                 "no recording file: was the recorder running?")
+        clinic.add_safety_event(t.session_id, t.id, "recording missing",
+                                "no recording file: was the recorder running?")
         return
-    _note_timed_events(records, t, rec.records, stall_threshold_s)
+    _note_timed_events(clinic, t, rec.records, stall_threshold_s)
     estop = np.count_nonzero(rec.records["flags"] & Flag.ESTOP)
     if estop:
-        records.mark_trial_estop(t.id)
-        records.add_safety_event(t.session_id, t.id, "estop during trial", f"e-stop latched in {estop} ticks")
+        clinic.mark_trial_estop(t.id)
+        clinic.add_safety_event(t.session_id, t.id, "estop during trial", f"e-stop latched in {estop} ticks")
     flags = rec.records["safety_events"]
     if len(flags) and flags.any():
         bits = int(np.bitwise_or.reduce(flags))
-        records.add_safety_event(t.session_id, t.id, "safety flags",
-                                 f"safety flags 0x{bits:x} raised in {int(np.count_nonzero(flags))} ticks")
+        clinic.add_safety_event(t.session_id, t.id, "safety flags",
+                                f"safety flags 0x{bits:x} raised in {int(np.count_nonzero(flags))} ticks")
     if not rec.complete:
-        records.add_safety_event(t.session_id, t.id, "recording cut", "no end marker: the recorder did not finish")
+        clinic.add_safety_event(t.session_id, t.id, "recording cut", "no end marker: the recorder did not finish")
     if rec.lost_total or rec.torn_tail_bytes:
         why = ", ".join(f"{n} {k}" for k, n in (rec.lost_by_reason or {}).items() if n)
-        records.add_safety_event(t.session_id, t.id, "recording gap",
-                                 f"{rec.lost_total} samples lost ({why or 'none'}), torn tail {rec.torn_tail_bytes} B; "
-                                 f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
+        clinic.add_safety_event(t.session_id, t.id, "recording gap",
+                                f"{rec.lost_total} samples lost ({why or 'none'}), torn tail {rec.torn_tail_bytes} B; "
+                                f"{rec.missed_deadlines} missed deadlines (no sample) are not counted as lost")
 
 
-def _note_timed_events(records: Records, t: Trial, r: np.ndarray, stall_threshold_s: float) -> None:
+def _note_timed_events(clinic: Clinic, t: Trial, r: np.ndarray, stall_threshold_s: float) -> None:
     """The trial's falls (each at its time) and its controller stalls (the longest's time)."""
     for at_s in fall_starts_s(r):
-        records.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
-                                 at=t.started_at + at_s)
+        clinic.add_safety_event(t.session_id, t.id, "fall", f"the simulated patient fell {at_s:.1f} s into the trial",
+                                at=t.started_at + at_s)
     stalls = controller_stalls(r, stall_threshold_s)
     if stalls:
         at_s, longest_s = max(stalls, key=lambda st: st[1])
-        records.add_safety_event(t.session_id, t.id, "controller stall",
-                                 f"the 1 kHz loop stalled {len(stalls)} time{'s' if len(stalls) > 1 else ''} for more "
-                                 f"than {stall_threshold_s * 1e3:g} ms, the longest {longest_s * 1e3:.0f} ms at "
-                                 f"{at_s:.1f} s into the trial: the knee held its last command meanwhile",
-                                 at=t.started_at + at_s)
+        clinic.add_safety_event(t.session_id, t.id, "controller stall",
+                                f"the 1 kHz loop stalled {len(stalls)} time{'s' if len(stalls) > 1 else ''} for more "
+                                f"than {stall_threshold_s * 1e3:g} ms, the longest {longest_s * 1e3:.0f} ms at "
+                                f"{at_s:.1f} s into the trial: the knee held its last command meanwhile",
+                                at=t.started_at + at_s)
 
 
 def _public(t: Trial, data_dir: Path) -> TrialPublic:
@@ -279,12 +279,12 @@ def _public(t: Trial, data_dir: Path) -> TrialPublic:
 
 
 @router.get("/api/trials/{trial_id}", summary="a trial and its recording's state")
-def get_trial(trial_id: int, _: ViewerDep, records: RecordsDep, data_dir: DataDirDep) -> TrialPublic:
-    return _public(records.trial(trial_id), data_dir)
+def get_trial(trial_id: int, _: ViewerDep, clinic: ClinicDep, data_dir: DataDirDep) -> TrialPublic:
+    return _public(clinic.trial(trial_id), data_dir)
 
 
-def _records_of(records: Records, trial_id: int, data_dir: Path) -> tuple[Trial, Recording]:
-    t = records.trial(trial_id)
+def _records_of(clinic: Clinic, trial_id: int, data_dir: Path) -> tuple[Trial, Recording]:
+    t = clinic.trial(trial_id)
     try:
         return t, read_recording(data_dir / t.recording)
     except FileNotFoundError:
@@ -295,8 +295,8 @@ def _records_of(records: Records, trial_id: int, data_dir: Path) -> tuple[Trial,
 
 @router.get("/api/trials/{trial_id}/export.csv", summary="every sample of a trial as CSV", response_class=Response,
             responses={200: {"description": "the CSV", "content": {"text/csv": {}}}})
-def export_csv(trial_id: int, _: TherapistDep, records: RecordsDep, data_dir: DataDirDep) -> Response:
-    t, rec = _records_of(records, trial_id, data_dir)
+def export_csv(trial_id: int, _: TherapistDep, clinic: ClinicDep, data_dir: DataDirDep) -> Response:
+    t, rec = _records_of(clinic, trial_id, data_dir)
     return Response(trial_csv(rec.records), media_type="text/csv", headers={
         "Content-Disposition": f'attachment; filename="trial-{t.id:06d}.csv"'})
 
@@ -304,9 +304,9 @@ def export_csv(trial_id: int, _: TherapistDep, records: RecordsDep, data_dir: Da
 @router.get("/api/trials/{trial_id}/export.c3d", summary="a trial as C3D (analog channels at 1 kHz, events)",
             response_class=Response, responses={200: {"description": "the C3D file",
                                                       "content": {"application/octet-stream": {}}}})
-def export_c3d(trial_id: int, _: TherapistDep, records: RecordsDep, data_dir: DataDirDep) -> Response:
-    t, rec = _records_of(records, trial_id, data_dir)
-    side = records.subject(records.session(t.session_id).subject_id).prosthetic_side
+def export_c3d(trial_id: int, _: TherapistDep, clinic: ClinicDep, data_dir: DataDirDep) -> Response:
+    t, rec = _records_of(clinic, trial_id, data_dir)
+    side = clinic.subject(clinic.session(t.session_id).subject_id).prosthetic_side
     try:
         data = trial_c3d(rec.records, side, f"trial {t.id} {t.control_mode}")
     except ValueError as exc:

@@ -31,9 +31,9 @@ from sessions.models import Trial
 from sessions.tuning import TuningJob, TuningJobs
 
 from ..deps import (
+    ClinicDep,
     ControllerDep,
     DataDirDep,
-    RecordsDep,
     SettingsDep,
     StoreDep,
     TherapistDep,
@@ -168,13 +168,13 @@ def _validated(options: dict) -> None:
 @router.post("/jobs", status_code=status.HTTP_202_ACCEPTED, summary="start suggesting gains for a session's subject",
              responses={409: {"description": "a job runs, the session is closed, or a hardware trial records"},
                         422: {"description": "invalid options or a subject outside the virtual patient's range"}})
-def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning: TuningJobsDep,
+def start_job(body: TuningStart, user: TherapistDep, clinic: ClinicDep, tuning: TuningJobsDep,
               runner: TuningRunnerDep, ctl: ControllerDep, store: StoreDep, settings: SettingsDep,
               data_dir: DataDirDep) -> TuningJobPublic:
-    sess = records.session(body.session_id)
+    sess = clinic.session(body.session_id)
     if sess.closed_at is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, f"session {sess.id} is closed: open a new session to tune")
-    subj = records.subject(sess.subject_id)
+    subj = clinic.subject(sess.subject_id)
     problems = _anthropometrics_problems(subj.height_m, subj.mass_kg)
     if problems:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
@@ -187,7 +187,7 @@ def start_job(body: TuningStart, user: TherapistDep, records: RecordsDep, tuning
     too_many = workers_refusal(settings.tuning_workers, settings.tuning_ray_address)
     if too_many and settings.plant == "hardware":
         raise HTTPException(status.HTTP_409_CONFLICT, too_many)
-    why = trial_refusal(settings.plant, records.running_trial(), body.confirm_during_trial)
+    why = trial_refusal(settings.plant, clinic.running_trial(), body.confirm_during_trial)
     if why:
         raise HTTPException(status.HTTP_409_CONFLICT, {"message": why, "confirm": "confirm_during_trial"})
     cfg = applied_config(ctl)

@@ -1,7 +1,7 @@
 """Falls outside a trial become timed safety events, read by ``GET /api/safety-events`` (a real SQLite file).
 
 The fall count comes from a stand-in for the controller's ring (what `Telemetry.status` publishes);
-the log, the records and the route are the real ones.
+the log, the clinic and the route are the real ones.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import time
 
 from server import fall_log
 from server.fall_log import FallLog
-from sessions.records import Records
+from sessions.clinic import Clinic
 from tests.support.clinical import QUICK_PROTOCOL, SUBJECT, make_client, write_protocol
 from tests.support.fakes import login
 
@@ -38,9 +38,9 @@ def test_each_fall_outside_a_trial_is_stored_with_its_time_and_none_of_a_trials(
     monkeypatch.setattr(fall_log, "POLL_S", 0.02)
     write_protocol(tmp_path, QUICK_PROTOCOL)
     client, _ = make_client(tmp_path)
-    records = Records(client.app.state.store)
+    clinic = Clinic(client.app.state.store)
     ring = Ring()
-    log = FallLog(ring, records).start()
+    log = FallLog(ring, clinic).start()
     try:
         time.sleep(0.1)                       # the count it starts with is no fall
         ring.falls = 2

@@ -78,9 +78,9 @@ def test_a_schema_2_file_with_notes_migrates_and_keeps_them(tmp_path):
                "created_by) VALUES ('S09', 1.7, 70, 'left', 'transfemoral', 'old note', 1.0, 'anna')")
     db.commit()
     db.close()
-    from sessions.records import Records
+    from sessions.clinic import Clinic
 
-    r = Records(Store(path))
+    r = Clinic(Store(path))
     assert r.store.schema_version() == len(MIGRATIONS) >= 3
     s = r.subject(1)
     assert s.notes == "old note" and s.notes_updated_at is None and s.notes_updated_by == ""

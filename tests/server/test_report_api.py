@@ -14,7 +14,7 @@ import zipfile
 
 import pytest
 
-from sessions.records import Records
+from sessions.clinic import Clinic
 from sessions.simulate import simulated_session
 from tests.support.clinical import make_client
 from tests.support.fakes import login
@@ -24,7 +24,7 @@ from tests.support.fakes import login
 def client(tmp_path_factory):
     d = tmp_path_factory.mktemp("reportapi")
     c, _ctl = make_client(d)
-    c.session_id = simulated_session(Records(c.app.state.store), d, seconds=4.0)
+    c.session_id = simulated_session(Clinic(c.app.state.store), d, seconds=4.0)
     return c
 
 
@@ -81,11 +81,11 @@ def test_archive_progress_reaches_every_trial():
     from sessions.store import open_store
 
     with tempfile.TemporaryDirectory() as d:
-        records = Records(open_store(d))
-        sid = simulated_session(records, d, seconds=2.0)
+        clinic = Clinic(open_store(d))
+        sid = simulated_session(clinic, d, seconds=2.0)
         seen = []
-        deidentified_archive(records, sid, d, progress=lambda f, what: seen.append((f, what)))
-        assert [w for _, w in seen][1:7] == [f"trial {t.id}" for t in records.trials(sid)]
+        deidentified_archive(clinic, sid, d, progress=lambda f, what: seen.append((f, what)))
+        assert [w for _, w in seen][1:7] == [f"trial {t.id}" for t in clinic.trials(sid)]
         assert seen[-1] == (1.0, "done") and [f for f, _ in seen] == sorted(f for f, _ in seen)
 
 

@@ -213,9 +213,9 @@ def test_a_fall_in_a_trial_is_stored_as_a_timed_safety_event(client):
     w.end()
     assert client.post(f"/api/trials/{tid}/stop", json={}).status_code == 200
     trial = next(t for t in client.get(f"/api/sessions/{s['session']['id']}").json()["trials"] if t["id"] == tid)
-    from sessions.records import Records
+    from sessions.clinic import Clinic
 
-    falls = [e for e in Records(client.app.state.store).safety_events(s["session"]["id"]) if e.kind == "fall"]
+    falls = [e for e in Clinic(client.app.state.store).safety_events(s["session"]["id"]) if e.kind == "fall"]
     assert len(falls) == 1 and falls[0].trial_id == tid and "1.2 s into the trial" in falls[0].detail
     assert falls[0].at == pytest.approx(trial["started_at"] + 1.2, abs=0.01)
 
@@ -251,11 +251,11 @@ def test_a_session_ends_early_with_a_reason_and_the_steps_left_are_reported_not_
     assert r.status_code == 200 and r.json()["closed_at"] is not None
     entry = client.get("/api/audit", params={"action": "session.close"}).json()[0]
     assert entry["reason"] == "the patient is tired" and f"steps not done: {left}" in entry["detail"]
-    from sessions.records import Records
+    from sessions.clinic import Clinic
     from sessions.report import build_report
     from sessions.report_html import render_html
 
-    html = render_html(build_report(Records(client.app.state.store), sid, client.data_dir))
+    html = render_html(build_report(Clinic(client.app.state.store), sid, client.data_dir))
     assert f"the patient is tired; steps {left} not done" in html and "Ended early" in html
 
 
@@ -282,14 +282,14 @@ def test_closing_returns_to_the_mode_the_session_started_with_only_when_asked(cl
 
 
 def test_returning_to_an_unrecorded_start_mode_is_refused_and_leaves_the_session_open(client):
+    from sessions.clinic import Clinic
     from sessions.models import SessionIn
     from sessions.protocol import load_protocols, make_plan
-    from sessions.records import Records
 
     sid = client.post("/api/subjects", json=SUBJECT).json()["id"]
     plan = make_plan(load_protocols(client.data_dir)["quick"], False, False, 0)
-    sess = Records(client.app.state.store).add_session(SessionIn(subject_id=sid, protocol_id="quick"),
-                                                       plan.model_dump(mode="json"), "therapist", "sim")
+    sess = Clinic(client.app.state.store).add_session(SessionIn(subject_id=sid, protocol_id="quick"),
+                                                      plan.model_dump(mode="json"), "therapist", "sim")
     assert sess.start_impedance is None                              # a session from before the mode was kept
     r = client.post(f"/api/sessions/{sess.id}/close", json={"reason": "tired", "return_to_start_mode": True})
     assert r.status_code == 409 and "was not recorded" in r.json()["detail"]

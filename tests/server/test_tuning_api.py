@@ -13,8 +13,8 @@ from controller.law.params import GainSchedule, merge_schedule, parse
 from server.app import create_app
 from server.routes.tuning import trial_refusal
 from server.settings import Settings
+from sessions.clinic import Clinic
 from sessions.models import Trial
-from sessions.records import Records
 from sessions.report import build_report
 from sessions.report_content import sections
 from sessions.report_html import render_html
@@ -125,7 +125,7 @@ def test_a_tiny_job_reports_progress_and_a_proposal_within_bounds_and_applies_no
     assert client.get(f"/api/tuning/jobs/{job['id']}").json()["uses"][0]["schedule_version"] == 3
     [(used, use)] = TuningJobs(client.app.state.store).uses(sid)
     assert used.id == job["id"] and use.audit_id == entry["id"] and use.schedule_version == version == 3
-    rep = build_report(Records(client.app.state.store), sid, client.data_dir)
+    rep = build_report(Clinic(client.app.state.store), sid, client.data_dir)
     tx = Texts("en")
     [rows] = [rows for title, _, rows in sections(rep, tx) if title == tx("sec_suggestions")]
     assert rows[0][0] == str(job["id"]) and rows[0][6] == "therapist" and rows[0][7] == "v3" and rows[0][8] == reason
@@ -239,7 +239,7 @@ def test_a_hardware_trial_refuses_the_start_unless_confirmed(client):
 
 def test_a_job_running_when_the_server_died_is_interrupted_at_start_up(tmp_path):
     store = open_store(tmp_path)
-    r = Records(store)
+    r = Clinic(store)
     sid = _session_in(r)
     job = TuningJobs(store).add(sid, 1, "neurimp", {}, "anna")
     store.close()
@@ -249,7 +249,7 @@ def test_a_job_running_when_the_server_died_is_interrupted_at_start_up(tmp_path)
     app.state.store.close()
 
 
-def _session_in(r: Records) -> int:
+def _session_in(r: Clinic) -> int:
     from sessions.models import SessionIn, SubjectIn
     from sessions.protocol import builtin_protocols, make_plan
 
@@ -376,7 +376,7 @@ def test_a_change_names_only_a_proposal_of_an_open_session_for_the_running_mode_
     use = TuningJobs(client.app.state.store).uses_of(otherwise)[0]
     assert use.differs == {"state1.k_i": {"proposed": round(k_i + 0.5, 3), "applied": round(k_i + 0.7, 3)},
                            "state2.K": {"proposed": None, "applied": 2.5}}
-    rep = build_report(Records(client.app.state.store), sid, client.data_dir)
+    rep = build_report(Clinic(client.app.state.store), sid, client.data_dir)
     tx = Texts("en")
     [rows] = [rows for title, _, rows in sections(rep, tx) if title == tx("sec_suggestions")]
     assert rows[0][8] == "from the suggestion"

@@ -10,9 +10,9 @@ import zipfile
 import numpy as np
 import pytest
 
+from sessions.clinic import Clinic
 from sessions.export import C3D_CHANNELS, deidentified_archive, events_of, trial_c3d, trial_csv
 from sessions.models import SubjectIn
-from sessions.records import Records
 from sessions.simulate import simulate_trial, simulated_session
 from sessions.store import open_store
 
@@ -62,12 +62,12 @@ def test_c3d_read_back_equals_what_was_written(trial, tmp_path):
 
 
 def test_deidentified_archive_has_no_names_notes_or_dates(tmp_path):
-    records = Records(open_store(tmp_path))
-    sid = simulated_session(records, tmp_path, seconds=4.0, user="Dr Jane Therapist")
-    subj = records.subject(records.session(sid).subject_id)
-    records.update_subject(subj.id, SubjectIn(**{**subj.model_dump(include=set(SubjectIn.model_fields)),
-                                                 "notes": "lives at Seestrasse 12"}), "Dr Jane Therapist", "x")
-    z = zipfile.ZipFile(io.BytesIO(deidentified_archive(records, sid, tmp_path)))
+    clinic = Clinic(open_store(tmp_path))
+    sid = simulated_session(clinic, tmp_path, seconds=4.0, user="Dr Jane Therapist")
+    subj = clinic.subject(clinic.session(sid).subject_id)
+    clinic.update_subject(subj.id, SubjectIn(**{**subj.model_dump(include=set(SubjectIn.model_fields)),
+                                                "notes": "lives at Seestrasse 12"}), "Dr Jane Therapist", "x")
+    z = zipfile.ZipFile(io.BytesIO(deidentified_archive(clinic, sid, tmp_path)))
     names = z.namelist()
     assert "session.json" in names and sum(n.endswith(".csv") for n in names) == 6
     blob = b"".join(z.read(n) for n in names)

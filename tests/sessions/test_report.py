@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sessions.analysis import AnalysisOptions
-from sessions.records import Records
+from sessions.clinic import Clinic
 from sessions.report import build_report
 from sessions.report_html import render_html
 from sessions.report_pdf import render_pdf
@@ -50,38 +50,38 @@ class Tables(HTMLParser):
             self._cell += data
 
 
-def _add_audit_at(records, at, user, action, old, new, reason=""):
+def _add_audit_at(clinic, at, user, action, old, new, reason=""):
     """An audit entry at a chosen time (the simulated session's trials lie on a made-up timeline)."""
     import json
 
-    with records._lock:
-        records._db.execute("INSERT INTO audit (at, user_name, action, old, new, reason, applied, detail) "
-                            "VALUES (?, ?, ?, ?, ?, ?, 1, '')",
-                            (at, user, action, json.dumps(old), json.dumps(new), reason))
+    with clinic._lock:
+        clinic._db.execute("INSERT INTO audit (at, user_name, action, old, new, reason, applied, detail) "
+                           "VALUES (?, ?, ?, ?, ?, ?, 1, '')",
+                           (at, user, action, json.dumps(old), json.dumps(new), reason))
 
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     d = tmp_path_factory.mktemp("report")
-    records = Records(open_store(d))
-    sid = simulated_session(records, d, seconds=30.0, randomise=True, seed=3)
-    records.add_safety_event(sid, None, "estop", "pressed by the therapist")
-    trials = records.trials(sid)
-    records.add_safety_event(sid, trials[2].id, "estop during trial", "e-stop latched in 412 ticks")
-    records.add_safety_event(sid, trials[1].id, "safety flags", "safety flags 0x107 raised in 7652 ticks")
+    clinic = Clinic(open_store(d))
+    sid = simulated_session(clinic, d, seconds=30.0, randomise=True, seed=3)
+    clinic.add_safety_event(sid, None, "estop", "pressed by the therapist")
+    trials = clinic.trials(sid)
+    clinic.add_safety_event(sid, trials[2].id, "estop during trial", "e-stop latched in 412 ticks")
+    clinic.add_safety_event(sid, trials[1].id, "safety flags", "safety flags 0x107 raised in 7652 ticks")
     old = trials[3].schedule
     new = {**old, "version": old["version"] + 1, "state3": {**old["state3"], "k_i": 0.5, "exit_theta_deg": 45.0}}
-    _add_audit_at(records, trials[3].started_at + 5.0, "anna", "gains", old, new, "swing too slow")
+    _add_audit_at(clinic, trials[3].started_at + 5.0, "anna", "gains", old, new, "swing too slow")
     after = {**old, "version": old["version"] + 2, "state1": {**old["state1"], "K": 4.0}}
-    _add_audit_at(records, trials[-1].ended_at + 10.0, "anna", "gains", old, after, "stiffer stance")
-    with records._lock:
-        records._db.execute("UPDATE sessions SET notes = ? WHERE id = ?", ("Treadmill at 2.7 km/h; "
-                                                                           "new socket.", sid))
+    _add_audit_at(clinic, trials[-1].ended_at + 10.0, "anna", "gains", old, after, "stiffer stance")
+    with clinic._lock:
+        clinic._db.execute("UPDATE sessions SET notes = ? WHERE id = ?", ("Treadmill at 2.7 km/h; "
+                                                                          "new socket.", sid))
     progress = []
     # Against the normative band, not the recorded reference: in the HuMRAC trials the recorded
     # reference is the CLME estimate, which the virtual patient's swing (the thigh flexed far
     # beyond the training data) leaves invalid for most of each stride (docs/simulator.md)
-    rep = build_report(records, sid, d, AnalysisOptions(reference="normative"),
+    rep = build_report(clinic, sid, d, AnalysisOptions(reference="normative"),
                        progress=lambda f, what: progress.append(f))
     return rep, progress, d
 
@@ -90,7 +90,7 @@ def report(tmp_path_factory):
 def recorded(report):
     """The same session analysed against the recorded reference (the report's default)."""
     rep, _, d = report
-    return build_report(Records(open_store(d)), rep.session["id"], d)
+    return build_report(Clinic(open_store(d)), rep.session["id"], d)
 
 
 def test_humrac_conditions_fall_back_to_the_normative_band_and_say_so(report, recorded, tmp_path):

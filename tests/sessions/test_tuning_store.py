@@ -7,9 +7,9 @@ import sqlite3
 
 import pytest
 
+from sessions.clinic import Clinic, Conflict, NotFound
 from sessions.models import SessionIn, SubjectIn
 from sessions.protocol import builtin_protocols, make_plan
-from sessions.records import Conflict, NotFound, Records
 from sessions.store import MIGRATIONS, Store
 from sessions.tuning import TuningJobs, proposal_differences
 
@@ -17,7 +17,7 @@ SUBJ = SubjectIn(code="S01", height_m=1.78, mass_kg=85, prosthetic_side="right",
 
 
 def _session(store: Store) -> int:
-    r = Records(store)
+    r = Clinic(store)
     subj = r.add_subject(SUBJ, "anna")
     plan = make_plan(builtin_protocols()["pagel2017"])
     return r.add_session(SessionIn(subject_id=subj.id), plan.model_dump(mode="json"), "anna", "sim").id
@@ -124,7 +124,7 @@ def test_proposal_differences_name_each_field_set_otherwise():
 
 
 def test_a_schema_7_file_keeps_its_sessions_with_their_start_mode_unknown(tmp_path):
-    from sessions.records import Records
+    from sessions.clinic import Clinic
 
     path = tmp_path / "k.sqlite3"
     db = sqlite3.connect(path)
@@ -137,5 +137,5 @@ def test_a_schema_7_file_keeps_its_sessions_with_their_start_mode_unknown(tmp_pa
     db.commit()
     db.close()
     s = Store(path)
-    sess = Records(s).session(1)
+    sess = Clinic(s).session(1)
     assert s.schema_version() == 8 and (sess.start_impedance, sess.start_humrac) == (None, None)

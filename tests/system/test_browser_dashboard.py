@@ -360,14 +360,14 @@ def test_estop_shows_the_alarm_and_resets(page, served):
 
 def test_a_fall_is_in_the_change_logs_timeline_at_its_time(page, served):
     """A fall outside a trial, as the server stores it, sits in the change log between the changes around it."""
-    from sessions.records import Records
+    from sessions.clinic import Clinic
     from sessions.store import open_store
 
     _switch_humrac_and_back(page, served)          # changes before the fall
     store = open_store(served.data_dir)
     try:
-        Records(store).add_safety_event(None, None, "fall", "the simulated patient fell outside a trial "
-                                        "(fall 1 since the controller started)", at=time.time())
+        Clinic(store).add_safety_event(None, None, "fall", "the simulated patient fell outside a trial "
+                                       "(fall 1 since the controller started)", at=time.time())
     finally:
         store.close()
     _switch_humrac_and_back(page, served)          # changes after the fall

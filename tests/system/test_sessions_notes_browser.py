@@ -8,7 +8,7 @@ import zipfile
 
 import pytest
 
-from sessions.records import Records
+from sessions.clinic import Clinic
 from sessions.simulate import simulated_session
 from sessions.store import open_store
 from tests.support.browser import ARGS, CHROMIUM, require_browser
@@ -21,9 +21,9 @@ pytestmark = pytest.mark.slow
 
 def test_notes_are_saved_refused_when_unsafe_and_the_archive_builds_with_progress(tmp_path):
     served = Served(tmp_path)
-    records = Records(open_store(tmp_path))
-    sid = simulated_session(records, tmp_path, seconds=3.0, user="therapist")
-    subject_id = records.session(sid).subject_id
+    clinic = Clinic(open_store(tmp_path))
+    sid = simulated_session(clinic, tmp_path, seconds=3.0, user="therapist")
+    subject_id = clinic.session(sid).subject_id
     try:
         served.wait_ready()
         with playwright_api.sync_playwright() as p:
@@ -42,8 +42,8 @@ def test_notes_are_saved_refused_when_unsafe_and_the_archive_builds_with_progres
             page.fill("#notes-subject", "Uses a cane outdoors.")
             page.click("#notes-form button[type=submit]")
             page.wait_for_selector("#notes-state:has-text('last edited by therapist')")
-            assert records.session(sid).notes == "Socket refitted.\nWants more swing flexion."
-            assert records.subject(subject_id).notes == "Uses a cane outdoors."
+            assert clinic.session(sid).notes == "Socket refitted.\nWants more swing flexion."
+            assert clinic.subject(subject_id).notes == "Uses a cane outdoors."
             page.reload()
             page.wait_for_selector(f"#notes-form[data-session='{sid}']")
             assert page.input_value("#notes-session") == "Socket refitted.\nWants more swing flexion."
@@ -51,7 +51,7 @@ def test_notes_are_saved_refused_when_unsafe_and_the_archive_builds_with_progres
             page.click("#notes-form button[type=submit]")
             page.wait_for_selector("#notes-form .form-error:not([hidden])")
             assert "U+202E" in page.inner_text("#notes-form .form-error")
-            assert records.session(sid).notes == "Socket refitted.\nWants more swing flexion."   # unchanged
+            assert clinic.session(sid).notes == "Socket refitted.\nWants more swing flexion."   # unchanged
             page.click("#archive-build")
             page.wait_for_selector("#archive-links a:has-text('De-identified archive')", timeout=60000)
             assert page.inner_text("#archive-what").startswith("done in")

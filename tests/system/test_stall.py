@@ -11,7 +11,7 @@ import time
 import httpx
 import pytest
 
-from sessions.records import Records
+from sessions.clinic import Clinic
 from sessions.store import open_store
 from tests.support.serve import login, serving, wait_controller
 
@@ -52,7 +52,7 @@ def test_a_stalled_controller_is_shown_live_and_recorded_as_a_safety_event_of_th
         assert r.json()["lost"] == 0 and r.json()["missed_deadlines"] >= 0.8 * STALL_S * 1000
         store = open_store(tmp_path)      # the served file (WAL: read beside the server)
         try:
-            events = [e for e in Records(store).safety_events(sess["id"]) if e.kind == "controller stall"]
+            events = [e for e in Clinic(store).safety_events(sess["id"]) if e.kind == "controller stall"]
         finally:
             store.close()
         assert len(events) == 1 and events[0].trial_id == trial["id"], events

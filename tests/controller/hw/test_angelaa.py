@@ -16,7 +16,8 @@ import pytest
 
 from controller.errors import PlantError
 from controller.hw import kneeboard as kb
-from controller.hw.angelaa import AngelaaHardware, _Board
+from controller.hw.angelaa import AngelaaHardware
+from controller.hw.board_link import BoardLink
 from controller.hw.emulators import EmulatorRig, emulated_profile
 from controller.hw.testing import emulated_plant, measure_torque_step
 from controller.law.frames import Command, DriveMode
@@ -385,11 +386,11 @@ def test_handshake_asks_again_when_a_request_goes_unanswered():
     fds: list[int] = []
     try:
         port, seen = _board_answering_request(3, fds)
-        hello = _Board(port, 115200).open_and_handshake(timeout_s=2.0, resend_s=0.1)
+        hello = BoardLink(port, 115200).open_and_handshake(timeout_s=2.0, resend_s=0.1)
         assert hello[1] == 14 and len(seen) == 3          # the third request answered
         assert seen[2] - seen[0] > 0.15                    # asked again at its pace, not flooded
         port, seen = _board_answering_request(99, fds)     # a board that never answers
-        b = _Board(port, 115200)
+        b = BoardLink(port, 115200)
         t0 = time.monotonic()
         with pytest.raises(PlantError, match=r"did not answer HELLO_REQUEST within 0\.5 s"):
             b.open_and_handshake(timeout_s=0.5, resend_s=0.1)

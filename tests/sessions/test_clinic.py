@@ -1,4 +1,4 @@
-"""Clinical tables: migration from an empty file and from schema 1, constraints, append-only records."""
+"""Clinical tables: migration from an empty file and from schema 1, constraints, append-only rows."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import sqlite3
 import pytest
 
 from server.accounts import Accounts
+from sessions.clinic import Clinic, Conflict, NotFound
 from sessions.models import SessionIn, SubjectIn
 from sessions.protocol import builtin_protocols, make_plan
-from sessions.records import Conflict, NotFound, Records
 from sessions.store import MIGRATIONS, Store
 
 TABLES = {"subjects", "sessions", "trials", "questionnaire_responses", "safety_events"}
@@ -41,20 +41,20 @@ def test_schema_1_file_with_data_migrates_and_keeps_it(tmp_path):
     assert _tables(s._db) >= TABLES
     assert [u.name for u in Accounts(s).users()] == ["anna"]
     assert [e.action for e in s.audit_entries()] == ["gains"]
-    r = Records(s)
+    r = Clinic(s)
     subj = r.add_subject(SUBJ, "anna")
     assert r.subject(subj.id).code == "S01"
 
 
-def _session(r: Records):
+def _session(r: Clinic):
     subj = r.add_subject(SUBJ, "anna")
     plan = make_plan(builtin_protocols()["pagel2017"])
     return r.add_session(SessionIn(subject_id=subj.id), plan.model_dump(mode="json"), "anna", "sim")
 
 
-def test_records_constraints_and_append_only_clinical_data():
+def test_clinic_constraints_and_append_only_clinical_data():
     s = Store(":memory:")
-    r = Records(s)
+    r = Clinic(s)
     sess = _session(r)
     with pytest.raises(Conflict, match="in use"):
         r.add_subject(SUBJ.model_copy(update={"code": "s01"}), "anna")
@@ -84,7 +84,7 @@ def test_records_constraints_and_append_only_clinical_data():
 
 def test_subject_correction_is_audited_old_to_new():
     s = Store(":memory:")
-    r = Records(s)
+    r = Clinic(s)
     subj = r.add_subject(SUBJ, "anna")
     r.update_subject(subj.id, SUBJ.model_copy(update={"mass_kg": 80.0}), "anna", reason="weighed again")
     e = s.audit_entries(action="subject.update")[0]
@@ -93,7 +93,7 @@ def test_subject_correction_is_audited_old_to_new():
 
 
 def test_a_reused_trial_id_never_appends_to_an_old_recording(tmp_path):
-    r = Records(Store(tmp_path / "kneetune.sqlite3"))
+    r = Clinic(Store(tmp_path / "kneetune.sqlite3"))
     sess = _session(r)
     old = tmp_path / "recordings" / "trial-000001.ktrec"
     old.parent.mkdir()

@@ -1,6 +1,6 @@
 """Queries of the clinical tables (migrations 2 and 3 of `sessions.store`), each change audited.
 
-`Records` wraps a `Store` and shares its connection and lock. Every create and change also
+`Clinic` wraps a `Store` and shares its connection and lock. Every create and change also
 appends an audit entry (who, when, old -> new), so the audit log can rebuild the session.
 Trials, responses and safety events are never deleted (the schema's triggers refuse it);
 a questionnaire correction is a new response that supersedes the earlier one.
@@ -25,15 +25,15 @@ if TYPE_CHECKING:
 
 
 class NotFound(KneetuneError, LookupError):
-    """No record of that id."""
+    """Nothing of that id is stored."""
 
 
 class Conflict(KneetuneError, ValueError):
     """The change contradicts what is stored (a code in use, a trial already running)."""
 
 
-class Records:
-    """The clinical records of one store."""
+class Clinic:
+    """The clinic's data in one store: subjects, sessions, trials, questionnaire responses, safety events."""
 
     def __init__(self, store: Store):
         self.store = store
