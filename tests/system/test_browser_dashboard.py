@@ -359,36 +359,40 @@ def test_estop_shows_the_alarm_and_resets(page, served):
 
 
 def test_a_fall_is_in_the_change_logs_timeline_at_its_time(page, served):
-    """A fall outside a trial, as the server stores it, sits in the change log between the changes around it."""
+    """A fall outside a trial, as the server stores it, sits in the change log between the changes around it
+    (the walking patient may fall on its own meanwhile: the rows are told apart by their texts)."""
     from sessions.clinic import Clinic
     from sessions.store import open_store
 
-    _switch_humrac_and_back(page, served)          # changes before the fall
+    _switch_humrac_and_back(page, served, "timeline test: before")
     store = open_store(served.data_dir)
     try:
         Clinic(store).add_safety_event(None, None, "fall", "the simulated patient fell outside a trial "
-                                       "(fall 1 since the controller started)", at=time.time())
+                                       "(the timeline test's fall)", at=time.time())
     finally:
         store.close()
-    _switch_humrac_and_back(page, served)          # changes after the fall
+    _switch_humrac_and_back(page, served, "timeline test: after")
     page.reload()
     page.wait_for_selector("#dash:not([hidden])")
-    page.wait_for_selector("#audit-body tr.safety-event[data-kind=fall]")
+    mine = "#audit-body tr.safety-event[data-kind=fall] td.what[title*=\"the timeline test's fall\"]"
+    page.wait_for_selector(mine)
+    assert page.inner_text(mine) == "Simulated patient fell (no trial running)"
     rows = page.locator("#audit-body tr")
     texts = [rows.nth(i).inner_text() for i in range(rows.count())]
-    at = next(i for i, t in enumerate(texts) if "Simulated patient fell (no trial running)" in t)
-    assert "HuMRAC" in texts[at - 1] and "HuMRAC" in texts[at + 1], texts[:at + 2]   # newer above, older below
-    assert "fall 1 since the controller started" in page.locator("#audit-body tr.safety-event td.what").first \
-        .get_attribute("title")
+    titles = [rows.nth(i).locator("td.what").get_attribute("title") or "" for i in range(rows.count())]
+    at = next(i for i, t in enumerate(titles) if "the timeline test's fall" in t)
+    after = [i for i, t in enumerate(texts) if "timeline test: after" in t]
+    before = [i for i, t in enumerate(texts) if "timeline test: before" in t]
+    assert len(after) == len(before) == 2 and max(after) < at < min(before), texts   # newest first
     page.locator("#audit-body").scroll_into_view_if_needed()
     page.screenshot(path=str(ARTIFACTS / "dashboard-timeline-fall.png"))
 
 
-def _switch_humrac_and_back(page, served):
+def _switch_humrac_and_back(page, served, reason):
     csrf = _api(page, served, "/api/auth/me")["csrf_token"]
     for on in (True, False):
         r = page.request.put(served.url + "/api/mode", headers={"X-CSRF-Token": csrf},
-                             data={"humrac": on, "reason": "timeline test"})
+                             data={"humrac": on, "reason": reason})
         assert r.ok, r.text()
 
 
