@@ -389,8 +389,10 @@ def test_a_fall_is_in_the_change_logs_timeline_at_its_time(page, served):
 
 
 def _switch_humrac_and_back(page, served, reason):
+    """Two audited changes: HuMRAC to the other state and back (a switch to the running state is none)."""
     csrf = _api(page, served, "/api/auth/me")["csrf_token"]
-    for on in (True, False):
+    now = _api(page, served, "/api/mode")["humrac"]
+    for on in (not now, now):
         r = page.request.put(served.url + "/api/mode", headers={"X-CSRF-Token": csrf},
                              data={"humrac": on, "reason": reason})
         assert r.ok, r.text()
