@@ -130,16 +130,20 @@ class RecordingWriter:
                    "created_at": time.time(), "rate_hz": 1000,
                    "fields": [{"name": n, "format": "<i8" if c == "q" else "<f8", "unit": u} for n, c, u in FIELDS],
                    **(meta or {})}
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
+            # the header is written beside the file and renamed into place: a reader never meets the file
+            # without its header (the descriptor follows the file through the rename)
+            new = self.path.with_name(f"{self.path.name}.new")
+            self._fd = os.open(new, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
             self._pos = 0
             try:
                 self._write_block(_header_bytes(doc))
                 os.fsync(self._fd)
+                os.replace(new, self.path)
                 _fsync_dir(self.path.parent)
             except OSError:   # a full disk: no half-made file is left to be read as damaged
                 os.close(self._fd)
                 self._fd = -1
-                self.path.unlink(missing_ok=True)
+                new.unlink(missing_ok=True)
                 raise
         self._synced = (self._pos, self.records_written, self.last_tick)
 
