@@ -13,6 +13,7 @@ fields (`fields`), e.g. ``event=restart process=recorder exit_code=-9``, so that
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import logging.handlers
 import sys
@@ -65,6 +66,13 @@ class SafeRotatingFileHandler(logging.handlers.RotatingFileHandler):
 
     def handleError(self, record: logging.LogRecord) -> None:
         pass
+
+
+def console(msg: str, stream: TextIO | None = None) -> None:
+    """A line for the person at the console only, never in the log file (where to point the browser, the
+    one-time setup link); stderr unless ``stream``. Dropped, like a log line, when it cannot be written."""
+    with contextlib.suppress(OSError, ValueError):
+        print(msg, file=stream if stream is not None else sys.stderr, flush=True)
 
 
 def configure(log_dir: Path | None = None, level: int = logging.INFO, stream: TextIO | None = None) -> None:

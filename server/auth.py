@@ -27,7 +27,6 @@ import ipaddress
 import os
 import secrets
 import socket
-import sys
 import threading
 import time
 from collections import deque
@@ -38,7 +37,7 @@ from urllib.parse import urlsplit
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 
-from controller.logs import logger
+from controller.logs import console, logger
 
 from .accounts import Accounts, LoginSession, User
 
@@ -337,8 +336,6 @@ def announce_setup(accounts: Accounts, setup: SetupToken, host: str, port: int) 
     if ":" in shown:
         shown = f"[{shown}]"
     link = f"http://{shown}:{port}/#setup={setup.issue()}"
-    with contextlib.suppress(OSError, ValueError):   # a console on a full disk must not stop the server
-        print("kneetune: no dashboard account exists yet. Open this one-time link to create the first admin\n"
-              f"          (valid until used; or run `kneetune user add NAME --role admin`):\n          {link}",
-              file=sys.stderr, flush=True)
+    console("kneetune: no dashboard account exists yet. Open this one-time link to create the first admin\n"
+            f"          (valid until used; or run `kneetune user add NAME --role admin`):\n          {link}")
     return link

@@ -8,9 +8,7 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from controller.paths import default_data_dir, tuning_storage
-
-__all__ = ["Settings", "default_data_dir", "tuning_storage"]
+from controller.paths import default_data_dir
 
 
 class Settings(BaseSettings):

@@ -24,7 +24,6 @@ plant that callable returns.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import os
@@ -38,12 +37,12 @@ import urllib.request
 from pathlib import Path
 from types import FrameType
 
-from controller.logs import configure, fields, logger
+from controller.logs import configure, console, fields, logger
+from controller.paths import default_data_dir
 from controller.runtime.ipc import H, Lifecycle, Segment
 
 from . import instances
 from .disk import free_bytes
-from .settings import default_data_dir
 
 #: How long the controller may take to start (plant start-up, JIT warm-up), s.
 CONTROLLER_START_S = 120.0
@@ -76,9 +75,8 @@ def _say(msg: str, level: int = logging.INFO, **event: object) -> None:
 
 
 def _tell(msg: str) -> None:
-    """A line for the user on stdout (where to point the browser); never raises, like the log."""
-    with contextlib.suppress(OSError, ValueError):
-        print(f"kneetune: {msg}", flush=True)
+    """A line for the user on stdout (where to point the browser)."""
+    console(f"kneetune: {msg}", sys.stdout)
 
 
 class Supervisor:

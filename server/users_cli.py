@@ -17,11 +17,11 @@ import os
 import sys
 from pathlib import Path
 
+from controller.paths import default_data_dir
 from sessions.store import open_store
 
 from . import auth, instances
 from .accounts import Accounts, UserExists
-from .settings import default_data_dir
 
 
 def _read_password() -> str | None:

@@ -99,12 +99,13 @@ class Recorder:
         self._status_at = 0.0
         self._warned: dict[str, float] = {}
 
-    def _warn(self, msg: str, kind: str) -> None:
-        """`_warn`, at most once per `WARN_EVERY_S` for one ``kind`` (in the line as ``event=``)."""
+    def _warn(self, msg: str, event: str, trial: int | None = None) -> None:
+        """`_warn`, at most once per `WARN_EVERY_S` for one ``event`` of one trial (both in the line's fields)."""
         now = time.monotonic()
-        if now - self._warned.get(kind, -WARN_EVERY_S) >= WARN_EVERY_S:
-            self._warned[kind] = now
-            _warn(f"{msg}  {fields(event=kind.split()[0], trial=kind.split()[-1] if ' ' in kind else '-')}")
+        key = f"{event} {trial}"
+        if now - self._warned.get(key, -WARN_EVERY_S) >= WARN_EVERY_S:
+            self._warned[key] = now
+            _warn(f"{msg}  {fields(event=event, trial='-' if trial is None else trial)}")
 
     @property
     def pending(self) -> dict[int, int]:
@@ -174,7 +175,7 @@ class Recorder:
             self.disk_error = str(exc)
             self._warn(f"trial {tid}: cannot write {tr.pending_records} records ({exc}); they wait in memory "
                        f"(up to {PENDING_MAX // 1000} s) and are retried every {PERIOD_S * 1000:.0f} ms",
-                       f"write {tid}")
+                       "write", tid)
         return n
 
     def poll(self) -> int:
@@ -214,7 +215,7 @@ class Recorder:
         try:
             writer.sync()
         except OSError as exc:   # the unsynced pages may be gone: write them again
-            self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", f"sync {tid}")
+            self._warn(f"trial {tid}: fsync failed ({exc}); writing the last blocks again", "sync", tid)
             back = writer.unsynced_records()
             try:
                 writer.rollback()
@@ -233,7 +234,7 @@ class Recorder:
         try:
             writer.end()
         except OSError as exc:
-            self._warn(f"trial {tid}: cannot write the end marker yet ({exc}); retrying", f"end {tid}")
+            self._warn(f"trial {tid}: cannot write the end marker yet ({exc}); retrying", "end", tid)
             return
         del self.trials[tid]
         self.finished.add(tid)

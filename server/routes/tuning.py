@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controller.errors import ParameterError
 from controller.law.params import CONTROL_MODES
+from controller.paths import tuning_storage
 from controller.tune.space import MIN_GENERATIONS, minimum_evaluations
 from sessions.models import Trial
 from sessions.tuning import TuningJob, TuningJobs
@@ -41,7 +42,6 @@ from ..deps import (
     TuningRunnerDep,
     ViewerDep,
 )
-from ..settings import tuning_storage
 from ..tuning_runner import TuningRunner, default_workers
 from .commands import applied_config, refused_422, warn
 
