@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             a.out.write_text(json.dumps(rows, indent=1, default=float) + "\n")
     print(table(rows))
     if not a.no_bench:
-        from ..bench import realtime_factor
+        from ...bench.sim import realtime_factor
 
         rt = realtime_factor(20.0)["realtime_factor"]
         print(f"\nkneetune bench sim (patient, one core): {rt:g}x real time ({'yes' if rt >= 50 else '**no**'}, >= 50)")

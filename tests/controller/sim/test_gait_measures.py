@@ -282,3 +282,7 @@ def test_the_gate_checker_reads_earlier_walks(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "**S1 (1.78 m / 85 kg; seeds 0)**" in out
     assert "| stance RMSE deg | 3-8 | 5.0 yes | 5.0 yes | 5.0 yes | 5.0 yes |" in out
+    # and measures kneetune bench sim's real-time factor once at the end
+    assert gates.main(["--rows", str(f)]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("kneetune bench sim")]
+    assert len(line) == 1 and "x real time" in line[0]
