@@ -13,6 +13,7 @@ import contextlib
 import json
 import os
 import re
+import warnings
 from pathlib import Path
 
 _NAME = re.compile(r"^serve-(\d+)\.json$")
@@ -23,8 +24,6 @@ def runtime_dir() -> Path:
     env = os.environ.get("KNEETUNE_RUNTIME_DIR")
     if env:
         return Path(env)
-    import warnings
-
     import platformdirs
 
     with warnings.catch_warnings():   # "XDG_RUNTIME_DIR is not set": its /tmp fallback is fine here

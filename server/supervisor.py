@@ -302,8 +302,6 @@ class Supervisor:
 
     def _view_url(self) -> str | None:
         """The 3D view's address as the server process wrote it (None without a view)."""
-        import json
-
         try:
             doc = json.loads(self._view_file.read_text())
         except (OSError, ValueError):

@@ -25,11 +25,14 @@ rotation is the difference.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
+from urllib.parse import urlsplit
 
 import numpy as np
 import viser
@@ -304,9 +307,6 @@ def write_view_file(settings: Settings, scene: LegScene | None) -> None:
     path = settings.view_file
     if path is None:
         return
-    import contextlib
-    import json
-
     with contextlib.suppress(OSError):
         Path(path).write_text(json.dumps({"host": settings.viser_host,
                                           "port": None if scene is None else scene.port}))
@@ -314,8 +314,6 @@ def write_view_file(settings: Settings, scene: LegScene | None) -> None:
 
 def _viser_origin_ok(settings: Settings, viser_port: int, origin: str | None, host: str | None) -> bool:
     # The 3D view's own page (its port) or the dashboard (its port), on a host this server serves.
-    from urllib.parse import urlsplit
-
     from .auth import host_allowed
 
     bind = settings.viser_host

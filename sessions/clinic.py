@@ -12,6 +12,7 @@ import json
 import sqlite3
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from controller.errors import KneetuneError
@@ -217,8 +218,6 @@ class Clinic:
     def _set_aside_old_recording(self, relative: str) -> None:
         """A recording of a reused trial id (a store made anew in the same data directory) is kept
         under another name, never overwritten or appended to."""
-        from pathlib import Path
-
         path = Path(self.store.path).parent / relative
         if self.store.path != ":memory:" and path.exists():
             path.rename(path.with_name(f"{path.name}.set-aside-{int(time.time())}"))

@@ -4,6 +4,7 @@ DejaVu Sans, the TrueType font matplotlib ships, so θ, Δ, ° and umlauts print
 from __future__ import annotations
 
 import datetime
+import importlib.util
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,8 +22,6 @@ FONT = "DejaVu"
 
 def font_files() -> dict[str, Path]:
     """DejaVu Sans (regular and bold) as shipped in matplotlib's data directory (no import of matplotlib)."""
-    import importlib.util
-
     spec = importlib.util.find_spec("matplotlib")
     if spec is None or not spec.submodule_search_locations:
         raise RuntimeError("matplotlib is not installed: it ships the report's font (DejaVu Sans)")

@@ -8,6 +8,7 @@ real time.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -160,8 +161,6 @@ def simulated_session(clinic: Clinic, data_dir: str | Path, seconds: float = 120
     int
         The session id.
     """
-    import time
-
     from controller.sim.patient import SUBJECTS
 
     from .models import SessionIn, SubjectIn

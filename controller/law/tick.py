@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from functools import cache
+from importlib import resources
 
 from . import clme, fsm, humrac, impedance, safety
 from .clme import ClmeModel
@@ -98,8 +99,6 @@ def _compiled_humrac(params: HumracParams, dt_s: float) -> humrac.CompiledHumrac
 
 @cache
 def _clme_model(name: str) -> ClmeModel:
-    from importlib import resources
-
     return clme.load(resources.files("controller") / "models" / f"clme_{name}.json")
 
 

@@ -30,7 +30,9 @@ import argparse
 import csv
 import hashlib
 import itertools
+import json
 import sys
+import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -513,8 +515,6 @@ PROTOCOL = ("held out by whole strides and whole speed bands: each of the six cu
 
 
 def _estimate_cost_us(model: ClmeModel, x: np.ndarray, calls: int = 20_000) -> float:
-    import time
-
     from ..law.clme import estimate
     args = [tuple(float(v) for v in row) for row in x]
     n = len(args)
@@ -581,8 +581,6 @@ def _summary(rows: list[ErrorRow], shipped: bool, inputs: tuple[int, ...], cost_
 
 def evaluate_main(args) -> int:
     """Entry point of ``kneetune clme evaluate`` (args: json, data)."""
-    import json
-
     try:
         doc = evaluate(args.data)
     except (FileNotFoundError, ValueError) as exc:

@@ -22,6 +22,7 @@ import argparse
 import json
 import multiprocessing as mp
 import re
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -281,9 +282,10 @@ def main(argv: list[str] | None = None) -> int:
             a.out.write_text(json.dumps(rows, indent=1, default=float) + "\n")
     print(table(rows))
     if not a.no_bench:
-        from ...bench.sim import realtime_factor
-
-        rt = realtime_factor(20.0)["realtime_factor"]
+        # the command itself, in its own process (controller.bench sits above controller.sim)
+        out = subprocess.run([sys.executable, "-m", "server.cli", "bench", "sim", "--json"], capture_output=True,
+                             text=True, timeout=600, check=True).stdout
+        rt = json.loads(out)["patient"]["realtime_factor"]
         print(f"\nkneetune bench sim (patient, one core): {rt:g}x real time ({'yes' if rt >= 50 else '**no**'}, >= 50)")
     return 0
 
